@@ -1,0 +1,34 @@
+# Every command gets the MPI-as-root environment from mpi.env (the one place it is set).
+include mpi.env
+export $(shell sed -n 's/^\([A-Z_]*\)=.*/\1/p' mpi.env)
+
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.solver-installed
+NP ?= 2
+
+.PHONY: setup demo test lint test-debian13 clean
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml scripts/setup.sh
+	scripts/setup.sh $(VENV)
+
+## make demo: the neo-Hookean cantilever under mpirun -n 2, output in out/cantilever/
+demo: $(STAMP)
+	mpirun -n $(NP) $(PY) demos/cantilever.py --out out/cantilever
+
+## make test: lint, then the test suite serially and under mpirun -n 2
+test: $(STAMP) lint
+	scripts/run-tests.sh $(PY)
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/mypy
+
+## make test-debian13: the same suite on Debian 13's dolfinx 0.9 (debootstrap root, cached)
+test-debian13:
+	scripts/debian13.sh
+
+clean:
+	rm -rf out

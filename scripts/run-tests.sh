@@ -1,0 +1,12 @@
+#!/usr/bin/env bash
+# The test suite, serially and then under `mpirun -n 2`, with the interpreter given as $1.
+# pytest's exit code is kept: any failure, or no test collected (exit 5), fails the script.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${1:-.venv/bin/python}
+shift || true
+set -a; . ./mpi.env; set +a
+echo "== tests, serial =="
+"$PY" -m pytest -q "$@"
+echo "== tests, mpirun -n 2 =="
+mpirun -n 2 "$PY" -m pytest -q -m "not serial" "$@"

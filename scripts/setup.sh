@@ -1,0 +1,34 @@
+#!/usr/bin/env bash
+# Idempotent, non-interactive set-up on Debian 12 or 13:
+#   1. Debian's packages (dolfinx, gmsh, meshio, h5py, pytest, venv, OpenBLAS), only if missing;
+#   2. a virtual environment from Debian's interpreter with --system-site-packages;
+#   3. the project, editable, with its dev tools (ruff, mypy).
+# Usage: scripts/setup.sh [VENV]   (default .venv)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+VENV=${1:-.venv}
+PACKAGES=(python3-dolfinx python3-gmsh python3-meshio python3-h5py python3-pytest python3-venv
+          python3-setuptools python3-wheel libopenblas0-pthread openmpi-bin make)
+
+missing=()
+for p in "${PACKAGES[@]}"; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+done
+if [ ${#missing[@]} -gt 0 ]; then
+  echo "setup: installing Debian packages: ${missing[*]}"
+  SUDO=""; [ "$(id -u)" -eq 0 ] || SUDO="sudo"
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}"
+fi
+
+if [ ! -x "$VENV/bin/python" ]; then
+  echo "setup: creating $VENV from /usr/bin/python3 (with Debian's site packages)"
+  /usr/bin/python3 -m venv --system-site-packages "$VENV"
+fi
+stamp="$VENV/.solver-installed"
+if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
+  echo "setup: installing the project (editable) with ruff and mypy"
+  "$VENV/bin/python" -m pip install -q --disable-pip-version-check --no-build-isolation -e ".[dev]"
+  touch "$stamp"
+fi
+"$VENV/bin/python" -c "import dolfinx, solver; print(f'setup: dolfinx {dolfinx.__version__} ready in $VENV')"

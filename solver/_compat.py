@@ -1,0 +1,100 @@
+"""The only module that knows which dolfinx it runs on.
+
+The package is written against the dolfinx 0.9 API. Debian 12 ships dolfinx 0.5.2, whose API
+differs in a handful of places; every such difference is absorbed here, behind a small function
+with the 0.9 meaning, so that no other module branches on versions.
+
+Differences handled (0.5.2 -> 0.9):
+
+* vector function spaces: ``VectorFunctionSpace(mesh, (family, k))`` ->
+  ``functionspace(mesh, (family, k, (gdim,)))``;
+* the PETSc vector of a function: ``u.vector`` -> ``u.x.petsc_vec``;
+* bounding-box trees: ``BoundingBoxTree(mesh, tdim)`` / ``compute_collisions`` ->
+  ``bb_tree(mesh, tdim)`` / ``compute_collisions_points``;
+* ``gmshio.model_to_mesh``: a ``(mesh, cell_tags, facet_tags)`` triple in both, a ``MeshData``
+  record from 0.10 on;
+* ``gmshio.read_from_msh`` is broken in 0.5.2 and finalises gmsh itself in 0.9, so a ``.msh``
+  file is always merged into a gmsh model here and converted with ``model_to_mesh``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from mpi4py import MPI
+from petsc4py import PETSc
+
+import dolfinx
+import dolfinx.fem
+import dolfinx.geometry
+import dolfinx.io.gmshio
+import numpy as np
+
+DOLFINX_VERSION: tuple[int, ...] = tuple(
+    int(p) for p in dolfinx.__version__.split(".")[:3] if p.isdigit()
+)
+"""The running dolfinx version as a tuple, e.g. ``(0, 9, 0)``."""
+
+_LEGACY = DOLFINX_VERSION < (0, 7, 0)
+
+
+def vector_function_space(mesh: Any, family: str, degree: int) -> Any:
+    """Return the vector-valued Lagrange space ``(family, degree)^gdim`` on ``mesh``."""
+    gdim = mesh.geometry.dim
+    if _LEGACY:
+        return dolfinx.fem.VectorFunctionSpace(mesh, (family, degree))
+    return dolfinx.fem.functionspace(mesh, (family, degree, (gdim,)))
+
+
+def petsc_vec(u: Any) -> PETSc.Vec:
+    """Return the PETSc vector that wraps the degrees of freedom of the function ``u``."""
+    if _LEGACY:
+        return u.vector
+    return u.x.petsc_vec
+
+
+def bounding_box_tree(mesh: Any) -> Any:
+    """Return a bounding-box tree over the cells of ``mesh``."""
+    tdim = mesh.topology.dim
+    if _LEGACY:
+        return dolfinx.geometry.BoundingBoxTree(mesh, tdim)
+    return dolfinx.geometry.bb_tree(mesh, tdim)
+
+
+def colliding_cells(mesh: Any, tree: Any, points: np.ndarray) -> list[int]:
+    """Return, for each point, one local cell that contains it, or -1 if none does.
+
+    Args:
+        mesh: the mesh.
+        tree: a tree from :func:`bounding_box_tree`.
+        points: an array of shape ``(n, 3)``.
+    """
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    if _LEGACY:
+        candidates = dolfinx.geometry.compute_collisions(tree, points)
+    else:
+        candidates = dolfinx.geometry.compute_collisions_points(
+            tree, points
+        )
+    cells = dolfinx.geometry.compute_colliding_cells(mesh, candidates, points)
+    out = []
+    for i in range(points.shape[0]):
+        links = cells.links(i)
+        out.append(int(links[0]) if len(links) > 0 else -1)
+    return out
+
+
+def model_to_mesh(model: Any, comm: MPI.Comm, rank: int = 0) -> tuple[Any, Any, Any]:
+    """Convert the gmsh model held on ``rank`` into a distributed dolfinx mesh.
+
+    Returns:
+        ``(mesh, cell_tags, facet_tags)``; ``facet_tags`` may be ``None`` when the model has no
+        facet groups.
+    """
+    result = dolfinx.io.gmshio.model_to_mesh(model, comm, rank, gdim=3)
+    if isinstance(result, tuple):
+        mesh, cell_tags, facet_tags = result[0], result[1], result[2]
+    else:  # dolfinx >= 0.10: a MeshData record
+        mesh, cell_tags, facet_tags = result.mesh, result.cell_tags, result.facet_tags
+    return mesh, cell_tags, facet_tags
+

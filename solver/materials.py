@@ -1,0 +1,203 @@
+"""Hyperelastic materials: each one is only a strain-energy density ``psi(F)`` in UFL.
+
+Stress, residual and Jacobian are derived from ``psi`` by UFL (see :mod:`solver.problem`).
+Parameters come from Young's modulus ``E`` and Poisson's ratio ``nu``:
+
+    mu = E / (2 (1 + nu)),    lambda = E nu / ((1 + nu) (1 - 2 nu)),
+
+with ``E > 0`` and ``-1 < nu < 0.5`` enforced.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, Protocol
+
+import ufl
+
+from solver import kinematics
+
+
+class Material(Protocol):
+    """A hyperelastic material: a strain-energy density of the deformation gradient."""
+
+    name: ClassVar[str]
+    psi_degree: ClassVar[int | None]
+    """Polynomial degree of ``psi`` in the entries of ``F`` (``None``: not a polynomial)."""
+    requires_positive_j: ClassVar[bool]
+    """True when ``psi`` is undefined for ``J = det F <= 0``."""
+
+    def psi(self, F: Any) -> Any:
+        """Return the strain-energy density per unit reference volume at ``F``."""
+        ...
+
+
+def lame_parameters(youngs_modulus: float, poisson_ratio: float) -> tuple[float, float]:
+    """Return ``(mu, lambda)`` from ``(E, nu)``.
+
+    ``mu = E / (2 (1 + nu))`` and ``lambda = E nu / ((1 + nu)(1 - 2 nu))``.
+
+    Raises:
+        ValueError: if ``E`` is not a finite positive number or ``nu`` is not in ``(-1, 0.5)``.
+    """
+    E, nu = float(youngs_modulus), float(poisson_ratio)
+    if not math.isfinite(E) or E <= 0.0:
+        raise ValueError(f"youngs_modulus must be a finite number > 0, got {youngs_modulus!r}")
+    if not math.isfinite(nu) or not -1.0 < nu < 0.5:
+        raise ValueError(f"poisson_ratio must be in (-1, 0.5), got {poisson_ratio!r}")
+    return E / (2.0 * (1.0 + nu)), E * nu / ((1.0 + nu) * (1.0 - 2.0 * nu))
+
+
+@dataclass(frozen=True)
+class _Isotropic:
+    youngs_modulus: float
+    poisson_ratio: float
+    mu: float = field(init=False)
+    lmbda: float = field(init=False)
+
+    def __post_init__(self) -> None:
+        mu, lmbda = lame_parameters(self.youngs_modulus, self.poisson_ratio)
+        object.__setattr__(self, "mu", mu)
+        object.__setattr__(self, "lmbda", lmbda)
+
+
+@dataclass(frozen=True)
+class Linear(_Isotropic):
+    """Linear elasticity (verification only).
+
+    ``psi = mu eps:eps + lambda/2 tr(eps)^2`` with ``eps = sym(F - I) = sym(grad u)``.
+    """
+
+    name: ClassVar[str] = "linear"
+    psi_degree: ClassVar[int | None] = 2
+    requires_positive_j: ClassVar[bool] = False
+
+    def psi(self, F: Any) -> Any:
+        """Return ``mu eps:eps + lambda/2 tr(eps)^2``."""
+        eps = kinematics.small_strain(F)
+        return self.mu * ufl.inner(eps, eps) + 0.5 * self.lmbda * ufl.tr(eps) ** 2
+
+
+@dataclass(frozen=True)
+class StVenantKirchhoff(_Isotropic):
+    """St. Venant-Kirchhoff: ``psi = mu E:E + lambda/2 tr(E)^2``, ``E = (C - I)/2``."""
+
+    name: ClassVar[str] = "stvk"
+    psi_degree: ClassVar[int | None] = 4
+    requires_positive_j: ClassVar[bool] = False
+
+    def psi(self, F: Any) -> Any:
+        """Return ``mu E:E + lambda/2 tr(E)^2``."""
+        E = kinematics.green_lagrange(F)
+        return self.mu * ufl.inner(E, E) + 0.5 * self.lmbda * ufl.tr(E) ** 2
+
+
+@dataclass(frozen=True)
+class NeoHookean(_Isotropic):
+    """Compressible neo-Hookean, undefined for ``J <= 0``.
+
+    ``psi = mu/2 (tr C - 3) - mu ln J + lambda/2 (ln J)^2``.
+    """
+
+    name: ClassVar[str] = "neo-hookean"
+    psi_degree: ClassVar[int | None] = None
+    requires_positive_j: ClassVar[bool] = True
+
+    def psi(self, F: Any) -> Any:
+        """Return ``mu/2 (I_C - 3) - mu ln J + lambda/2 (ln J)^2``."""
+        d = F.ufl_shape[0]
+        ln_j = ufl.ln(kinematics.volume_ratio(F))
+        return (
+            0.5 * self.mu * (kinematics.first_invariant(F) - d)
+            - self.mu * ln_j
+            + 0.5 * self.lmbda * ln_j**2
+        )
+
+
+@dataclass(frozen=True)
+class StableNeoHookean(_Isotropic):
+    """Stable neo-Hookean of Smith, de Goes and Kim (ACM TOG 37(2), 2018), finite for J <= 0.
+
+    ``psi = mu'/2 (I_C - 3) + lambda'/2 (J - alpha)^2 - mu'/2 ln(I_C + 1) - psi_0`` with
+    ``alpha = 1 + mu'/lambda' - mu'/(4 lambda')`` (zero stress at ``F = I``) and the Lamé
+    parameters re-fitted so that the small-strain limit is linear elasticity with the given
+    ``(E, nu)``: ``mu' = 4/3 mu``, ``lambda' = lambda + 5/6 mu`` (the paper's section 3.4).
+    The constant ``psi_0 = lambda'/2 (1 - alpha)^2 - mu'/2 ln 4`` makes ``psi(I) = 0`` (it does
+    not change stresses; it keeps reported elastic energies zero at rest).
+    """
+
+    name: ClassVar[str] = "stable-neo-hookean"
+    psi_degree: ClassVar[int | None] = None
+    requires_positive_j: ClassVar[bool] = False
+
+    @property
+    def mu_s(self) -> float:
+        """The re-fitted shear parameter ``mu' = 4/3 mu``."""
+        return 4.0 / 3.0 * self.mu
+
+    @property
+    def lambda_s(self) -> float:
+        """The re-fitted bulk parameter ``lambda' = lambda + 5/6 mu``."""
+        return self.lmbda + 5.0 / 6.0 * self.mu
+
+    @property
+    def alpha(self) -> float:
+        """The rest-state shift ``alpha = 1 + mu'/lambda' - mu'/(4 lambda')``."""
+        return 1.0 + self.mu_s / self.lambda_s - self.mu_s / (4.0 * self.lambda_s)
+
+    @property
+    def rest_energy(self) -> float:
+        """``psi_0 = lambda'/2 (1 - alpha)^2 - mu'/2 ln 4``, the raw energy at ``F = I``."""
+        return 0.5 * self.lambda_s * (1.0 - self.alpha) ** 2 - 0.5 * self.mu_s * math.log(4.0)
+
+    def psi(self, F: Any) -> Any:
+        """Return ``mu'/2 (I_C - 3) + lambda'/2 (J - alpha)^2 - mu'/2 ln(I_C + 1) - psi_0``."""
+        d = F.ufl_shape[0]
+        i_c = kinematics.first_invariant(F)
+        J = kinematics.volume_ratio(F)
+        return (
+            0.5 * self.mu_s * (i_c - d)
+            + 0.5 * self.lambda_s * (J - self.alpha) ** 2
+            - 0.5 * self.mu_s * ufl.ln(i_c + 1.0)
+            - self.rest_energy
+        )
+
+
+MATERIALS: dict[str, type[_Isotropic]] = {
+    cls.name: cls for cls in (Linear, StVenantKirchhoff, NeoHookean, StableNeoHookean)
+}
+"""Material classes by their scene name."""
+
+
+def make_material(model: str, youngs_modulus: float, poisson_ratio: float) -> Material:
+    """Return the material called ``model`` with parameters ``(E, nu)``.
+
+    Raises:
+        ValueError: for an unknown model (the message lists the known ones) or bad parameters.
+    """
+    try:
+        cls = MATERIALS[model]
+    except KeyError:
+        known = ", ".join(f'"{k}"' for k in MATERIALS)
+        raise ValueError(f"unknown material model {model!r}; known models: {known}") from None
+    return cls(youngs_modulus, poisson_ratio)  # type: ignore[return-value]
+
+
+def default_quadrature_degree(material: Material, degree: int) -> int:
+    """Return the documented quadrature degree for ``material`` on Lagrange degree ``degree``.
+
+    On affine tetrahedra ``grad u`` has degree ``p - 1``, so:
+
+    * P1: ``F`` is constant per cell, every integrand is exact at degree 1;
+    * polynomial ``psi`` of degree ``q`` in ``F``: degree ``q (p - 1)`` (exact energy);
+    * non-polynomial ``psi`` (neo-Hookean, stable neo-Hookean): degree ``2 p`` (4 for P2),
+      instead of UFL's estimate (17 for P2 neo-Hookean, about 50 times the kernel work).
+    """
+    if degree < 1:
+        raise ValueError(f"degree must be >= 1, got {degree}")
+    if degree == 1:
+        return 1
+    if material.psi_degree is not None:
+        return material.psi_degree * (degree - 1)
+    return 2 * degree

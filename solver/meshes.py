@@ -1,0 +1,186 @@
+"""Tetrahedral meshes from gmsh: the ``box`` generator and ``.msh`` files with physical groups.
+
+gmsh runs on rank 0 only; the mesh is distributed by dolfinx and the physical-group names are
+broadcast, so every rank sees the same :class:`MeshData` and makes the same decisions (an
+invalid mesh raises :class:`MeshError` on every rank, never on one rank only).
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from mpi4py import MPI
+
+import numpy as np
+
+from solver import _compat
+
+GMSH_TETRAHEDRON = 4
+"""gmsh's element type number of the 4-node tetrahedron."""
+
+BOX_FACES = ("xmin", "xmax", "ymin", "ymax", "zmin", "zmax")
+"""The facet groups that the box generator tags, besides the volume group ``body``."""
+
+
+class MeshError(ValueError):
+    """A mesh that cannot be used; the message is one line naming the file or group."""
+
+
+@dataclass
+class MeshData:
+    """A distributed mesh with its tags and named physical groups.
+
+    Attributes:
+        mesh: the dolfinx mesh.
+        cell_tags: cell markers (volume physical groups).
+        facet_tags: facet markers (surface physical groups), possibly empty.
+        groups: ``name -> (dim, tag)`` of every physical group, the same on every rank.
+    """
+
+    mesh: Any
+    cell_tags: Any
+    facet_tags: Any
+    groups: dict[str, tuple[int, int]]
+
+    def facets(self, name: str) -> np.ndarray:
+        """Return the local indices of the facets in the facet group ``name``.
+
+        Raises:
+            MeshError: if there is no facet group of that name (the message lists the groups).
+        """
+        dim, tag = self.groups.get(name, (-1, -1))
+        if dim != self.mesh.topology.dim - 1:
+            raise MeshError(f"the mesh has no facet group {name!r}; {self.describe_groups()}")
+        ft = self.facet_tags
+        return ft.indices[ft.values == tag].astype(np.int32)
+
+    def describe_groups(self) -> str:
+        """Return a one-line list of the groups, e.g. ``groups: body (volume), xmin (facets)``."""
+        kinds = {3: "volume", 2: "facets", 1: "edges", 0: "points"}
+        if not self.groups:
+            return "it has no physical groups"
+        items = ", ".join(f"{n} ({kinds.get(d, d)})" for n, (d, _) in sorted(self.groups.items()))
+        return f"its groups are: {items}"
+
+
+@contextlib.contextmanager
+def _gmsh_session() -> Iterator[Any]:
+    import gmsh
+
+    gmsh.initialize()
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        yield gmsh
+    finally:
+        gmsh.finalize()
+
+
+def _physical_groups(gmsh: Any) -> dict[str, tuple[int, int]]:
+    groups = {}
+    for dim, tag in gmsh.model.getPhysicalGroups():
+        name = gmsh.model.getPhysicalName(dim, tag) or f"{dim}:{tag}"
+        groups[name] = (int(dim), int(tag))
+    return groups
+
+
+def _check_model(gmsh: Any, source: str) -> str | None:
+    """Return a one-line reason why the model cannot be used, or ``None`` if it can."""
+    types, _, _ = gmsh.model.mesh.getElements(dim=3)
+    if len(types) == 0:
+        return f"{source}: no 3D cells; this solver needs a tetrahedral mesh"
+    if any(int(t) != GMSH_TETRAHEDRON for t in types):
+        names = sorted({gmsh.model.mesh.getElementProperties(int(t))[0] for t in types})
+        return f"{source}: cells of type {', '.join(names)}; only 4-node tetrahedra are supported"
+    groups = _physical_groups(gmsh)
+    if not any(d == 3 for d, _ in groups.values()):
+        return f"{source}: no volume physical group; tag the cells (e.g. 'body') and the faces"
+    return None
+
+
+def _to_dolfinx(comm: MPI.Comm, build: Any, source: str) -> MeshData:
+    """Run ``build(gmsh)`` on rank 0, check the model and distribute it on ``comm``."""
+    error: str | None = None
+    groups: dict[str, tuple[int, int]] | None = None
+    if comm.rank == 0:
+        with _gmsh_session() as gmsh:
+            try:
+                build(gmsh)
+                error = _check_model(gmsh, source)
+            except Exception as err:  # gmsh reports parse errors as plain Exceptions
+                error = f"{source}: gmsh could not read it ({str(err).splitlines()[0]})"
+            if error is None:
+                groups = _physical_groups(gmsh)
+            error = comm.bcast(error, root=0)
+            if error is None:
+                groups = comm.bcast(groups, root=0)
+                mesh, ct, ft = _compat.model_to_mesh(gmsh.model, comm, 0)
+    else:
+        error = comm.bcast(None, root=0)
+        if error is None:
+            groups = comm.bcast(None, root=0)
+            mesh, ct, ft = _compat.model_to_mesh(None, comm, 0)
+    if error is not None:
+        raise MeshError(error)
+    assert groups is not None
+    tdim = mesh.topology.dim
+    mesh.topology.create_connectivity(tdim - 1, tdim)
+    return MeshData(mesh, ct, ft, groups)
+
+
+def read_msh(path: str | Path, comm: MPI.Comm = MPI.COMM_WORLD) -> MeshData:
+    """Read a gmsh ``.msh`` file of tetrahedra with named physical groups.
+
+    Raises:
+        MeshError: for a missing file, non-tetrahedral cells or a file without groups.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise MeshError(f"mesh file {str(path)!r} does not exist")
+
+    def build(gmsh: Any) -> None:
+        gmsh.merge(str(path))
+
+    return _to_dolfinx(comm, build, str(path))
+
+
+def box(
+    size: tuple[float, float, float],
+    resolution: float,
+    comm: MPI.Comm = MPI.COMM_WORLD,
+) -> MeshData:
+    """Mesh the box ``[0, Lx] x [0, Ly] x [0, Lz]`` with tetrahedra of size about ``resolution``.
+
+    The volume is the group ``body``; the faces are ``xmin, xmax, ymin, ymax, zmin, zmax``.
+    """
+    lx, ly, lz = (float(s) for s in size)
+
+    def build(gmsh: Any) -> None:
+        gmsh.model.add("box")
+        gmsh.model.occ.addBox(0.0, 0.0, 0.0, lx, ly, lz)
+        gmsh.model.occ.synchronize()
+        lengths = (lx, ly, lz)
+        for _, tag in gmsh.model.getEntities(2):
+            c = gmsh.model.occ.getCenterOfMass(2, tag)
+            for axis in range(3):
+                for side, value in (("min", 0.0), ("max", lengths[axis])):
+                    if abs(c[axis] - value) < 1e-9 * lengths[axis]:
+                        name = "xyz"[axis] + side
+                        gmsh.model.setPhysicalName(2, gmsh.model.addPhysicalGroup(2, [tag]), name)
+        volumes = [tag for _, tag in gmsh.model.getEntities(3)]
+        gmsh.model.setPhysicalName(3, gmsh.model.addPhysicalGroup(3, volumes), "body")
+        gmsh.option.setNumber("Mesh.CharacteristicLengthMin", resolution)
+        gmsh.option.setNumber("Mesh.CharacteristicLengthMax", resolution)
+        gmsh.model.mesh.generate(3)
+
+    return _to_dolfinx(comm, build, "box generator")
+
+
+def from_spec(spec: Any, comm: MPI.Comm = MPI.COMM_WORLD) -> MeshData:
+    """Return the mesh that a :class:`solver.scene.MeshSpec` describes."""
+    if spec.file is not None:
+        return read_msh(spec.file, comm)
+    return box(spec.size, spec.resolution, comm)

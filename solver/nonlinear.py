@@ -1,0 +1,271 @@
+"""PETSc SNES set-up for the step minimisation, and the check of every solve.
+
+The SNES is Newton (``newtonls``) with the backtracking line search ``bt`` whose merit
+function is the incremental potential ``g`` itself (``SNESSetObjective``), so each accepted
+step satisfies the Armijo condition ``g(x + a dx) <= g(x) + c a dg.dx``. Options are read with
+an options prefix (:data:`DEFAULT_PREFIX`), so command-line options such as
+``-elasto_snes_rtol 1e-10`` or ``-elasto_ksp_type cg`` reach it; options of a preset are only
+defaults under them.
+
+Round-off floor: ``g`` is a sum of many terms, so once the Newton decrement
+``delta = |dg . dx|`` falls below about ``1e-14`` of the magnitudes of those terms no trial point
+can show an Armijo decrease, and ``bt`` would backtrack to ``DIVERGED_LINE_SEARCH`` although the
+iterate has converged. A line-search pre-check therefore computes ``delta`` for every Newton
+direction; when ``delta <= ROUNDOFF_DECREMENT * scale`` (``scale`` the sum of the magnitudes of
+the energy terms at the iterate) the iterate is accepted as converged (reason
+:data:`CONVERGED_ROUNDOFF`). A line-search failure at an iterate whose decrement was below
+``NEAR_ROUNDOFF_DECREMENT * scale`` is accepted the same way; any other line-search failure is
+a failed step.
+
+Inversion safeguard: for materials undefined at ``J <= 0`` the same pre-check halves the
+Newton direction until ``g`` is finite at the full trial step, so ``bt`` never sees ``ln J`` of an
+inverted element.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from petsc4py import PETSc
+
+DEFAULT_PREFIX = "elasto_"
+"""The options prefix of the step solver."""
+
+CONVERGED_ROUNDOFF = 100
+"""Reason code reported for a solve accepted at the round-off floor of ``g``."""
+
+ROUNDOFF_DECREMENT = 1e-14
+"""Relative Newton decrement at which an iterate is converged to the round-off of ``g``."""
+
+NEAR_ROUNDOFF_DECREMENT = 1e-10
+"""Relative decrement under which a line-search failure is still taken as convergence."""
+
+PRESETS: dict[str, dict[str, str]] = {
+    "newton-lu": {
+        "snes_type": "newtonls",
+        "snes_linesearch_type": "bt",
+        "snes_rtol": "1e-9",
+        "snes_atol": "1e-12",
+        "snes_stol": "0",
+        "snes_max_it": "50",
+        "ksp_type": "preonly",
+        "pc_type": "lu",
+        "pc_factor_mat_solver_type": "mumps",
+    },
+    "newton-cg-gamg": {
+        "snes_type": "newtonls",
+        "snes_linesearch_type": "bt",
+        "snes_rtol": "1e-9",
+        "snes_atol": "1e-12",
+        "snes_stol": "0",
+        "snes_max_it": "50",
+        "ksp_type": "cg",
+        "ksp_rtol": "1e-10",
+        "ksp_max_it": "1000",
+        "pc_type": "gamg",
+        "pc_gamg_threshold": "0.01",
+        "mg_levels_ksp_type": "chebyshev",
+        "mg_levels_pc_type": "jacobi",
+    },
+}
+"""Named option sets (without prefix). Raw options given by the user override them."""
+
+
+def reason_name(reason: int) -> str:
+    """Return PETSc's name of a SNES converged reason, e.g. ``DIVERGED_LINE_SEARCH``."""
+    if reason == CONVERGED_ROUNDOFF:
+        return "CONVERGED_ROUNDOFF"
+    for name in dir(PETSc.SNES.ConvergedReason):
+        if not name.startswith("_") and getattr(PETSc.SNES.ConvergedReason, name) == reason:
+            return str(name)
+    return str(reason)
+
+
+@dataclass
+class SolveResult:
+    """The outcome of one step solve."""
+
+    reason: int
+    newton_its: int
+    ksp_its: int
+    wall_s: float
+
+    @property
+    def converged(self) -> bool:
+        """True for a positive reason (including :data:`CONVERGED_ROUNDOFF`)."""
+        return self.reason > 0
+
+    @property
+    def reason_name(self) -> str:
+        """PETSc's name of the reason."""
+        return reason_name(self.reason)
+
+
+def parse_petsc_args(args: list[str]) -> dict[str, str]:
+    """Turn ``["-snes_rtol", "1e-8", "-snes_monitor"]`` into ``{"snes_rtol": "1e-8", ...}``.
+
+    A token that starts with ``-`` and is not a number is an option name; the next token is
+    its value unless it is another option name (then the value is empty, a flag).
+
+    Raises:
+        ValueError: for a token that is neither an option name nor a value after one.
+    """
+
+    def is_name(tok: str) -> bool:
+        if not tok.startswith("-") or len(tok) < 2:
+            return False
+        try:
+            float(tok)
+        except ValueError:
+            return True
+        return False
+
+    out: dict[str, str] = {}
+    i = 0
+    while i < len(args):
+        tok = args[i]
+        if not is_name(tok):
+            raise ValueError(f"unexpected argument {tok!r}: PETSc options look like -name value")
+        value = ""
+        if i + 1 < len(args) and not is_name(args[i + 1]):
+            value = args[i + 1]
+            i += 1
+        out[tok.lstrip("-")] = value
+        i += 1
+    return out
+
+
+class NonlinearSolver:
+    """A SNES for the minimisation of ``g`` given by ``problem`` (objective/residual/jacobian).
+
+    Args:
+        problem: an object with ``objective(snes, x)``, ``residual(snes, x, b)``,
+            ``jacobian(snes, x, J, P)``, ``terms(x)``, a matrix ``J`` and ``nearnullspace``.
+        preset: a key of :data:`PRESETS`.
+        options: PETSc options (name without prefix -> value) that override the preset.
+        prefix: the options prefix.
+        merit: ``"energy"`` (``g`` is the SNES objective, the default) or ``"residual"``
+            (no objective: ``bt`` then backtracks on ``||F||^2``; kept for comparisons).
+        safeguard: shorten Newton directions until ``g`` is finite at the trial point.
+        timer: called as ``timer(phase, seconds)`` for the ``assemble`` phase.
+    """
+
+    def __init__(
+        self,
+        problem: Any,
+        preset: str = "newton-lu",
+        options: dict[str, str] | None = None,
+        prefix: str = DEFAULT_PREFIX,
+        merit: str = "energy",
+        safeguard: bool = False,
+        timer: Callable[[str, float], None] | None = None,
+    ):
+        if preset not in PRESETS:
+            known = ", ".join(PRESETS)
+            raise ValueError(f"unknown solver preset {preset!r}; known presets: {known}")
+        if merit not in ("energy", "residual"):
+            raise ValueError(f"merit must be 'energy' or 'residual', got {merit!r}")
+        self.problem = problem
+        self.prefix = prefix
+        self.merit = merit
+        self.safeguard = safeguard
+        self._roundoff = False
+        self.shortened = 0
+        self._timer = timer or (lambda phase, s: None)
+        comm = problem.J.getComm()
+        self.snes = PETSc.SNES().create(comm)
+        self.snes.setOptionsPrefix(prefix)
+        # ghosted vectors: dolfinx assembles into ghost entries too
+        self.b = problem.new_vector()
+        self.x = problem.new_vector()
+        if merit == "energy":
+            self.snes.setObjective(self._timed(problem.objective))
+            self.snes.setLineSearchPreCheck(self._timed(self._precheck))
+        self.snes.setFunction(self._timed(problem.residual), self.b)
+        self.snes.setJacobian(self._timed(problem.jacobian), problem.J)
+        problem.J.setNearNullSpace(problem.nearnullspace)
+        self.options = self._set_options(PRESETS[preset], options or {})
+
+    def _timed(self, fn: Callable[..., Any]) -> Callable[..., Any]:
+        def wrapper(*args: Any) -> Any:
+            t0 = time.perf_counter()
+            try:
+                return fn(*args)
+            finally:
+                self._timer("assemble", time.perf_counter() - t0)
+
+        return wrapper
+
+    def _set_options(self, preset: dict[str, str], user: dict[str, str]) -> dict[str, str]:
+        """Apply preset and user options under the prefix, read them, then clear them.
+
+        Options already in PETSc's database under the prefix (e.g. given to the process
+        directly) win over both.
+        """
+        opts = PETSc.Options()
+        merged = {**preset, **{_unprefixed(k, self.prefix): v for k, v in user.items()}}
+        added = []
+        for key, value in merged.items():
+            full = self.prefix + key
+            if not opts.hasName(full):
+                opts.setValue(full, value)
+                added.append(full)
+        self.snes.setFromOptions()
+        self.snes.getKSP().setFromOptions()
+        effective = {k: opts.getString(self.prefix + k, "") for k in merged}
+        for full in added:
+            opts.delValue(full)
+        return effective
+
+    def _precheck(self, x: PETSc.Vec, y: PETSc.Vec) -> None:
+        """Line-search pre-check on the direction ``y`` (trial points are ``x - a y``)."""
+        terms = self.problem.terms(x)
+        scale = sum(abs(v) for v in terms.values())
+        decrement = abs(self.b.dot(y))  # SNES keeps F(x) in self.b
+        self._relative_decrement = decrement / scale if scale > 0.0 else 0.0
+        if decrement <= ROUNDOFF_DECREMENT * scale:
+            self._roundoff = True
+            y.set(0.0)  # stops the solve; reported as CONVERGED_ROUNDOFF
+            return
+        if self.safeguard:
+            trial = x.duplicate()
+            for _ in range(60):
+                trial.waxpy(-1.0, y, x)
+                if math.isfinite(self.problem.objective(self.snes, trial)):
+                    break
+                y.scale(0.5)
+                self.shortened += 1
+
+    def solve(self, x: PETSc.Vec) -> SolveResult:
+        """Minimise ``g`` from the initial guess ``x`` (overwritten with the solution).
+
+        The converged reason is read after the solve; a line-search stop at the round-off
+        floor is reported as :data:`CONVERGED_ROUNDOFF`.
+        """
+        t0 = time.perf_counter()
+        x.copy(self.x)
+        self._roundoff = False
+        self._relative_decrement = math.inf
+        self.snes.solve(None, self.x)
+        reason = int(self.snes.getConvergedReason())
+        failed_ls = reason == PETSc.SNES.ConvergedReason.DIVERGED_LINE_SEARCH
+        if (self._roundoff and (failed_ls or reason > 0)) or (
+            failed_ls and self._relative_decrement <= NEAR_ROUNDOFF_DECREMENT
+        ):
+            reason = CONVERGED_ROUNDOFF
+        self.x.copy(x)
+        return SolveResult(
+            reason=reason,
+            newton_its=int(self.snes.getIterationNumber()),
+            ksp_its=int(self.snes.getLinearSolveIterations()),
+            wall_s=time.perf_counter() - t0,
+        )
+
+
+def _unprefixed(key: str, prefix: str) -> str:
+    key = key.lstrip("-")
+    return key[len(prefix):] if key.startswith(prefix) else key

@@ -1,0 +1,212 @@
+"""The output contract: ``summary.json``, ``steps.csv``, ``displacement.xdmf`` and probes.
+
+* ``steps.csv``: one row per step (row 0 is the initial state), written and flushed as the run
+  goes, so a run that stops early keeps every completed step.
+* ``displacement.xdmf`` (+ ``.h5``): ``displacement`` and ``velocity`` as P1 functions on the
+  mesh (a P2 solution is interpolated to P1 first), with the physical time as time value.
+* ``summary.json``: written atomically at the end of a run, also when it failed.
+
+Only rank 0 writes the CSV and JSON files; XDMF is written collectively.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import IO, Any
+
+from mpi4py import MPI
+
+import dolfinx
+import dolfinx.fem
+import dolfinx.io
+import numpy as np
+
+from solver import _compat
+
+STEP_COLUMNS = (
+    "step", "t", "dt", "newton_its", "ksp_its", "kinetic", "elastic", "potential",
+    "total_energy", "momentum_x", "momentum_y", "momentum_z", "com_x", "com_y", "com_z",
+    "wall_s",
+)  # fmt: skip
+"""The fixed columns of ``steps.csv``; probe columns ``<probe>_ux, _uy, _uz`` follow."""
+
+
+class OutputError(OSError):
+    """An output directory that cannot be written."""
+
+
+def prepare_directory(out: str | Path, comm: MPI.Comm) -> Path:
+    """Create ``out`` (on rank 0) and check that it is writable, on every rank.
+
+    Raises:
+        OutputError: on every rank, with a one-line message, if it cannot be written.
+    """
+    out = Path(out)
+    error = None
+    if comm.rank == 0:
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            probe = out / ".write-test"
+            probe.write_text("")
+            probe.unlink()
+        except OSError as err:
+            error = f"--out {str(out)!r} cannot be written: {err.strerror or err}"
+    error = comm.bcast(error, root=0)
+    if error:
+        raise OutputError(error)
+    return out
+
+
+class Probes:
+    """Point values of a function at named points, gathered on every rank.
+
+    Raises:
+        ValueError: (on every rank) if a point lies outside the mesh.
+    """
+
+    def __init__(self, mesh: Any, points: Mapping[str, Sequence[float]]):
+        self.names = list(points)
+        self.comm = mesh.comm
+        pts = np.array([points[n] for n in self.names], dtype=np.float64).reshape(-1, 3)
+        self.points = pts
+        cells = _compat.colliding_cells(mesh, _compat.bounding_box_tree(mesh), pts) if len(
+            pts
+        ) else []
+        rank, size = self.comm.rank, self.comm.size
+        found = [rank if c >= 0 else size for c in cells]
+        owners = self.comm.allreduce(np.array(found, dtype=np.int64), op=MPI.MIN) if len(
+            pts
+        ) else np.array([], dtype=np.int64)
+        missing = [n for n, o in zip(self.names, owners, strict=True) if o == size]
+        if missing:
+            raise ValueError(
+                f"output.probes: {', '.join(missing)} outside the mesh "
+                f"(at {[list(points[n]) for n in missing]})"
+            )
+        self._local = [i for i, o in enumerate(owners) if o == rank]
+        self._cells = np.array([cells[i] for i in self._local], dtype=np.int32)
+
+    def columns(self) -> list[str]:
+        """Return the CSV column names ``<probe>_ux, <probe>_uy, <probe>_uz`` per probe."""
+        return [f"{n}_u{c}" for n in self.names for c in "xyz"]
+
+    def evaluate(self, u: Any) -> np.ndarray:
+        """Return the values of ``u`` at the probes, shape ``(n_probes, 3)``, on every rank."""
+        values = np.zeros((len(self.names), 3))
+        if self._local:
+            values[self._local] = u.eval(self.points[self._local], self._cells).reshape(-1, 3)
+        return self.comm.allreduce(values, op=MPI.SUM)
+
+
+class StepLog:
+    """``steps.csv``, one flushed row per step, on rank 0."""
+
+    def __init__(self, path: Path, comm: MPI.Comm, extra_columns: Sequence[str]):
+        self.columns = [*STEP_COLUMNS, *extra_columns]
+        self.rows: list[dict[str, float]] = []
+        self._file: IO[str] | None = None
+        if comm.rank == 0:
+            self._file = open(path, "w", newline="")  # closed in close()
+            self._writer = csv.writer(self._file)
+            self._writer.writerow(self.columns)
+            self._file.flush()
+
+    def append(self, row: dict[str, float]) -> None:
+        """Record ``row`` (keys: the columns) and write it."""
+        self.rows.append(row)
+        if self._file is not None:
+            self._writer.writerow([_fmt(row[c]) for c in self.columns])
+            self._file.flush()
+
+    def close(self) -> None:
+        """Close the file."""
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+
+def _fmt(value: float) -> str:
+    if isinstance(value, int | np.integer):
+        return str(int(value))
+    return repr(float(value))
+
+
+class FieldWriter:
+    """``displacement.xdmf``: the P1 interpolants of displacement and velocity over time."""
+
+    def __init__(self, path: Path, V: Any, degree: int, enabled: bool = True):
+        self.enabled = enabled
+        self.path = path
+        self._file: Any = None
+        if not enabled:
+            return
+        mesh = V.mesh
+        self.V1 = V if degree == 1 else _compat.vector_function_space(mesh, "Lagrange", 1)
+        self._u1 = dolfinx.fem.Function(self.V1, name="displacement")
+        self._v1 = dolfinx.fem.Function(self.V1, name="velocity")
+        self._file = dolfinx.io.XDMFFile(mesh.comm, str(path), "w")
+        self._file.write_mesh(mesh)
+
+    def write(self, u: Any, v: Any, t: float) -> None:
+        """Write ``u`` and ``v`` at time ``t`` (interpolated to P1)."""
+        if self._file is None:
+            return
+        self._u1.interpolate(u)
+        self._v1.interpolate(v)
+        self._file.write_function(self._u1, t)
+        self._file.write_function(self._v1, t)
+
+    def close(self) -> None:
+        """Close the file."""
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+
+def write_summary(path: Path, summary: dict[str, Any], comm: MPI.Comm) -> None:
+    """Write ``summary`` as JSON atomically (rank 0); non-finite numbers become ``null``."""
+    if comm.rank != 0:
+        return
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(_finite(summary), indent=2, sort_keys=False) + "\n")
+    os.replace(tmp, path)
+
+
+def _finite(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite(v) for v in obj]
+    if isinstance(obj, Path):
+        return str(obj)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, float | np.floating):
+        return float(obj) if math.isfinite(obj) else None
+    return obj
+
+
+def format_summary(summary: dict[str, Any]) -> str:
+    """Return the short human-readable block printed at the end of a run."""
+    newton = summary["newton_its"]
+    per_step = " ".join(str(n) for n in newton["per_step"])
+    wall = summary["wall_s"]
+    lines = [
+        f"status      {summary['status']}",
+        f"mesh        {summary['cells']} cells, {summary['dofs']} dofs, "
+        f"{summary['versions']['mpi_ranks']} rank(s)",
+        f"steps       {summary['steps']} of dt = {summary['dt']:g} s (t = {summary['t']:g} s)",
+        f"newton      {newton['total']} its, mean {newton['mean']:.2f}, max {newton['max']}"
+        f"; per step: {per_step}",
+        "wall time   "
+        + ", ".join(f"{k} {wall[k]:.2f}s" for k in ("mesh", "compile", "assemble", "solve",
+                                                     "output", "total")),
+    ]
+    for name, value in summary.get("probes", {}).items():
+        lines.append(f"probe {name:<5} u = [{value[0]:.6g}, {value[1]:.6g}, {value[2]:.6g}] m")
+    return "\n".join(lines)

@@ -1,0 +1,338 @@
+"""The incremental potential of one time step, as a sum of the energy terms a scene declares.
+
+For the unknown displacement vector ``x`` (a PETSc Vec of the P1/P2 coefficients),
+
+    g(x) = w/2 (x - y)^T M (x - y) + Psi(x) - s f . x,
+
+where ``Psi(x) = int psi(F(u)) dx`` is the elastic energy (UFL), ``M`` the consistent or lumped
+mass matrix, ``w`` the integrator's inertia weight (``1/h^2`` for implicit Euler, 0 for a
+quasi-static solve), ``y`` the predictor, ``f`` the external load vector (gravity ``M g`` and
+tractions ``int t.v ds``, each present only if the scene declares it) and ``s`` a load factor.
+:class:`Problem` gives value, gradient and Hessian of ``g`` for the nonlinear solver; the
+Dirichlet rows are handled the dolfinx way (identity rows, residual ``x - x_D``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from mpi4py import MPI
+from petsc4py import PETSc
+
+import dolfinx
+import dolfinx.fem
+import dolfinx.fem.petsc
+import numpy as np
+import ufl
+
+from solver import _compat, kinematics
+from solver.materials import Material, default_quadrature_degree
+from solver.meshes import MeshData
+from solver.scene import Scene
+
+
+class ConsistentMass:
+    """The consistent mass ``M_ij = int rho phi_i . phi_j dx`` as an assembled matrix."""
+
+    kind = "consistent"
+
+    def __init__(self, M: PETSc.Mat, M_bc: PETSc.Mat):
+        self.M, self.M_bc = M, M_bc
+
+    def mult(self, x: PETSc.Vec, y: PETSc.Vec) -> None:
+        """Set ``y = M x``."""
+        self.M.mult(x, y)
+
+    def add_to(self, J: PETSc.Mat, scale: float) -> None:
+        """Add ``scale M`` to ``J`` outside the Dirichlet rows and columns."""
+        J.axpy(scale, self.M_bc, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
+
+    def diagonal(self) -> PETSc.Vec:
+        """Return the diagonal of ``M``."""
+        return self.M.getDiagonal()
+
+
+class LumpedMass:
+    """A diagonal mass ``m`` (HRZ lumping; equal to vertex quadrature / row sums for P1)."""
+
+    kind = "lumped"
+
+    def __init__(self, m: PETSc.Vec, m_bc: PETSc.Vec):
+        self.m, self.m_bc = m, m_bc
+        self._work = m.duplicate()
+
+    def mult(self, x: PETSc.Vec, y: PETSc.Vec) -> None:
+        """Set ``y = diag(m) x``."""
+        y.pointwiseMult(self.m, x)
+
+    def add_to(self, J: PETSc.Mat, scale: float) -> None:
+        """Add ``scale diag(m)`` to ``J`` outside the Dirichlet rows."""
+        self._work.axpby(scale, 0.0, self.m_bc)
+        J.setDiagonal(self._work, addv=PETSc.InsertMode.ADD_VALUES)
+
+    def diagonal(self) -> PETSc.Vec:
+        """Return ``m``."""
+        return self.m.copy()
+
+
+@dataclass
+class Forms:
+    """The compiled elastic forms: energy ``Psi``, residual ``dPsi/du``, Jacobian ``d2Psi``."""
+
+    energy: Any
+    residual: Any
+    jacobian: Any
+    quadrature_degree: int
+
+
+def elastic_forms(u: Any, material: Material, quadrature_degree: int) -> Forms:
+    """Compile ``Psi = int psi(F) dx`` and its first and second derivatives in ``u``."""
+    V = u.function_space
+    dx = ufl.Measure(
+        "dx", domain=V.mesh, metadata={"quadrature_degree": int(quadrature_degree)}
+    )
+    energy = material.psi(kinematics.deformation_gradient(u)) * dx
+    residual = ufl.derivative(energy, u, ufl.TestFunction(V))
+    jacobian = ufl.derivative(residual, u, ufl.TrialFunction(V))
+    return Forms(
+        dolfinx.fem.form(energy),
+        dolfinx.fem.form(residual),
+        dolfinx.fem.form(jacobian),
+        int(quadrature_degree),
+    )
+
+
+def _assemble_scalar(form: Any, comm: MPI.Comm) -> float:
+    return float(comm.allreduce(dolfinx.fem.assemble_scalar(form), op=MPI.SUM))
+
+
+def _assembled_vector(form: Any) -> PETSc.Vec:
+    b = dolfinx.fem.petsc.assemble_vector(form)
+    b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+    return b
+
+
+class Problem:
+    """Value, gradient and Hessian of the incremental potential ``g`` of one scene.
+
+    Attributes:
+        V: the displacement space; ``u`` the displacement function the forms are built on.
+        bcs: the Dirichlet conditions (values updated by :meth:`set_dirichlet`).
+        mass: a :class:`ConsistentMass` or :class:`LumpedMass`.
+        load: the external load vector ``f`` (``None`` if the scene declares no load).
+        y: the predictor; ``inertia_weight`` and ``load_factor`` are set per step.
+    """
+
+    def __init__(self, scene: Scene, mesh_data: MeshData, material: Material):
+        mesh = mesh_data.mesh
+        self.comm = mesh.comm
+        self.scene = scene
+        self.material = material
+        degree = scene.discretization.degree
+        self.V = _compat.vector_function_space(mesh, "Lagrange", degree)
+        self.u = dolfinx.fem.Function(self.V, name="displacement")
+        q = scene.discretization.quadrature_degree
+        self.quadrature_degree = default_quadrature_degree(material, degree) if q is None else q
+        self.forms = elastic_forms(self.u, material, self.quadrature_degree)
+        self.rho = scene.material.density
+
+        self.bcs, self._bc_values = self._dirichlet(mesh_data)
+        self.constrained_dofs = self._owned_bc_dofs()
+
+        self.J = dolfinx.fem.petsc.create_matrix(self.forms.jacobian)
+        self.mass = self._mass()
+        self.load = self._load(mesh_data)
+
+        self.y = _compat.petsc_vec(self.u).duplicate()
+        self.inertia_weight = 0.0
+        self.load_factor = 1.0
+        self._w = self.y.duplicate()
+        self._Mw = self.y.duplicate()
+        self.nearnullspace = rigid_body_modes(self.V)
+
+    # -- set-up -------------------------------------------------------------------------------
+
+    def _dirichlet(self, mesh_data: MeshData) -> tuple[list[Any], list[tuple[Any, Any]]]:
+        mesh = mesh_data.mesh
+        fdim = mesh.topology.dim - 1
+        bcs, values = [], []
+        for d in self.scene.dirichlet:
+            facets = mesh_data.facets(d.group)
+            for c in d.components:
+                Vc = self.V.sub(c)
+                dofs = dolfinx.fem.locate_dofs_topological(Vc, fdim, facets)
+                value = dolfinx.fem.Constant(mesh, PETSc.ScalarType(d.displacement[c]))
+                bcs.append(dolfinx.fem.dirichletbc(value, dofs, Vc))
+                values.append((value, d.displacement[c]))
+        return bcs, values
+
+    def _owned_bc_dofs(self) -> np.ndarray:
+        """Local indices (into the owned part of the blocked vector) of constrained dofs."""
+        ones = _compat.petsc_vec(self.u).duplicate()
+        ones.set(1.0)
+        zero = ones.duplicate()
+        zero.set(0.0)
+        dolfinx.fem.petsc.set_bc(ones, self.bcs, zero, 0.0)  # b_D = 0 * (x_D - 0) = 0
+        arr = ones.getArray(readonly=True)
+        dofs = np.flatnonzero(arr == 0.0).astype(np.int32)
+        return dofs
+
+    def _mass(self) -> ConsistentMass | LumpedMass:
+        u, v = ufl.TrialFunction(self.V), ufl.TestFunction(self.V)
+        dx = ufl.Measure(
+            "dx",
+            domain=self.V.mesh,
+            metadata={"quadrature_degree": 2 * self.scene.discretization.degree},
+        )
+        a = dolfinx.fem.form(self.rho * ufl.inner(u, v) * dx)
+        M = dolfinx.fem.petsc.create_matrix(self.forms.jacobian)
+        M.zeroEntries()
+        dolfinx.fem.petsc.assemble_matrix(M, a)
+        M.assemble()
+        if self.scene.discretization.mass == "consistent":
+            M_bc = dolfinx.fem.petsc.create_matrix(self.forms.jacobian)
+            M_bc.zeroEntries()
+            dolfinx.fem.petsc.assemble_matrix(M_bc, a, bcs=self.bcs, diagonal=0.0)
+            M_bc.assemble()
+            return ConsistentMass(M, M_bc)
+        # HRZ lumping: scale the diagonal so that each component carries the total mass. On
+        # affine simplices the per-element HRZ factor is the same for every element, so one
+        # global factor is exact; for P1 this equals the row sums (vertex quadrature).
+        d = M.getDiagonal()
+        total = 3.0 * _assemble_scalar(
+            dolfinx.fem.form(self.rho * dx), self.comm
+        )
+        d.scale(total / d.sum())
+        d_bc = d.copy()
+        arr = d_bc.getArray()
+        arr[self.constrained_dofs] = 0.0
+        d_bc.setArray(arr)
+        M.destroy()
+        return LumpedMass(d, d_bc)
+
+    def _load(self, mesh_data: MeshData) -> PETSc.Vec | None:
+        f = None
+        if self.scene.gravity is not None:
+            g = _compat.petsc_vec(self.u).duplicate()
+            arr = np.tile(np.asarray(self.scene.gravity), g.getLocalSize() // 3)
+            g.setArray(arr)
+            f = g.duplicate()
+            self.mass.mult(g, f)  # f = M g: int rho g . phi_i dx (consistent) or m_i g
+        if self.scene.traction:
+            mesh = mesh_data.mesh
+            ds = ufl.Measure("ds", domain=mesh, subdomain_data=mesh_data.facet_tags)
+            v = ufl.TestFunction(self.V)
+            terms = []
+            for t in self.scene.traction:
+                mesh_data.facets(t.group)  # raises a MeshError naming the groups if missing
+                _, tag = mesh_data.groups[t.group]
+                value = dolfinx.fem.Constant(mesh, np.asarray(t.value, dtype=PETSc.ScalarType))
+                terms.append(ufl.inner(value, v) * ds(tag))
+            ft = _assembled_vector(dolfinx.fem.form(sum(terms[1:], terms[0])))
+            if f is None:
+                f = ft
+            else:
+                f.axpy(1.0, ft)
+        return f
+
+    def new_vector(self) -> PETSc.Vec:
+        """Return a new ghosted vector of the displacement space."""
+        return dolfinx.fem.petsc.create_vector(self.forms.residual)
+
+    # -- per-step state -------------------------------------------------------------------------
+
+    def set_dirichlet(self, factor: float) -> None:
+        """Scale every prescribed displacement by ``factor`` (load stepping)."""
+        for const, full in self._bc_values:
+            const.value = PETSc.ScalarType(factor * full)
+
+    def apply_dirichlet(self, x: PETSc.Vec) -> None:
+        """Overwrite the constrained entries of ``x`` with their prescribed values."""
+        dolfinx.fem.petsc.set_bc(x, self.bcs)
+        x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+
+    def _update_u(self, x: PETSc.Vec) -> None:
+        uv = _compat.petsc_vec(self.u)
+        x.copy(uv)
+        uv.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+
+    # -- energy terms -------------------------------------------------------------------------
+
+    def terms(self, x: PETSc.Vec) -> dict[str, float]:
+        """Return the separate terms of ``g(x)``: inertia, elastic and load (potential)."""
+        self._update_u(x)
+        out = {"elastic": _assemble_scalar(self.forms.energy, self.comm)}
+        if self.inertia_weight != 0.0:
+            self._w.waxpy(-1.0, self.y, x)
+            self.mass.mult(self._w, self._Mw)
+            out["inertia"] = 0.5 * self.inertia_weight * self._w.dot(self._Mw)
+        if self.load is not None:
+            out["potential"] = -self.load_factor * self.load.dot(x)
+        return out
+
+    def objective(self, snes: Any, x: PETSc.Vec) -> float:
+        """SNES objective: ``g(x)``."""
+        return float(sum(self.terms(x).values()))
+
+    def residual(self, snes: Any, x: PETSc.Vec, b: PETSc.Vec) -> None:
+        """SNES function: ``b = dg/dx`` with Dirichlet rows ``x - x_D``."""
+        self._update_u(x)
+        with b.localForm() as b_local:
+            b_local.set(0.0)
+        dolfinx.fem.petsc.assemble_vector(b, self.forms.residual)
+        b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        if self.inertia_weight != 0.0:
+            self._w.waxpy(-1.0, self.y, x)
+            self.mass.mult(self._w, self._Mw)
+            b.axpy(self.inertia_weight, self._Mw)
+        if self.load is not None:
+            b.axpy(-self.load_factor, self.load)
+        dolfinx.fem.petsc.set_bc(b, self.bcs, x, -1.0)
+
+    def jacobian(self, snes: Any, x: PETSc.Vec, J: PETSc.Mat, P: PETSc.Mat) -> None:
+        """SNES Jacobian: ``J = d2 Psi + w M`` with identity Dirichlet rows."""
+        self._update_u(x)
+        J.zeroEntries()
+        dolfinx.fem.petsc.assemble_matrix(J, self.forms.jacobian, bcs=self.bcs)
+        J.assemble()
+        if self.inertia_weight != 0.0:
+            self.mass.add_to(J, self.inertia_weight)
+
+    # -- diagnostics ----------------------------------------------------------------------------
+
+    def elastic_energy(self, x: PETSc.Vec) -> float:
+        """Return ``Psi(x) = int psi(F) dx``."""
+        self._update_u(x)
+        return _assemble_scalar(self.forms.energy, self.comm)
+
+    def potential_energy(self, x: PETSc.Vec) -> float:
+        """Return the load potential ``-s f . x`` (``-int rho g.u dx - int t.u ds``)."""
+        return 0.0 if self.load is None else -self.load_factor * self.load.dot(x)
+
+
+def rigid_body_modes(V: Any) -> PETSc.NullSpace:
+    """Return the six rigid-body modes (3 translations, 3 rotations) as an orthonormal basis.
+
+    For GAMG on elasticity these are the near-nullspace of the elastic operator.
+    """
+    index_map = V.dofmap.index_map
+    bs = V.dofmap.index_map_bs
+    n = index_map.size_local
+    x = V.tabulate_dof_coordinates()[:n]
+    template = dolfinx.fem.Function(V)
+    basis = [_compat.petsc_vec(template).duplicate() for _ in range(6)]
+    arrays = [np.zeros((n, bs)) for _ in range(6)]
+    for i in range(3):
+        arrays[i][:, i] = 1.0
+    arrays[3][:, 0], arrays[3][:, 1] = -x[:, 1], x[:, 0]
+    arrays[4][:, 0], arrays[4][:, 2] = x[:, 2], -x[:, 0]
+    arrays[5][:, 2], arrays[5][:, 1] = x[:, 1], -x[:, 2]
+    for vec, arr in zip(basis, arrays, strict=True):
+        vec.setArray(arr.ravel())
+    # modified Gram-Schmidt
+    for i, vi in enumerate(basis):
+        for vj in basis[:i]:
+            vi.axpy(-vi.dot(vj), vj)
+        vi.normalize()
+    return PETSc.NullSpace().create(vectors=basis, comm=V.mesh.comm)

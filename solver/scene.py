@@ -1,0 +1,419 @@
+"""The declarative scene: a TOML file parsed and validated into frozen dataclasses.
+
+Every problem is reported as a :class:`SceneError` whose one-line message names the offending
+key (``section.key``), value or file. Unknown sections and keys are errors too, so that a typo
+never silently falls back to a default. The format is documented in the README.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from solver.materials import MATERIALS, lame_parameters
+
+INTEGRATORS = ("implicit-euler", "quasi-static")
+"""Integrators available through ``[time] integrator``."""
+
+PRESETS = ("newton-lu", "newton-cg-gamg")
+"""Named PETSc option sets available through ``[solver] preset``."""
+
+
+class SceneError(ValueError):
+    """A scene file that cannot be run; the message is one line naming the key or file."""
+
+
+@dataclass(frozen=True)
+class MeshSpec:
+    """Where the mesh comes from: a ``.msh`` file or the ``box`` generator."""
+
+    file: Path | None = None
+    generator: str | None = None
+    size: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    resolution: float = 0.1
+
+
+@dataclass(frozen=True)
+class MaterialSpec:
+    """The material model name, ``(E, nu)`` and the density ``rho``."""
+
+    model: str
+    youngs_modulus: float
+    poisson_ratio: float
+    density: float
+
+
+@dataclass(frozen=True)
+class Discretization:
+    """FEM space and mass matrix choices."""
+
+    method: str = "fem"
+    degree: int = 1
+    mass: str = "consistent"
+    quadrature_degree: int | None = None
+
+
+@dataclass(frozen=True)
+class TimeSpec:
+    """The integrator, its step ``dt`` and the number of steps."""
+
+    integrator: str
+    dt: float
+    steps: int
+
+    @property
+    def end(self) -> float:
+        """The final time ``steps * dt``."""
+        return self.steps * self.dt
+
+
+@dataclass(frozen=True)
+class Dirichlet:
+    """A prescribed displacement on a named facet group, optionally on some components only."""
+
+    group: str
+    displacement: tuple[float, ...]
+    components: tuple[int, ...] = (0, 1, 2)
+
+
+@dataclass(frozen=True)
+class Traction:
+    """A constant surface traction (force per reference area) on a named facet group."""
+
+    group: str
+    value: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class OutputSpec:
+    """What to write: XDMF every ``every`` steps and the probe points."""
+
+    every: int = 1
+    xdmf: bool = True
+    probes: dict[str, tuple[float, float, float]] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class SolverSpec:
+    """A named PETSc option set plus raw options (raw options win)."""
+
+    preset: str = "newton-lu"
+    options: dict[str, str] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A complete, validated scene."""
+
+    path: Path | None
+    mesh: MeshSpec
+    material: MaterialSpec
+    discretization: Discretization
+    time: TimeSpec
+    gravity: tuple[float, float, float] | None = None
+    dirichlet: tuple[Dirichlet, ...] = ()
+    traction: tuple[Traction, ...] = ()
+    initial_velocity: tuple[float, float, float] | None = None
+    output: OutputSpec = field(default_factory=OutputSpec)
+    solver: SolverSpec = field(default_factory=SolverSpec)
+    raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
+
+
+_SECTIONS: dict[str, set[str]] = {
+    "mesh": {"file", "generator", "size", "resolution"},
+    "material": {"model", "youngs_modulus", "poisson_ratio", "density"},
+    "discretization": {"method", "degree", "mass", "quadrature_degree"},
+    "time": {"integrator", "dt", "end", "steps"},
+    "gravity": {"acceleration"},
+    "dirichlet": {"group", "displacement", "components"},
+    "traction": {"group", "value"},
+    "initial": {"velocity"},
+    "output": {"every", "xdmf", "probes"},
+    "solver": {"preset", "options"},
+}
+_ARRAYS = {"dirichlet", "traction"}
+_COMPONENTS = {"x": 0, "y": 1, "z": 2}
+
+
+def _number(section: dict[str, Any], key: str, where: str, default: Any = None) -> float:
+    if key not in section:
+        if default is None:
+            raise SceneError(f"{where}.{key} is missing")
+        return float(default)
+    value = section[key]
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise SceneError(f"{where}.{key} must be a number, got {value!r}")
+    if not math.isfinite(value):
+        raise SceneError(f"{where}.{key} must be finite, got {value!r}")
+    return float(value)
+
+
+def _integer(section: dict[str, Any], key: str, where: str, default: int) -> int:
+    value = section.get(key, default)
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise SceneError(f"{where}.{key} must be an integer, got {value!r}")
+    return value
+
+
+def _vector(value: Any, where: str, n: int = 3) -> tuple[float, ...]:
+    if (
+        not isinstance(value, list)
+        or len(value) != n
+        or any(isinstance(v, bool) or not isinstance(v, int | float) for v in value)
+    ):
+        raise SceneError(f"{where} must be a list of {n} numbers, got {value!r}")
+    if not all(math.isfinite(v) for v in value):
+        raise SceneError(f"{where} must be finite, got {value!r}")
+    return tuple(float(v) for v in value)
+
+
+def _choice(section: dict[str, Any], key: str, where: str, choices: tuple[str, ...],
+            default: str | None = None) -> str:
+    value = section.get(key, default)
+    if value is None:
+        raise SceneError(f"{where}.{key} is missing (one of {', '.join(choices)})")
+    if value not in choices:
+        raise SceneError(
+            f"{where}.{key} = {value!r} is not known; choose one of {', '.join(choices)}"
+        )
+    return str(value)
+
+
+def _check_keys(data: dict[str, Any]) -> None:
+    for name, value in data.items():
+        if name not in _SECTIONS:
+            raise SceneError(
+                f"unknown section [{name}]; known sections: {', '.join(sorted(_SECTIONS))}"
+            )
+        tables = value if name in _ARRAYS else [value]
+        if name in _ARRAYS and not isinstance(value, list):
+            raise SceneError(f"[{name}] must be an array of tables: write [[{name}]]")
+        for i, table in enumerate(tables):
+            if not isinstance(table, dict):
+                raise SceneError(f"[{name}] must be a table")
+            for key in table:
+                if key not in _SECTIONS[name]:
+                    where = f"{name}[{i}]" if name in _ARRAYS else name
+                    known = ", ".join(sorted(_SECTIONS[name]))
+                    raise SceneError(f"unknown key {where}.{key}; known keys: {known}")
+
+
+def _mesh(data: dict[str, Any], base: Path) -> MeshSpec:
+    sec = data.get("mesh")
+    if sec is None:
+        raise SceneError("[mesh] is missing: give mesh.file or mesh.generator")
+    if ("file" in sec) == ("generator" in sec):
+        raise SceneError("[mesh] needs exactly one of mesh.file and mesh.generator")
+    if "file" in sec:
+        path = Path(sec["file"])
+        path = path if path.is_absolute() else base / path
+        if not path.is_file():
+            raise SceneError(f"mesh.file: no such file {str(path)!r}")
+        return MeshSpec(file=path)
+    generator = _choice(sec, "generator", "mesh", ("box",))
+    size = _vector(sec.get("size", [1.0, 1.0, 1.0]), "mesh.size")
+    if min(size) <= 0.0:
+        raise SceneError(f"mesh.size must be positive, got {list(size)}")
+    resolution = _number(sec, "resolution", "mesh", default=min(size) / 4)
+    if resolution <= 0.0:
+        raise SceneError(f"mesh.resolution must be > 0, got {resolution}")
+    return MeshSpec(generator=generator, size=size, resolution=resolution)  # type: ignore[arg-type]
+
+
+def _material(data: dict[str, Any]) -> MaterialSpec:
+    sec = data.get("material")
+    if sec is None:
+        raise SceneError("[material] is missing")
+    model = _choice(sec, "model", "material", tuple(MATERIALS))
+    E = _number(sec, "youngs_modulus", "material")
+    nu = _number(sec, "poisson_ratio", "material")
+    rho = _number(sec, "density", "material")
+    if E <= 0.0:
+        raise SceneError(f"material.youngs_modulus must be > 0, got {E}")
+    if not -1.0 < nu < 0.5:
+        raise SceneError(f"material.poisson_ratio must be in (-1, 0.5), got {nu}")
+    if rho <= 0.0:
+        raise SceneError(f"material.density must be > 0, got {rho}")
+    lame_parameters(E, nu)
+    return MaterialSpec(model, E, nu, rho)
+
+
+def _discretization(data: dict[str, Any]) -> Discretization:
+    sec = data.get("discretization", {})
+    method = _choice(sec, "method", "discretization", ("fem", "mass-spring"), "fem")
+    if method == "mass-spring":
+        raise SceneError(
+            'discretization.method = "mass-spring" is not available in this version; use "fem"'
+        )
+    degree = _integer(sec, "degree", "discretization", 1)
+    if degree not in (1, 2):
+        raise SceneError(f"discretization.degree must be 1 or 2, got {degree}")
+    mass = _choice(sec, "mass", "discretization", ("consistent", "lumped"), "consistent")
+    q = sec.get("quadrature_degree")
+    if q is not None and (isinstance(q, bool) or not isinstance(q, int) or q < 0):
+        raise SceneError(f"discretization.quadrature_degree must be an integer >= 0, got {q!r}")
+    return Discretization(method, degree, mass, q)
+
+
+def _time(data: dict[str, Any]) -> TimeSpec:
+    sec = data.get("time")
+    if sec is None:
+        raise SceneError("[time] is missing")
+    integrator = _choice(sec, "integrator", "time", INTEGRATORS, "implicit-euler")
+    dt = _number(sec, "dt", "time")
+    if dt <= 0.0:
+        raise SceneError(f"time.dt must be > 0, got {dt}")
+    if ("end" in sec) == ("steps" in sec):
+        raise SceneError("[time] needs exactly one of time.end and time.steps")
+    if "steps" in sec:
+        steps = _integer(sec, "steps", "time", 0)
+        if steps < 1:
+            raise SceneError(f"time.steps must be >= 1, got {steps}")
+    else:
+        end = _number(sec, "end", "time")
+        if end <= 0.0:
+            raise SceneError(f"time.end must be > 0, got {end}")
+        ratio = end / dt
+        steps = round(ratio)
+        if steps < 1 or abs(ratio - steps) > 1e-6 * max(1.0, ratio):
+            raise SceneError(
+                f"time.end = {end} is not a whole number of steps of time.dt = {dt}"
+            )
+    return TimeSpec(integrator, dt, steps)
+
+
+def _dirichlet(data: dict[str, Any]) -> tuple[Dirichlet, ...]:
+    out = []
+    for i, sec in enumerate(data.get("dirichlet", [])):
+        where = f"dirichlet[{i}]"
+        group = sec.get("group")
+        if not isinstance(group, str) or not group:
+            raise SceneError(f"{where}.group must be a group name, got {group!r}")
+        names = sec.get("components", ["x", "y", "z"])
+        if (
+            not isinstance(names, list)
+            or not names
+            or any(c not in _COMPONENTS for c in names)
+            or len(set(names)) != len(names)
+        ):
+            raise SceneError(
+                f'{where}.components must be a subset of ["x", "y", "z"], got {names!r}'
+            )
+        comps = tuple(_COMPONENTS[c] for c in names)
+        disp = sec.get("displacement", [0.0] * 3)
+        if isinstance(disp, list) and len(disp) == len(comps) and len(comps) < 3:
+            values = _vector(disp, f"{where}.displacement", len(comps))
+            full = [0.0, 0.0, 0.0]
+            for c, v in zip(comps, values, strict=True):
+                full[c] = v
+            disp_t = tuple(full)
+        else:
+            disp_t = _vector(disp, f"{where}.displacement")
+        out.append(Dirichlet(group, disp_t, comps))
+    return tuple(out)
+
+
+def _traction(data: dict[str, Any]) -> tuple[Traction, ...]:
+    out = []
+    for i, sec in enumerate(data.get("traction", [])):
+        where = f"traction[{i}]"
+        group = sec.get("group")
+        if not isinstance(group, str) or not group:
+            raise SceneError(f"{where}.group must be a group name, got {group!r}")
+        if "value" not in sec:
+            raise SceneError(f"{where}.value is missing")
+        out.append(Traction(group, _vector(sec["value"], f"{where}.value")))  # type: ignore[arg-type]
+    return tuple(out)
+
+
+def _output(data: dict[str, Any]) -> OutputSpec:
+    sec = data.get("output", {})
+    every = _integer(sec, "every", "output", 1)
+    if every < 1:
+        raise SceneError(f"output.every must be >= 1, got {every}")
+    xdmf = sec.get("xdmf", True)
+    if not isinstance(xdmf, bool):
+        raise SceneError(f"output.xdmf must be true or false, got {xdmf!r}")
+    probes_raw = sec.get("probes", {})
+    if not isinstance(probes_raw, dict):
+        raise SceneError("output.probes must be a table of name = [x, y, z]")
+    probes = {}
+    for name, point in probes_raw.items():
+        if not name.replace("_", "").isalnum():
+            raise SceneError(f"output.probes: name {name!r} must be letters, digits or _")
+        probes[name] = _vector(point, f"output.probes.{name}")
+    return OutputSpec(every, xdmf, probes)  # type: ignore[arg-type]
+
+
+def _solver(data: dict[str, Any]) -> SolverSpec:
+    sec = data.get("solver", {})
+    preset = _choice(sec, "preset", "solver", PRESETS, "newton-lu")
+    options = sec.get("options", {})
+    if not isinstance(options, dict):
+        raise SceneError("solver.options must be a table of PETSc option = value")
+    return SolverSpec(preset, {str(k).lstrip("-"): str(v) for k, v in options.items()})
+
+
+def parse_scene(data: dict[str, Any], base: Path, path: Path | None = None) -> Scene:
+    """Validate a scene given as a TOML-like dictionary.
+
+    Args:
+        data: the parsed TOML document.
+        base: the folder that relative paths (``mesh.file``) are taken from.
+        path: the scene file, if any, for messages and the summary.
+
+    Raises:
+        SceneError: naming the first offending key or value.
+    """
+    _check_keys(data)
+    gravity = data.get("gravity")
+    initial = data.get("initial")
+    return Scene(
+        path=path,
+        mesh=_mesh(data, base),
+        material=_material(data),
+        discretization=_discretization(data),
+        time=_time(data),
+        gravity=None
+        if gravity is None
+        else _vector(gravity.get("acceleration"), "gravity.acceleration"),  # type: ignore[arg-type]
+        dirichlet=_dirichlet(data),
+        traction=_traction(data),
+        initial_velocity=None
+        if initial is None
+        else _vector(initial.get("velocity"), "initial.velocity"),  # type: ignore[arg-type]
+        output=_output(data),
+        solver=_solver(data),
+        raw=data,
+    )
+
+
+def load_scene(path: str | Path) -> Scene:
+    """Read and validate the scene file at ``path``.
+
+    Raises:
+        SceneError: for a missing or unreadable file, TOML syntax errors and invalid values.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as err:
+        raise SceneError(f"cannot read scene file {str(path)!r}: {err.strerror}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise SceneError(f"{path}: invalid TOML: {err}") from None
+    return parse_scene(data, path.parent, path)
+
+
+def with_overrides(scene: Scene, steps: int | None = None) -> Scene:
+    """Return ``scene`` with the number of steps replaced (the CLI's ``--steps``)."""
+    if steps is None:
+        return scene
+    if steps < 1:
+        raise SceneError(f"--steps must be >= 1, got {steps}")
+    t = scene.time
+    return replace(scene, time=TimeSpec(t.integrator, t.dt, steps))

@@ -1,0 +1,133 @@
+"""Materials: closed-form energy densities under homogeneous deformations, and parameters."""
+
+from __future__ import annotations
+
+import math
+
+from mpi4py import MPI
+
+import dolfinx
+import dolfinx.fem
+import dolfinx.mesh
+import numpy as np
+import pytest
+import ufl
+
+from solver import _compat, kinematics
+from solver.materials import (
+    MATERIALS,
+    Linear,
+    NeoHookean,
+    StableNeoHookean,
+    default_quadrature_degree,
+    lame_parameters,
+    make_material,
+)
+
+E, NU = 2.0e5, 0.3
+MU, LMBDA = E / (2 * (1 + NU)), E * NU / ((1 + NU) * (1 - 2 * NU))
+STRETCH = np.array([1.2, 0.9, 1.05])
+
+
+def rotation(angle: float, axis: np.ndarray) -> np.ndarray:
+    a = axis / np.linalg.norm(axis)
+    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K
+
+
+def closed_form(model: str, lam: np.ndarray) -> float:
+    """psi of F = R diag(lam) from the principal stretches (independent of the UFL code)."""
+    if model == "linear":
+        e = lam - 1.0
+        return MU * np.sum(e**2) + 0.5 * LMBDA * np.sum(e) ** 2
+    if model == "stvk":
+        e = 0.5 * (lam**2 - 1.0)
+        return MU * np.sum(e**2) + 0.5 * LMBDA * np.sum(e) ** 2
+    J, ic = np.prod(lam), np.sum(lam**2)
+    if model == "neo-hookean":
+        return 0.5 * MU * (ic - 3) - MU * math.log(J) + 0.5 * LMBDA * math.log(J) ** 2
+    mu, lm = 4 / 3 * MU, LMBDA + 5 / 6 * MU
+    alpha = 1 + mu / lm - mu / (4 * lm)
+    rest = 0.5 * lm * (1 - alpha) ** 2 - 0.5 * mu * math.log(4.0)
+    return (0.5 * mu * (ic - 3) + 0.5 * lm * (J - alpha) ** 2 - 0.5 * mu * math.log(ic + 1)
+            - rest)
+
+
+def energy_of_homogeneous(model: str, F0: np.ndarray) -> float:
+    """Assemble int psi(F) dx over the unit cube for u = (F0 - I) X, divided by the volume."""
+    mesh = dolfinx.mesh.create_unit_cube(MPI.COMM_WORLD, 2, 2, 2)
+    V = _compat.vector_function_space(mesh, "Lagrange", 1)
+    u = dolfinx.fem.Function(V)
+    G = F0 - np.eye(3)
+    u.interpolate(lambda x: G @ x)
+    psi = make_material(model, E, NU).psi(kinematics.deformation_gradient(u))
+    form = dolfinx.fem.form(psi * ufl.dx(domain=mesh, metadata={"quadrature_degree": 1}))
+    return float(mesh.comm.allreduce(dolfinx.fem.assemble_scalar(form), op=MPI.SUM))
+
+
+@pytest.mark.parametrize("model", list(MATERIALS))
+def test_energy_density_closed_form_stretch(model):
+    value = energy_of_homogeneous(model, np.diag(STRETCH))
+    expected = closed_form(model, STRETCH)
+    assert value == pytest.approx(expected, rel=1e-12), f"{model}: {value} vs {expected}"
+
+
+@pytest.mark.parametrize("model", ["stvk", "neo-hookean", "stable-neo-hookean"])
+def test_energy_density_is_frame_indifferent(model):
+    R = rotation(0.7, np.array([1.0, 2.0, 0.5]))
+    value = energy_of_homogeneous(model, R @ np.diag(STRETCH))
+    expected = closed_form(model, STRETCH)
+    assert value == pytest.approx(expected, rel=1e-10), f"{model}: {value} vs {expected}"
+
+
+@pytest.mark.parametrize("model", ["stvk", "neo-hookean", "stable-neo-hookean"])
+def test_small_strain_limit_is_linear_elasticity(model):
+    eps = 1e-5 * np.array([[1.0, 0.4, -0.2], [0.4, -0.5, 0.3], [-0.2, 0.3, 0.8]])
+    F0 = np.eye(3) + eps
+    lin = energy_of_homogeneous("linear", F0)
+    value = energy_of_homogeneous(model, F0)
+    assert abs(value - lin) / lin < 1e-4, f"{model}: {value} vs linear {lin}"
+
+
+def test_rest_state_is_stress_free_for_stable_neo_hookean():
+    m = StableNeoHookean(E, NU)
+    # d psi / dJ at F = I: lambda' (1 - alpha) + (mu' - mu'/4) from the trace terms
+    assert m.lambda_s * (1 - m.alpha) + 0.75 * m.mu_s == pytest.approx(0.0, abs=1e-9 * E)
+
+
+def test_stable_neo_hookean_is_finite_when_inverted_and_neo_hookean_is_not():
+    F0 = np.diag([-0.8, 1.0, 1.0])
+    value = energy_of_homogeneous("stable-neo-hookean", F0)
+    assert value == pytest.approx(closed_form("stable-neo-hookean", np.array([-0.8, 1, 1])))
+    assert not math.isfinite(energy_of_homogeneous("neo-hookean", F0))
+    assert NeoHookean.requires_positive_j and not StableNeoHookean.requires_positive_j
+
+
+def test_lame_parameters():
+    mu, lmbda = lame_parameters(E, NU)
+    assert (mu, lmbda) == pytest.approx((MU, LMBDA))
+
+
+@pytest.mark.parametrize(
+    ("E_", "nu", "word"),
+    [(0.0, 0.3, "youngs_modulus"), (-1.0, 0.3, "youngs_modulus"), (1.0, 0.5, "poisson_ratio"),
+     (1.0, -1.0, "poisson_ratio"), (math.nan, 0.3, "youngs_modulus"),
+     (1.0, math.inf, "poisson_ratio")],
+)
+def test_bad_parameters_are_rejected(E_, nu, word):
+    with pytest.raises(ValueError, match=word):
+        Linear(E_, nu)
+
+
+def test_unknown_model_lists_known_models():
+    with pytest.raises(ValueError, match="known models: \"linear\", \"stvk\""):
+        make_material("mooney", E, NU)
+
+
+@pytest.mark.parametrize(
+    ("model", "degree", "expected"),
+    [("linear", 1, 1), ("neo-hookean", 1, 1), ("linear", 2, 2), ("stvk", 2, 4),
+     ("neo-hookean", 2, 4), ("stable-neo-hookean", 2, 4)],
+)
+def test_documented_quadrature_degrees(model, degree, expected):
+    assert default_quadrature_degree(make_material(model, E, NU), degree) == expected

@@ -1,0 +1,142 @@
+"""The incremental potential: Taylor tests of residual against objective and Jacobian against
+residual, in random directions, for every material on P1 and P2, with every energy term on."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import make_scene
+from petsc4py import PETSc
+
+from solver import meshes
+from solver.materials import MATERIALS, make_material
+from solver.problem import Problem
+
+EPS = [1e-1, 5e-2, 2.5e-2, 1.25e-2]
+
+
+def build(model: str, degree: int, mass: str = "consistent") -> Problem:
+    scene = make_scene(
+        material={"model": model, "youngs_modulus": 1e4, "poisson_ratio": 0.3, "density": 1e3},
+        discretization={"degree": degree, "mass": mass},
+        traction=[{"group": "xmax", "value": [0.0, 50.0, -100.0]}],
+        mesh={"generator": "box", "size": [1.0, 0.2, 0.2], "resolution": 0.2},
+    )
+    md = meshes.from_spec(scene.mesh)
+    p = Problem(scene, md, make_material(model, 1e4, 0.3))
+    p.inertia_weight = 3600.0
+    p.load_factor = 1.0
+    return p
+
+
+def random_vec(p: Problem, scale: float, seed: int) -> PETSc.Vec:
+    rank = p.comm.rank
+    v = p.new_vector()
+    rng = np.random.default_rng(seed + 1000 * rank)
+    arr = scale * rng.standard_normal(v.getLocalSize())
+    arr[p.constrained_dofs] = 0.0
+    v.setArray(arr)
+    v.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+    return v
+
+
+def orders(remainders: list[float]) -> list[float]:
+    return [float(np.log(remainders[i] / remainders[i + 1]) / np.log(EPS[i] / EPS[i + 1]))
+            for i in range(len(remainders) - 1)]
+
+
+@pytest.mark.parametrize("degree", [1, 2])
+@pytest.mark.parametrize("model", list(MATERIALS))
+def test_taylor_residual_and_jacobian(model, degree):
+    p = build(model, degree)
+    x = random_vec(p, 0.002, 1)  # small enough that no element inverts (J > 0)
+    p.apply_dirichlet(x)
+    random_vec(p, 0.01, 2).copy(p.y)
+    d = random_vec(p, 0.002, 3)
+
+    g0 = p.objective(None, x)
+    F0 = p.new_vector()
+    p.residual(None, x, F0)
+    slope = F0.dot(d)
+    p.jacobian(None, x, p.J, p.J)
+    Jd = p.new_vector()
+    p.J.mult(d, Jd)
+
+    r_obj, r_res = [], []
+    xe, Fe = p.new_vector(), p.new_vector()
+    for eps in EPS:
+        xe.waxpy(eps, d, x)
+        r_obj.append(abs(p.objective(None, xe) - g0 - eps * slope))
+        p.residual(None, xe, Fe)
+        Fe.axpy(-1.0, F0)
+        Fe.axpy(-eps, Jd)
+        r_res.append(Fe.norm())
+
+    assert np.isfinite(g0) and abs(slope) > 0.0
+    o_obj = orders(r_obj)
+    assert min(o_obj) > 1.9, f"{model} P{degree}: objective remainder orders {o_obj}"
+    if model == "linear":  # quadratic energy: the residual is affine, the remainder round-off
+        assert max(r_res) < 1e-9 * Jd.norm() * EPS[0], f"linear remainders {r_res}"
+    else:
+        o_res = orders(r_res)
+        assert min(o_res) > 1.9, f"{model} P{degree}: residual remainder orders {o_res}"
+
+
+def test_lumped_mass_is_diagonal_with_total_mass_and_taylor_exact():
+    p = build("stvk", 2, mass="lumped")
+    m = p.mass.diagonal()
+    total = m.sum() / 3.0
+    assert total == pytest.approx(1e3 * 1.0 * 0.2 * 0.2, rel=1e-12)
+    assert m.min()[1] > 0.0, "HRZ lumping keeps every P2 mass positive"
+    x = random_vec(p, 0.01, 1)
+    p.apply_dirichlet(x)
+    d = random_vec(p, 0.01, 3)
+    F0 = p.new_vector()
+    p.residual(None, x, F0)
+    g0 = p.objective(None, x)
+    xe = p.new_vector()
+    rem = []
+    for eps in EPS:
+        xe.waxpy(eps, d, x)
+        rem.append(abs(p.objective(None, xe) - g0 - eps * F0.dot(d)))
+    assert min(orders(rem)) > 1.9
+
+
+def test_gravity_load_is_mass_times_g():
+    p = build("linear", 1)
+    # f . e_z = int rho g_z dx = rho V g_z for a body of volume V
+    ez = p.new_vector()
+    arr = np.zeros(ez.getLocalSize())
+    arr[2::3] = 1.0
+    ez.setArray(arr)
+    traction_z = -100.0 * 0.2 * 0.2
+    assert p.load.dot(ez) == pytest.approx(1e3 * 0.04 * -9.81 + traction_z, rel=1e-12)
+
+
+def test_only_declared_terms_are_assembled():
+    scene = make_scene(gravity=None)
+    md = meshes.from_spec(scene.mesh)
+    p = Problem(scene, md, make_material("linear", 1e4, 0.3))
+    assert p.load is None
+    x = random_vec(p, 0.01, 1)
+    assert set(p.terms(x)) == {"elastic"}
+    p.inertia_weight = 1.0
+    assert set(p.terms(x)) == {"elastic", "inertia"}
+
+
+def test_rigid_body_modes_are_in_the_kernel_of_the_elastic_jacobian():
+    scene = make_scene(dirichlet=None, gravity=None)
+    md = meshes.from_spec(scene.mesh)
+    p = Problem(scene, md, make_material("linear", 1e4, 0.3))
+    x = p.new_vector()
+    x.set(0.0)
+    p.jacobian(None, x, p.J, p.J)
+    vecs = p.nearnullspace.getVecs()
+    assert len(vecs) == 6
+    out = p.new_vector()
+    for v in vecs:
+        p.J.mult(v, out)
+        assert out.norm() < 1e-8 * p.J.norm(), "rigid mode not in the kernel"
+    for i, v in enumerate(vecs):
+        for j, w in enumerate(vecs):
+            assert v.dot(w) == pytest.approx(1.0 if i == j else 0.0, abs=1e-12)
