@@ -8,14 +8,19 @@ an options prefix (:data:`DEFAULT_PREFIX`), so command-line options such as
 defaults under them.
 
 Round-off floor: ``g`` is a sum of many terms, so once the Newton decrement
-``delta = |dg . dx|`` falls below about ``1e-14`` of the magnitudes of those terms no trial point
-can show an Armijo decrease, and ``bt`` would backtrack to ``DIVERGED_LINE_SEARCH`` although the
-iterate has converged. A line-search pre-check therefore computes ``delta`` for every Newton
-direction; when ``delta <= ROUNDOFF_DECREMENT * scale`` (``scale`` the sum of the magnitudes of
-the energy terms at the iterate) the iterate is accepted as converged (reason
-:data:`CONVERGED_ROUNDOFF`). A line-search failure at an iterate whose decrement was below
-``NEAR_ROUNDOFF_DECREMENT * scale`` is accepted the same way; any other line-search failure is
-a failed step.
+``delta = |dg . dx|`` falls to about ``1e-14`` of the magnitudes of those terms no trial point
+can show an Armijo decrease; ``bt`` then backtracks to ``DIVERGED_LINE_SEARCH`` (PETSc 3.18) or
+keeps accepting tiny steps until ``DIVERGED_MAX_IT`` (PETSc 3.22), although the iterate has
+converged. A line-search pre-check therefore computes ``delta`` and ``g`` for every Newton
+direction and accepts the iterate as converged (reason :data:`CONVERGED_ROUNDOFF`) when
+
+* ``delta <= ROUNDOFF_DECREMENT * scale``, or
+* the last iteration changed ``g`` by less than ``STALL * scale`` and
+  ``delta <= NEAR_ROUNDOFF_DECREMENT * scale``, or
+* ``bt`` failed at an iterate with ``delta <= NEAR_ROUNDOFF_DECREMENT * scale``,
+
+with ``scale`` the sum of the magnitudes of the energy terms at the iterate. Any other
+line-search failure is a failed step.
 
 Inversion safeguard: for materials undefined at ``J <= 0`` the same pre-check halves the
 Newton direction until ``g`` is finite at the full trial step, so ``bt`` never sees ``ln J`` of an
@@ -38,11 +43,14 @@ DEFAULT_PREFIX = "elasto_"
 CONVERGED_ROUNDOFF = 100
 """Reason code reported for a solve accepted at the round-off floor of ``g``."""
 
-ROUNDOFF_DECREMENT = 1e-14
+ROUNDOFF_DECREMENT = 1e-13
 """Relative Newton decrement at which an iterate is converged to the round-off of ``g``."""
 
 NEAR_ROUNDOFF_DECREMENT = 1e-10
-"""Relative decrement under which a line-search failure is still taken as convergence."""
+"""Relative decrement under which a stalled line search is still taken as convergence."""
+
+STALL = 1e-14
+"""Relative change of ``g`` over a Newton iteration that counts as no progress."""
 
 PRESETS: dict[str, dict[str, str]] = {
     "newton-lu": {
@@ -174,6 +182,8 @@ class NonlinearSolver:
         self.merit = merit
         self.safeguard = safeguard
         self._roundoff = False
+        self._relative_decrement = math.inf
+        self._g_previous = math.inf
         self.shortened = 0
         self._timer = timer or (lambda phase, s: None)
         comm = problem.J.getComm()
@@ -224,10 +234,14 @@ class NonlinearSolver:
     def _precheck(self, x: PETSc.Vec, y: PETSc.Vec) -> None:
         """Line-search pre-check on the direction ``y`` (trial points are ``x - a y``)."""
         terms = self.problem.terms(x)
-        scale = sum(abs(v) for v in terms.values())
+        g, scale = sum(terms.values()), sum(abs(v) for v in terms.values())
         decrement = abs(self.b.dot(y))  # SNES keeps F(x) in self.b
         self._relative_decrement = decrement / scale if scale > 0.0 else 0.0
-        if decrement <= ROUNDOFF_DECREMENT * scale:
+        stalled = abs(g - self._g_previous) <= STALL * scale
+        self._g_previous = g
+        if decrement <= ROUNDOFF_DECREMENT * scale or (
+            stalled and decrement <= NEAR_ROUNDOFF_DECREMENT * scale
+        ):
             self._roundoff = True
             y.set(0.0)  # stops the solve; reported as CONVERGED_ROUNDOFF
             return
@@ -250,6 +264,7 @@ class NonlinearSolver:
         x.copy(self.x)
         self._roundoff = False
         self._relative_decrement = math.inf
+        self._g_previous = math.inf
         self.snes.solve(None, self.x)
         reason = int(self.snes.getConvergedReason())
         failed_ls = reason == PETSc.SNES.ConvergedReason.DIVERGED_LINE_SEARCH

@@ -3,7 +3,8 @@
 * ``steps.csv``: one row per step (row 0 is the initial state), written and flushed as the run
   goes, so a run that stops early keeps every completed step.
 * ``displacement.xdmf`` (+ ``.h5``): ``displacement`` and ``velocity`` as P1 functions on the
-  mesh (a P2 solution is interpolated to P1 first), with the physical time as time value.
+  mesh (a P2 solution is interpolated to P1 first), with the physical time as time value;
+  meshio's ``TimeSeriesReader`` sees the displacement series, ParaView both.
 * ``summary.json``: written atomically at the end of a run, also when it failed.
 
 Only rank 0 writes the CSV and JSON files; XDMF is written collectively.
@@ -74,18 +75,17 @@ class Probes:
         self.comm = mesh.comm
         pts = np.array([points[n] for n in self.names], dtype=np.float64).reshape(-1, 3)
         self.points = pts
-        cells = _compat.colliding_cells(mesh, _compat.bounding_box_tree(mesh), pts) if len(
-            pts
-        ) else []
+        cells = (
+            _compat.colliding_cells(mesh, _compat.bounding_box_tree(mesh), pts) if len(pts) else []
+        )
         rank, size = self.comm.rank, self.comm.size
-        found = [rank if c >= 0 else size for c in cells]
-        owners = self.comm.allreduce(np.array(found, dtype=np.int64), op=MPI.MIN) if len(
-            pts
-        ) else np.array([], dtype=np.int64)
+        found = np.array([rank if c >= 0 else size for c in cells], dtype=np.int64)
+        owners = np.empty_like(found)
+        self.comm.Allreduce(found, owners, op=MPI.MIN)  # the lowest rank that has the point
         missing = [n for n, o in zip(self.names, owners, strict=True) if o == size]
         if missing:
             raise ValueError(
-                f"output.probes: {', '.join(missing)} outside the mesh "
+                f"output.probes: {', '.join(missing)} lie(s) outside the mesh "
                 f"(at {[list(points[n]) for n in missing]})"
             )
         self._local = [i for i, o in enumerate(owners) if o == rank]
@@ -158,14 +158,22 @@ class FieldWriter:
             return
         self._u1.interpolate(u)
         self._v1.interpolate(v)
-        self._file.write_function(self._u1, t)
+        # velocity first: meshio's TimeSeriesReader reads the last temporal collection of a
+        # file, which is then the displacement; ParaView shows both.
         self._file.write_function(self._v1, t)
+        self._file.write_function(self._u1, t)
 
     def close(self) -> None:
         """Close the file."""
         if self._file is not None:
             self._file.close()
             self._file = None
+
+
+def parse_steps(path: str | Path) -> list[dict[str, float]]:
+    """Read ``steps.csv`` back into rows of floats."""
+    with open(path, newline="") as f:
+        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
 
 
 def write_summary(path: Path, summary: dict[str, Any], comm: MPI.Comm) -> None:

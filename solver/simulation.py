@@ -39,11 +39,19 @@ from solver.scene import Scene
 
 @dataclass
 class RunResult:
-    """What a run returns: its status, the summary written and the rows of ``steps.csv``."""
+    """What a run returns.
+
+    Attributes:
+        status: ``"ok"`` or ``"diverged:<reason>"``.
+        summary: the content of ``summary.json``.
+        rows: the rows of ``steps.csv``.
+        displacement: the final displacement (a dolfinx Function).
+    """
 
     status: str
     summary: dict[str, Any]
     rows: list[dict[str, float]] = field(default_factory=list)
+    displacement: Any = None
 
 
 class _Timers:
@@ -287,4 +295,5 @@ def run(
                        for i, n in enumerate(probes.names)},
         }
         write_summary(out / "summary.json", summary, comm)
-    return RunResult(status, summary, steplog.rows)
+    fields(u, v)
+    return RunResult(status, summary, steplog.rows, problem.u)

@@ -36,7 +36,7 @@ def rotation(angle: float, axis: np.ndarray) -> np.ndarray:
 
 
 def closed_form(model: str, lam: np.ndarray) -> float:
-    """psi of F = R diag(lam) from the principal stretches (independent of the UFL code)."""
+    """Psi of F = R diag(lam) from the principal stretches (independent of the UFL code)."""
     if model == "linear":
         e = lam - 1.0
         return MU * np.sum(e**2) + 0.5 * LMBDA * np.sum(e) ** 2

@@ -1,12 +1,16 @@
-"""The incremental potential: Taylor tests of residual against objective and Jacobian against
-residual, in random directions, for every material on P1 and P2, with every energy term on."""
+"""The incremental potential: Taylor tests of its derivatives.
+
+Residual against objective and Jacobian against residual, in random directions, for every
+material on P1 and P2, with every energy term on.
+"""
 
 from __future__ import annotations
+
+from petsc4py import PETSc
 
 import numpy as np
 import pytest
 from conftest import make_scene
-from petsc4py import PETSc
 
 from solver import meshes
 from solver.materials import MATERIALS, make_material

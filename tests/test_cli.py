@@ -1,0 +1,143 @@
+"""The command line: exit codes, one-line errors (also under mpirun), rank parity, options."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from conftest import DATA, ROOT, beam_scene, run_cli
+
+from solver.cli import split_petsc_options
+from solver.nonlinear import parse_petsc_args
+
+
+def write_scene(path, data):
+    """Write a TOML-like dict as a TOML file (the small subset the scenes use)."""
+
+    def value(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, list):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        if isinstance(v, dict):
+            return "{ " + ", ".join(f"{k} = {value(x)}" for k, x in v.items()) + " }"
+        return repr(v)
+
+    lines = []
+    for section, content in data.items():
+        tables = content if isinstance(content, list) else [content]
+        for table in tables:
+            lines.append(f"[[{section}]]" if isinstance(content, list) else f"[{section}]")
+            lines += [f"{k} = {value(v)}" for k, v in table.items()]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def bad(**changes):
+    data = beam_scene()
+    for dotted, v in changes.items():
+        section, key = dotted.split("__")
+        target = data[section][0] if isinstance(data[section], list) else data[section]
+        target[key] = v
+    return data
+
+
+BAD_INPUTS = {
+    "poisson_ratio": (bad(material__poisson_ratio=0.5), "material.poisson_ratio"),
+    "youngs_modulus_zero": (bad(material__youngs_modulus=0.0), "material.youngs_modulus"),
+    "youngs_modulus_negative": (bad(material__youngs_modulus=-5.0), "material.youngs_modulus"),
+    "dt": (bad(time__dt=0.0), "time.dt"),
+    "material": (bad(material__model="rubber"), "material.model = 'rubber'"),
+    "group": (bad(dirichlet__group="left"), "no facet group 'left'; its groups are: body"),
+    "mesh_file": ({**beam_scene(), "mesh": {"file": "nowhere.msh"}}, "nowhere.msh"),
+}
+
+
+@pytest.mark.serial
+@pytest.mark.parametrize("case", list(BAD_INPUTS))
+def test_bad_input_is_a_one_line_error(tmp_path, case):
+    data, needle = BAD_INPUTS[case]
+    scene = write_scene(tmp_path / "bad.toml", data)
+    proc = run_cli("run", str(scene), "--out", str(tmp_path / "out"))
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
+    assert needle in lines[0], lines[0]
+    assert "Traceback" not in proc.stderr
+
+
+@pytest.mark.serial
+@pytest.mark.parametrize("case", ["poisson_ratio", "group", "mesh_file"])
+def test_bad_input_under_mpirun_neither_hangs_nor_repeats(tmp_path, case):
+    data, needle = BAD_INPUTS[case]
+    scene = write_scene(tmp_path / "bad.toml", data)
+    proc = run_cli("run", str(scene), "--out", str(tmp_path / "out"), np=2, timeout=120)
+    assert proc.returncode != 0
+    errors = [line for line in proc.stderr.splitlines() if line.startswith("error: ")]
+    assert len(errors) == 1 and needle in errors[0], proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+@pytest.mark.serial
+def test_missing_scene_file_and_unwritable_out(tmp_path):
+    proc = run_cli("run", str(tmp_path / "none.toml"), "--out", str(tmp_path / "o"))
+    assert proc.returncode == 2 and "none.toml" in proc.stderr
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    scene = write_scene(tmp_path / "s.toml", beam_scene())
+    proc = run_cli("run", str(scene), "--out", str(blocker / "sub"))
+    assert proc.returncode == 2 and "cannot be written" in proc.stderr, proc.stderr
+
+
+@pytest.mark.serial
+def test_one_and_two_ranks_give_the_same_summary(tmp_path):
+    scene = DATA / "reference" / "cantilever.toml"
+    summaries = []
+    for np_ in (1, 2):
+        out = tmp_path / f"np{np_}"
+        proc = run_cli("run", str(scene), "--out", str(out), "--steps", "8", np=np_)
+        assert proc.returncode == 0, proc.stderr
+        summaries.append(json.loads((out / "summary.json").read_text()))
+        assert summaries[-1]["versions"]["mpi_ranks"] == np_
+    one, two = summaries
+    assert one["cells"] == two["cells"] and one["dofs"] == two["dofs"]
+    assert one["newton_its"]["per_step"] == two["newton_its"]["per_step"]
+    tip1, tip2 = np.array(one["probes"]["tip"]), np.array(two["probes"]["tip"])
+    rel = np.linalg.norm(tip2 - tip1) / np.linalg.norm(tip1)
+    assert rel < 1e-8, f"tip displacement differs by {rel:.2e} (relative)"
+    rows = [(tmp_path / f"np{n}" / "steps.csv").read_text().splitlines() for n in (1, 2)]
+    last = [dict(zip(r[0].split(","), map(float, r[-1].split(",")), strict=True)) for r in rows]
+    for key in ("kinetic", "elastic", "potential", "total_energy", "com_z", "momentum_z"):
+        assert last[1][key] == pytest.approx(last[0][key], rel=1e-8, abs=1e-12), key
+
+
+@pytest.mark.serial
+def test_petsc_options_reach_the_step_solver(tmp_path):
+    scene = DATA / "reference" / "cantilever.toml"
+    out = tmp_path / "o"
+    proc = run_cli("run", str(scene), "--out", str(out), "--steps", "2",
+                   "-elasto_snes_max_it", "1", "-snes_rtol", "1e-3")
+    assert proc.returncode == 1, proc.stderr  # one Newton iteration is not enough
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "diverged:DIVERGED_MAX_IT"
+    assert summary["solver"]["options"]["snes_max_it"] == "1"
+    assert summary["solver"]["options"]["snes_rtol"] == "1e-3"
+    assert (out / "steps.csv").read_text().count("\n") == 2, "header and the initial state"
+
+
+def test_parse_petsc_args():
+    assert parse_petsc_args(["-a", "1", "-b", "-c", "-1e-3", "-d"]) == {
+        "a": "1", "b": "", "c": "-1e-3", "d": ""}
+    with pytest.raises(ValueError, match="unexpected argument 'x'"):
+        parse_petsc_args(["x"])
+    solver_opts, global_opts = split_petsc_options(["-elasto_ksp_type", "cg", "-pc_type", "gamg",
+                                                    "-log_view"])
+    assert solver_opts == {"ksp_type": "cg", "pc_type": "gamg"}
+    assert global_opts == {"log_view": ""}
+
+
+def test_root_is_the_repository():
+    assert (ROOT / "pyproject.toml").is_file()

@@ -1,0 +1,58 @@
+"""gmsh meshes: the box generator's groups and .msh files with physical groups."""
+
+from __future__ import annotations
+
+from mpi4py import MPI
+
+import dolfinx.fem
+import numpy as np
+import pytest
+import ufl
+from conftest import DATA
+
+from solver import meshes
+
+
+def global_sum(mesh, form):
+    return mesh.comm.allreduce(dolfinx.fem.assemble_scalar(dolfinx.fem.form(form)), op=MPI.SUM)
+
+
+def test_box_generator_tags_every_face_and_the_volume():
+    md = meshes.box((2.0, 0.5, 0.25), 0.125)
+    assert set(md.groups) == {*meshes.BOX_FACES, "body"}
+    mesh = md.mesh
+    assert global_sum(mesh, 1.0 * ufl.dx(domain=mesh)) == pytest.approx(0.25)
+    ds = ufl.Measure("ds", domain=mesh, subdomain_data=md.facet_tags)
+    areas = {"xmin": 0.125, "xmax": 0.125, "ymin": 0.5, "ymax": 0.5, "zmin": 1.0, "zmax": 1.0}
+    x = ufl.SpatialCoordinate(mesh)
+    for name, area in areas.items():
+        tag = md.groups[name][1]
+        assert global_sum(mesh, 1.0 * ds(tag)) == pytest.approx(area), name
+        axis, side = "xyz".index(name[0]), name[1:]
+        coord = 0.0 if side == "min" else (2.0, 0.5, 0.25)[axis]
+        assert global_sum(mesh, (x[axis] - coord) ** 2 * ds(tag)) == pytest.approx(0, abs=1e-20)
+    local = md.facets("xmin")
+    assert local.dtype == np.int32
+
+
+def test_reference_msh_file_with_physical_groups():
+    md = meshes.read_msh(DATA / "reference" / "cantilever_h0.05.msh")
+    assert md.mesh.topology.index_map(3).size_global == 434
+    assert {"body", "xmin", "xmax"} <= set(md.groups)
+
+
+def test_missing_group_lists_the_groups():
+    md = meshes.box((1.0, 1.0, 1.0), 0.5)
+    with pytest.raises(meshes.MeshError, match="no facet group 'left'; its groups are: body"):
+        md.facets("left")
+
+
+def test_msh_problems_are_reported(shared_tmp):
+    with pytest.raises(meshes.MeshError, match="does not exist"):
+        meshes.read_msh(shared_tmp / "none.msh")
+    garbage = shared_tmp / "garbage.msh"
+    if MPI.COMM_WORLD.rank == 0:
+        garbage.write_text("this is not a mesh\n")
+    MPI.COMM_WORLD.barrier()
+    with pytest.raises(meshes.MeshError, match=r"garbage\.msh"):
+        meshes.read_msh(garbage)

@@ -1,0 +1,79 @@
+"""The output contract: steps.csv, summary.json and XDMF that meshio reads back."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+from mpi4py import MPI
+
+import meshio
+import numpy as np
+import pytest
+from conftest import make_scene
+
+from solver.output import STEP_COLUMNS, Probes, parse_steps
+from solver.simulation import run
+
+CORNER = [1.0, 0.1, 0.1]
+
+
+@pytest.fixture(scope="module")
+def result(tmp_path_factory):
+    comm = MPI.COMM_WORLD
+    out = str(tmp_path_factory.mktemp("out")) if comm.rank == 0 else None
+    out = comm.bcast(out, root=0)
+    scene = make_scene(
+        output={"every": 2, "xdmf": True, "probes": {"tip": [1.0, 0.05, 0.05], "corner": CORNER}},
+        discretization={"degree": 2, "mass": "consistent"},
+        time={"integrator": "implicit-euler", "dt": 0.02, "steps": 5},
+    )
+    return run(scene, out), out
+
+
+def test_steps_csv_has_the_contract_columns_and_one_row_per_step(result):
+    res, out = result
+    with open(f"{out}/steps.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert tuple(rows[0])[: len(STEP_COLUMNS)] == STEP_COLUMNS
+    assert list(rows[0])[len(STEP_COLUMNS):] == [
+        "tip_ux", "tip_uy", "tip_uz", "corner_ux", "corner_uy", "corner_uz"]
+    assert [int(r["step"]) for r in rows] == list(range(6))
+    assert float(rows[-1]["tip_uz"]) == pytest.approx(res.summary["probes"]["tip"][2], rel=1e-15)
+    assert parse_steps(f"{out}/steps.csv")[-1]["t"] == pytest.approx(0.1)
+
+
+def test_summary_json_has_the_contract_keys(result):
+    _, out = result
+    summary = json.loads(open(f"{out}/summary.json").read())
+    for key in ("scene", "versions", "cells", "dofs", "status", "steps", "wall_s", "newton_its",
+                "ksp_its", "probes"):
+        assert key in summary, key
+    assert summary["status"] == "ok" and summary["steps"] == 5
+    assert set(summary["wall_s"]) >= {"mesh", "compile", "assemble", "solve", "output", "total"}
+    assert summary["versions"]["mpi_ranks"] == MPI.COMM_WORLD.size
+    assert summary["scene"]["material"]["model"] == "neo-hookean"
+    assert summary["newton_its"]["total"] == sum(summary["newton_its"]["per_step"])
+
+
+def test_xdmf_is_read_back_by_meshio(result):
+    res, out = result
+    if MPI.COMM_WORLD.rank != 0:
+        return
+    with meshio.xdmf.TimeSeriesReader(f"{out}/displacement.xdmf") as reader:
+        points, cells = reader.read_points_cells()
+        series = [reader.read_data(k) for k in range(reader.num_steps)]
+    times = [t for t, _, _ in series]
+    assert times == pytest.approx([0.0, 0.04, 0.08, 0.1]), "every 2 steps, and the last"
+    assert cells[0].type == "tetra" and len(cells[0].data) == res.summary["cells"]
+    u_last = series[-1][1]["displacement"]
+    i = int(np.argmin(np.linalg.norm(points - CORNER, axis=1)))
+    assert np.linalg.norm(points[i] - CORNER) < 1e-12
+    assert u_last[i] == pytest.approx(res.summary["probes"]["corner"], rel=1e-12, abs=1e-14)
+
+
+def test_probe_outside_the_mesh_is_an_error(result):
+    res, _ = result
+    mesh = res.displacement.function_space.mesh
+    with pytest.raises(ValueError, match=r"far lie\(s\) outside the mesh"):
+        Probes(mesh, {"far": [5.0, 0.0, 0.0]})

@@ -1,0 +1,97 @@
+"""Scene parsing and validation: every error names its key."""
+
+from __future__ import annotations
+
+import pytest
+from conftest import ROOT, beam_scene, make_scene
+
+from solver.scene import SceneError, load_scene, parse_scene, with_overrides
+
+
+def parse(data):
+    return parse_scene(data, ROOT)
+
+
+def test_defaults_and_types():
+    s = make_scene()
+    assert s.time.steps == 5 and s.time.end == pytest.approx(5 / 60)
+    assert s.discretization.quadrature_degree is None
+    assert s.dirichlet[0].components == (0, 1, 2) and s.dirichlet[0].displacement == (0, 0, 0)
+    assert s.traction == () and s.initial_velocity is None
+
+
+def test_end_gives_the_number_of_steps_and_must_be_a_multiple_of_dt():
+    s = make_scene(time={"integrator": "implicit-euler", "dt": 0.01, "end": 0.5})
+    assert s.time.steps == 50
+    with pytest.raises(SceneError, match=r"time\.end = 0\.505 is not a whole number"):
+        make_scene(time={"dt": 0.01, "end": 0.505})
+    with pytest.raises(SceneError, match=r"exactly one of time\.end and time\.steps"):
+        make_scene(time={"dt": 0.01, "end": 0.5, "steps": 50})
+
+
+def test_dirichlet_components():
+    s = make_scene(dirichlet=[{"group": "xmin", "components": ["x", "z"],
+                               "displacement": [0.1, -0.2]}])
+    assert s.dirichlet[0].components == (0, 2)
+    assert s.dirichlet[0].displacement == (0.1, 0.0, -0.2)
+    with pytest.raises(SceneError, match=r"dirichlet\[0\].components"):
+        make_scene(dirichlet=[{"group": "xmin", "components": ["w"]}])
+
+
+@pytest.mark.parametrize(
+    ("section", "value", "needle"),
+    [
+        ("material", {"model": "linear", "youngs_modulus": 1.0, "poisson_ratio": 0.3},
+         "material.density is missing"),
+        ("material", {"model": "linear", "youngs_modulus": "1e5", "poisson_ratio": 0.3,
+                      "density": 1.0}, "material.youngs_modulus must be a number"),
+        ("material", {"model": "linear", "youngs_modulus": 1.0, "poisson_ratio": 0.3,
+                      "density": -1.0}, "material.density must be > 0"),
+        ("material", {"model": "linear", "youngs_modulus": float("nan"), "poisson_ratio": 0.3,
+                      "density": 1.0}, "material.youngs_modulus must be finite"),
+        ("time", {"integrator": "rk4", "dt": 0.1, "steps": 1}, "time.integrator = 'rk4'"),
+        ("time", {"dt": -0.1, "steps": 1}, "time.dt must be > 0"),
+        ("discretization", {"degree": 3}, "discretization.degree must be 1 or 2"),
+        ("discretization", {"mass": "diagonal"}, "discretization.mass = 'diagonal'"),
+        ("gravity", {"acceleration": [0.0, -9.81]}, "gravity.acceleration must be a list of 3"),
+        ("solver", {"preset": "magic"}, "solver.preset = 'magic' is not known"),
+        ("output", {"every": 0}, "output.every must be >= 1"),
+        ("mesh", {"generator": "box", "size": [1.0, -1.0, 1.0]}, "mesh.size must be positive"),
+        ("mesh", {"generator": "sphere"}, "mesh.generator = 'sphere'"),
+    ],
+)
+def test_invalid_values_name_their_key(section, value, needle):
+    with pytest.raises(SceneError) as err:
+        parse(beam_scene(**{section: value}))
+    assert needle in str(err.value)
+    assert "\n" not in str(err.value)
+
+
+def test_unknown_sections_and_keys_are_errors():
+    with pytest.raises(SceneError, match=r"unknown section \[materail\]"):
+        parse({**beam_scene(), "materail": {}})
+    with pytest.raises(SceneError, match=r"unknown key time\.stpes"):
+        parse(beam_scene(time={"dt": 0.1, "stpes": 3}))
+
+
+def test_file_errors(tmp_path):
+    with pytest.raises(SceneError, match="cannot read scene file"):
+        load_scene(tmp_path / "missing.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[mesh\n")
+    with pytest.raises(SceneError, match="invalid TOML"):
+        load_scene(bad)
+    with pytest.raises(SceneError, match=r"mesh\.file: no such file"):
+        parse(beam_scene(mesh={"file": "missing.msh"}))
+
+
+def test_steps_override():
+    s = with_overrides(make_scene(), 3)
+    assert s.time.steps == 3
+    with pytest.raises(SceneError, match="--steps must be >= 1"):
+        with_overrides(s, 0)
+
+
+def test_the_demo_scenes_are_valid():
+    for path in sorted((ROOT / "demos").glob("*.toml")):
+        assert load_scene(path).time.steps > 0
