@@ -7,6 +7,6 @@ PY=${1:-.venv/bin/python}
 shift || true
 set -a; . ./mpi.env; set +a
 echo "== tests, serial =="
-"$PY" -m pytest -q "$@"
+timeout 1800 "$PY" -m pytest -q "$@"
 echo "== tests, mpirun -n 2 =="
-mpirun -n 2 "$PY" -m pytest -q -m "not serial" "$@"
+timeout 1800 mpirun -n 2 "$PY" -m pytest -q --color=no -m "not serial" "$@"

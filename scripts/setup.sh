@@ -7,8 +7,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 VENV=${1:-.venv}
-PACKAGES=(python3-dolfinx python3-gmsh python3-meshio python3-h5py python3-pytest python3-venv
-          python3-setuptools python3-wheel libopenblas0-pthread openmpi-bin make)
+mapfile -t PACKAGES < <(grep -v '^#' scripts/debian-packages.txt | grep -v '^$')
 
 missing=()
 for p in "${PACKAGES[@]}"; do
