@@ -43,6 +43,10 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--steps", type=int, default=None, help="override the number of steps")
     r.add_argument("--log", action="store_true", help="print one line per step")
     r.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    r.add_argument("--checkpoint-every", type=int, default=0, metavar="N",
+                   help="write a checkpoint to DIR/checkpoint every N steps")
+    r.add_argument("--restart", default=None, metavar="PREVIOUS",
+                   help="continue from the checkpoint in the output folder PREVIOUS")
     return p
 
 
@@ -67,7 +71,7 @@ def _run(ns: argparse.Namespace, extra: list[str], comm: MPI.Comm) -> int:
     from solver.meshes import MeshError
     from solver.output import OutputError, format_summary
     from solver.scene import SceneError, load_scene, with_overrides
-    from solver.simulation import run
+    from solver.simulation import RestartError, run
 
     try:
         solver_opts, global_opts = split_petsc_options(extra)
@@ -78,8 +82,9 @@ def _run(ns: argparse.Namespace, extra: list[str], comm: MPI.Comm) -> int:
     for key, value in global_opts.items():
         opts.setValue(key, value)
     try:
-        result = run(scene, ns.out, comm, petsc_options=solver_opts, log=ns.log)
-    except (SceneError, MeshError, OutputError, ValueError) as err:
+        result = run(scene, ns.out, comm, petsc_options=solver_opts, log=ns.log,
+                     checkpoint_every=ns.checkpoint_every, restart=ns.restart)
+    except (SceneError, MeshError, OutputError, RestartError, ValueError) as err:
         return _error(comm, str(err))
     if comm.rank == 0 and not ns.quiet:
         print(format_summary(result.summary), flush=True)

@@ -1,53 +1,74 @@
 """Physics-free time-stepping formulas.
 
-An integrator turns the state ``(u_n, v_n)`` and a step ``h`` into one minimisation
+An *implicit* integrator turns the state and a step ``h`` into one minimisation
 
     u_{n+1} = argmin_u  w(h)/2 ||u - y||_M^2 + Pi_s(u),
 
-by giving the predictor ``y``, the inertia weight ``w(h)``, the load factor ``s`` of the
-potential at the new time, and the velocity update afterwards. It knows nothing of meshes,
-materials or solvers; it only combines PETSc vectors.
+by giving the predictor ``y``, the inertia weight ``w``, the load factor ``s`` and the velocity
+update afterwards. An *explicit* integrator advances ``(u, v)`` from an acceleration
+``a(u) = M^{-1} (f - dPsi(u))`` evaluated by the caller with the lumped mass. Neither knows
+meshes, materials or solvers: they only combine PETSc vectors.
+
+Integrators (``[time] integrator``):
+
+* ``implicit-euler``: ``y = u_n + h v_n``, ``w = 1/h^2``, ``v_{n+1} = (u_{n+1} - u_n)/h``;
+* ``bdf2``: ``y = (4 u_n - u_{n-1})/3 + 2h/9 (4 v_n - v_{n-1})``, ``w = 9/(4 h^2)``,
+  ``v_{n+1} = (3 u_{n+1} - 4 u_n + u_{n-1})/(2h)`` (second order; a step whose predecessor had
+  another size, or none, is an implicit-Euler step);
+* ``quasi-static``: no inertia, loads ramped by ``s = t / t_end``, ``v = 0``;
+* ``explicit-euler``: ``u_{n+1} = u_n + h v_n``, ``v_{n+1} = v_n + h a(u_n)``;
+* ``symplectic-euler``: ``v_{n+1} = v_n + h a(u_n)``, ``u_{n+1} = u_n + h v_{n+1}``.
 """
 
 from __future__ import annotations
 
-from typing import ClassVar, Protocol
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import ClassVar
 
 from petsc4py import PETSc
 
 
-class Integrator(Protocol):
-    """The formulas of one time integrator."""
+@dataclass
+class State:
+    """The time-stepping state: ``(u_n, v_n)`` and, for multistep formulas, the step before."""
 
-    name: ClassVar[str]
+    u: PETSc.Vec
+    v: PETSc.Vec
+    u_prev: PETSc.Vec
+    v_prev: PETSc.Vec
+    h_prev: float = 0.0
+    """The size of the step that led to ``(u, v)``; 0 at the start (no history)."""
 
-    def predictor(self, u: PETSc.Vec, v: PETSc.Vec, h: float, y: PETSc.Vec) -> None:
-        """Write the predictor ``y`` (also the Newton initial guess)."""
-        ...
+    @classmethod
+    def at_rest_like(cls, template: PETSc.Vec) -> State:
+        """Return a zero state with vectors shaped like ``template``."""
+        vecs = [template.duplicate() for _ in range(4)]
+        for vec in vecs:
+            vec.set(0.0)
+        return cls(*vecs)
 
-    def inertia_weight(self, h: float) -> float:
-        """Return ``w(h)``, the weight of ``1/2 ||u - y||_M^2`` (0: no inertia term)."""
-        ...
-
-    def load_factor(self, t_new: float, t_end: float) -> float:
-        """Return the factor ``s`` that scales loads and prescribed values at ``t_new``."""
-        ...
-
-    def velocity(self, u_new: PETSc.Vec, u: PETSc.Vec, h: float, v: PETSc.Vec) -> None:
-        """Overwrite ``v`` with the velocity at the new time."""
-        ...
+    def advance(self, u_new: PETSc.Vec, v_new: PETSc.Vec, h: float) -> None:
+        """Shift the history and make ``(u_new, v_new)`` the current state."""
+        self.u.copy(self.u_prev)
+        self.v.copy(self.v_prev)
+        u_new.copy(self.u)
+        v_new.copy(self.v)
+        self.h_prev = h
 
 
 class ImplicitEuler:
-    """Backward Euler: ``y = u_n + h v_n``, ``w = 1/h^2``, ``v_{n+1} = (u_{n+1} - u_n)/h``."""
+    """Backward Euler: first order, dissipative, stable for every ``h``."""
 
     name: ClassVar[str] = "implicit-euler"
+    implicit: ClassVar[bool] = True
+    lumped_mass_only: ClassVar[bool] = False
 
-    def predictor(self, u: PETSc.Vec, v: PETSc.Vec, h: float, y: PETSc.Vec) -> None:
+    def predictor(self, state: State, h: float, y: PETSc.Vec) -> None:
         """Set ``y = u_n + h v_n``."""
-        y.waxpy(h, v, u)
+        y.waxpy(h, state.v, state.u)
 
-    def inertia_weight(self, h: float) -> float:
+    def inertia_weight(self, state: State, h: float) -> float:
         """Return ``1/h^2``."""
         return 1.0 / (h * h)
 
@@ -55,26 +76,68 @@ class ImplicitEuler:
         """Return 1: loads act at full strength from the start."""
         return 1.0
 
-    def velocity(self, u_new: PETSc.Vec, u: PETSc.Vec, h: float, v: PETSc.Vec) -> None:
-        """Set ``v = (u_{n+1} - u_n) / h``."""
-        v.waxpy(-1.0, u, u_new)
-        v.scale(1.0 / h)
+    def velocity(self, state: State, h: float, u_new: PETSc.Vec, v_new: PETSc.Vec) -> None:
+        """Set ``v_{n+1} = (u_{n+1} - u_n) / h``."""
+        v_new.waxpy(-1.0, state.u, u_new)
+        v_new.scale(1.0 / h)
 
 
-class QuasiStatic:
-    """The limit ``h -> inf``: no inertia, loads ramped linearly, ``s = t / t_end``.
+class BDF2(ImplicitEuler):
+    """Second-order backward differentiation, written as an incremental potential.
 
-    Each step is the minimisation of ``Pi_s(u)`` started from the previous equilibrium; the
-    velocity is reported as zero.
+    From ``(3 u_{n+1} - 4 u_n + u_{n-1}) / (2h) = v_{n+1}`` and
+    ``(3 v_{n+1} - 4 v_n + v_{n-1}) / (2h) = M^{-1} f(u_{n+1})`` follows
+    ``u_{n+1} = y + 4/9 h^2 M^{-1} f(u_{n+1})``, the minimiser of
+    ``9/(8 h^2) ||u - y||_M^2 + Pi(u)``.
+    """
+
+    name: ClassVar[str] = "bdf2"
+
+    @staticmethod
+    def _has_history(state: State, h: float) -> bool:
+        return state.h_prev > 0.0 and abs(state.h_prev - h) <= 1e-12 * h
+
+    def predictor(self, state: State, h: float, y: PETSc.Vec) -> None:
+        """Set ``y = (4 u_n - u_{n-1})/3 + 2h/9 (4 v_n - v_{n-1})`` (BDF1 without history)."""
+        if not self._has_history(state, h):
+            super().predictor(state, h, y)
+            return
+        y.set(0.0)
+        y.axpy(4.0 / 3.0, state.u)
+        y.axpy(-1.0 / 3.0, state.u_prev)
+        y.axpy(8.0 * h / 9.0, state.v)
+        y.axpy(-2.0 * h / 9.0, state.v_prev)
+
+    def inertia_weight(self, state: State, h: float) -> float:
+        """Return ``9/(4 h^2)`` (``1/h^2`` without history)."""
+        if not self._has_history(state, h):
+            return super().inertia_weight(state, h)
+        return 9.0 / (4.0 * h * h)
+
+    def velocity(self, state: State, h: float, u_new: PETSc.Vec, v_new: PETSc.Vec) -> None:
+        """Set ``v_{n+1} = (3 u_{n+1} - 4 u_n + u_{n-1}) / (2h)`` (BDF1 without history)."""
+        if not self._has_history(state, h):
+            super().velocity(state, h, u_new, v_new)
+            return
+        v_new.set(0.0)
+        v_new.axpy(1.5 / h, u_new)
+        v_new.axpy(-2.0 / h, state.u)
+        v_new.axpy(0.5 / h, state.u_prev)
+
+
+class QuasiStatic(ImplicitEuler):
+    """The limit ``h -> inf``: no inertia, loads and prescribed values ramped by ``t/t_end``.
+
+    Each step minimises ``Pi_s(u)`` from the previous equilibrium; the velocity is zero.
     """
 
     name: ClassVar[str] = "quasi-static"
 
-    def predictor(self, u: PETSc.Vec, v: PETSc.Vec, h: float, y: PETSc.Vec) -> None:
+    def predictor(self, state: State, h: float, y: PETSc.Vec) -> None:
         """Set ``y = u_n`` (the previous equilibrium)."""
-        u.copy(y)
+        state.u.copy(y)
 
-    def inertia_weight(self, h: float) -> float:
+    def inertia_weight(self, state: State, h: float) -> float:
         """Return 0: no inertia term."""
         return 0.0
 
@@ -82,19 +145,60 @@ class QuasiStatic:
         """Return ``t_new / t_end``."""
         return min(1.0, t_new / t_end)
 
-    def velocity(self, u_new: PETSc.Vec, u: PETSc.Vec, h: float, v: PETSc.Vec) -> None:
+    def velocity(self, state: State, h: float, u_new: PETSc.Vec, v_new: PETSc.Vec) -> None:
         """Set ``v = 0``."""
-        v.set(0.0)
+        v_new.set(0.0)
 
 
-INTEGRATORS: dict[str, type] = {cls.name: cls for cls in (ImplicitEuler, QuasiStatic)}
+Acceleration = Callable[[PETSc.Vec, PETSc.Vec], None]
+"""``acceleration(u, a)`` writes ``a = M^{-1} (f - dPsi(u))``, zero on constrained dofs."""
+
+
+class ExplicitEuler:
+    """Forward Euler with the lumped mass: no solve; stable only for small ``h``."""
+
+    name: ClassVar[str] = "explicit-euler"
+    implicit: ClassVar[bool] = False
+    lumped_mass_only: ClassVar[bool] = True
+
+    def load_factor(self, t_new: float, t_end: float) -> float:
+        """Return 1."""
+        return 1.0
+
+    def step(self, state: State, h: float, acceleration: Acceleration, work: PETSc.Vec,
+             u_new: PETSc.Vec, v_new: PETSc.Vec) -> None:
+        """Set ``u_{n+1} = u_n + h v_n`` and ``v_{n+1} = v_n + h a(u_n)``."""
+        acceleration(state.u, work)
+        u_new.waxpy(h, state.v, state.u)
+        v_new.waxpy(h, work, state.v)
+
+
+class SymplecticEuler(ExplicitEuler):
+    """Semi-implicit (symplectic) Euler: velocity first, then position with the new velocity."""
+
+    name: ClassVar[str] = "symplectic-euler"
+
+    def step(self, state: State, h: float, acceleration: Acceleration, work: PETSc.Vec,
+             u_new: PETSc.Vec, v_new: PETSc.Vec) -> None:
+        """Set ``v_{n+1} = v_n + h a(u_n)`` and ``u_{n+1} = u_n + h v_{n+1}``."""
+        acceleration(state.u, work)
+        v_new.waxpy(h, work, state.v)
+        u_new.waxpy(h, v_new, state.u)
+
+
+Integrator = ImplicitEuler | ExplicitEuler
+
+INTEGRATORS: dict[str, type[ImplicitEuler] | type[ExplicitEuler]] = {
+    cls.name: cls
+    for cls in (ImplicitEuler, BDF2, QuasiStatic, ExplicitEuler, SymplecticEuler)
+}
 """Integrator classes by their scene name."""
 
 
 def make_integrator(name: str) -> Integrator:
     """Return the integrator called ``name`` (names as in ``[time] integrator``)."""
     try:
-        return INTEGRATORS[name]()  # type: ignore[no-any-return]
+        return INTEGRATORS[name]()
     except KeyError:
         raise ValueError(
             f"unknown integrator {name!r}; known: {', '.join(INTEGRATORS)}"

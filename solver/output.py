@@ -16,6 +16,7 @@ import csv
 import json
 import math
 import os
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any
@@ -34,7 +35,11 @@ STEP_COLUMNS = (
     "total_energy", "momentum_x", "momentum_y", "momentum_z", "com_x", "com_y", "com_z",
     "wall_s",
 )  # fmt: skip
-"""The fixed columns of ``steps.csv``; probe columns ``<probe>_ux, _uy, _uz`` follow."""
+"""The fixed columns of ``steps.csv``; probe columns ``<probe>_ux, _uy, _uz`` follow, then
+``cutbacks`` (how many times the step was halved before it succeeded)."""
+
+INTEGER_COLUMNS = ("step", "newton_its", "ksp_its", "cutbacks")
+"""Columns written as integers."""
 
 
 class OutputError(OSError):
@@ -106,8 +111,10 @@ class Probes:
 class StepLog:
     """``steps.csv``, one flushed row per step, on rank 0."""
 
-    def __init__(self, path: Path, comm: MPI.Comm, extra_columns: Sequence[str]):
-        self.columns = [*STEP_COLUMNS, *extra_columns]
+    def __init__(self, path: Path, comm: MPI.Comm, extra_columns: Sequence[str],
+                 rows: Sequence[dict[str, float]] = ()):
+        """Open ``path`` and write the header, then ``rows`` (the steps before a restart)."""
+        self.columns = [*STEP_COLUMNS, *extra_columns, "cutbacks"]
         self.rows: list[dict[str, float]] = []
         self._file: IO[str] | None = None
         if comm.rank == 0:
@@ -115,6 +122,8 @@ class StepLog:
             self._writer = csv.writer(self._file)
             self._writer.writerow(self.columns)
             self._file.flush()
+        for row in rows:
+            self.append(row)
 
     def append(self, row: dict[str, float]) -> None:
         """Record ``row`` (keys: the columns) and write it."""
@@ -136,44 +145,69 @@ def _fmt(value: float) -> str:
     return repr(float(value))
 
 
-class FieldWriter:
-    """``displacement.xdmf``: the P1 interpolants of displacement and velocity over time."""
+def parse_steps(path: str | Path) -> list[dict[str, float]]:
+    """Read ``steps.csv`` back into rows (integer columns as ``int``, the others ``float``)."""
+    with open(path, newline="") as f:
+        return [
+            {k: int(v) if k in INTEGER_COLUMNS else float(v) for k, v in row.items()}
+            for row in csv.DictReader(f)
+        ]
 
-    def __init__(self, path: Path, V: Any, degree: int, enabled: bool = True):
+
+class FieldWriter:
+    """``displacement.xdmf``: the P1 interpolants of displacement and velocity over time.
+
+    The file is opened for each write and closed after it (append mode), so the XDMF and HDF5
+    files on disk are complete after every written step, also when the run is killed.
+    """
+
+    def __init__(self, path: Path, V: Any, degree: int, enabled: bool = True,
+                 append: bool = False):
+        """Create ``path`` with the mesh, or with ``append`` continue an existing file."""
         self.enabled = enabled
         self.path = path
-        self._file: Any = None
         if not enabled:
             return
         mesh = V.mesh
+        self.comm = mesh.comm
         self.V1 = V if degree == 1 else _compat.vector_function_space(mesh, "Lagrange", 1)
         self._u1 = dolfinx.fem.Function(self.V1, name="displacement")
         self._v1 = dolfinx.fem.Function(self.V1, name="velocity")
-        self._file = dolfinx.io.XDMFFile(mesh.comm, str(path), "w")
-        self._file.write_mesh(mesh)
+        if not append:
+            with dolfinx.io.XDMFFile(self.comm, str(path), "w") as f:
+                f.write_mesh(mesh)
 
     def write(self, u: Any, v: Any, t: float) -> None:
         """Write ``u`` and ``v`` at time ``t`` (interpolated to P1)."""
-        if self._file is None:
+        if not self.enabled:
             return
         self._u1.interpolate(u)
         self._v1.interpolate(v)
         # velocity first: meshio's TimeSeriesReader reads the last temporal collection of a
         # file, which is then the displacement; ParaView shows both.
-        self._file.write_function(self._v1, t)
-        self._file.write_function(self._u1, t)
+        with dolfinx.io.XDMFFile(self.comm, str(self.path), "a") as f:
+            f.write_function(self._v1, t)
+            f.write_function(self._u1, t)
 
     def close(self) -> None:
-        """Close the file."""
-        if self._file is not None:
-            self._file.close()
-            self._file = None
+        """Nothing to do: the file is closed after every write."""
 
 
-def parse_steps(path: str | Path) -> list[dict[str, float]]:
-    """Read ``steps.csv`` back into rows of floats."""
-    with open(path, newline="") as f:
-        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+_TIME_GRID = re.compile(
+    r'\s*<Grid Name="[^"]*" GridType="Uniform">\s*<xi:include[^>]*/>\s*'
+    r'<Time Value="([^"]+)"\s*/>.*?</Grid>',
+    re.DOTALL,
+)
+
+
+def trim_xdmf(path: Path, t_max: float) -> None:
+    """Remove the time steps after ``t_max`` from a dolfinx XDMF file (for a restart)."""
+    text = path.read_text()
+
+    def keep(match: re.Match[str]) -> str:
+        return match.group(0) if float(match.group(1)) <= t_max * (1 + 1e-12) else ""
+
+    path.write_text(_TIME_GRID.sub(keep, text))
 
 
 def write_summary(path: Path, summary: dict[str, Any], comm: MPI.Comm) -> None:
@@ -208,7 +242,8 @@ def format_summary(summary: dict[str, Any]) -> str:
         f"status      {summary['status']}",
         f"mesh        {summary['cells']} cells, {summary['dofs']} dofs, "
         f"{summary['versions']['mpi_ranks']} rank(s)",
-        f"steps       {summary['steps']} of dt = {summary['dt']:g} s (t = {summary['t']:g} s)",
+        f"steps       {summary['steps']} of dt <= {summary['dt']:g} s (t = {summary['t']:g} of "
+        f"{summary['t_end']:g} s, {summary['cutbacks']} cutbacks)",
         f"newton      {newton['total']} its, mean {newton['mean']:.2f}, max {newton['max']}"
         f"; per step: {per_step}",
         "wall time   "

@@ -153,19 +153,26 @@ class Problem:
 
     # -- set-up -------------------------------------------------------------------------------
 
-    def _dirichlet(self, mesh_data: MeshData) -> tuple[list[Any], list[tuple[Any, Any]]]:
+    def _dirichlet(self, mesh_data: MeshData) -> tuple[list[Any], list[Any]]:
         mesh = mesh_data.mesh
         fdim = mesh.topology.dim - 1
-        bcs, values = [], []
+        bcs: list[Any] = []
+        updates: list[Any] = []
         for d in self.scene.dirichlet:
             facets = mesh_data.facets(d.group)
+            if d.rotation is not None:
+                value = dolfinx.fem.Function(self.V)
+                dofs = dolfinx.fem.locate_dofs_topological(self.V, fdim, facets)
+                bcs.append(dolfinx.fem.dirichletbc(value, dofs))
+                updates.append(_RotationValue(value, d))
+                continue
             for c in d.components:
                 Vc = self.V.sub(c)
                 dofs = dolfinx.fem.locate_dofs_topological(Vc, fdim, facets)
-                value = dolfinx.fem.Constant(mesh, PETSc.ScalarType(d.displacement[c]))
-                bcs.append(dolfinx.fem.dirichletbc(value, dofs, Vc))
-                values.append((value, d.displacement[c]))
-        return bcs, values
+                const = dolfinx.fem.Constant(mesh, PETSc.ScalarType(d.displacement[c]))
+                bcs.append(dolfinx.fem.dirichletbc(const, dofs, Vc))
+                updates.append(_RampValue(const, d, c))
+        return bcs, updates
 
     def _owned_bc_dofs(self) -> np.ndarray:
         """Local indices (into the owned part of the blocked vector) of constrained dofs."""
@@ -242,10 +249,10 @@ class Problem:
 
     # -- per-step state -------------------------------------------------------------------------
 
-    def set_dirichlet(self, factor: float) -> None:
-        """Scale every prescribed displacement by ``factor`` (load stepping)."""
-        for const, full in self._bc_values:
-            const.value = PETSc.ScalarType(factor * full)
+    def set_dirichlet(self, t: float, factor: float = 1.0) -> None:
+        """Set the prescribed displacements for time ``t``, scaled by ``factor`` (load step)."""
+        for update in self._bc_values:
+            update(t, factor)
 
     def apply_dirichlet(self, x: PETSc.Vec) -> None:
         """Overwrite the constrained entries of ``x`` with their prescribed values."""
@@ -290,6 +297,20 @@ class Problem:
             b.axpy(-self.load_factor, self.load)
         dolfinx.fem.petsc.set_bc(b, self.bcs, x, -1.0)
 
+    def acceleration(self, x: PETSc.Vec, a: PETSc.Vec) -> None:
+        """Set ``a = M^{-1} (s f - dPsi(x))`` with the lumped mass, zero on constrained dofs."""
+        if not isinstance(self.mass, LumpedMass):
+            raise ValueError("explicit integrators need the lumped mass")
+        weight, self.inertia_weight = self.inertia_weight, 0.0
+        try:
+            self.residual(None, x, a)  # dPsi - s f, Dirichlet rows x - x_D
+        finally:
+            self.inertia_weight = weight
+        a.pointwiseDivide(a, self.mass.m)
+        a.scale(-1.0)
+        arr = a.getArray()
+        arr[self.constrained_dofs] = 0.0
+
     def jacobian(self, snes: Any, x: PETSc.Vec, J: PETSc.Mat, P: PETSc.Mat) -> None:
         """SNES Jacobian: ``J = d2 Psi + w M`` with identity Dirichlet rows."""
         self._update_u(x)
@@ -309,6 +330,40 @@ class Problem:
     def potential_energy(self, x: PETSc.Vec) -> float:
         """Return the load potential ``-s f . x`` (``-int rho g.u dx - int t.u ds``)."""
         return 0.0 if self.load is None else -self.load_factor * self.load.dot(x)
+
+
+class _RampValue:
+    """Component ``c`` of ``displacement * min(1, t / ramp)``."""
+
+    def __init__(self, const: Any, spec: Any, c: int):
+        self.const, self.value, self.ramp = const, spec.displacement[c], spec.ramp
+
+    def __call__(self, t: float, factor: float) -> None:
+        ramp = 1.0 if self.ramp <= 0.0 else min(1.0, t / self.ramp)
+        self.const.value = PETSc.ScalarType(factor * ramp * self.value)
+
+
+def rotation_matrix(axis: np.ndarray, angle: float) -> np.ndarray:
+    """Return the rotation by ``angle`` about ``axis`` (Rodrigues' formula)."""
+    a = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
+    K = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+    return np.eye(3) + np.sin(angle) * K + (1.0 - np.cos(angle)) * (K @ K)
+
+
+class _RotationValue:
+    """The displacement ``R(rate t) (X - c) + c - X`` of a rigidly rotated group."""
+
+    def __init__(self, function: Any, spec: Any):
+        self.function = function
+        self.rotation = spec.rotation
+        self.X = function.function_space.tabulate_dof_coordinates()
+
+    def __call__(self, t: float, factor: float) -> None:
+        rot = self.rotation
+        R = rotation_matrix(np.asarray(rot.axis), rot.rate * t)
+        c = np.asarray(rot.center)
+        values = (self.X - c) @ R.T + c - self.X
+        self.function.x.array[:] = values.ravel()
 
 
 def rigid_body_modes(V: Any) -> PETSc.NullSpace:

@@ -15,8 +15,11 @@ from typing import Any
 
 from solver.materials import MATERIALS, lame_parameters
 
-INTEGRATORS = ("implicit-euler", "quasi-static")
+INTEGRATORS = ("implicit-euler", "bdf2", "quasi-static", "explicit-euler", "symplectic-euler")
 """Integrators available through ``[time] integrator``."""
+
+EXPLICIT_INTEGRATORS = ("explicit-euler", "symplectic-euler")
+"""Integrators without a nonlinear solve; they need the lumped mass."""
 
 PRESETS = ("newton-lu", "newton-cg-gamg")
 """Named PETSc option sets available through ``[solver] preset``."""
@@ -58,11 +61,16 @@ class Discretization:
 
 @dataclass(frozen=True)
 class TimeSpec:
-    """The integrator, its step ``dt`` and the number of steps."""
+    """The integrator, its step ``dt``, the number of steps and the step-size control.
+
+    A failed step is retried with half the step, at most ``max_cutbacks`` times in a row;
+    after two successful steps the step doubles again, never beyond ``dt``.
+    """
 
     integrator: str
     dt: float
     steps: int
+    max_cutbacks: int = 8
 
     @property
     def end(self) -> float:
@@ -71,12 +79,35 @@ class TimeSpec:
 
 
 @dataclass(frozen=True)
+class Rotation:
+    """A rigid rotation of a group about ``axis`` through ``center`` at ``rate`` rad/s."""
+
+    axis: tuple[float, float, float]
+    center: tuple[float, float, float]
+    rate: float
+
+
+@dataclass(frozen=True)
 class Dirichlet:
-    """A prescribed displacement on a named facet group, optionally on some components only."""
+    """A prescribed displacement on a named facet group, optionally on some components only.
+
+    The displacement is ``displacement * min(1, t / ramp)`` (``ramp = 0``: at once), or, with
+    a rotation, ``R(rate t) (X - center) + center - X``.
+    """
 
     group: str
     displacement: tuple[float, ...]
     components: tuple[int, ...] = (0, 1, 2)
+    ramp: float = 0.0
+    rotation: Rotation | None = None
+
+
+@dataclass(frozen=True)
+class Reflection:
+    """An initial state mirrored through the plane through ``point`` with ``normal``."""
+
+    point: tuple[float, float, float]
+    normal: tuple[float, float, float]
 
 
 @dataclass(frozen=True)
@@ -117,6 +148,7 @@ class Scene:
     dirichlet: tuple[Dirichlet, ...] = ()
     traction: tuple[Traction, ...] = ()
     initial_velocity: tuple[float, float, float] | None = None
+    initial_reflection: Reflection | None = None
     output: OutputSpec = field(default_factory=OutputSpec)
     solver: SolverSpec = field(default_factory=SolverSpec)
     raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
@@ -126,11 +158,11 @@ _SECTIONS: dict[str, set[str]] = {
     "mesh": {"file", "generator", "size", "resolution"},
     "material": {"model", "youngs_modulus", "poisson_ratio", "density"},
     "discretization": {"method", "degree", "mass", "quadrature_degree"},
-    "time": {"integrator", "dt", "end", "steps"},
+    "time": {"integrator", "dt", "end", "steps", "max_cutbacks"},
     "gravity": {"acceleration"},
-    "dirichlet": {"group", "displacement", "components"},
+    "dirichlet": {"group", "displacement", "components", "ramp", "rotation"},
     "traction": {"group", "value"},
-    "initial": {"velocity"},
+    "initial": {"velocity", "reflect"},
     "output": {"every", "xdmf", "probes"},
     "solver": {"preset", "options"},
 }
@@ -241,7 +273,7 @@ def _material(data: dict[str, Any]) -> MaterialSpec:
     return MaterialSpec(model, E, nu, rho)
 
 
-def _discretization(data: dict[str, Any]) -> Discretization:
+def _discretization(data: dict[str, Any], integrator: str) -> Discretization:
     sec = data.get("discretization", {})
     method = _choice(sec, "method", "discretization", ("fem", "mass-spring"), "fem")
     if method == "mass-spring":
@@ -251,7 +283,13 @@ def _discretization(data: dict[str, Any]) -> Discretization:
     degree = _integer(sec, "degree", "discretization", 1)
     if degree not in (1, 2):
         raise SceneError(f"discretization.degree must be 1 or 2, got {degree}")
-    mass = _choice(sec, "mass", "discretization", ("consistent", "lumped"), "consistent")
+    explicit = integrator in EXPLICIT_INTEGRATORS
+    default_mass = "lumped" if explicit else "consistent"
+    mass = _choice(sec, "mass", "discretization", ("consistent", "lumped"), default_mass)
+    if explicit and mass != "lumped":
+        raise SceneError(
+            f'time.integrator = "{integrator}" needs discretization.mass = "lumped", got {mass!r}'
+        )
     q = sec.get("quadrature_degree")
     if q is not None and (isinstance(q, bool) or not isinstance(q, int) or q < 0):
         raise SceneError(f"discretization.quadrature_degree must be an integer >= 0, got {q!r}")
@@ -282,7 +320,10 @@ def _time(data: dict[str, Any]) -> TimeSpec:
             raise SceneError(
                 f"time.end = {end} is not a whole number of steps of time.dt = {dt}"
             )
-    return TimeSpec(integrator, dt, steps)
+    max_cutbacks = _integer(sec, "max_cutbacks", "time", 8)
+    if not 0 <= max_cutbacks <= 40:
+        raise SceneError(f"time.max_cutbacks must be in [0, 40], got {max_cutbacks}")
+    return TimeSpec(integrator, dt, steps, max_cutbacks)
 
 
 def _dirichlet(data: dict[str, Any]) -> tuple[Dirichlet, ...]:
@@ -312,7 +353,25 @@ def _dirichlet(data: dict[str, Any]) -> tuple[Dirichlet, ...]:
             disp_t = tuple(full)
         else:
             disp_t = _vector(disp, f"{where}.displacement")
-        out.append(Dirichlet(group, disp_t, comps))
+        ramp = _number(sec, "ramp", where, default=0.0)
+        if ramp < 0.0:
+            raise SceneError(f"{where}.ramp must be >= 0 (seconds), got {ramp}")
+        rotation = None
+        if "rotation" in sec:
+            rot = sec["rotation"]
+            if not isinstance(rot, dict) or set(rot) - {"axis", "center", "rate"}:
+                raise SceneError(f"{where}.rotation must be {{ axis, center, rate }}")
+            if "displacement" in sec or "components" in sec:
+                raise SceneError(f"{where}: give either rotation or displacement/components")
+            axis = _vector(rot.get("axis"), f"{where}.rotation.axis")
+            if math.hypot(*axis) == 0.0:
+                raise SceneError(f"{where}.rotation.axis must not be zero")
+            rotation = Rotation(
+                axis,  # type: ignore[arg-type]
+                _vector(rot.get("center"), f"{where}.rotation.center"),  # type: ignore[arg-type]
+                _number(rot, "rate", f"{where}.rotation"),
+            )
+        out.append(Dirichlet(group, disp_t, comps, ramp, rotation))
     return tuple(out)
 
 
@@ -370,21 +429,32 @@ def parse_scene(data: dict[str, Any], base: Path, path: Path | None = None) -> S
     """
     _check_keys(data)
     gravity = data.get("gravity")
-    initial = data.get("initial")
+    initial = data.get("initial") or {}
+    time = _time(data)
+    reflection = None
+    if "reflect" in initial:
+        ref = initial["reflect"]
+        if not isinstance(ref, dict) or set(ref) != {"point", "normal"}:
+            raise SceneError("initial.reflect must be { point = [x, y, z], normal = [nx, ny, nz] }")
+        normal = _vector(ref["normal"], "initial.reflect.normal")
+        if math.hypot(*normal) == 0.0:
+            raise SceneError("initial.reflect.normal must not be zero")
+        reflection = Reflection(_vector(ref["point"], "initial.reflect.point"), normal)  # type: ignore[arg-type]
     return Scene(
         path=path,
         mesh=_mesh(data, base),
         material=_material(data),
-        discretization=_discretization(data),
-        time=_time(data),
+        discretization=_discretization(data, time.integrator),
+        time=time,
         gravity=None
         if gravity is None
         else _vector(gravity.get("acceleration"), "gravity.acceleration"),  # type: ignore[arg-type]
         dirichlet=_dirichlet(data),
         traction=_traction(data),
         initial_velocity=None
-        if initial is None
-        else _vector(initial.get("velocity"), "initial.velocity"),  # type: ignore[arg-type]
+        if "velocity" not in initial
+        else _vector(initial["velocity"], "initial.velocity"),  # type: ignore[arg-type]
+        initial_reflection=reflection,
         output=_output(data),
         solver=_solver(data),
         raw=data,
@@ -416,4 +486,4 @@ def with_overrides(scene: Scene, steps: int | None = None) -> Scene:
     if steps < 1:
         raise SceneError(f"--steps must be >= 1, got {steps}")
     t = scene.time
-    return replace(scene, time=TimeSpec(t.integrator, t.dt, steps))
+    return replace(scene, time=replace(t, steps=steps))

@@ -1,19 +1,29 @@
 """The time loop: the one place that joins scene, problem, integrator, solver and output.
 
-Per step ``n -> n+1`` with ``t = (n+1) h``:
+Per step ``n -> n+1`` with the step ``h`` and ``t_{n+1} = t_n + h``:
 
-1. the integrator gives the predictor ``y``, the inertia weight ``w`` and the load factor ``s``;
-2. the initial guess ``x = y`` gets the prescribed Dirichlet values;
-3. SNES minimises ``g(x) = w/2 ||x - y||_M^2 + Psi(x) - s f.x``; its reason is checked;
-4. the integrator updates the velocity; energies, momentum, centre of mass and probes are
-   recorded in ``steps.csv`` and the fields in the XDMF file.
+1. implicit integrators: the predictor ``y``, inertia weight ``w`` and load factor ``s`` define
+   ``g(x) = w/2 ||x - y||_M^2 + Psi(x) - s f.x``; SNES minimises it from ``x = y`` (with the
+   prescribed Dirichlet values) and its converged reason is checked; explicit integrators
+   advance ``(u, v)`` from the acceleration with the lumped mass;
+2. a failed step (negative reason, non-finite values) restores the state and is retried with
+   ``h/2``, at most ``max_cutbacks`` times in a row; after two successful steps ``h`` doubles
+   again, never beyond the scene's ``dt``. Explicit integrators stop at the first step that
+   blows up (non-finite values, or a total energy above ``E_0 + BLOWUP_FACTOR * E_ref`` with
+   ``E_ref = K_0 + Psi_0 + ||f||_1 * diameter``);
+3. energies, momentum, centre of mass and probes go to ``steps.csv``, fields to the XDMF file,
+   and every ``checkpoint_every`` steps the state to ``<out>/checkpoint/``.
 
-A failed solve stops the run with status ``diverged:<SNES reason>``; what was computed until
-then stays in the output files.
+``summary.json`` ``status``: ``ok``, ``cutback-limit``, ``blew-up``, ``diverged:<reason>``
+(cutbacks disabled), ``running`` (written at checkpoints), ``interrupted`` or ``error``.
+Nothing non-finite is ever written to the XDMF file.
 """
 
 from __future__ import annotations
 
+import json
+import os
+import shutil
 import sys
 import time
 from collections import defaultdict
@@ -29,12 +39,30 @@ import dolfinx.fem
 import numpy as np
 
 from solver import _compat, meshes
-from solver.integrators import make_integrator
+from solver.integrators import ExplicitEuler, ImplicitEuler, State, make_integrator
 from solver.materials import make_material
-from solver.nonlinear import NonlinearSolver
-from solver.output import FieldWriter, Probes, StepLog, prepare_directory, write_summary
+from solver.nonlinear import NonlinearSolver, SolveResult
+from solver.output import (
+    FieldWriter,
+    Probes,
+    StepLog,
+    parse_steps,
+    prepare_directory,
+    trim_xdmf,
+    write_summary,
+)
 from solver.problem import Problem
 from solver.scene import Scene
+
+BLOWUP_FACTOR = 1e3
+"""Energy growth (in units of ``E_ref``) at which an explicit run counts as blown up."""
+
+GROW_AFTER = 2
+"""Successful steps after which a cut-back step size doubles again."""
+
+
+class RestartError(ValueError):
+    """A checkpoint that cannot continue this scene on this communicator."""
 
 
 @dataclass
@@ -42,7 +70,7 @@ class RunResult:
     """What a run returns.
 
     Attributes:
-        status: ``"ok"`` or ``"diverged:<reason>"``.
+        status: see the module docstring.
         summary: the content of ``summary.json``.
         rows: the rows of ``steps.csv``.
         displacement: the final displacement (a dolfinx Function).
@@ -81,8 +109,7 @@ class _Diagnostics:
 
     def __init__(self, problem: Problem):
         self.problem = problem
-        V = problem.V
-        X = dolfinx.fem.Function(V)
+        X = dolfinx.fem.Function(problem.V)
         X.interpolate(lambda x: x)
         self.X = _compat.petsc_vec(X).copy()
         self._work = self.X.duplicate()
@@ -99,7 +126,7 @@ class _Diagnostics:
 
     def record(self, u: PETSc.Vec, v: PETSc.Vec) -> dict[str, float]:
         p = self.problem
-        self.problem.mass.mult(v, self._Mw)
+        p.mass.mult(v, self._Mw)
         kinetic = 0.5 * v.dot(self._Mw)
         momentum = self._component_sums(v)
         self._work.waxpy(1.0, self.X, u)
@@ -118,6 +145,18 @@ class _Diagnostics:
             "com_y": com[1],
             "com_z": com[2],
         }
+
+    def reference_energy(self, first: dict[str, float]) -> float:
+        """``E_ref = K_0 + Psi_0 + ||f||_1 * diameter``, the scale of bounded motions."""
+        load = self.problem.load
+        work = 0.0 if load is None else load.norm(PETSc.NormType.NORM_1)
+        X = self.X.getArray(readonly=True).reshape(-1, 3)
+        comm = self.problem.comm
+        lo, hi = np.empty(3), np.empty(3)
+        comm.Allreduce(X.min(axis=0) if len(X) else np.full(3, np.inf), lo, op=MPI.MIN)
+        comm.Allreduce(X.max(axis=0) if len(X) else np.full(3, -np.inf), hi, op=MPI.MAX)
+        diameter = float(np.linalg.norm(hi - lo))
+        return max(first["kinetic"] + abs(first["elastic"]) + work * diameter, 1e-300)
 
 
 def _versions(comm: MPI.Comm) -> dict[str, Any]:
@@ -139,6 +178,85 @@ def _stats(values: list[int]) -> dict[str, Any]:
     }
 
 
+def _all_finite(vecs: list[PETSc.Vec], comm: MPI.Comm) -> bool:
+    local = all(bool(np.isfinite(v.getArray(readonly=True)).all()) for v in vecs)
+    return bool(comm.allreduce(local, op=MPI.LAND))
+
+
+def _comparable(raw: dict[str, Any]) -> dict[str, Any]:
+    """The scene without the keys a restart may change (the length of the run)."""
+    out = json.loads(json.dumps(raw, default=str))
+    for key in ("steps", "end"):
+        out.get("time", {}).pop(key, None)
+    return out
+
+
+class _Checkpoints:
+    """``<out>/checkpoint/``: per-rank state vectors and a ``meta.json`` that commits them."""
+
+    VECTORS = ("u", "v", "u_prev", "v_prev")
+
+    def __init__(self, out: Path, comm: MPI.Comm):
+        self.dir = out / "checkpoint"
+        self.comm = comm
+
+    def write(self, meta: dict[str, Any], state: State) -> None:
+        comm, step = self.comm, int(meta["step"])
+        if comm.rank == 0:
+            self.dir.mkdir(exist_ok=True)
+        comm.barrier()
+        arrays = {k: getattr(state, k).getArray(readonly=True) for k in self.VECTORS}
+        name = self.dir / f"step{step}_rank{comm.rank}.npz"
+        with open(str(name) + ".tmp", "wb") as f:
+            np.savez(f, **arrays)
+        os.replace(str(name) + ".tmp", name)
+        comm.barrier()
+        if comm.rank == 0:
+            tmp = self.dir / "meta.json.tmp"
+            tmp.write_text(json.dumps(meta, indent=1))
+            os.replace(tmp, self.dir / "meta.json")  # the commit point
+            for old in self.dir.glob("step*_rank*.npz"):
+                if not old.name.startswith(f"step{step}_"):
+                    old.unlink()
+        comm.barrier()
+
+    @staticmethod
+    def read(source: Path, comm: MPI.Comm, scene: Scene, dofs: int, state: State) -> dict:
+        meta_path = source / "checkpoint" / "meta.json"
+        if not meta_path.is_file():
+            raise RestartError(f"--restart {str(source)!r}: no checkpoint/meta.json there")
+        meta = json.loads(meta_path.read_text())
+        if meta["ranks"] != comm.size:
+            raise RestartError(
+                f"--restart: the checkpoint was written by {meta['ranks']} rank(s); "
+                f"run with mpirun -n {meta['ranks']}"
+            )
+        if meta["dofs"] != dofs or meta["scene"] != _comparable(scene.raw):
+            raise RestartError("--restart: the checkpoint belongs to another scene or mesh")
+        data = np.load(source / "checkpoint" / f"step{meta['step']}_rank{comm.rank}.npz")
+        for k in _Checkpoints.VECTORS:
+            vec = getattr(state, k)
+            if data[k].shape[0] != vec.getLocalSize():
+                raise RestartError("--restart: the mesh was partitioned differently")
+            vec.setArray(data[k])
+        state.h_prev = float(meta["h_prev"])
+        return meta
+
+
+def _initial_state(scene: Scene, problem: Problem, X: PETSc.Vec, state: State) -> None:
+    """Set ``u_0`` (zero, or a reflection of the body) and ``v_0`` (Dirichlet dofs at rest)."""
+    if scene.initial_reflection is not None:
+        ref = scene.initial_reflection
+        n = np.asarray(ref.normal) / np.linalg.norm(ref.normal)
+        Xa = X.getArray(readonly=True).reshape(-1, 3)
+        dist = (Xa - np.asarray(ref.point)) @ n
+        state.u.setArray((-2.0 * dist[:, None] * n[None, :]).ravel())
+    if scene.initial_velocity is not None:
+        arr = np.tile(np.asarray(scene.initial_velocity), state.v.getLocalSize() // 3)
+        arr[problem.constrained_dofs] = 0.0
+        state.v.setArray(arr)
+
+
 def run(
     scene: Scene,
     out: str | Path,
@@ -146,6 +264,8 @@ def run(
     petsc_options: dict[str, str] | None = None,
     merit: str = "energy",
     log: bool = False,
+    checkpoint_every: int = 0,
+    restart: str | Path | None = None,
 ) -> RunResult:
     """Run ``scene`` and write its outputs to the folder ``out``.
 
@@ -157,14 +277,22 @@ def run(
             and the scene's ``[solver] options``.
         merit: ``"energy"`` (default) or ``"residual"``, see
             :class:`solver.nonlinear.NonlinearSolver`.
-        log: print one line per step on rank 0.
+        log: print one line per step (and every cutback) on rank 0.
+        checkpoint_every: write a checkpoint every N steps (0: never).
+        restart: continue from the checkpoint in this output folder (same scene, same number
+            of ranks); ``steps.csv`` then continues row for row.
 
     Returns:
-        The :class:`RunResult`; its ``status`` is ``"ok"`` or ``"diverged:<reason>"``.
+        The :class:`RunResult`.
+
+    Raises:
+        RestartError: for a checkpoint that does not fit.
     """
     timers = _Timers()
     t_start = time.perf_counter()
     out = prepare_directory(out, comm)
+    if checkpoint_every < 0:
+        raise ValueError(f"--checkpoint-every must be >= 0, got {checkpoint_every}")
 
     with timers.phase("mesh"):
         mesh_data = meshes.from_spec(scene.mesh, comm)
@@ -173,28 +301,45 @@ def run(
         material = make_material(m.model, m.youngs_modulus, m.poisson_ratio)
         problem = Problem(scene, mesh_data, material)
         integrator = make_integrator(scene.time.integrator)
-        options = {**scene.solver.options, **(petsc_options or {})}
-        nls = NonlinearSolver(problem, scene.solver.preset, options, merit=merit,
-                              safeguard=material.requires_positive_j, timer=timers.add)
+        nls: NonlinearSolver | None = None
+        if isinstance(integrator, ImplicitEuler):
+            options = {**scene.solver.options, **(petsc_options or {})}
+            nls = NonlinearSolver(problem, scene.solver.preset, options, merit=merit,
+                                  safeguard=material.requires_positive_j, timer=timers.add)
         probes = Probes(mesh_data.mesh, scene.output.probes)
         diagnostics = _Diagnostics(problem)
 
     mesh = mesh_data.mesh
-    tdim = mesh.topology.dim
-    cells = mesh.topology.index_map(tdim).size_global
+    cells = mesh.topology.index_map(mesh.topology.dim).size_global
     dofs = problem.V.dofmap.index_map.size_global * problem.V.dofmap.index_map_bs
 
     u_vec = _compat.petsc_vec(problem.u)
-    u = u_vec.duplicate()
-    u.set(0.0)
-    v = u.duplicate()
-    v.set(0.0)
-    if scene.initial_velocity is not None:
-        arr = np.tile(np.asarray(scene.initial_velocity), v.getLocalSize() // 3)
-        arr[problem.constrained_dofs] = 0.0  # constrained dofs start at rest
-        v.setArray(arr)
-    x = u.duplicate()
+    state = State.at_rest_like(u_vec)
+    x, v_new, work = (u_vec.duplicate() for _ in range(3))
     v_fn = dolfinx.fem.Function(problem.V, name="velocity")
+    checkpoints = _Checkpoints(out, comm)
+
+    h_max, t_end = scene.time.dt, scene.time.end
+    t, n, h, good = 0.0, 0, h_max, 0
+    stats: dict[str, Any] = {"newton": [], "krylov": [], "cutbacks": 0, "failed_its": 0,
+                             "reasons": defaultdict(int), "wall": []}
+    prior_rows: list[dict[str, float]] = []
+    if restart is not None:
+        source = Path(restart)
+        meta = _Checkpoints.read(source, comm, scene, dofs, state)
+        t, n, h, good = meta["t"], meta["step"], meta["h"], meta["good"]
+        stats.update({k: meta["stats"][k] for k in ("newton", "krylov", "cutbacks",
+                                                    "failed_its", "wall")})
+        stats["reasons"] = defaultdict(int, meta["stats"]["reasons"])
+        prior_rows = [r for r in parse_steps(source / "steps.csv") if r["step"] <= n]
+        if comm.rank == 0 and scene.output.xdmf:
+            if source.resolve() != out.resolve():
+                for suffix in (".xdmf", ".h5"):
+                    shutil.copyfile(source / f"displacement{suffix}", out / f"displacement{suffix}")
+            trim_xdmf(out / "displacement.xdmf", t)
+        comm.barrier()
+    else:
+        _initial_state(scene, problem, diagnostics.X, state)
 
     def fields(u_state: PETSc.Vec, v_state: PETSc.Vec) -> None:
         u_state.copy(u_vec)
@@ -203,97 +348,175 @@ def run(
         v_state.copy(vv)
         vv.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
 
-    h = scene.time.dt
-    steps = scene.time.steps
-    t_end = scene.time.end
-    status = "ok"
-    newton: list[int] = []
-    krylov: list[int] = []
-    reasons: dict[str, int] = defaultdict(int)
-
-    steplog = StepLog(out / "steps.csv", comm, probes.columns())
+    steplog = StepLog(out / "steps.csv", comm, probes.columns(), prior_rows)
     writer = FieldWriter(out / "displacement.xdmf", problem.V, scene.discretization.degree,
-                         scene.output.xdmf)
-    summary: dict[str, Any] = {}
-    completed = 0
+                         scene.output.xdmf, append=restart is not None)
     probe_values = np.zeros((len(probes.names), 3))
-    try:
+    status = "ok"
 
-        def record(n: int, t: float, its: int, kits: int, wall: float) -> np.ndarray:
-            with timers.phase("output"):
-                fields(u, v)
-                row: dict[str, float] = {"step": n, "t": t, "dt": h if n else 0.0,
-                                         "newton_its": its, "ksp_its": kits}
-                row.update(diagnostics.record(u, v))
-                row["wall_s"] = wall
-                values = probes.evaluate(problem.u)
-                for name, val in zip(probes.names, values, strict=True):
-                    for c, comp in enumerate("xyz"):
-                        row[f"{name}_u{comp}"] = float(val[c])
-                steplog.append(row)
-                if n % scene.output.every == 0 or n == steps:
-                    writer.write(problem.u, v_fn, t)
-                return values
+    def record(step: int, t_now: float, dt: float, its: int, kits: int, cut: int,
+               wall: float) -> None:
+        nonlocal probe_values
+        with timers.phase("output"):
+            fields(state.u, state.v)
+            row: dict[str, float] = {"step": step, "t": t_now, "dt": dt, "newton_its": its,
+                                     "ksp_its": kits}
+            row.update(diagnostics.record(state.u, state.v))
+            row["wall_s"] = wall
+            probe_values = probes.evaluate(problem.u)
+            for name, val in zip(probes.names, probe_values, strict=True):
+                for c, comp in enumerate("xyz"):
+                    row[f"{name}_u{comp}"] = float(val[c])
+            row["cutbacks"] = cut
+            steplog.append(row)
+            if step % scene.output.every == 0 or t_now >= t_end * (1 - 1e-12):
+                writer.write(problem.u, v_fn, t_now)
 
-        probe_values = record(0, 0.0, 0, 0, 0.0)
-        for n in range(1, steps + 1):
-            t_step = time.perf_counter()
-            t = n * h
-            s = integrator.load_factor(t, t_end)
-            problem.set_dirichlet(s)
-            problem.load_factor = s
-            problem.inertia_weight = integrator.inertia_weight(h)
-            integrator.predictor(u, v, h, problem.y)
+    def attempt(h_try: float) -> tuple[str | None, SolveResult | None]:
+        """Try the step ``t -> t + h_try`` into ``(x, v_new)``; return a failure word or None."""
+        t_new = t + h_try
+        s = integrator.load_factor(t_new, t_end)
+        problem.set_dirichlet(t_new, s)
+        problem.load_factor = s
+        if isinstance(integrator, ImplicitEuler):
+            assert nls is not None
+            problem.inertia_weight = integrator.inertia_weight(state, h_try)
+            integrator.predictor(state, h_try, problem.y)
             problem.y.copy(x)
             problem.apply_dirichlet(x)
             result = nls.solve(x)
             timers.add("solve", result.wall_s)
-            reasons[result.reason_name] += 1
-            finite = bool(comm.allreduce(np.isfinite(x.getArray(readonly=True)).all(),
-                                         op=MPI.LAND))
-            if not result.converged or not finite:
-                status = f"diverged:{result.reason_name if finite else 'NON_FINITE'}"
+            stats["reasons"][result.reason_name] += 1
+            if not result.converged:
+                return f"diverged:{result.reason_name}", result
+            if not _all_finite([x], comm):
+                return "diverged:NON_FINITE", result
+            integrator.velocity(state, h_try, x, v_new)
+            return None, result
+        assert isinstance(integrator, ExplicitEuler)
+        with timers.phase("solve"):
+            integrator.step(state, h_try, problem.acceleration, work, x, v_new)
+            problem.apply_dirichlet(x)
+            # constrained dofs move with the prescribed motion: v = (x - u) / h there
+            va, xa, ua = v_new.array, x.getArray(readonly=True), state.u.getArray(readonly=True)
+            c = problem.constrained_dofs
+            va[c] = (xa[c] - ua[c]) / h_try
+        if not _all_finite([x, v_new], comm):
+            return "blew-up", None
+        e = diagnostics.record(x, v_new)
+        if not np.isfinite(e["total_energy"]) or e["total_energy"] > e0 + BLOWUP_FACTOR * e_ref:
+            return "blew-up", None
+        return None, None
+
+    def locals_for_summary() -> dict[str, Any]:
+        return {"scene": scene, "stats": stats, "timers": timers, "t_start": t_start,
+                "nls": nls, "probes": probes, "comm": comm, "cells": cells, "dofs": dofs,
+                "n": n, "t": t, "problem": problem, "merit": merit,
+                "probe_values": probe_values}
+
+    try:
+        if restart is None:
+            record(0, 0.0, 0.0, 0, 0, 0, 0.0)
+        first = steplog.rows[0]
+        e0, e_ref = first["total_energy"], diagnostics.reference_energy(first)
+        while t < t_end - 1e-12 * h_max and status == "ok":
+            t_step = time.perf_counter()
+            h_try = min(h, t_end - t)
+            tries = 0
+            while True:
+                failure, result = attempt(h_try)
+                if failure is None:
+                    break
+                if result is not None:
+                    stats["failed_its"] += result.newton_its
+                if not isinstance(integrator, ImplicitEuler):
+                    status = failure
+                    break
+                if tries >= scene.time.max_cutbacks:
+                    status = failure if scene.time.max_cutbacks == 0 else "cutback-limit"
+                    break
+                tries += 1
+                stats["cutbacks"] += 1
+                if log and comm.rank == 0:
+                    print(f"step {n + 1:5d}  {failure}: retrying with dt = {h_try / 2:.4g}",
+                          flush=True)
+                h_try *= 0.5
+            if status != "ok":
                 break
-            integrator.velocity(x, u, h, v)
-            x.copy(u)
-            newton.append(result.newton_its)
-            krylov.append(result.ksp_its)
-            completed = n
-            probe_values = record(n, t, result.newton_its, result.ksp_its,
-                                  time.perf_counter() - t_step)
+            state.advance(x, v_new, h_try)
+            t, n = t + h_try, n + 1
+            its = result.newton_its if result is not None else 0
+            kits = result.ksp_its if result is not None else 0
+            stats["newton"].append(its)
+            stats["krylov"].append(kits)
+            if tries:
+                h, good = h_try, 0
+            else:
+                good += 1
+                if h < h_max and good >= GROW_AFTER:
+                    h, good = min(2.0 * h, h_max), 0
+            wall = time.perf_counter() - t_step
+            stats["wall"].append(wall)
+            record(n, t, h_try, its, kits, tries, wall)
             if log and comm.rank == 0:
-                print(f"step {n:5d}  t = {t:.5g}  newton {result.newton_its:2d}  "
+                print(f"step {n:5d}  t = {t:.5g}  dt = {h_try:.4g}  newton {its:2d}  "
                       f"E = {steplog.rows[-1]['total_energy']:.6e}", flush=True)
+            if checkpoint_every and n % checkpoint_every == 0:
+                with timers.phase("output"):
+                    meta = {"step": n, "t": t, "h": h, "good": good, "h_prev": state.h_prev,
+                            "ranks": comm.size, "dofs": dofs,
+                            "scene": _comparable(scene.raw),
+                            "stats": {**stats, "reasons": dict(stats["reasons"])}}
+                    checkpoints.write(meta, state)
+                    write_summary(out / "summary.json",
+                                  _summary("running", locals_for_summary()), comm)
+    except KeyboardInterrupt:
+        status = "interrupted"
+        raise
+    except BaseException:
+        status = "error"
+        raise
     finally:
         steplog.close()
         writer.close()
-        wall = dict(timers.totals)
-        wall["solve"] = max(0.0, wall.get("solve", 0.0) - wall.get("assemble", 0.0))
-        for k in ("mesh", "compile", "assemble", "solve", "output"):
-            wall.setdefault(k, 0.0)
-        wall["total"] = time.perf_counter() - t_start
-        summary = {
-            "scene": {"path": scene.path, **scene.raw},
-            "versions": _versions(comm),
-            "status": status,
-            "cells": cells,
-            "dofs": dofs,
-            "steps": completed,
-            "steps_requested": steps,
-            "dt": h,
-            "t": completed * h,
-            "integrator": scene.time.integrator,
-            "degree": scene.discretization.degree,
-            "mass": scene.discretization.mass,
-            "quadrature_degree": problem.quadrature_degree,
-            "solver": {"prefix": nls.prefix, "preset": scene.solver.preset,
-                       "merit": merit, "options": nls.options, "reasons": dict(reasons)},
-            "wall_s": wall,
-            "newton_its": _stats(newton),
-            "ksp_its": _stats(krylov),
-            "probes": {n: [float(c) for c in probe_values[i]]
-                       for i, n in enumerate(probes.names)},
-        }
+        summary = _summary(status, locals_for_summary())
         write_summary(out / "summary.json", summary, comm)
-    fields(u, v)
+    fields(state.u, state.v)
     return RunResult(status, summary, steplog.rows, problem.u)
+
+
+def _summary(status: str, ctx: dict[str, Any]) -> dict[str, Any]:
+    """Assemble ``summary.json`` from the run's state."""
+    scene, stats, timers = ctx["scene"], ctx["stats"], ctx["timers"]
+    wall = dict(timers.totals)
+    wall["solve"] = max(0.0, wall.get("solve", 0.0) - wall.get("assemble", 0.0))
+    for k in ("mesh", "compile", "assemble", "solve", "output"):
+        wall.setdefault(k, 0.0)
+    wall["total"] = time.perf_counter() - ctx["t_start"]
+    nls = ctx["nls"]
+    probes = ctx["probes"]
+    return {
+        "scene": {"path": scene.path, **scene.raw},
+        "versions": _versions(ctx["comm"]),
+        "status": status,
+        "cells": ctx["cells"],
+        "dofs": ctx["dofs"],
+        "steps": ctx["n"],
+        "t": ctx["t"],
+        "t_end": scene.time.end,
+        "dt": scene.time.dt,
+        "integrator": scene.time.integrator,
+        "degree": scene.discretization.degree,
+        "mass": scene.discretization.mass,
+        "quadrature_degree": ctx["problem"].quadrature_degree,
+        "cutbacks": stats["cutbacks"],
+        "solver": None if nls is None else {
+            "prefix": nls.prefix, "preset": scene.solver.preset, "merit": ctx["merit"],
+            "options": nls.options, "reasons": dict(stats["reasons"]),
+            "failed_attempt_its": stats["failed_its"], "shortened_directions": nls.shortened},
+        "wall_s": wall,
+        "newton_its": _stats(stats["newton"]),
+        "ksp_its": _stats(stats["krylov"]),
+        "probes": {name: [float(c) for c in ctx["probe_values"][i]]
+                   for i, name in enumerate(probes.names)},
+    }

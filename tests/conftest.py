@@ -82,7 +82,7 @@ def make_scene(**sections: Any) -> Scene:
     return parse_scene(beam_scene(**sections), ROOT)
 
 
-def run_cli(*args: str, np: int = 1, timeout: float = 300) -> subprocess.CompletedProcess[str]:
+def run_cli(*args: str, np: int = 1, timeout: float = 120) -> subprocess.CompletedProcess[str]:
     """Run ``python -m solver ARGS`` (under ``mpirun -n np`` if np > 1) and capture output."""
     cmd = [sys.executable, "-m", "solver", *args]
     if np > 1:

@@ -120,12 +120,14 @@ def test_petsc_options_reach_the_step_solver(tmp_path):
     out = tmp_path / "o"
     proc = run_cli("run", str(scene), "--out", str(out), "--steps", "2",
                    "-elasto_snes_max_it", "1", "-snes_rtol", "1e-3")
-    assert proc.returncode == 1, proc.stderr  # one Newton iteration is not enough
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["status"] == "diverged:DIVERGED_MAX_IT"
     assert summary["solver"]["options"]["snes_max_it"] == "1"
     assert summary["solver"]["options"]["snes_rtol"] == "1e-3"
-    assert (out / "steps.csv").read_text().count("\n") == 2, "header and the initial state"
+    # one Newton iteration per attempt: steps fail with DIVERGED_MAX_IT and are cut back
+    assert summary["solver"]["reasons"].get("DIVERGED_MAX_IT", 0) >= 1, summary["solver"]
+    assert summary["cutbacks"] >= 1
+    assert set(summary["newton_its"]["per_step"]) <= {1}
+    assert proc.returncode == (0 if summary["status"] == "ok" else 1)
 
 
 def test_parse_petsc_args():

@@ -64,7 +64,7 @@ def hard_step_scene():
     return make_scene(
         material={"model": "neo-hookean", "youngs_modulus": 1e5, "poisson_ratio": 0.35,
                   "density": 1000.0},
-        time={"integrator": "implicit-euler", "dt": 0.5, "steps": 1},
+        time={"integrator": "implicit-euler", "dt": 0.5, "steps": 1, "max_cutbacks": 0},
         mesh={"generator": "box", "size": [1.0, 0.1, 0.1], "resolution": 0.05},
     )
 
