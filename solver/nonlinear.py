@@ -22,9 +22,12 @@ direction and accepts the iterate as converged (reason :data:`CONVERGED_ROUNDOFF
 with ``scale`` the sum of the magnitudes of the energy terms at the iterate. Any other
 line-search failure is a failed step.
 
+Descent: where ``g`` is not convex (large deformation) the Newton direction can point uphill
+(``dg . dx > 0``); the pre-check then reverses it, so ``bt`` always searches downhill.
+
 Inversion safeguard: for materials undefined at ``J <= 0`` the same pre-check halves the
 Newton direction until ``g`` is finite at the full trial step, so ``bt`` never sees ``ln J`` of an
-inverted element.
+inverted element (the initial guess itself is made finite by the time loop).
 """
 
 from __future__ import annotations
@@ -185,6 +188,7 @@ class NonlinearSolver:
         self._relative_decrement = math.inf
         self._g_previous = math.inf
         self.shortened = 0
+        self.reversed = 0
         self._timer = timer or (lambda phase, s: None)
         comm = problem.J.getComm()
         self.snes = PETSc.SNES().create(comm)
@@ -235,7 +239,13 @@ class NonlinearSolver:
         """Line-search pre-check on the direction ``y`` (trial points are ``x - a y``)."""
         terms = self.problem.terms(x)
         g, scale = sum(terms.values()), sum(abs(v) for v in terms.values())
-        decrement = abs(self.b.dot(y))  # SNES keeps F(x) in self.b
+        slope = self.b.dot(y)  # SNES keeps F(x) in self.b; trial points are x - a y
+        if slope < 0.0:
+            # negative curvature made the Newton direction an ascent direction: reverse it
+            y.scale(-1.0)
+            slope = -slope
+            self.reversed += 1
+        decrement = slope
         self._relative_decrement = decrement / scale if scale > 0.0 else 0.0
         stalled = abs(g - self._g_previous) <= STALL * scale
         self._g_previous = g

@@ -201,13 +201,24 @@ _TIME_GRID = re.compile(
 
 
 def trim_xdmf(path: Path, t_max: float) -> None:
-    """Remove the time steps after ``t_max`` from a dolfinx XDMF file (for a restart)."""
+    """Remove the time steps after ``t_max`` from a dolfinx XDMF file and its HDF5 data.
+
+    Used on rank 0 before a restart appends to the file again.
+    """
+    import h5py
+
+    limit = t_max * (1 + 1e-12) + 1e-300
     text = path.read_text()
 
     def keep(match: re.Match[str]) -> str:
-        return match.group(0) if float(match.group(1)) <= t_max * (1 + 1e-12) else ""
+        return match.group(0) if float(match.group(1)) <= limit else ""
 
     path.write_text(_TIME_GRID.sub(keep, text))
+    with h5py.File(path.with_suffix(".h5"), "a") as h5:
+        for group in h5.get("Function", {}).values():
+            for name in list(group):
+                if float(name.replace("_", ".")) > limit:
+                    del group[name]
 
 
 def write_summary(path: Path, summary: dict[str, Any], comm: MPI.Comm) -> None:

@@ -148,6 +148,8 @@ class Scene:
     dirichlet: tuple[Dirichlet, ...] = ()
     traction: tuple[Traction, ...] = ()
     initial_velocity: tuple[float, float, float] | None = None
+    initial_spin: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
+    """``(omega, center)``: an initial rigid rotation ``v += omega x (X - center)``."""
     initial_reflection: Reflection | None = None
     output: OutputSpec = field(default_factory=OutputSpec)
     solver: SolverSpec = field(default_factory=SolverSpec)
@@ -162,7 +164,7 @@ _SECTIONS: dict[str, set[str]] = {
     "gravity": {"acceleration"},
     "dirichlet": {"group", "displacement", "components", "ramp", "rotation"},
     "traction": {"group", "value"},
-    "initial": {"velocity", "reflect"},
+    "initial": {"velocity", "angular_velocity", "center", "reflect"},
     "output": {"every", "xdmf", "probes"},
     "solver": {"preset", "options"},
 }
@@ -455,6 +457,12 @@ def parse_scene(data: dict[str, Any], base: Path, path: Path | None = None) -> S
         if "velocity" not in initial
         else _vector(initial["velocity"], "initial.velocity"),  # type: ignore[arg-type]
         initial_reflection=reflection,
+        initial_spin=None
+        if "angular_velocity" not in initial
+        else (
+            _vector(initial["angular_velocity"], "initial.angular_velocity"),  # type: ignore[arg-type]
+            _vector(initial.get("center", [0.0, 0.0, 0.0]), "initial.center"),  # type: ignore[arg-type]
+        ),
         output=_output(data),
         solver=_solver(data),
         raw=data,

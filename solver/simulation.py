@@ -244,17 +244,25 @@ class _Checkpoints:
 
 
 def _initial_state(scene: Scene, problem: Problem, X: PETSc.Vec, state: State) -> None:
-    """Set ``u_0`` (zero, or a reflection of the body) and ``v_0`` (Dirichlet dofs at rest)."""
+    """Set ``u_0`` (zero, or a reflection of the body) and ``v_0`` (Dirichlet dofs at rest).
+
+    ``v_0 = velocity + omega x (X - center)`` from ``[initial]``.
+    """
     if scene.initial_reflection is not None:
         ref = scene.initial_reflection
         n = np.asarray(ref.normal) / np.linalg.norm(ref.normal)
-        Xa = X.getArray(readonly=True).reshape(-1, 3)
-        dist = (Xa - np.asarray(ref.point)) @ n
+        dist = (X.getArray(readonly=True).reshape(-1, 3) - np.asarray(ref.point)) @ n
         state.u.setArray((-2.0 * dist[:, None] * n[None, :]).ravel())
+    Xa = X.getArray(readonly=True).reshape(-1, 3)
+    v = np.zeros_like(Xa)
     if scene.initial_velocity is not None:
-        arr = np.tile(np.asarray(scene.initial_velocity), state.v.getLocalSize() // 3)
-        arr[problem.constrained_dofs] = 0.0
-        state.v.setArray(arr)
+        v += np.asarray(scene.initial_velocity)
+    if scene.initial_spin is not None:
+        omega, center = (np.asarray(a) for a in scene.initial_spin)
+        v += np.cross(omega, Xa - center)
+    arr = v.ravel()
+    arr[problem.constrained_dofs] = 0.0
+    state.v.setArray(arr)
 
 
 def run(
@@ -384,6 +392,10 @@ def run(
             integrator.predictor(state, h_try, problem.y)
             problem.y.copy(x)
             problem.apply_dirichlet(x)
+            if not np.isfinite(problem.objective(None, x)):
+                # the predictor inverts elements (ln J undefined): start from u_n instead
+                state.u.copy(x)
+                problem.apply_dirichlet(x)
             result = nls.solve(x)
             timers.add("solve", result.wall_s)
             stats["reasons"][result.reason_name] += 1
@@ -513,7 +525,8 @@ def _summary(status: str, ctx: dict[str, Any]) -> dict[str, Any]:
         "solver": None if nls is None else {
             "prefix": nls.prefix, "preset": scene.solver.preset, "merit": ctx["merit"],
             "options": nls.options, "reasons": dict(stats["reasons"]),
-            "failed_attempt_its": stats["failed_its"], "shortened_directions": nls.shortened},
+            "failed_attempt_its": stats["failed_its"], "shortened_directions": nls.shortened,
+            "reversed_directions": nls.reversed},
         "wall_s": wall,
         "newton_its": _stats(stats["newton"]),
         "ksp_its": _stats(stats["krylov"]),

@@ -24,6 +24,10 @@ def write_scene(path, data):
             return "[" + ", ".join(value(x) for x in v) + "]"
         if isinstance(v, dict):
             return "{ " + ", ".join(f"{k} = {value(x)}" for k, x in v.items()) + " }"
+        if isinstance(v, float) and v != v:
+            return "nan"
+        if isinstance(v, float) and abs(v) == float("inf"):
+            return "inf" if v > 0 else "-inf"
         return repr(v)
 
     lines = []
@@ -79,6 +83,35 @@ def test_bad_input_under_mpirun_neither_hangs_nor_repeats(tmp_path, case):
     errors = [line for line in proc.stderr.splitlines() if line.startswith("error: ")]
     assert len(errors) == 1 and needle in errors[0], proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+@pytest.mark.serial
+@pytest.mark.parametrize(
+    ("case", "needle"),
+    [("hex", "only 4-node tetrahedra"), ("nogroups", "no volume physical group")],
+)
+def test_unusable_meshes_are_one_line_errors_on_two_ranks(tmp_path, case, needle):
+    from test_meshes import write_gmsh_box
+
+    mesh = tmp_path / f"{case}.msh"
+    write_gmsh_box(mesh, hexahedra=case == "hex", groups=case == "hex")
+    scene = write_scene(tmp_path / "s.toml", {**beam_scene(dirichlet=None),
+                                              "mesh": {"file": str(mesh)}})
+    proc = run_cli("run", str(scene), "--out", str(tmp_path / "o"), np=2, timeout=120)
+    errors = [line for line in proc.stderr.splitlines() if line.startswith("error: ")]
+    assert proc.returncode == 2 and len(errors) == 1 and needle in errors[0], proc.stderr
+
+
+@pytest.mark.serial
+def test_contradictory_and_non_finite_values(tmp_path):
+    for data, needle in (
+        (bad(time__end=1.0), "exactly one of time.end and time.steps"),
+        (bad(material__youngs_modulus=float("nan")), "material.youngs_modulus must be finite"),
+        (bad(material__density=float("inf")), "material.density must be finite"),
+    ):
+        scene = write_scene(tmp_path / "s.toml", data)
+        proc = run_cli("run", str(scene), "--out", str(tmp_path / "o"))
+        assert proc.returncode == 2 and needle in proc.stderr, proc.stderr
 
 
 @pytest.mark.serial

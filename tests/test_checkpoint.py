@@ -1,0 +1,107 @@
+"""Checkpoint and restart: a continued run matches an uninterrupted one row for row."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+from mpi4py import MPI
+
+import meshio
+import pytest
+from conftest import ROOT, beam_scene, make_scene, mpi_env
+from test_cli import write_scene
+
+from solver.output import parse_steps
+from solver.scene import with_overrides
+from solver.simulation import RestartError, run
+
+COMPARED = ("step", "t", "dt", "newton_its", "kinetic", "elastic", "potential", "total_energy",
+            "com_z", "tip_uz", "cutbacks")
+
+
+def scene(steps=10):
+    return make_scene(time={"integrator": "bdf2", "dt": 0.02, "steps": steps},
+                      output={"xdmf": True, "every": 1, "probes": {"tip": [1.0, 0.05, 0.05]}})
+
+
+def same_rows(a, b):
+    assert len(a) == len(b)
+    for ra, rb in zip(a, b, strict=True):
+        for key in COMPARED:
+            assert ra[key] == pytest.approx(rb[key], rel=1e-12, abs=1e-15), (ra["step"], key)
+
+
+def test_restart_continues_row_for_row(shared_tmp):
+    full = run(scene(10), shared_tmp / "full")
+    part = run(scene(10), shared_tmp / "part", checkpoint_every=4)  # checkpoints at 4 and 8
+    assert part.status == "ok"
+    # continue from the last checkpoint (step 8) into a new folder and into the same one
+    for target in ("cont", "part"):
+        cont = run(scene(10), shared_tmp / target, restart=shared_tmp / "part")
+        assert cont.status == "ok" and cont.summary["steps"] == 10
+        same_rows(parse_steps(shared_tmp / target / "steps.csv"), full.rows)
+        assert cont.summary["newton_its"]["per_step"] == full.summary["newton_its"]["per_step"]
+
+
+def test_restart_extends_a_finished_run(shared_tmp):
+    run(scene(6), shared_tmp / "a", checkpoint_every=3)
+    longer = run(with_overrides(scene(6), 10), shared_tmp / "a", restart=shared_tmp / "a")
+    full = run(scene(10), shared_tmp / "b")
+    same_rows(longer.rows, full.rows)
+    if MPI.COMM_WORLD.rank == 0:
+        with meshio.xdmf.TimeSeriesReader(str(shared_tmp / "a" / "displacement.xdmf")) as r:
+            r.read_points_cells()
+            times = [r.read_data(k)[0] for k in range(r.num_steps)]
+        assert times == pytest.approx([0.02 * n for n in range(11)]), "no step twice"
+
+
+def test_restart_of_another_scene_is_refused(shared_tmp):
+    run(scene(4), shared_tmp / "a", checkpoint_every=2)
+    other = make_scene(time={"integrator": "bdf2", "dt": 0.01, "steps": 4})
+    with pytest.raises(RestartError, match="another scene"):
+        run(other, shared_tmp / "b", restart=shared_tmp / "a")
+    with pytest.raises(RestartError, match="no checkpoint"):
+        run(scene(4), shared_tmp / "c", restart=shared_tmp / "nothing")
+
+
+@pytest.mark.serial
+def test_a_killed_run_keeps_valid_files_and_restarts(tmp_path):
+    data = beam_scene(time={"integrator": "implicit-euler", "dt": 0.01, "steps": 60},
+                      discretization={"degree": 2, "mass": "consistent"},
+                      output={"xdmf": True, "probes": {"tip": [1.0, 0.05, 0.05]}})
+    path = write_scene(tmp_path / "s.toml", data)
+    out = tmp_path / "killed"
+    env = {**os.environ, **mpi_env(), "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen([sys.executable, "-m", "solver", "run", str(path), "--out", str(out),
+                             "--checkpoint-every", "5"], env=env, cwd=ROOT,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    meta = out / "checkpoint" / "meta.json"
+    deadline = time.time() + 120
+    while time.time() < deadline and proc.poll() is None:
+        if meta.is_file() and json.loads(meta.read_text())["step"] >= 10:
+            break
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    killed_at = json.loads(meta.read_text())["step"]
+    assert killed_at < 60, "the run was killed before it finished"
+    rows = parse_steps(out / "steps.csv")
+    assert len(rows) >= killed_at + 1
+    assert json.loads((out / "summary.json").read_text())["status"] == "running"
+    with meshio.xdmf.TimeSeriesReader(str(out / "displacement.xdmf")) as r:
+        r.read_points_cells()
+        assert r.num_steps >= killed_at + 1
+        r.read_data(r.num_steps - 1)
+
+    subprocess.run([sys.executable, "-m", "solver", "run", str(path), "--out", str(out),
+                    "--restart", str(out)], env=env, cwd=ROOT, check=True,
+                   capture_output=True)
+    subprocess.run([sys.executable, "-m", "solver", "run", str(path), "--out",
+                    str(tmp_path / "full")], env=env, cwd=ROOT, check=True, capture_output=True)
+    same_rows(parse_steps(out / "steps.csv"), parse_steps(tmp_path / "full" / "steps.csv"))
+    assert json.loads((out / "summary.json").read_text())["status"] == "ok"
