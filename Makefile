@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.solver-installed
 NP ?= 2
 
-.PHONY: setup demo test lint test-debian13 clean
+.PHONY: setup demo test lint stress test-debian13 clean
 
 setup: $(STAMP)
 
@@ -25,6 +25,10 @@ test: $(STAMP) lint
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/mypy
+
+## make stress: the stress suite table (demos/stress_tests.py) in out/stress/stress.csv
+stress: $(STAMP)
+	mpirun -n $(NP) $(PY) demos/stress_tests.py --out out/stress
 
 ## make test-debian13: the same suite on Debian 13's dolfinx 0.9 (debootstrap root, cached)
 test-debian13:

@@ -7,20 +7,25 @@ an options prefix (:data:`DEFAULT_PREFIX`), so command-line options such as
 ``-elasto_snes_rtol 1e-10`` or ``-elasto_ksp_type cg`` reach it; options of a preset are only
 defaults under them.
 
-Round-off floor: ``g`` is a sum of many terms, so once the Newton decrement
-``delta = |dg . dx|`` falls to about ``1e-14`` of the magnitudes of those terms no trial point
-can show an Armijo decrease; ``bt`` then backtracks to ``DIVERGED_LINE_SEARCH`` (PETSc 3.18) or
-keeps accepting tiny steps until ``DIVERGED_MAX_IT`` (PETSc 3.22), although the iterate has
-converged. A line-search pre-check therefore computes ``delta`` and ``g`` for every Newton
-direction and accepts the iterate as converged (reason :data:`CONVERGED_ROUNDOFF`) when
+Round-off floor: ``g`` is a sum of many terms and, for stiff materials, ``psi`` itself is a
+difference of terms of size ``mu``; once the Newton decrement ``delta = |dg . dx|`` is near the
+round-off of ``g`` no trial point can show an Armijo decrease: ``bt`` then backtracks to
+``DIVERGED_LINE_SEARCH`` (PETSc 3.18) or keeps accepting tiny steps until ``DIVERGED_MAX_IT``
+(PETSc 3.22), although the iterate has (nearly) converged. A line-search pre-check computes
+``delta`` and ``g`` for every Newton direction (``scale`` is the sum of the magnitudes of the
+energy terms) and
 
-* ``delta <= ROUNDOFF_DECREMENT * scale``, or
-* the last iteration changed ``g`` by less than ``STALL * scale`` and
-  ``delta <= NEAR_ROUNDOFF_DECREMENT * scale``, or
-* ``bt`` failed at an iterate with ``delta <= NEAR_ROUNDOFF_DECREMENT * scale``,
+* stops the solve as converged (reason :data:`CONVERGED_ROUNDOFF`) when
+  ``delta <= ROUNDOFF_DECREMENT * scale``;
+* switches the acceptance test from the energy to the residual norm, as PolyFEM does near
+  convergence, when ``delta <= GRADIENT_SWITCH * scale`` and the last line search stalled (it
+  gained less than ``STALL`` of the decrement it was offered), and likewise when ``bt`` fails at
+  such a decrement: full Newton steps are then taken while they
+  decrease ``||F||``, until ``||F|| <= max(atol, rtol ||F_0||)`` or until ``||F||`` stops
+  decreasing (its own round-off floor) with a Newton correction below ``POLISH_STEP ||x||``;
+  both count as :data:`CONVERGED_ROUNDOFF`.
 
-with ``scale`` the sum of the magnitudes of the energy terms at the iterate. Any other
-line-search failure is a failed step.
+Any other line-search failure is a failed step.
 
 Descent: where ``g`` is not convex (large deformation) the Newton direction can point uphill
 (``dg . dx > 0``); the pre-check then reverses it, so ``bt`` always searches downhill.
@@ -49,11 +54,17 @@ CONVERGED_ROUNDOFF = 100
 ROUNDOFF_DECREMENT = 1e-13
 """Relative Newton decrement at which an iterate is converged to the round-off of ``g``."""
 
-NEAR_ROUNDOFF_DECREMENT = 1e-10
-"""Relative decrement under which a stalled line search is still taken as convergence."""
+GRADIENT_SWITCH = 1e-6
+"""Relative decrement under which a stalled energy line search switches to the residual."""
 
-STALL = 1e-14
-"""Relative change of ``g`` over a Newton iteration that counts as no progress."""
+STALL = 1e-3
+"""A line search that gains less than this fraction of the offered decrement has stalled."""
+
+POLISH_MAX_IT = 8
+"""Residual-decreasing Newton steps allowed after the switch."""
+
+POLISH_STEP = 1e-8
+"""Relative Newton correction under which a residual at its floor counts as converged."""
 
 PRESETS: dict[str, dict[str, str]] = {
     "newton-lu": {
@@ -62,7 +73,7 @@ PRESETS: dict[str, dict[str, str]] = {
         "snes_rtol": "1e-9",
         "snes_atol": "1e-12",
         "snes_stol": "0",
-        "snes_max_it": "50",
+        "snes_max_it": "100",
         "ksp_type": "preonly",
         "pc_type": "lu",
         "pc_factor_mat_solver_type": "mumps",
@@ -73,7 +84,7 @@ PRESETS: dict[str, dict[str, str]] = {
         "snes_rtol": "1e-9",
         "snes_atol": "1e-12",
         "snes_stol": "0",
-        "snes_max_it": "50",
+        "snes_max_it": "100",
         "ksp_type": "cg",
         "ksp_rtol": "1e-10",
         "ksp_max_it": "1000",
@@ -184,9 +195,10 @@ class NonlinearSolver:
         self.prefix = prefix
         self.merit = merit
         self.safeguard = safeguard
-        self._roundoff = False
+        self._stop: str | None = None
         self._relative_decrement = math.inf
         self._g_previous = math.inf
+        self._decrement_previous = math.inf
         self.shortened = 0
         self.reversed = 0
         self._timer = timer or (lambda phase, s: None)
@@ -200,6 +212,8 @@ class NonlinearSolver:
             self.snes.setObjective(self._timed(problem.objective))
             self.snes.setLineSearchPreCheck(self._timed(self._precheck))
         self.snes.setFunction(self._timed(problem.residual), self.b)
+        self._f0 = 0.0
+        self.snes.setMonitor(self._monitor)
         self.snes.setJacobian(self._timed(problem.jacobian), problem.J)
         problem.J.setNearNullSpace(problem.nearnullspace)
         self.options = self._set_options(PRESETS[preset], options or {})
@@ -247,13 +261,14 @@ class NonlinearSolver:
             self.reversed += 1
         decrement = slope
         self._relative_decrement = decrement / scale if scale > 0.0 else 0.0
-        stalled = abs(g - self._g_previous) <= STALL * scale
-        self._g_previous = g
-        if decrement <= ROUNDOFF_DECREMENT * scale or (
-            stalled and decrement <= NEAR_ROUNDOFF_DECREMENT * scale
-        ):
-            self._roundoff = True
-            y.set(0.0)  # stops the solve; reported as CONVERGED_ROUNDOFF
+        stalled = self._g_previous - g < STALL * self._decrement_previous
+        self._g_previous, self._decrement_previous = g, decrement
+        if decrement <= ROUNDOFF_DECREMENT * scale:
+            self._stop = "roundoff"
+        elif stalled and decrement <= GRADIENT_SWITCH * scale:
+            self._stop = "switch"
+        if self._stop is not None:
+            y.set(0.0)  # a zero direction ends the solve; solve() reads _stop
             return
         if self.safeguard:
             trial = x.duplicate()
@@ -264,6 +279,35 @@ class NonlinearSolver:
                 y.scale(0.5)
                 self.shortened += 1
 
+    def _monitor(self, snes: Any, its: int, fnorm: float) -> None:
+        if its == 0:
+            self._f0 = fnorm
+
+    def _polish(self) -> tuple[bool, int]:
+        """Newton steps accepted on residual decrease; True when the tolerance is met."""
+        rtol, atol, _, _ = self.snes.getTolerances()
+        target = max(atol, rtol * self._f0)
+        F, du, trial = self.b, self.x.duplicate(), self.x.duplicate()
+        J, ksp = self.problem.J, self.snes.getKSP()
+        problem = self.problem
+        problem.residual(None, self.x, F)
+        fnorm = F.norm()
+        for k in range(POLISH_MAX_IT):
+            if fnorm <= target:
+                return True, k
+            problem.jacobian(None, self.x, J, J)
+            ksp.solve(F, du)
+            trial.waxpy(-1.0, du, self.x)
+            problem.residual(None, trial, F)
+            new = F.norm()
+            if not new < fnorm:
+                # the residual is at its own round-off floor: converged if the Newton
+                # correction no longer changes the displacement
+                return du.norm() <= POLISH_STEP * max(self.x.norm(), 1e-300), k + 1
+            trial.copy(self.x)
+            fnorm = new
+        return fnorm <= target, POLISH_MAX_IT
+
     def solve(self, x: PETSc.Vec) -> SolveResult:
         """Minimise ``g`` from the initial guess ``x`` (overwritten with the solution).
 
@@ -272,21 +316,30 @@ class NonlinearSolver:
         """
         t0 = time.perf_counter()
         x.copy(self.x)
-        self._roundoff = False
+        self._stop = None
         self._relative_decrement = math.inf
-        self._g_previous = math.inf
+        self._g_previous = self._decrement_previous = math.inf
         self.snes.solve(None, self.x)
         reason = int(self.snes.getConvergedReason())
-        failed_ls = reason == PETSc.SNES.ConvergedReason.DIVERGED_LINE_SEARCH
-        if (self._roundoff and (failed_ls or reason > 0)) or (
-            failed_ls and self._relative_decrement <= NEAR_ROUNDOFF_DECREMENT
-        ):
+        its = int(self.snes.getIterationNumber())
+        ksp_its = int(self.snes.getLinearSolveIterations())
+        stuck = reason == PETSc.SNES.ConvergedReason.DIVERGED_LINE_SEARCH
+        if self._stop == "roundoff":
             reason = CONVERGED_ROUNDOFF
+        elif self._stop == "switch" or (
+            stuck and self.merit == "energy" and self._relative_decrement <= GRADIENT_SWITCH
+        ):
+            t_polish = time.perf_counter()
+            done, extra = self._polish()
+            self._timer("assemble", time.perf_counter() - t_polish)
+            its, ksp_its = its + extra, ksp_its + extra
+            reason = CONVERGED_ROUNDOFF if done else int(
+                PETSc.SNES.ConvergedReason.DIVERGED_LINE_SEARCH)
         self.x.copy(x)
         return SolveResult(
             reason=reason,
-            newton_its=int(self.snes.getIterationNumber()),
-            ksp_its=int(self.snes.getLinearSolveIterations()),
+            newton_its=its,
+            ksp_its=ksp_its,
             wall_s=time.perf_counter() - t0,
         )
 

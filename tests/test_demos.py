@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import subprocess
@@ -35,3 +36,27 @@ def test_cantilever_demo_serial_and_two_ranks(tmp_path):
         tips.append(np.array(summary["probes"]["tip"]))
     assert tips[0][2] < -0.05, "the tip falls under gravity"
     assert np.linalg.norm(tips[1] - tips[0]) < 1e-8 * np.linalg.norm(tips[0])
+
+
+@pytest.mark.serial
+@pytest.mark.parametrize("np_", [1, 2])
+def test_stress_suite_table(tmp_path, np_):
+    proc = run_demo("stress_tests.py", tmp_path, np_, "--resolution", "0.1")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    with open(tmp_path / "stress.csv") as f:
+        rows = list(csv.DictReader(f))
+    by = {(r["case"], r["variant"]): r for r in rows}
+    explicit = [r for r in rows if r["case"] == "explicit-euler"]
+    assert explicit[0]["status"] == "blew-up" and explicit[-1]["status"] == "ok"
+    for r in rows:
+        if r["case"] == "implicit-euler":
+            assert r["status"] == "ok" and float(r["value"]) <= 1e-12, r
+        if r["case"] in ("twist 2 turns", "dt = 1 s", "free flight") or r["case"].startswith("nu="):
+            assert r["status"] == "ok", r
+    for nu in ("0.49", "0.499"):
+        p1, p2 = float(by[(f"nu={nu}", "P1")]["value"]), float(by[(f"nu={nu}", "P2")]["value"])
+        assert p1 < 0.8 < 0.95 < p2, f"nu={nu}: P1 {p1} locks, P2 {p2} does not"
+    assert abs(float(by[("inverted start", "stable-neo-hookean")]["value"]) - 1) < 0.01
+    assert by[("inverted start", "neo-hookean")]["status"] == "cutback-limit"
+    assert all(int(r["cutbacks"]) == 0 for r in rows if r["case"] == "dt = 1 s")
+    assert float(by[("free flight", "h=1/24")]["value"]) < 1e-10

@@ -100,7 +100,8 @@ def test_failed_steps_are_cut_back_and_visible(shared_tmp):
 
 
 def test_cutback_limit_is_a_status(shared_tmp):
-    result = run(hard(1), shared_tmp, merit="residual")
+    # with 50 Newton iterations the residual merit fails at dt = 0.5 and at 0.25
+    result = run(hard(1), shared_tmp, merit="residual", petsc_options={"snes_max_it": "50"})
     assert result.status == "cutback-limit"
     assert len(result.rows) == 1, "the failed step is not recorded"
 
