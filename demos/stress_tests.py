@@ -111,7 +111,7 @@ for degree in (1, 2):
         output={"xdmf": False, "probes": {"mid": [0.5, 0.1, 0.1]}},
     )
     res, wall = timed(twist, f"twist{degree}")
-    record("twist 2 turns", f"P{degree}", res, "max |u| at x=0.5 (m)",
+    record("twist 2 turns", f"P{degree}", res, "max u_yz at x=0.5 (m)",
            max(math.hypot(r["mid_uy"], r["mid_uz"]) for r in res.rows), wall)
 
 # 3. near-incompressibility: P1 locking against P2

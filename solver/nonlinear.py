@@ -66,25 +66,24 @@ POLISH_MAX_IT = 8
 POLISH_STEP = 1e-8
 """Relative Newton correction under which a residual at its floor counts as converged."""
 
+_NEWTON = {
+    "snes_type": "newtonls",
+    "snes_linesearch_type": "bt",
+    "snes_rtol": "1e-9",
+    "snes_atol": "1e-12",
+    "snes_stol": "0",
+    "snes_max_it": "100",
+}
+
 PRESETS: dict[str, dict[str, str]] = {
     "newton-lu": {
-        "snes_type": "newtonls",
-        "snes_linesearch_type": "bt",
-        "snes_rtol": "1e-9",
-        "snes_atol": "1e-12",
-        "snes_stol": "0",
-        "snes_max_it": "100",
+        **_NEWTON,
         "ksp_type": "preonly",
         "pc_type": "lu",
         "pc_factor_mat_solver_type": "mumps",
     },
     "newton-cg-gamg": {
-        "snes_type": "newtonls",
-        "snes_linesearch_type": "bt",
-        "snes_rtol": "1e-9",
-        "snes_atol": "1e-12",
-        "snes_stol": "0",
-        "snes_max_it": "100",
+        **_NEWTON,
         "ksp_type": "cg",
         "ksp_rtol": "1e-10",
         "ksp_max_it": "1000",

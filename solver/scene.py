@@ -328,13 +328,18 @@ def _time(data: dict[str, Any]) -> TimeSpec:
     return TimeSpec(integrator, dt, steps, max_cutbacks)
 
 
+def _group(sec: dict[str, Any], where: str) -> str:
+    group = sec.get("group")
+    if not isinstance(group, str) or not group:
+        raise SceneError(f"{where}.group must be a group name, got {group!r}")
+    return group
+
+
 def _dirichlet(data: dict[str, Any]) -> tuple[Dirichlet, ...]:
     out = []
     for i, sec in enumerate(data.get("dirichlet", [])):
         where = f"dirichlet[{i}]"
-        group = sec.get("group")
-        if not isinstance(group, str) or not group:
-            raise SceneError(f"{where}.group must be a group name, got {group!r}")
+        group = _group(sec, where)
         names = sec.get("components", ["x", "y", "z"])
         if (
             not isinstance(names, list)
@@ -381,9 +386,7 @@ def _traction(data: dict[str, Any]) -> tuple[Traction, ...]:
     out = []
     for i, sec in enumerate(data.get("traction", [])):
         where = f"traction[{i}]"
-        group = sec.get("group")
-        if not isinstance(group, str) or not group:
-            raise SceneError(f"{where}.group must be a group name, got {group!r}")
+        group = _group(sec, where)
         if "value" not in sec:
             raise SceneError(f"{where}.value is missing")
         out.append(Traction(group, _vector(sec["value"], f"{where}.value")))  # type: ignore[arg-type]
