@@ -7,11 +7,11 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.solver-installed
 NP ?= 2
 
-.PHONY: setup demo test lint stress test-debian13 clean
+.PHONY: setup demo test lint stress compare test-debian13 clean
 
 setup: $(STAMP)
 
-$(STAMP): pyproject.toml scripts/setup.sh
+$(STAMP): pyproject.toml scripts/setup.sh scripts/debian-packages.txt
 	scripts/setup.sh $(VENV)
 
 ## make demo: the neo-Hookean cantilever under mpirun -n 2, output in out/cantilever/
@@ -29,6 +29,10 @@ lint: $(STAMP)
 ## make stress: the stress suite table (demos/stress_tests.py) in out/stress/stress.csv
 stress: $(STAMP)
 	mpirun -n $(NP) $(PY) demos/stress_tests.py --out out/stress
+
+## make compare: mass-spring against FEM on the cantilever (table, CSV, PNG in out/compare/)
+compare: $(STAMP)
+	mpirun -n $(NP) $(PY) demos/mass_spring_vs_fem.py --out out/compare
 
 ## make test-debian13: the same suite on Debian 13's dolfinx 0.9 (debootstrap root, cached)
 test-debian13:

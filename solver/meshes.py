@@ -131,12 +131,7 @@ def _to_dolfinx(comm: MPI.Comm, build: Any, source: str) -> MeshData:
     return MeshData(mesh, ct, ft, groups)
 
 
-def read_msh(path: str | Path, comm: MPI.Comm = MPI.COMM_WORLD) -> MeshData:
-    """Read a gmsh ``.msh`` file of tetrahedra with named physical groups.
-
-    Raises:
-        MeshError: for a missing file, non-tetrahedral cells or a file without groups.
-    """
+def _msh_builder(path: str | Path) -> tuple[Any, str]:
     path = Path(path)
     if not path.is_file():
         raise MeshError(f"mesh file {str(path)!r} does not exist")
@@ -144,18 +139,10 @@ def read_msh(path: str | Path, comm: MPI.Comm = MPI.COMM_WORLD) -> MeshData:
     def build(gmsh: Any) -> None:
         gmsh.merge(str(path))
 
-    return _to_dolfinx(comm, build, str(path))
+    return build, str(path)
 
 
-def box(
-    size: tuple[float, float, float],
-    resolution: float,
-    comm: MPI.Comm = MPI.COMM_WORLD,
-) -> MeshData:
-    """Mesh the box ``[0, Lx] x [0, Ly] x [0, Lz]`` with tetrahedra of size about ``resolution``.
-
-    The volume is the group ``body``; the faces are ``xmin, xmax, ymin, ymax, zmin, zmax``.
-    """
+def _box_builder(size: tuple[float, float, float], resolution: float) -> tuple[Any, str]:
     lx, ly, lz = (float(s) for s in size)
 
     def build(gmsh: Any) -> None:
@@ -176,11 +163,111 @@ def box(
         gmsh.option.setNumber("Mesh.CharacteristicLengthMax", resolution)
         gmsh.model.mesh.generate(3)
 
-    return _to_dolfinx(comm, build, "box generator")
+    return build, "box generator"
+
+
+def _builder(spec: Any) -> tuple[Any, str]:
+    if spec.file is not None:
+        return _msh_builder(spec.file)
+    return _box_builder(spec.size, spec.resolution)
+
+
+def read_msh(path: str | Path, comm: MPI.Comm = MPI.COMM_WORLD) -> MeshData:
+    """Read a gmsh ``.msh`` file of tetrahedra with named physical groups.
+
+    Raises:
+        MeshError: for a missing file, non-tetrahedral cells or a file without groups.
+    """
+    return _to_dolfinx(comm, *_msh_builder(path))
+
+
+def box(
+    size: tuple[float, float, float],
+    resolution: float,
+    comm: MPI.Comm = MPI.COMM_WORLD,
+) -> MeshData:
+    """Mesh the box ``[0, Lx] x [0, Ly] x [0, Lz]`` with tetrahedra of size about ``resolution``.
+
+    The volume is the group ``body``; the faces are ``xmin, xmax, ymin, ymax, zmin, zmax``.
+    """
+    return _to_dolfinx(comm, *_box_builder(size, resolution))
 
 
 def from_spec(spec: Any, comm: MPI.Comm = MPI.COMM_WORLD) -> MeshData:
     """Return the mesh that a :class:`solver.scene.MeshSpec` describes."""
-    if spec.file is not None:
-        return read_msh(spec.file, comm)
-    return box(spec.size, spec.resolution, comm)
+    return _to_dolfinx(comm, *_builder(spec))
+
+
+@dataclass
+class RawMesh:
+    """The gmsh mesh itself, serial, as arrays (for the mass-spring model).
+
+    Attributes:
+        points: vertex coordinates, shape ``(n, 3)``.
+        tets: vertex indices of the tetrahedra, shape ``(m, 4)``.
+        facets: triangles (vertex indices, shape ``(k, 3)``) of every facet group by name.
+        groups: ``name -> (dim, tag)`` as in :class:`MeshData`.
+    """
+
+    points: np.ndarray
+    tets: np.ndarray
+    facets: dict[str, np.ndarray]
+    groups: dict[str, tuple[int, int]]
+
+    def facet_vertices(self, name: str) -> np.ndarray:
+        """Return the vertices of the facet group ``name``.
+
+        Raises:
+            MeshError: if there is no facet group of that name (the message lists the groups).
+        """
+        if name not in self.facets:
+            info = MeshData(None, None, None, self.groups).describe_groups()
+            raise MeshError(f"the mesh has no facet group {name!r}; {info}")
+        return np.unique(self.facets[name])
+
+
+def raw_from_spec(spec: Any) -> RawMesh:
+    """Mesh a :class:`solver.scene.MeshSpec` with gmsh in this process and return the arrays.
+
+    Raises:
+        MeshError: as :func:`from_spec`.
+    """
+    build, source = _builder(spec)
+    with _gmsh_session() as gmsh:
+        try:
+            build(gmsh)
+            error = _check_model(gmsh, source)
+        except Exception as err:
+            error = f"{source}: gmsh could not read it ({str(err).splitlines()[0]})"
+        if error is not None:
+            raise MeshError(error)
+        tags, coords, _ = gmsh.model.mesh.getNodes()
+        index = np.full(int(tags.max()) + 1, -1, dtype=np.int64)
+        index[tags.astype(np.int64)] = np.arange(len(tags))
+        points = np.asarray(coords, dtype=float).reshape(-1, 3)
+        groups = _physical_groups(gmsh)
+        tets = []
+        for dim, tag in gmsh.model.getPhysicalGroups(3):
+            for entity in gmsh.model.getEntitiesForPhysicalGroup(dim, tag):
+                _, _, nodes = gmsh.model.mesh.getElements(3, entity)
+                tets.append(index[np.asarray(nodes[0], dtype=np.int64)].reshape(-1, 4))
+        facets = {}
+        for name, (dim, tag) in groups.items():
+            if dim != 2:
+                continue
+            tris = []
+            for entity in gmsh.model.getEntitiesForPhysicalGroup(dim, tag):
+                _, _, nodes = gmsh.model.mesh.getElements(2, entity)
+                tris.append(index[np.asarray(nodes[0], dtype=np.int64)].reshape(-1, 3))
+            facets[name] = np.concatenate(tris) if tris else np.empty((0, 3), dtype=np.int64)
+    used = np.unique(np.concatenate(tets))
+    return RawMesh(points, np.concatenate(tets), facets, groups) if len(used) == len(
+        points) else _compress(points, np.concatenate(tets), facets, groups, used)
+
+
+def _compress(points: np.ndarray, tets: np.ndarray, facets: dict[str, np.ndarray],
+              groups: dict[str, tuple[int, int]], used: np.ndarray) -> RawMesh:
+    """Drop nodes that no tetrahedron uses (gmsh keeps geometry points of lower dimension)."""
+    new = np.full(len(points), -1, dtype=np.int64)
+    new[used] = np.arange(len(used))
+    return RawMesh(points[used], new[tets], {k: new[v] for k, v in facets.items()}, groups)

@@ -278,20 +278,21 @@ def _material(data: dict[str, Any]) -> MaterialSpec:
 def _discretization(data: dict[str, Any], integrator: str) -> Discretization:
     sec = data.get("discretization", {})
     method = _choice(sec, "method", "discretization", ("fem", "mass-spring"), "fem")
-    if method == "mass-spring":
-        raise SceneError(
-            'discretization.method = "mass-spring" is not available in this version; use "fem"'
-        )
     degree = _integer(sec, "degree", "discretization", 1)
+    if method == "mass-spring" and degree != 1:
+        raise SceneError("discretization.degree must be 1 for the mass-spring model (its nodes"
+                         f" are the mesh vertices), got {degree}")
     if degree not in (1, 2):
         raise SceneError(f"discretization.degree must be 1 or 2, got {degree}")
     explicit = integrator in EXPLICIT_INTEGRATORS
-    default_mass = "lumped" if explicit else "consistent"
+    default_mass = "lumped" if explicit or method == "mass-spring" else "consistent"
     mass = _choice(sec, "mass", "discretization", ("consistent", "lumped"), default_mass)
     if explicit and mass != "lumped":
         raise SceneError(
             f'time.integrator = "{integrator}" needs discretization.mass = "lumped", got {mass!r}'
         )
+    if method == "mass-spring" and mass != "lumped":
+        raise SceneError(f'discretization.method = "mass-spring" has a lumped mass, got {mass!r}')
     q = sec.get("quadrature_degree")
     if q is not None and (isinstance(q, bool) or not isinstance(q, int) or q < 0):
         raise SceneError(f"discretization.quadrature_degree must be an integer >= 0, got {q!r}")

@@ -191,54 +191,74 @@ def _comparable(raw: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def _node_keys(coords: np.ndarray, scale: float) -> np.ndarray:
+    """Exact, partition-independent keys of dof nodes: coordinates on a 1e-10 * scale grid."""
+    grid = np.round(np.asarray(coords, dtype=float) / (1e-10 * scale)).astype(np.int64)
+    return np.ascontiguousarray(grid).view(np.dtype((np.void, 24))).ravel()
+
+
 class _Checkpoints:
-    """``<out>/checkpoint/``: per-rank state vectors and a ``meta.json`` that commits them."""
+    """``<out>/checkpoint/``: the state keyed by dof-node coordinates, and ``meta.json``.
+
+    The state is gathered on rank 0 with the coordinates of every dof node, so a restart does
+    not depend on how the mesh was partitioned (which can differ from run to run) nor on the
+    number of ranks.
+    """
 
     VECTORS = ("u", "v", "u_prev", "v_prev")
 
-    def __init__(self, out: Path, comm: MPI.Comm):
+    def __init__(self, out: Path, comm: MPI.Comm, X: PETSc.Vec):
         self.dir = out / "checkpoint"
         self.comm = comm
+        self.coords = X.getArray(readonly=True).reshape(-1, 3).copy()
+        lo = comm.allreduce(float(self.coords.min()) if len(self.coords) else np.inf, op=MPI.MIN)
+        hi = comm.allreduce(float(self.coords.max()) if len(self.coords) else -np.inf, op=MPI.MAX)
+        self.scale = max(hi - lo, 1e-300)
 
     def write(self, meta: dict[str, Any], state: State) -> None:
         comm, step = self.comm, int(meta["step"])
+        local = {k: getattr(state, k).getArray(readonly=True).reshape(-1, 3) for k in self.VECTORS}
+        gathered = comm.gather({"coords": self.coords, **local}, root=0)
         if comm.rank == 0:
+            assert gathered is not None
             self.dir.mkdir(exist_ok=True)
-        comm.barrier()
-        arrays = {k: getattr(state, k).getArray(readonly=True) for k in self.VECTORS}
-        name = self.dir / f"step{step}_rank{comm.rank}.npz"
-        with open(str(name) + ".tmp", "wb") as f:
-            np.savez(f, **arrays)
-        os.replace(str(name) + ".tmp", name)
-        comm.barrier()
-        if comm.rank == 0:
+            arrays = {k: np.concatenate([g[k] for g in gathered]) for k in gathered[0]}
+            name = self.dir / f"state{step}.npz"
+            with open(str(name) + ".tmp", "wb") as f:
+                np.savez(f, **arrays)
+            os.replace(str(name) + ".tmp", name)
             tmp = self.dir / "meta.json.tmp"
-            tmp.write_text(json.dumps(meta, indent=1))
+            tmp.write_text(json.dumps({**meta, "scale": self.scale}, indent=1))
             os.replace(tmp, self.dir / "meta.json")  # the commit point
-            for old in self.dir.glob("step*_rank*.npz"):
-                if not old.name.startswith(f"step{step}_"):
+            for old in self.dir.glob("state*.npz"):
+                if old.name != name.name:
                     old.unlink()
         comm.barrier()
 
-    @staticmethod
-    def read(source: Path, comm: MPI.Comm, scene: Scene, dofs: int, state: State) -> dict:
+    def read(self, source: Path, scene: Scene, dofs: int, state: State) -> dict:
+        comm = self.comm
         meta_path = source / "checkpoint" / "meta.json"
         if not meta_path.is_file():
             raise RestartError(f"--restart {str(source)!r}: no checkpoint/meta.json there")
         meta = json.loads(meta_path.read_text())
-        if meta["ranks"] != comm.size:
-            raise RestartError(
-                f"--restart: the checkpoint was written by {meta['ranks']} rank(s); "
-                f"run with mpirun -n {meta['ranks']}"
-            )
         if meta["dofs"] != dofs or meta["scene"] != _comparable(scene.raw):
             raise RestartError("--restart: the checkpoint belongs to another scene or mesh")
-        data = np.load(source / "checkpoint" / f"step{meta['step']}_rank{comm.rank}.npz")
-        for k in _Checkpoints.VECTORS:
-            vec = getattr(state, k)
-            if data[k].shape[0] != vec.getLocalSize():
-                raise RestartError("--restart: the mesh was partitioned differently")
-            vec.setArray(data[k])
+        data = None
+        if comm.rank == 0:
+            with np.load(source / "checkpoint" / f"state{meta['step']}.npz") as f:
+                data = {k: f[k] for k in f.files}
+        data = comm.bcast(data, root=0)
+        assert data is not None
+        saved = _node_keys(data["coords"], meta["scale"])
+        order = np.argsort(saved)
+        mine = _node_keys(self.coords, meta["scale"])
+        pos = np.clip(np.searchsorted(saved[order], mine), 0, len(order) - 1)
+        found = bool(comm.allreduce(bool(np.all(saved[order][pos] == mine)), op=MPI.LAND))
+        if not found:
+            raise RestartError("--restart: the checkpoint's mesh nodes differ from this mesh")
+        index = order[pos]
+        for k in self.VECTORS:
+            getattr(state, k).setArray(data[k][index].ravel())
         state.h_prev = float(meta["h_prev"])
         return meta
 
@@ -296,6 +316,13 @@ def run(
     Raises:
         RestartError: for a checkpoint that does not fit.
     """
+    if scene.discretization.method == "mass-spring":
+        if checkpoint_every or restart is not None:
+            raise ValueError("--checkpoint-every and --restart are not available for the "
+                             "mass-spring model")
+        from solver import mass_spring
+
+        return mass_spring.run(scene, out, comm, log=log)  # type: ignore[no-any-return]
     timers = _Timers()
     t_start = time.perf_counter()
     out = prepare_directory(out, comm)
@@ -325,7 +352,7 @@ def run(
     state = State.at_rest_like(u_vec)
     x, v_new, work = (u_vec.duplicate() for _ in range(3))
     v_fn = dolfinx.fem.Function(problem.V, name="velocity")
-    checkpoints = _Checkpoints(out, comm)
+    checkpoints = _Checkpoints(out, comm, diagnostics.X)
 
     h_max, t_end = scene.time.dt, scene.time.end
     t, n, h, good = 0.0, 0, h_max, 0
@@ -334,12 +361,15 @@ def run(
     prior_rows: list[dict[str, float]] = []
     if restart is not None:
         source = Path(restart)
-        meta = _Checkpoints.read(source, comm, scene, dofs, state)
+        meta = checkpoints.read(source, scene, dofs, state)
         t, n, h, good = meta["t"], meta["step"], meta["h"], meta["good"]
         stats.update({k: meta["stats"][k] for k in ("newton", "krylov", "cutbacks",
                                                     "failed_its", "wall")})
         stats["reasons"] = defaultdict(int, meta["stats"]["reasons"])
-        prior_rows = [r for r in parse_steps(source / "steps.csv") if r["step"] <= n]
+        # rank 0 reads (the folder may be the output folder, whose steps.csv it rewrites)
+        prior_rows = comm.bcast(
+            [r for r in parse_steps(source / "steps.csv") if r["step"] <= n]
+            if comm.rank == 0 else None, root=0)
         if comm.rank == 0 and scene.output.xdmf:
             if source.resolve() != out.resolve():
                 for suffix in (".xdmf", ".h5"):

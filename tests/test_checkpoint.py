@@ -30,10 +30,20 @@ def scene(steps=10):
 
 
 def same_rows(a, b):
+    """Assert that the rows agree to round-off.
+
+    Serially the continued run repeats the same arithmetic; on several ranks the partition (and
+    so the summation order) can differ between runs, so iterates agree to the solver tolerance
+    and Newton may take another path to it (iteration counts are then not compared).
+    """
+    parallel = MPI.COMM_WORLD.size > 1
+    rel = 1e-8 if parallel else 1e-12
     assert len(a) == len(b)
     for ra, rb in zip(a, b, strict=True):
         for key in COMPARED:
-            assert ra[key] == pytest.approx(rb[key], rel=1e-12, abs=1e-15), (ra["step"], key)
+            if parallel and key == "newton_its":
+                continue
+            assert ra[key] == pytest.approx(rb[key], rel=rel, abs=1e-12), (ra["step"], key)
 
 
 def test_restart_continues_row_for_row(shared_tmp):
@@ -105,3 +115,23 @@ def test_a_killed_run_keeps_valid_files_and_restarts(tmp_path):
                     str(tmp_path / "full")], env=env, cwd=ROOT, check=True, capture_output=True)
     same_rows(parse_steps(out / "steps.csv"), parse_steps(tmp_path / "full" / "steps.csv"))
     assert json.loads((out / "summary.json").read_text())["status"] == "ok"
+
+
+@pytest.mark.serial
+def test_a_two_rank_checkpoint_restarts_on_one_rank(tmp_path):
+    from conftest import run_cli
+
+    data = beam_scene(time={"integrator": "bdf2", "dt": 0.02, "steps": 8})
+    path = write_scene(tmp_path / "s.toml", data)
+    out = tmp_path / "two"
+    proc = run_cli("run", str(path), "--out", str(out), "--steps", "4", "--checkpoint-every", "4",
+                   np=2)
+    assert proc.returncode == 0, proc.stderr
+    proc = run_cli("run", str(path), "--out", str(out), "--restart", str(out))
+    assert proc.returncode == 0, proc.stderr
+    proc = run_cli("run", str(path), "--out", str(tmp_path / "full"))
+    assert proc.returncode == 0, proc.stderr
+    a, b = parse_steps(out / "steps.csv"), parse_steps(tmp_path / "full" / "steps.csv")
+    assert len(a) == len(b) == 9
+    for ra, rb in zip(a, b, strict=True):
+        assert ra["tip_uz"] == pytest.approx(rb["tip_uz"], rel=1e-8, abs=1e-12), ra["step"]

@@ -60,3 +60,17 @@ def test_stress_suite_table(tmp_path, np_):
     assert by[("inverted start", "neo-hookean")]["status"] == "cutback-limit"
     assert all(int(r["cutbacks"]) == 0 for r in rows if r["case"] == "dt = 1 s")
     assert float(by[("free flight", "h=1/24")]["value"]) < 1e-10
+
+
+@pytest.mark.serial
+@pytest.mark.parametrize("np_", [1, 2])
+def test_mass_spring_vs_fem_comparison(tmp_path, np_):
+    proc = run_demo("mass_spring_vs_fem.py", tmp_path, np_, "--sizes", "0.1",
+                    "--reference-size", "0.05")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    with open(tmp_path / "compare.csv") as f:
+        rows = {r["model"]: r for r in csv.DictReader(f)}
+    assert set(rows) == {"mass-spring", "FEM P1 lumped", "FEM P2"}
+    assert rows["mass-spring"]["dofs"] == rows["FEM P1 lumped"]["dofs"], "same vertices"
+    assert float(rows["FEM P2"]["rel_error"]) < float(rows["FEM P1 lumped"]["rel_error"])
+    assert (tmp_path / "mass_spring_vs_fem.png").stat().st_size > 1000
