@@ -6,6 +6,7 @@ configuration and the energy
 
     E_ij = k_ij / 2 (|x_j - x_i| - l0_ij)^2,    k_ij = E sum_{e ∋ ij} V_e / l0_ij^2,
 
+(optionally with dashpots along the springs, ``[discretization] spring_damping = c``), with
 the volume-over-squared-length rule of Van Gelder (1998, "Approximate simulation of elastic
 membranes by triangulated spring meshes", J. Graphics Tools 3(2), in its three-dimensional
 form). For a mesh whose edge directions are isotropically distributed this reproduces Young's
@@ -124,6 +125,60 @@ class SpringEnergy:
                                        shape=(n3, n3)).tocsr()
 
 
+class SpringDamping:
+    """Dashpots along the springs: the force ``-c (n . dv) n`` on the relative velocity.
+
+    In an implicit step of size ``h`` from the positions ``x_n`` it is the Rayleigh
+    dissipation potential ``D(x) = c/(2h) sum_s (n_s . (d_s(x) - d_s(x_n)))^2`` with the spring
+    vector ``d_s = x_j - x_i`` and its direction ``n_s`` at ``x_n`` (added to ``g``; convex).
+    """
+
+    def __init__(self, energy: SpringEnergy, c: float):
+        self.energy, self.c = energy, c
+        self.d0 = np.zeros((len(energy.s.k), 3))
+        self.n0 = np.zeros_like(self.d0)
+
+    def begin(self, x: np.ndarray) -> None:
+        """Freeze the spring vectors and directions of the step's start ``x``."""
+        self.d0, _ = self.energy._geometry(x)
+        self.n0 = self.d0 / np.linalg.norm(self.d0, axis=1)[:, None]
+
+    def _rate(self, x: np.ndarray) -> np.ndarray:
+        d, _ = self.energy._geometry(x)
+        return np.einsum("si,si->s", self.n0, d - self.d0)
+
+    def value(self, x: np.ndarray, h: float) -> float:
+        """Return ``D(x)``."""
+        return float(0.5 * self.c / h * np.sum(self._rate(x) ** 2))
+
+    def gradient(self, x: np.ndarray, h: float) -> np.ndarray:
+        """Return ``dD/dx``, shape ``(n, 3)``."""
+        f = (self.c / h * self._rate(x))[:, None] * self.n0
+        g = np.zeros((self.energy.n, 3))
+        np.add.at(g, self.energy.s.j, f)
+        np.add.at(g, self.energy.s.i, -f)
+        return g
+
+    def force(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Return the dashpot forces ``-c (n . (v_j - v_i)) n`` at ``x`` (explicit use)."""
+        d, length = self.energy._geometry(x)
+        n = d / length[:, None]
+        s = self.energy.s
+        r = self.c * np.einsum("si,si->s", n, v[s.j] - v[s.i])
+        f = np.zeros((self.energy.n, 3))
+        np.add.at(f, s.j, -r[:, None] * n)
+        np.add.at(f, s.i, r[:, None] * n)
+        return f
+
+    def hessian(self, h: float) -> scipy.sparse.csr_matrix:
+        """Return ``d2D/dx2`` (constant within a step)."""
+        B = self.c / h * self.n0[:, :, None] * self.n0[:, None, :]
+        blocks = np.stack([B, -B, -B, B], axis=1)
+        n3 = 3 * self.energy.n
+        return scipy.sparse.coo_matrix(
+            (blocks.ravel(), (self.energy._rows, self.energy._cols)), shape=(n3, n3)).tocsr()
+
+
 def barycentric_cells(points: np.ndarray, tets: np.ndarray, probes: np.ndarray,
                       names: list[str]) -> list[tuple[np.ndarray, np.ndarray]]:
     """Return, per probe, the vertices of a containing tetrahedron and the weights."""
@@ -161,6 +216,18 @@ class MassSpringModel:
         self.y = np.zeros(3 * n)
         self.inertia_weight = 0.0
         self.load_factor = 1.0
+        self.damping: SpringDamping | None = None
+        self.h = 1.0
+
+    def set_damping(self, c: float) -> None:
+        """Add dashpots of coefficient ``c`` (N s/m) along every spring (0: none)."""
+        self.damping = SpringDamping(self.energy, c) if c > 0.0 else None
+
+    def begin_step(self, u: np.ndarray, h: float) -> None:
+        """Start a step of size ``h`` from the displacement ``u`` (freezes the dashpots)."""
+        self.h = h
+        if self.damping is not None:
+            self.damping.begin(self.X + u.reshape(-1, 3))
 
     @classmethod
     def from_scene(cls, scene: Scene, raw: RawMesh) -> MassSpringModel:
@@ -169,6 +236,7 @@ class MassSpringModel:
         model = cls(raw.points, spring_network(raw.points, raw.tets, m.youngs_modulus),
                     lumped_masses(raw.points, raw.tets, m.density))
         model._loads_and_constraints(scene, raw)
+        model.set_damping(scene.discretization.spring_damping)
         return model
 
     def _loads_and_constraints(self, scene: Scene, raw: RawMesh) -> None:
@@ -212,6 +280,8 @@ class MassSpringModel:
         if self.inertia_weight:
             w = u - self.y
             out["inertia"] = 0.5 * self.inertia_weight * float(w @ (self.m3 * w))
+            if self.damping is not None:
+                out["damping"] = self.damping.value(self.X + u.reshape(-1, 3), self.h)
         return out
 
     def objective(self, u: np.ndarray) -> float:
@@ -224,6 +294,8 @@ class MassSpringModel:
             self.force.ravel())
         if self.inertia_weight:
             g += self.inertia_weight * self.m3 * (u - self.y)
+            if self.damping is not None:
+                g += self.damping.gradient(self.X + u.reshape(-1, 3), self.h).ravel()
         return g
 
     def hessian(self, u: np.ndarray) -> scipy.sparse.csr_matrix:
@@ -231,12 +303,17 @@ class MassSpringModel:
         H = self.energy.hessian(self.X + u.reshape(-1, 3))
         if self.inertia_weight:
             H = H + scipy.sparse.diags(self.inertia_weight * self.m3)
+            if self.damping is not None:
+                H = H + self.damping.hessian(self.h)
         return H
 
-    def acceleration(self, u: np.ndarray) -> np.ndarray:
-        """Return ``M^{-1} (s f - dE)``, zero on constrained dofs."""
-        a = -(self.energy.gradient(self.X + u.reshape(-1, 3)).ravel()
-              - self.load_factor * self.force.ravel()) / self.m3
+    def acceleration(self, u: np.ndarray, v: np.ndarray | None = None) -> np.ndarray:
+        """Return ``M^{-1} (s f - dE + dashpot forces)``, zero on constrained dofs."""
+        x = self.X + u.reshape(-1, 3)
+        f = self.load_factor * self.force.ravel() - self.energy.gradient(x).ravel()
+        if self.damping is not None and v is not None:
+            f += self.damping.force(x, v.reshape(-1, 3)).ravel()
+        a = f / self.m3
         a[self.fixed] = 0.0
         return a
 
@@ -352,6 +429,7 @@ def _serial_run(scene: Scene, out: Path, log: bool) -> dict[str, Any]:
         h = min(h_max, t_end - t)
         s = integrator.load_factor(t + h, t_end)
         model.load_factor = s
+        model.begin_step(arrays["u"], h)
         if isinstance(integrator, ImplicitEuler):
             model.inertia_weight = integrator.inertia_weight(state, h)
             integrator.predictor(state, h, y)
@@ -368,7 +446,7 @@ def _serial_run(scene: Scene, out: Path, log: bool) -> dict[str, Any]:
             its = 0
 
             def accel(u_vec: PETSc.Vec, a_vec: PETSc.Vec) -> None:
-                a_vec.setArray(model.acceleration(u_vec.getArray(readonly=True)))
+                a_vec.setArray(model.acceleration(u_vec.getArray(readonly=True), arrays["v"]))
 
             integrator.step(state, h, accel, _vec(arrays["a"]), x, v_new)
             model.prescribed(arrays["x"], t + h, s)

@@ -57,6 +57,8 @@ class Discretization:
     degree: int = 1
     mass: str = "consistent"
     quadrature_degree: int | None = None
+    spring_damping: float = 0.0
+    """Dashpot coefficient along the springs of the mass-spring model (N s/m)."""
 
 
 @dataclass(frozen=True)
@@ -159,7 +161,7 @@ class Scene:
 _SECTIONS: dict[str, set[str]] = {
     "mesh": {"file", "generator", "size", "resolution"},
     "material": {"model", "youngs_modulus", "poisson_ratio", "density"},
-    "discretization": {"method", "degree", "mass", "quadrature_degree"},
+    "discretization": {"method", "degree", "mass", "quadrature_degree", "spring_damping"},
     "time": {"integrator", "dt", "end", "steps", "max_cutbacks"},
     "gravity": {"acceleration"},
     "dirichlet": {"group", "displacement", "components", "ramp", "rotation"},
@@ -296,7 +298,11 @@ def _discretization(data: dict[str, Any], integrator: str) -> Discretization:
     q = sec.get("quadrature_degree")
     if q is not None and (isinstance(q, bool) or not isinstance(q, int) or q < 0):
         raise SceneError(f"discretization.quadrature_degree must be an integer >= 0, got {q!r}")
-    return Discretization(method, degree, mass, q)
+    damping = _number(sec, "spring_damping", "discretization", default=0.0)
+    if damping < 0.0 or (damping > 0.0 and method != "mass-spring"):
+        raise SceneError("discretization.spring_damping must be >= 0 and is for the "
+                         f'"mass-spring" method only, got {damping}')
+    return Discretization(method, degree, mass, q, damping)
 
 
 def _time(data: dict[str, Any]) -> TimeSpec:

@@ -25,9 +25,10 @@ def two_masses():
     return MassSpringModel(points, springs, np.array([M, M]))
 
 
-def oscillate(integrator, h, steps, amplitude=0.01):
+def oscillate(integrator, h, steps, amplitude=0.01, damping=0.0):
     """Stretch the spring by ``amplitude`` and release; return the energies per step."""
     model = two_masses()
+    model.set_damping(damping)
     arrays = {k: np.zeros(6) for k in ("u", "v", "up", "vp", "x", "vn", "a", "y")}
     arrays["u"][[0, 3]] = [-amplitude / 2, amplitude / 2]
     state = State(*(_vec(arrays[k]) for k in ("u", "v", "up", "vp")))
@@ -37,6 +38,7 @@ def oscillate(integrator, h, steps, amplitude=0.01):
         kinetic = 0.5 * float(arrays["v"] @ (model.m3 * arrays["v"]))
         energies.append(kinetic + model.terms(arrays["u"])["elastic"])
         positions.append(arrays["u"][3] - arrays["u"][0])
+        model.begin_step(arrays["u"], h)
         if isinstance(integrator, ImplicitEuler):
             model.inertia_weight = integrator.inertia_weight(state, h)
             integrator.predictor(state, h, y)
@@ -47,7 +49,7 @@ def oscillate(integrator, h, steps, amplitude=0.01):
             integrator.velocity(state, h, x, vn)
         else:
             def accel(u, out):
-                out.setArray(model.acceleration(u.getArray(readonly=True)))
+                out.setArray(model.acceleration(u.getArray(readonly=True), arrays["v"]))
 
             integrator.step(state, h, accel, a, x, vn)
         state.advance(x, vn, h)
@@ -156,3 +158,24 @@ def test_mass_spring_on_two_ranks_is_computed_on_rank_0(tmp_path):
     assert summaries[1]["computed_on"] == "rank 0" and summaries[1]["versions"]["mpi_ranks"] == 2
     assert summaries[1]["probes"] == summaries[0]["probes"], "the same serial computation"
     assert MPI.COMM_WORLD.size == 1
+
+
+def test_spring_damping_derivatives_and_dissipation():
+    model = two_masses()
+    model.set_damping(3.0)
+    model.inertia_weight = 1e4
+    u0 = np.array([0.0, 0.0, 0.0, 0.01, 0.002, 0.0])
+    model.begin_step(u0, 0.01)
+    rng = np.random.default_rng(1)
+    u, d = u0 + 1e-3 * rng.standard_normal(6), rng.standard_normal(6)
+    for eps in (1e-6, 1e-7):
+        fd = (model.objective(u + eps * d) - model.objective(u - eps * d)) / (2 * eps)
+        assert fd == pytest.approx(model.gradient(u) @ d, rel=1e-6)
+        fd_g = (model.gradient(u + eps * d) - model.gradient(u - eps * d)) / (2 * eps)
+        assert np.allclose(fd_g, model.hessian(u) @ d, rtol=1e-5, atol=1e-8)
+    h = 0.01
+    undamped, _ = oscillate(ImplicitEuler(), h, 20)
+    damped, _ = oscillate(ImplicitEuler(), h, 20, damping=3.0)
+    assert damped[-1] < 0.9 * undamped[-1], "dashpots dissipate energy"
+    explicit, _ = oscillate(ExplicitEuler(), 1e-4, 200, damping=3.0)
+    assert explicit[-1] < explicit[0], "damping outweighs explicit Euler's growth"
