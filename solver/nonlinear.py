@@ -207,8 +207,12 @@ class NonlinearSolver:
         # ghosted vectors: dolfinx assembles into ghost entries too
         self.b = problem.new_vector()
         self.x = problem.new_vector()
+        self._cache_key: tuple[int, int, int] | None = None
+        self._cache_terms: dict[str, float] = {}
+        self._solves = 0
+        self._trial = self.x.duplicate()
         if merit == "energy":
-            self.snes.setObjective(self._timed(problem.objective))
+            self.snes.setObjective(self._timed(self._objective))
             self.snes.setLineSearchPreCheck(self._timed(self._precheck))
         self.snes.setFunction(self._timed(problem.residual), self.b)
         self._f0 = 0.0
@@ -248,9 +252,25 @@ class NonlinearSolver:
             opts.delValue(full)
         return effective
 
+    def _terms(self, x: PETSc.Vec) -> dict[str, float]:
+        """Return the terms of ``g(x)``, remembered for the current iterate.
+
+        The pre-check and ``bt``'s first objective call of a line search both need ``g`` at the
+        same, unchanged ``x`` (same vector, same PETSc state, same solve).
+        """
+        key = (x.handle, x.stateGet(), self._solves)
+        if key != self._cache_key:
+            self._cache_terms = self.problem.terms(x)
+            self._cache_key = key
+        return self._cache_terms
+
+    def _objective(self, snes: Any, x: PETSc.Vec) -> float:
+        """SNES objective: ``g(x)``."""
+        return float(sum(self._terms(x).values()))
+
     def _precheck(self, x: PETSc.Vec, y: PETSc.Vec) -> None:
         """Line-search pre-check on the direction ``y`` (trial points are ``x - a y``)."""
-        terms = self.problem.terms(x)
+        terms = self._terms(x)
         g, scale = sum(terms.values()), sum(abs(v) for v in terms.values())
         slope = self.b.dot(y)  # SNES keeps F(x) in self.b; trial points are x - a y
         if slope < 0.0:
@@ -270,7 +290,7 @@ class NonlinearSolver:
             y.set(0.0)  # a zero direction ends the solve; solve() reads _stop
             return
         if self.safeguard:
-            trial = x.duplicate()
+            trial = self._trial
             for _ in range(60):
                 trial.waxpy(-1.0, y, x)
                 if math.isfinite(self.problem.objective(self.snes, trial)):
@@ -316,6 +336,7 @@ class NonlinearSolver:
         t0 = time.perf_counter()
         x.copy(self.x)
         self._stop = None
+        self._solves += 1
         self._relative_decrement = math.inf
         self._g_previous = self._decrement_previous = math.inf
         self.snes.solve(None, self.x)
