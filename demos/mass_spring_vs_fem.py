@@ -15,7 +15,6 @@ table, writes ``compare.csv`` and plots error against time to ``mass_spring_vs_f
 """
 
 import argparse
-import csv
 import dataclasses
 from pathlib import Path
 
@@ -25,6 +24,7 @@ import numpy as np
 
 from solver.scene import MeshSpec, load_scene
 from solver.simulation import run
+from solver.studies import markdown_table, write_csv
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--out", default="out/compare", help="output folder")
@@ -67,18 +67,16 @@ for size in args.sizes:
         })
 
 if comm.rank == 0:
-    OUT.mkdir(parents=True, exist_ok=True)
-    with open(OUT / "compare.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    write_csv(rows, OUT / "compare.csv")
     print(f"reference: FEM P2, h = {reference_size}, {reference['dofs']} dofs, "
           f"tip u_z(0.5 s) = {ref_tip:.6f} m ({comm.size} rank(s))\n")
-    print("| model | h (m) | dofs | tip u_z (m) | error | wall (s) | wall per simulated s |")
-    print("|---|---|---|---|---|---|---|")
-    for r in rows:
-        print(f"| {r['model']} | {r['h']:g} | {r['dofs']} | {r['tip_uz']:.5f} | "
-              f"{100 * r['rel_error']:.2f}% | {r['wall_s']:.2f} | {r['wall_per_sim_s']:.2f} |")
+    print(markdown_table(rows, [
+        ("model", "model", str), ("h", "h (m)", "{:g}".format), ("dofs", "dofs", str),
+        ("tip_uz", "tip u_z (m)", "{:.5f}".format),
+        ("rel_error", "error", lambda e: f"{100 * e:.2f}%"),
+        ("wall_s", "wall (s)", "{:.2f}".format),
+        ("wall_per_sim_s", "wall per simulated s", "{:.2f}".format),
+    ]))
     import matplotlib
 
     matplotlib.use("Agg")

@@ -16,7 +16,6 @@ prints a Markdown table and writes ``stress.csv``. Cases (a beam 1 x 0.1 x 0.1 m
 """
 
 import argparse
-import csv
 import math
 import time
 from pathlib import Path
@@ -30,6 +29,7 @@ import ufl
 from solver import kinematics
 from solver.scene import parse_scene
 from solver.simulation import run
+from solver.studies import markdown_table, write_csv
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--out", default="out/stress", help="output folder")
@@ -165,17 +165,8 @@ record("free flight", "h=1/24", res, "momentum drift (rel)",
        float(np.abs(p - p[0]).max() / np.linalg.norm(p[0])), wall)
 
 if comm.rank == 0:
-    OUT.mkdir(parents=True, exist_ok=True)
-    with open(OUT / "stress.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    path = write_csv(rows, OUT / "stress.csv")
     print(f"largest stable explicit-Euler step over 0.05 s: {stable_dt:.3g} s "
           f"(mesh size {H} m, {comm.size} rank(s))\n")
-    keys = list(rows[0])
-    print("| " + " | ".join(keys) + " |")
-    print("|" + "---|" * len(keys))
-    for r in rows:
-        print("| " + " | ".join(f"{r[k]:.3g}" if isinstance(r[k], float) else str(r[k])
-                                for k in keys) + " |")
-    print(f"\nwritten to {OUT / 'stress.csv'}")
+    print(markdown_table(rows))
+    print(f"\nwritten to {path}")

@@ -40,7 +40,7 @@ import scipy.sparse.linalg
 
 from solver.integrators import ExplicitEuler, ImplicitEuler, State, make_integrator
 from solver.meshes import MeshError, RawMesh, raw_from_spec
-from solver.output import StepLog, write_summary
+from solver.output import StepLog, iteration_stats, versions, write_summary
 from solver.problem import rotation_matrix
 from solver.scene import Scene
 
@@ -488,9 +488,8 @@ def _serial_run(scene: Scene, out: Path, log: bool) -> dict[str, Any]:
         "status": status, "cells": len(raw.tets), "dofs": n3, "springs": len(model.springs.k),
         "steps": n, "t": t, "t_end": t_end, "dt": h_max, "cutbacks": 0,
         "integrator": scene.time.integrator, "wall_s": wall,
-        "newton_its": {"total": int(sum(newton)), "mean": float(np.mean(newton)) if newton
-                       else 0.0, "max": int(max(newton)) if newton else 0,
-                       "per_step": newton},
+        "newton_its": iteration_stats(newton),
+        "ksp_its": iteration_stats(newton),  # one direct (SciPy) solve per Newton iteration
         "probes": {name: [last[f"{name}_u{c}"] for c in "xyz"] for name in names},
         "rows": steplog.rows,
     }
@@ -505,7 +504,7 @@ def run(scene: Scene, out: str | Path, comm: MPI.Comm = MPI.COMM_WORLD,
         every rank.
     """
     from solver.output import prepare_directory
-    from solver.simulation import RunResult, _versions
+    from solver.simulation import RunResult
 
     out = prepare_directory(out, comm)
     result: dict[str, Any] | None = None
@@ -521,7 +520,7 @@ def run(scene: Scene, out: str | Path, comm: MPI.Comm = MPI.COMM_WORLD,
     result = comm.bcast(result, root=0)
     assert result is not None
     rows = result.pop("rows")
-    summary = {"scene": {"path": scene.path, **scene.raw}, "versions": _versions(comm),
+    summary = {"scene": {"path": scene.path, **scene.raw}, "versions": versions(comm),
                "method": "mass-spring", "computed_on": "rank 0", **result}
     write_summary(out / "summary.json", summary, comm)
     return RunResult(summary["status"], summary, rows, None)

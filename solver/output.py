@@ -17,11 +17,13 @@ import json
 import math
 import os
 import re
+import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any
 
 from mpi4py import MPI
+from petsc4py import PETSc
 
 import dolfinx
 import dolfinx.fem
@@ -219,6 +221,27 @@ def trim_xdmf(path: Path, t_max: float) -> None:
             for name in list(group):
                 if float(name.replace("_", ".")) > limit:
                     del group[name]
+
+
+def versions(comm: MPI.Comm) -> dict[str, Any]:
+    """Return the versions of dolfinx, PETSc, MPI and Python, and the number of ranks."""
+    return {
+        "dolfinx": dolfinx.__version__,
+        "petsc": ".".join(str(p) for p in PETSc.Sys.getVersion()),
+        "mpi": MPI.Get_library_version().splitlines()[0].strip(),
+        "mpi_ranks": comm.size,
+        "python": sys.version.split()[0],
+    }
+
+
+def iteration_stats(values: list[int]) -> dict[str, Any]:
+    """Return total, mean, max and the per-step list of iteration counts."""
+    return {
+        "total": int(sum(values)),
+        "mean": float(np.mean(values)) if values else 0.0,
+        "max": int(max(values)) if values else 0,
+        "per_step": [int(v) for v in values],
+    }
 
 
 def write_summary(path: Path, summary: dict[str, Any], comm: MPI.Comm) -> None:

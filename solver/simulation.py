@@ -24,7 +24,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import sys
 import time
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -46,9 +45,11 @@ from solver.output import (
     FieldWriter,
     Probes,
     StepLog,
+    iteration_stats,
     parse_steps,
     prepare_directory,
     trim_xdmf,
+    versions,
     write_summary,
 )
 from solver.problem import Problem
@@ -157,25 +158,6 @@ class _Diagnostics:
         comm.Allreduce(X.max(axis=0) if len(X) else np.full(3, -np.inf), hi, op=MPI.MAX)
         diameter = float(np.linalg.norm(hi - lo))
         return max(first["kinetic"] + abs(first["elastic"]) + work * diameter, 1e-300)
-
-
-def _versions(comm: MPI.Comm) -> dict[str, Any]:
-    return {
-        "dolfinx": dolfinx.__version__,
-        "petsc": ".".join(str(p) for p in PETSc.Sys.getVersion()),
-        "mpi": MPI.Get_library_version().splitlines()[0].strip(),
-        "mpi_ranks": comm.size,
-        "python": sys.version.split()[0],
-    }
-
-
-def _stats(values: list[int]) -> dict[str, Any]:
-    return {
-        "total": int(sum(values)),
-        "mean": float(np.mean(values)) if values else 0.0,
-        "max": int(max(values)) if values else 0,
-        "per_step": [int(v) for v in values],
-    }
 
 
 def _all_finite(vecs: list[PETSc.Vec], comm: MPI.Comm) -> bool:
@@ -393,13 +375,14 @@ def run(
     status = "ok"
 
     def record(step: int, t_now: float, dt: float, its: int, kits: int, cut: int,
-               wall: float) -> None:
+               wall: float, energies: dict[str, float] | None = None) -> None:
+        """Append the row of ``state`` (``energies``: already computed for it, if given)."""
         nonlocal probe_values
         with timers.phase("output"):
             fields(state.u, state.v)
             row: dict[str, float] = {"step": step, "t": t_now, "dt": dt, "newton_its": its,
                                      "ksp_its": kits}
-            row.update(diagnostics.record(state.u, state.v))
+            row.update(energies or diagnostics.record(state.u, state.v))
             row["wall_s"] = wall
             probe_values = probes.evaluate(problem.u)
             for name, val in zip(probes.names, probe_values, strict=True):
@@ -410,8 +393,12 @@ def run(
             if step % scene.output.every == 0 or t_now >= t_end * (1 - 1e-12):
                 writer.write(problem.u, v_fn, t_now)
 
+    trial_energies: dict[str, float] | None = None  # of (x, v_new), when an attempt has them
+
     def attempt(h_try: float) -> tuple[str | None, SolveResult | None]:
         """Try the step ``t -> t + h_try`` into ``(x, v_new)``; return a failure word or None."""
+        nonlocal trial_energies
+        trial_energies = None
         t_new = t + h_try
         s = integrator.load_factor(t_new, t_end)
         problem.set_dirichlet(t_new, s)
@@ -422,7 +409,7 @@ def run(
             integrator.predictor(state, h_try, problem.y)
             problem.y.copy(x)
             problem.apply_dirichlet(x)
-            if not np.isfinite(problem.objective(None, x)):
+            if nls.safeguard and not np.isfinite(problem.objective(None, x)):
                 # the predictor inverts elements (ln J undefined): start from u_n instead
                 state.u.copy(x)
                 problem.apply_dirichlet(x)
@@ -448,6 +435,7 @@ def run(
         e = diagnostics.record(x, v_new)
         if not np.isfinite(e["total_energy"]) or e["total_energy"] > e0 + BLOWUP_FACTOR * e_ref:
             return "blew-up", None
+        trial_energies = e  # the explicit step's row reuses them
         return None, None
 
     def locals_for_summary() -> dict[str, Any]:
@@ -499,7 +487,7 @@ def run(
                     h, good = min(2.0 * h, h_max), 0
             wall = time.perf_counter() - t_step
             stats["wall"].append(wall)
-            record(n, t, h_try, its, kits, tries, wall)
+            record(n, t, h_try, its, kits, tries, wall, trial_energies)
             if log and comm.rank == 0:
                 print(f"step {n:5d}  t = {t:.5g}  dt = {h_try:.4g}  newton {its:2d}  "
                       f"E = {steplog.rows[-1]['total_energy']:.6e}", flush=True)
@@ -539,7 +527,7 @@ def _summary(status: str, ctx: dict[str, Any]) -> dict[str, Any]:
     probes = ctx["probes"]
     return {
         "scene": {"path": scene.path, **scene.raw},
-        "versions": _versions(ctx["comm"]),
+        "versions": versions(ctx["comm"]),
         "status": status,
         "cells": ctx["cells"],
         "dofs": ctx["dofs"],
@@ -558,8 +546,8 @@ def _summary(status: str, ctx: dict[str, Any]) -> dict[str, Any]:
             "failed_attempt_its": stats["failed_its"], "shortened_directions": nls.shortened,
             "reversed_directions": nls.reversed},
         "wall_s": wall,
-        "newton_its": _stats(stats["newton"]),
-        "ksp_its": _stats(stats["krylov"]),
+        "newton_its": iteration_stats(stats["newton"]),
+        "ksp_its": iteration_stats(stats["krylov"]),
         "probes": {name: [float(c) for c in ctx["probe_values"][i]]
                    for i, name in enumerate(probes.names)},
     }
