@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.solver-installed
 NP ?= 2
 
-.PHONY: setup demo test lint stress compare test-debian13 clean
+.PHONY: setup demo test lint stress compare solvers test-debian13 clean
 
 setup: $(STAMP)
 
@@ -33,6 +33,12 @@ stress: $(STAMP)
 ## make compare: mass-spring against FEM on the cantilever (table, CSV, PNG in out/compare/)
 compare: $(STAMP)
 	mpirun -n $(NP) $(PY) demos/mass_spring_vs_fem.py --out out/compare
+	cp out/compare/mass_spring_vs_fem.png docs/
+
+## make solvers: every solver preset on the same steps (table, CSV, PNG in out/solvers/)
+solvers: $(STAMP)
+	mpirun -n $(NP) $(PY) demos/study_solvers.py --out out/solvers
+	cp out/solvers/solvers.png docs/
 
 ## make test-debian13: the same suite on Debian 13's dolfinx 0.9 (debootstrap root, cached)
 test-debian13:

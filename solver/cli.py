@@ -41,6 +41,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("scene", help="the scene TOML file")
     r.add_argument("--out", required=True, help="output folder (created)")
     r.add_argument("--steps", type=int, default=None, help="override the number of steps")
+    r.add_argument("--preset", default=None, metavar="NAME",
+                   help="solver preset, over the scene's [solver] preset "
+                   "(newton-lu, newton-cg-gamg, newton-cg-jacobi, newton-gmres-sor, lbfgs, ncg)")
     r.add_argument("--log", action="store_true", help="print one line per step")
     r.add_argument("--quiet", action="store_true", help="print nothing but errors")
     r.add_argument("--checkpoint-every", type=int, default=0, metavar="N",
@@ -75,7 +78,7 @@ def _run(ns: argparse.Namespace, extra: list[str], comm: MPI.Comm) -> int:
 
     try:
         solver_opts, global_opts = split_petsc_options(extra)
-        scene = with_overrides(load_scene(ns.scene), ns.steps)
+        scene = with_overrides(load_scene(ns.scene), ns.steps, ns.preset)
     except (SceneError, ValueError) as err:
         return _error(comm, str(err))
     opts = PETSc.Options()

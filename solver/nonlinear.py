@@ -75,6 +75,15 @@ _NEWTON = {
     "snes_max_it": "100",
 }
 
+_TRUNCATED = {"snes_max_linear_solve_fail": "1000000"}
+"""Iterative Newton: a Krylov solve stopped early still gives a direction for the search."""
+
+_LINE_SEARCH = {
+    "snes_linesearch_type": "bt",
+    "snes_atol": "1e-12",
+    "snes_stol": "0",
+}
+
 PRESETS: dict[str, dict[str, str]] = {
     "newton-lu": {
         **_NEWTON,
@@ -84,6 +93,7 @@ PRESETS: dict[str, dict[str, str]] = {
     },
     "newton-cg-gamg": {
         **_NEWTON,
+        **_TRUNCATED,
         "ksp_type": "cg",
         "ksp_rtol": "1e-10",
         "ksp_max_it": "1000",
@@ -92,8 +102,68 @@ PRESETS: dict[str, dict[str, str]] = {
         "mg_levels_ksp_type": "chebyshev",
         "mg_levels_pc_type": "jacobi",
     },
+    "newton-cg-jacobi": {
+        **_NEWTON,
+        **_TRUNCATED,
+        "ksp_type": "cg",
+        "ksp_rtol": "1e-10",
+        "ksp_max_it": "20000",
+        "pc_type": "jacobi",
+    },
+    "newton-gmres-sor": {
+        **_NEWTON,
+        **_TRUNCATED,
+        "ksp_type": "gmres",
+        "ksp_gmres_restart": "100",
+        "ksp_rtol": "1e-10",
+        "ksp_max_it": "20000",
+        "pc_type": "sor",
+    },
+    "lbfgs": {
+        **_LINE_SEARCH,
+        "snes_type": "qn",
+        "snes_qn_type": "lbfgs",
+        "snes_qn_m": "20",
+        "snes_qn_scale_type": "jacobian",
+        "snes_rtol": "1e-9",
+        "snes_max_it": "1000",
+        "ksp_type": "preonly",
+        "pc_type": "lu",
+        "pc_factor_mat_solver_type": "mumps",
+    },
+    "ncg": {
+        **_LINE_SEARCH,
+        "snes_type": "ncg",
+        "snes_ncg_type": "prp",
+        "snes_linesearch_type": "cp",
+        "snes_rtol": "1e-9",
+        "snes_max_it": "10000",
+    },
 }
-"""Named option sets (without prefix). Raw options given by the user override them."""
+"""Named option sets (without prefix). Raw options given by the user override them.
+
+* ``newton-lu``: Newton (``newtonls`` + ``bt`` on ``g``), each linear system solved by MUMPS
+  LU. Robust and, up to some 1e5 dofs, the fastest.
+* ``newton-cg-gamg``: Newton with conjugate gradients preconditioned by smoothed-aggregation
+  algebraic multigrid (the six rigid-body modes as near-nullspace): memory and time per linear
+  solve grow about linearly with the mesh.
+* ``newton-cg-jacobi``: Newton with Jacobi-preconditioned CG: no set-up, but the iteration count
+  grows with the condition number (fine meshes, large ``dt``).
+* ``newton-gmres-sor``: Newton with GMRES preconditioned by SOR (Gauss-Seidel sweeps, local to
+  each rank).
+* ``lbfgs``: L-BFGS (SNES ``qn``) with the ``bt`` line search on ``g``; the initial inverse
+  Hessian is the Jacobian of the first iterate of each step (factorised by MUMPS once per step),
+  later iterations only back-substitute. Like Newton, it finishes with the residual switch
+  when the energy line search stalls at the round-off floor of ``g``.
+* ``ncg``: nonlinear conjugate gradients (Polak-Ribiere), unpreconditioned, with PETSc's ``cp``
+  line search (a secant search for ``dg/da = -F(x - a y) . y = 0`` along the direction): no
+  Jacobian, no linear solves, no residual switch.
+
+The iterative Newton presets are truncated Newton methods: a Krylov solve stopped by its
+iteration limit or by negative curvature (CG on an indefinite Hessian) still gives a descent
+direction for the line search (``snes_max_linear_solve_fail``); only a zero direction fails
+the step (``DIVERGED_LINEAR_SOLVE``).
+"""
 
 
 def reason_name(reason: int) -> str:
@@ -200,6 +270,7 @@ class NonlinearSolver:
         self._decrement_previous = math.inf
         self.shortened = 0
         self.reversed = 0
+        self.evaluations = {"objective": 0, "gradient": 0, "hessian": 0}
         self._timer = timer or (lambda phase, s: None)
         comm = problem.J.getComm()
         self.snes = PETSc.SNES().create(comm)
@@ -214,12 +285,22 @@ class NonlinearSolver:
         if merit == "energy":
             self.snes.setObjective(self._timed(self._objective))
             self.snes.setLineSearchPreCheck(self._timed(self._precheck))
-        self.snes.setFunction(self._timed(problem.residual), self.b)
+        self.snes.setFunction(self._timed(self._counted("gradient", problem.residual)), self.b)
         self._f0 = 0.0
-        self.snes.setMonitor(self._monitor)
-        self.snes.setJacobian(self._timed(problem.jacobian), problem.J)
+        self.snes.setConvergenceTest(self._converged)
+        self.snes.setJacobian(self._timed(self._counted("hessian", problem.jacobian)), problem.J)
         problem.J.setNearNullSpace(problem.nearnullspace)
         self.options = self._set_options(PRESETS[preset], options or {})
+        # the residual switch finishes with Newton steps: for the methods that assemble the
+        # Jacobian anyway (Newton, quasi-Newton); nonlinear CG is measured as it is
+        self._can_polish = self.snes.getType() in ("newtonls", "qn")
+
+    def _counted(self, kind: str, fn: Callable[..., Any]) -> Callable[..., Any]:
+        def wrapper(*args: Any) -> Any:
+            self.evaluations[kind] += 1
+            return fn(*args)
+
+        return wrapper
 
     def _timed(self, fn: Callable[..., Any]) -> Callable[..., Any]:
         def wrapper(*args: Any) -> Any:
@@ -260,6 +341,7 @@ class NonlinearSolver:
         """
         key = (x.handle, x.stateGet(), self._solves)
         if key != self._cache_key:
+            self.evaluations["objective"] += 1
             self._cache_terms = self.problem.terms(x)
             self._cache_key = key
         return self._cache_terms
@@ -283,24 +365,50 @@ class NonlinearSolver:
         stalled = self._g_previous - g < STALL * self._decrement_previous
         self._g_previous, self._decrement_previous = g, decrement
         if decrement <= ROUNDOFF_DECREMENT * scale:
-            self._stop = "roundoff"
-        elif stalled and decrement <= GRADIENT_SWITCH * scale:
+            # a truncated Krylov solve that stopped at once (negative curvature along the
+            # first direction) gives a zero direction at a point that is not converged
+            failed = self.snes.getKSP().getConvergedReason() < 0
+            self._stop = "linear" if failed else "roundoff"
+        elif self._can_polish and stalled and decrement <= GRADIENT_SWITCH * scale:
             self._stop = "switch"
         if self._stop is not None:
-            y.set(0.0)  # a zero direction ends the solve; solve() reads _stop
+            y.set(0.0)  # stay at x; the convergence test ends the solve, solve() reads _stop
             return
         if self.safeguard:
             trial = self._trial
             for _ in range(60):
                 trial.waxpy(-1.0, y, x)
+                self.evaluations["objective"] += 1
                 if math.isfinite(self.problem.objective(self.snes, trial)):
                     break
                 y.scale(0.5)
                 self.shortened += 1
 
-    def _monitor(self, snes: Any, its: int, fnorm: float) -> None:
+    def _converged(self, snes: Any, its: int, norms: tuple[float, float, float]) -> int:
+        """SNES convergence test: PETSc's default tests, and the pre-check's stop.
+
+        ``||F|| < atol``, ``||F|| <= rtol ||F_0||`` or ``||dx|| < stol ||x||`` (after the first
+        iteration) converge; a non-finite ``||F||`` or ``max_it`` iterations diverge; a stop
+        requested by the pre-check ends the solve at once (its reason is set by :meth:`solve`).
+        """
+        xnorm, ynorm, fnorm = norms
+        reasons = PETSc.SNES.ConvergedReason
+        rtol, atol, stol, max_it = snes.getTolerances()
         if its == 0:
             self._f0 = fnorm
+        if self._stop is not None:
+            return int(reasons.CONVERGED_ITS)
+        if not math.isfinite(fnorm):
+            return int(reasons.DIVERGED_FNORM_NAN)
+        if fnorm < atol:
+            return int(reasons.CONVERGED_FNORM_ABS)
+        if its > 0 and fnorm <= rtol * self._f0:
+            return int(reasons.CONVERGED_FNORM_RELATIVE)
+        if its > 0 and ynorm < stol * xnorm:
+            return int(reasons.CONVERGED_SNORM_RELATIVE)
+        if its >= max_it:
+            return int(reasons.DIVERGED_MAX_IT)
+        return int(reasons.CONVERGED_ITERATING)
 
     def _polish(self) -> tuple[bool, int]:
         """Newton steps accepted on residual decrease; True when the tolerance is met."""
@@ -308,16 +416,19 @@ class NonlinearSolver:
         target = max(atol, rtol * self._f0)
         F, du, trial = self.b, self.x.duplicate(), self.x.duplicate()
         J, ksp = self.problem.J, self.snes.getKSP()
+        ksp.setOperators(J)  # a Jacobian-free SNES (ncg) never set them
         problem = self.problem
-        problem.residual(None, self.x, F)
+        residual = self._counted("gradient", problem.residual)
+        jacobian = self._counted("hessian", problem.jacobian)
+        residual(None, self.x, F)
         fnorm = F.norm()
         for k in range(POLISH_MAX_IT):
             if fnorm <= target:
                 return True, k
-            problem.jacobian(None, self.x, J, J)
+            jacobian(None, self.x, J, J)
             ksp.solve(F, du)
             trial.waxpy(-1.0, du, self.x)
-            problem.residual(None, trial, F)
+            residual(None, trial, F)
             new = F.norm()
             if not new < fnorm:
                 # the residual is at its own round-off floor: converged if the Newton
@@ -339,15 +450,22 @@ class NonlinearSolver:
         self._solves += 1
         self._relative_decrement = math.inf
         self._g_previous = self._decrement_previous = math.inf
+        solves0 = _ksp_solves()
         self.snes.solve(None, self.x)
         reason = int(self.snes.getConvergedReason())
         its = int(self.snes.getIterationNumber())
         ksp_its = int(self.snes.getLinearSolveIterations())
+        if ksp_its == 0 and self.snes.getType() == "qn":
+            # SNES qn applies its KSP (the initial Hessian) without counting it
+            ksp_its = _ksp_solves() - solves0
         stuck = reason == PETSc.SNES.ConvergedReason.DIVERGED_LINE_SEARCH
         if self._stop == "roundoff":
             reason = CONVERGED_ROUNDOFF
+        elif self._stop == "linear":
+            reason = int(PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE)
         elif self._stop == "switch" or (
-            stuck and self.merit == "energy" and self._relative_decrement <= GRADIENT_SWITCH
+            stuck and self._can_polish and self.merit == "energy"
+            and self._relative_decrement <= GRADIENT_SWITCH
         ):
             t_polish = time.perf_counter()
             done, extra = self._polish()
@@ -362,6 +480,18 @@ class NonlinearSolver:
             ksp_its=ksp_its,
             wall_s=time.perf_counter() - t0,
         )
+
+
+def _ksp_solves() -> int:
+    """The number of ``KSPSolve`` calls so far (PETSc's event log, started on first use)."""
+    global _LOG_STARTED
+    if not _LOG_STARTED:
+        PETSc.Log.begin()
+        _LOG_STARTED = True
+    return int(PETSc.Log.Event("KSPSolve").getPerfInfo()["count"])
+
+
+_LOG_STARTED = False
 
 
 def _unprefixed(key: str, prefix: str) -> str:

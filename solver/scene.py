@@ -21,7 +21,7 @@ INTEGRATORS = ("implicit-euler", "bdf2", "quasi-static", "explicit-euler", "symp
 EXPLICIT_INTEGRATORS = ("explicit-euler", "symplectic-euler")
 """Integrators without a nonlinear solve; they need the lumped mass."""
 
-PRESETS = ("newton-lu", "newton-cg-gamg")
+PRESETS = ("newton-lu", "newton-cg-gamg", "newton-cg-jacobi", "newton-gmres-sor", "lbfgs", "ncg")
 """Named PETSc option sets available through ``[solver] preset``."""
 
 
@@ -497,11 +497,15 @@ def load_scene(path: str | Path) -> Scene:
     return parse_scene(data, path.parent, path)
 
 
-def with_overrides(scene: Scene, steps: int | None = None) -> Scene:
-    """Return ``scene`` with the number of steps replaced (the CLI's ``--steps``)."""
-    if steps is None:
-        return scene
-    if steps < 1:
-        raise SceneError(f"--steps must be >= 1, got {steps}")
-    t = scene.time
-    return replace(scene, time=replace(t, steps=steps))
+def with_overrides(scene: Scene, steps: int | None = None, preset: str | None = None) -> Scene:
+    """Return ``scene`` with ``--steps`` or ``--preset`` applied (``None`` keeps the scene's)."""
+    if steps is not None:
+        if steps < 1:
+            raise SceneError(f"--steps must be >= 1, got {steps}")
+        scene = replace(scene, time=replace(scene.time, steps=steps))
+    if preset is not None:
+        if preset not in PRESETS:
+            raise SceneError(f"--preset {preset!r} is not known; choose one of "
+                             f"{', '.join(PRESETS)}")
+        scene = replace(scene, solver=replace(scene.solver, preset=preset))
+    return scene

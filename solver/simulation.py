@@ -544,7 +544,7 @@ def _summary(status: str, ctx: dict[str, Any]) -> dict[str, Any]:
             "prefix": nls.prefix, "preset": scene.solver.preset, "merit": ctx["merit"],
             "options": nls.options, "reasons": dict(stats["reasons"]),
             "failed_attempt_its": stats["failed_its"], "shortened_directions": nls.shortened,
-            "reversed_directions": nls.reversed},
+            "reversed_directions": nls.reversed, "evaluations": dict(nls.evaluations)},
         "wall_s": wall,
         "newton_its": iteration_stats(stats["newton"]),
         "ksp_its": iteration_stats(stats["krylov"]),

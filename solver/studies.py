@@ -1,7 +1,7 @@
 """Tables of study results: CSV files for tools and Markdown for the README.
 
-Used by the demo studies (``demos/stress_tests.py``, ``demos/mass_spring_vs_fem.py``); rows
-are dictionaries with the same keys.
+Used by the demo studies (``demos/stress_tests.py``, ``demos/mass_spring_vs_fem.py``,
+``demos/study_solvers.py``); rows are dictionaries with the same keys.
 """
 
 from __future__ import annotations
@@ -10,6 +10,8 @@ import csv
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 Column = tuple[str, str, Callable[[Any], str]]
 """``(key, header, format)`` of one table column."""
@@ -38,3 +40,22 @@ def markdown_table(rows: Sequence[dict[str, Any]],
              "|" + "---|" * len(cols)]
     lines += ["| " + " | ".join(fmt(r[key]) for key, _, fmt in cols) + " |" for r in rows]
     return "\n".join(lines)
+
+
+def nodal_values(u: Any) -> np.ndarray:
+    """Return the values of the vector function ``u`` at its dof nodes, on every rank.
+
+    The rows are ordered by the node coordinates (lexicographically), not by the dof
+    numbering, so that two runs of the same mesh compare row by row even when their
+    partitions differ: ``nodal_values(u1) - nodal_values(u2)``.
+    """
+    V = u.function_space
+    imap, bs = V.dofmap.index_map, V.dofmap.index_map_bs
+    n = imap.size_local
+    coords = V.tabulate_dof_coordinates()[:n]
+    values = u.x.array[: n * bs].reshape(n, bs)
+    comm = V.mesh.comm
+    coords = np.concatenate(comm.allgather(coords))
+    values = np.concatenate(comm.allgather(values))
+    order = np.lexsort(np.round(coords, 10).T[::-1])
+    return np.asarray(values[order])

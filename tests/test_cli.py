@@ -163,6 +163,24 @@ def test_petsc_options_reach_the_step_solver(tmp_path):
     assert proc.returncode == (0 if summary["status"] == "ok" else 1)
 
 
+@pytest.mark.serial
+def test_preset_on_the_command_line(tmp_path):
+    scene = write_scene(tmp_path / "s.toml", beam_scene())
+    proc = run_cli("run", str(scene), "--out", str(tmp_path / "x"), "--preset", "fastest")
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [
+        "error: --preset 'fastest' is not known; choose one of newton-lu, newton-cg-gamg, "
+        "newton-cg-jacobi, newton-gmres-sor, lbfgs, ncg"]
+    out = tmp_path / "o"
+    proc = run_cli("run", str(scene), "--out", str(out), "--steps", "2", "--preset", "lbfgs",
+                   "-snes_qn_m", "5")
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["solver"]["preset"] == "lbfgs"
+    opts = summary["solver"]["options"]
+    assert opts["snes_type"] == "qn" and opts["snes_qn_m"] == "5", "raw options over preset"
+
+
 def test_parse_petsc_args():
     assert parse_petsc_args(["-a", "1", "-b", "-c", "-1e-3", "-d"]) == {
         "a": "1", "b": "", "c": "-1e-3", "d": ""}

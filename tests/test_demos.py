@@ -74,3 +74,29 @@ def test_mass_spring_vs_fem_comparison(tmp_path, np_):
     assert rows["mass-spring"]["dofs"] == rows["FEM P1 lumped"]["dofs"], "same vertices"
     assert float(rows["FEM P2"]["rel_error"]) < float(rows["FEM P1 lumped"]["rel_error"])
     assert (tmp_path / "mass_spring_vs_fem.png").stat().st_size > 1000
+
+
+@pytest.mark.serial
+@pytest.mark.parametrize("np_", [1, 2])
+def test_solver_study_table(tmp_path, np_):
+    proc = run_demo("study_solvers.py", tmp_path, np_, "--resolution", "0.1", "--cases",
+                    "cantilever", "stiff", "--steps", "3", "2", "--presets", "newton-lu",
+                    "newton-cg-gamg", "lbfgs")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    with open(tmp_path / "solvers.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert {(r["case"], r["preset"]) for r in rows} == {
+        (c, p) for c in ("cantilever", "stiff") for p in ("newton-lu", "newton-cg-gamg", "lbfgs")}
+    assert len(rows) == 12, "two time steps per case"
+    for r in rows:
+        assert r["result"] == "ok" and r["steps"] in ("3/3", "2/2"), r
+        assert float(r["diff_vs_lu"]) < 1e-6, r
+        if r["preset"] == "newton-lu":
+            assert float(r["diff_vs_lu"]) == 0.0
+    by = {(r["case"], r["dt"], r["preset"]): r for r in rows}
+    for (case, dt, preset), r in by.items():
+        if preset == "lbfgs":
+            lu = by[(case, dt, "newton-lu")]
+            assert int(r["hessians"]) < int(lu["hessians"]), "L-BFGS factorises less often"
+            assert float(r["nonlinear_per_step"]) > float(lu["nonlinear_per_step"]), r
+    assert (tmp_path / "solvers.png").stat().st_size > 1000

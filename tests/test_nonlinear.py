@@ -10,22 +10,70 @@ from solver import meshes
 from solver.materials import make_material
 from solver.nonlinear import CONVERGED_ROUNDOFF, PRESETS, NonlinearSolver, reason_name
 from solver.problem import Problem
+from solver.scene import PRESETS as SCENE_PRESETS
+from solver.scene import SceneError, with_overrides
 from solver.simulation import run
 
+AGREEMENT = 1e-6
+"""Relative agreement of converged presets: each solve stops at ``||F|| <= 1e-9 ||F_0||`` or
+at the round-off floor of ``g``, which leaves about 1e-8 relative in ``u``; 4 steps add up."""
 
-def test_cg_gamg_preset_gives_the_lu_solution(shared_tmp):
-    tips, ksp = {}, {}
-    for preset in ("newton-lu", "newton-cg-gamg"):
-        scene = make_scene(solver={"preset": preset},
-                           time={"integrator": "implicit-euler", "dt": 1 / 60, "steps": 4})
-        result = run(scene, shared_tmp / preset)
-        assert result.status == "ok", preset
-        tips[preset] = np.array(result.summary["probes"]["tip"])
-        ksp[preset] = result.summary["ksp_its"]["total"]
-    rel = np.linalg.norm(tips["newton-cg-gamg"] - tips["newton-lu"]) / np.linalg.norm(
-        tips["newton-lu"])
-    assert rel < 1e-7, f"CG+GAMG differs from LU by {rel:.2e}"
-    assert ksp["newton-cg-gamg"] > ksp["newton-lu"], "CG iterates; LU is one solve per step"
+
+@pytest.fixture(scope="module")
+def lu_reference(tmp_path_factory):
+    return _run_preset("newton-lu", tmp_path_factory)
+
+
+def _run_preset(preset, tmp_path_factory):
+    from mpi4py import MPI
+
+    comm = MPI.COMM_WORLD
+    path = comm.bcast(str(tmp_path_factory.mktemp(preset)) if comm.rank == 0 else None)
+    scene = make_scene(solver={"preset": preset},
+                       time={"integrator": "implicit-euler", "dt": 1 / 60, "steps": 4,
+                             "max_cutbacks": 0})
+    return run(scene, path)
+
+
+@pytest.mark.parametrize("preset", [p for p in PRESETS if p != "newton-lu"])
+def test_every_preset_reaches_the_newton_lu_solution(preset, lu_reference, tmp_path_factory):
+    result = _run_preset(preset, tmp_path_factory)
+    assert result.status == "ok", f"{preset}: {result.status}"
+    ref = lu_reference
+    tip, tip_ref = (np.array(r.summary["probes"]["tip"]) for r in (result, ref))
+    rel = np.linalg.norm(tip - tip_ref) / np.linalg.norm(tip_ref)
+    assert rel < AGREEMENT, f"{preset}: tip differs from newton-lu by {rel:.2e}"
+    scale = max(abs(r["elastic"]) for r in ref.rows)
+    worst = max(abs(a["elastic"] - b["elastic"]) for a, b in zip(result.rows, ref.rows,
+                                                                 strict=True)) / scale
+    assert worst < AGREEMENT, f"{preset}: elastic energy differs by {worst:.2e}"
+    norm, norm_ref = (float(np.sqrt(r.displacement.function_space.mesh.comm.allreduce(
+        float(np.sum(r.displacement.x.array[:_owned(r.displacement)] ** 2)))))
+        for r in (result, ref))
+    assert abs(norm - norm_ref) < AGREEMENT * norm_ref, f"{preset}: |u| {norm} vs {norm_ref}"
+
+
+def _owned(u):
+    imap = u.function_space.dofmap.index_map
+    return imap.size_local * u.function_space.dofmap.index_map_bs
+
+
+def test_presets_differ_in_how_they_get_there(lu_reference, tmp_path_factory):
+    """LU solves once per Newton step, CG iterates, L-BFGS factorises less, NCG never.
+
+    L-BFGS needs more, cheaper iterations than Newton.
+    """
+    ref = lu_reference.summary
+    steps = ref["steps"]
+    cg = _run_preset("newton-cg-jacobi", tmp_path_factory).summary
+    lbfgs = _run_preset("lbfgs", tmp_path_factory).summary
+    ncg = _run_preset("ncg", tmp_path_factory).summary
+    assert ref["ksp_its"]["total"] == ref["solver"]["evaluations"]["hessian"]
+    assert cg["ksp_its"]["total"] > 5 * cg["newton_its"]["total"]
+    assert lbfgs["solver"]["evaluations"]["hessian"] == steps, lbfgs["solver"]["evaluations"]
+    assert lbfgs["newton_its"]["total"] > ref["newton_its"]["total"]
+    assert ncg["solver"]["evaluations"]["hessian"] == 0, ncg["solver"]["evaluations"]
+    assert ncg["ksp_its"]["total"] == 0
 
 
 def test_near_nullspace_is_attached_to_the_jacobian():
@@ -39,9 +87,15 @@ def test_near_nullspace_is_attached_to_the_jacobian():
 def test_unknown_preset_lists_the_valid_names():
     scene = make_scene()
     p = Problem(scene, meshes.from_spec(scene.mesh), make_material("linear", 1e5, 0.3))
-    with pytest.raises(ValueError, match="known presets: newton-lu, newton-cg-gamg"):
+    names = ", ".join(PRESETS)
+    with pytest.raises(ValueError, match=f"known presets: {names}$"):
         NonlinearSolver(p, preset="fastest")
-    assert set(PRESETS) == {"newton-lu", "newton-cg-gamg"}
+    assert tuple(PRESETS) == SCENE_PRESETS
+    with pytest.raises(SceneError, match=f"choose one of {names}$"):
+        make_scene(solver={"preset": "fastest"})
+    with pytest.raises(SceneError, match=f"--preset 'fastest' is not known; choose one of {names}"):
+        with_overrides(make_scene(), preset="fastest")
+    assert with_overrides(make_scene(), preset="lbfgs").solver.preset == "lbfgs"
 
 
 def test_reason_names():

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import csv
 
-from solver.studies import markdown_table, write_csv
+import numpy as np
+
+from solver.studies import markdown_table, nodal_values, write_csv
 
 
 def test_csv_and_markdown(tmp_path):
@@ -18,3 +20,27 @@ def test_csv_and_markdown(tmp_path):
     assert table[2] == "| a | 0.123 | 3 |"
     custom = markdown_table(rows, [("value", "v (%)", lambda v: f"{100 * v:.1f}%")])
     assert custom.splitlines()[3] == "| 200.0% |"
+
+
+def test_nodal_values_are_ordered_by_coordinates_on_every_rank():
+    from mpi4py import MPI
+
+    import dolfinx.fem
+    from conftest import make_scene
+
+    from solver import _compat, meshes
+
+    mesh = meshes.from_spec(make_scene().mesh).mesh
+    V = _compat.vector_function_space(mesh, "Lagrange", 1)
+    u = dolfinx.fem.Function(V)
+    u.interpolate(lambda x: np.stack([x[0], 10 * x[1], 100 * x[2]]))
+    values = nodal_values(u)
+    n_global = V.dofmap.index_map.size_global
+    assert values.shape == (n_global, 3)
+    # the values are the coordinates (scaled), so their order is the lexicographic one
+    coords = values / np.array([1.0, 10.0, 100.0])
+    assert np.all(np.diff(coords[:, 0]) >= -1e-12), "sorted by x first"
+    keys = np.round(coords, 10)
+    assert len({tuple(k) for k in keys}) == n_global, "every node once"
+    gathered = MPI.COMM_WORLD.allgather(values)
+    assert all(np.array_equal(g, values) for g in gathered), "the same on every rank"
