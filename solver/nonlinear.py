@@ -76,7 +76,12 @@ _NEWTON = {
 }
 
 _TRUNCATED = {"snes_max_linear_solve_fail": "1000000"}
-"""Iterative Newton: a Krylov solve stopped early still gives a direction for the search."""
+"""Iterative Newton: a Krylov solve stopped early still gives a direction for the search.
+
+The iterative presets solve each Newton system to ``ksp_rtol = 1e-6`` (inexact Newton): on the
+cantilever at 56049 dofs this halves the CG iterations (31.5 -> 17.5 per Newton iteration at
+``1e-10``) without adding Newton iterations.
+"""
 
 _LINE_SEARCH = {
     "snes_linesearch_type": "bt",
@@ -95,7 +100,7 @@ PRESETS: dict[str, dict[str, str]] = {
         **_NEWTON,
         **_TRUNCATED,
         "ksp_type": "cg",
-        "ksp_rtol": "1e-10",
+        "ksp_rtol": "1e-6",
         "ksp_max_it": "1000",
         "pc_type": "gamg",
         "pc_gamg_threshold": "0.01",
@@ -106,7 +111,7 @@ PRESETS: dict[str, dict[str, str]] = {
         **_NEWTON,
         **_TRUNCATED,
         "ksp_type": "cg",
-        "ksp_rtol": "1e-10",
+        "ksp_rtol": "1e-6",
         "ksp_max_it": "20000",
         "pc_type": "jacobi",
     },
@@ -115,7 +120,7 @@ PRESETS: dict[str, dict[str, str]] = {
         **_TRUNCATED,
         "ksp_type": "gmres",
         "ksp_gmres_restart": "100",
-        "ksp_rtol": "1e-10",
+        "ksp_rtol": "1e-6",
         "ksp_max_it": "20000",
         "pc_type": "sor",
     },
@@ -164,6 +169,26 @@ iteration limit or by negative curvature (CG on an indefinite Hessian) still giv
 direction for the line search (``snes_max_linear_solve_fail``); only a zero direction fails
 the step (``DIVERGED_LINEAR_SOLVE``).
 """
+
+
+AUTO = "auto"
+"""The default preset name: :func:`auto_preset` picks a preset by the size of the problem."""
+
+AUTO_LU_MAX_DOFS = 20_000
+"""Largest problem (global dofs) for which ``auto`` picks MUMPS LU over CG + GAMG.
+
+Measured by ``demos/study_scaling.py`` on the cantilever (see the README's Performance
+section): below this size LU's factorisation per Newton iteration is cheaper than GAMG's set-up
+plus its CG iterations; above it LU's superlinear time and memory lose.
+"""
+
+
+def auto_preset(dofs: int) -> str:
+    """Return the preset ``auto`` stands for: ``newton-lu`` up to ``AUTO_LU_MAX_DOFS`` dofs.
+
+    Above :data:`AUTO_LU_MAX_DOFS` global dofs it is ``newton-cg-gamg``.
+    """
+    return "newton-lu" if dofs <= AUTO_LU_MAX_DOFS else "newton-cg-gamg"
 
 
 def reason_name(reason: int) -> str:
@@ -236,31 +261,37 @@ class NonlinearSolver:
     Args:
         problem: an object with ``objective(snes, x)``, ``residual(snes, x, b)``,
             ``jacobian(snes, x, J, P)``, ``terms(x)``, a matrix ``J`` and ``nearnullspace``.
-        preset: a key of :data:`PRESETS`.
+        preset: a key of :data:`PRESETS`, or :data:`AUTO` (chosen by the number of dofs).
         options: PETSc options (name without prefix -> value) that override the preset.
         prefix: the options prefix.
         merit: ``"energy"`` (``g`` is the SNES objective, the default) or ``"residual"``
             (no objective: ``bt`` then backtracks on ``||F||^2``; kept for comparisons).
         safeguard: shorten Newton directions until ``g`` is finite at the trial point.
-        timer: called as ``timer(phase, seconds)`` for the ``assemble`` phase.
+        timer: called as ``timer(phase, seconds)`` for the evaluations of ``g`` (phase
+            ``objective``, line-search pre-check included), its gradient (``residual``) and
+            Hessian (``jacobian``).
     """
 
     def __init__(
         self,
         problem: Any,
-        preset: str = "newton-lu",
+        preset: str = AUTO,
         options: dict[str, str] | None = None,
         prefix: str = DEFAULT_PREFIX,
         merit: str = "energy",
         safeguard: bool = False,
         timer: Callable[[str, float], None] | None = None,
     ):
-        if preset not in PRESETS:
-            known = ", ".join(PRESETS)
+        if preset not in PRESETS and preset != AUTO:
+            known = ", ".join([AUTO, *PRESETS])
             raise ValueError(f"unknown solver preset {preset!r}; known presets: {known}")
         if merit not in ("energy", "residual"):
             raise ValueError(f"merit must be 'energy' or 'residual', got {merit!r}")
         self.problem = problem
+        if preset == AUTO:
+            imap = problem.V.dofmap.index_map
+            preset = auto_preset(imap.size_global * problem.V.dofmap.index_map_bs)
+        self.preset = preset
         self.prefix = prefix
         self.merit = merit
         self.safeguard = safeguard
@@ -282,13 +313,18 @@ class NonlinearSolver:
         self._cache_terms: dict[str, float] = {}
         self._solves = 0
         self._trial = self.x.duplicate()
+        self._du = self.x.duplicate()
+        self.linear_solve_s = 0.0
+        self.pc_setup_s = 0.0
         if merit == "energy":
-            self.snes.setObjective(self._timed(self._objective))
-            self.snes.setLineSearchPreCheck(self._timed(self._precheck))
-        self.snes.setFunction(self._timed(self._counted("gradient", problem.residual)), self.b)
+            self.snes.setObjective(self._timed("objective", self._objective))
+            self.snes.setLineSearchPreCheck(self._timed("objective", self._precheck))
+        self._residual = self._timed("residual", self._counted("gradient", problem.residual))
+        self._jacobian = self._timed("jacobian", self._counted("hessian", problem.jacobian))
+        self.snes.setFunction(self._residual, self.b)
         self._f0 = 0.0
         self.snes.setConvergenceTest(self._converged)
-        self.snes.setJacobian(self._timed(self._counted("hessian", problem.jacobian)), problem.J)
+        self.snes.setJacobian(self._jacobian, problem.J)
         problem.J.setNearNullSpace(problem.nearnullspace)
         self.options = self._set_options(PRESETS[preset], options or {})
         # the residual switch finishes with Newton steps: for the methods that assemble the
@@ -302,13 +338,13 @@ class NonlinearSolver:
 
         return wrapper
 
-    def _timed(self, fn: Callable[..., Any]) -> Callable[..., Any]:
+    def _timed(self, phase: str, fn: Callable[..., Any]) -> Callable[..., Any]:
         def wrapper(*args: Any) -> Any:
             t0 = time.perf_counter()
             try:
                 return fn(*args)
             finally:
-                self._timer("assemble", time.perf_counter() - t0)
+                self._timer(phase, time.perf_counter() - t0)
 
         return wrapper
 
@@ -414,12 +450,10 @@ class NonlinearSolver:
         """Newton steps accepted on residual decrease; True when the tolerance is met."""
         rtol, atol, _, _ = self.snes.getTolerances()
         target = max(atol, rtol * self._f0)
-        F, du, trial = self.b, self.x.duplicate(), self.x.duplicate()
+        F, du, trial = self.b, self._du, self._trial
         J, ksp = self.problem.J, self.snes.getKSP()
         ksp.setOperators(J)  # a Jacobian-free SNES (ncg) never set them
-        problem = self.problem
-        residual = self._counted("gradient", problem.residual)
-        jacobian = self._counted("hessian", problem.jacobian)
+        residual, jacobian = self._residual, self._jacobian
         residual(None, self.x, F)
         fnorm = F.norm()
         for k in range(POLISH_MAX_IT):
@@ -451,6 +485,7 @@ class NonlinearSolver:
         self._relative_decrement = math.inf
         self._g_previous = self._decrement_previous = math.inf
         solves0 = _ksp_solves()
+        ksp0, pc0 = _linear_seconds(), _event_seconds("PCSetUp")
         self.snes.solve(None, self.x)
         reason = int(self.snes.getConvergedReason())
         its = int(self.snes.getIterationNumber())
@@ -467,12 +502,12 @@ class NonlinearSolver:
             stuck and self._can_polish and self.merit == "energy"
             and self._relative_decrement <= GRADIENT_SWITCH
         ):
-            t_polish = time.perf_counter()
             done, extra = self._polish()
-            self._timer("assemble", time.perf_counter() - t_polish)
             its, ksp_its = its + extra, ksp_its + extra
             reason = CONVERGED_ROUNDOFF if done else int(
                 PETSc.SNES.ConvergedReason.DIVERGED_LINE_SEARCH)
+        self.linear_solve_s += _linear_seconds() - ksp0
+        self.pc_setup_s += _event_seconds("PCSetUp") - pc0
         self.x.copy(x)
         return SolveResult(
             reason=reason,
@@ -482,16 +517,35 @@ class NonlinearSolver:
         )
 
 
-def _ksp_solves() -> int:
-    """The number of ``KSPSolve`` calls so far (PETSc's event log, started on first use)."""
+def _event(name: str) -> dict[str, Any]:
+    """PETSc's performance record of the log event ``name`` (logging starts on first use)."""
     global _LOG_STARTED
     if not _LOG_STARTED:
         PETSc.Log.begin()
         _LOG_STARTED = True
-    return int(PETSc.Log.Event("KSPSolve").getPerfInfo()["count"])
+    return dict(PETSc.Log.Event(name).getPerfInfo())
+
+
+def _ksp_solves() -> int:
+    """The number of ``KSPSolve`` calls so far on this rank."""
+    return int(_event("KSPSolve")["count"])
+
+
+def _event_seconds(name: str) -> float:
+    """Seconds spent in the PETSc event ``name`` so far on this rank (nested calls included)."""
+    return float(_event(name)["time"])
 
 
 _LOG_STARTED = False
+
+
+def _linear_seconds() -> float:
+    """Seconds in linear solves so far on this rank.
+
+    PETSc logs the preconditioner set-up (``PCSetUp``: factorisation, AMG hierarchy) before and
+    outside ``KSPSolve``; nested set-ups (AMG levels) count once.
+    """
+    return _event_seconds("KSPSolve") + _event_seconds("PCSetUp")
 
 
 def _unprefixed(key: str, prefix: str) -> str:

@@ -87,15 +87,32 @@ def test_near_nullspace_is_attached_to_the_jacobian():
 def test_unknown_preset_lists_the_valid_names():
     scene = make_scene()
     p = Problem(scene, meshes.from_spec(scene.mesh), make_material("linear", 1e5, 0.3))
-    names = ", ".join(PRESETS)
+    names = ", ".join(["auto", *PRESETS])
     with pytest.raises(ValueError, match=f"known presets: {names}$"):
         NonlinearSolver(p, preset="fastest")
-    assert tuple(PRESETS) == SCENE_PRESETS
+    assert ("auto", *PRESETS) == SCENE_PRESETS
     with pytest.raises(SceneError, match=f"choose one of {names}$"):
         make_scene(solver={"preset": "fastest"})
     with pytest.raises(SceneError, match=f"--preset 'fastest' is not known; choose one of {names}"):
         with_overrides(make_scene(), preset="fastest")
     assert with_overrides(make_scene(), preset="lbfgs").solver.preset == "lbfgs"
+
+
+def test_auto_picks_lu_for_small_and_amg_for_large_problems(monkeypatch):
+    from solver import nonlinear
+
+    assert nonlinear.auto_preset(nonlinear.AUTO_LU_MAX_DOFS) == "newton-lu"
+    assert nonlinear.auto_preset(nonlinear.AUTO_LU_MAX_DOFS + 1) == "newton-cg-gamg"
+    scene = make_scene()
+    assert scene.solver.preset == "auto", "auto is the default"
+    p = Problem(scene, meshes.from_spec(scene.mesh), make_material("linear", 1e5, 0.3))
+    small = NonlinearSolver(p)
+    assert small.preset == "newton-lu" and small.options["pc_type"] == "lu"
+    monkeypatch.setattr(nonlinear, "AUTO_LU_MAX_DOFS", 10)
+    large = NonlinearSolver(p)
+    assert large.preset == "newton-cg-gamg" and large.options["pc_type"] == "gamg"
+    overridden = NonlinearSolver(p, options={"pc_type": "jacobi"})
+    assert overridden.options["pc_type"] == "jacobi", "PETSc options override the rule"
 
 
 def test_reason_names():
