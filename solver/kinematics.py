@@ -47,3 +47,13 @@ def volume_ratio(F: Any) -> Any:
 def first_invariant(F: Any) -> Any:
     """Return ``I_C = tr(C) = F : F``."""
     return ufl.inner(F, F)
+
+
+def first_piola(psi: Any, F: Any) -> Any:
+    """Return the first Piola-Kirchhoff stress ``P = d psi / d F`` at the UFL tensor ``F``.
+
+    ``psi`` is a strain-energy density (a material's ``psi``); ``F`` may be any UFL tensor
+    expression, e.g. ``I + grad(u_exact)`` of a manufactured solution.
+    """
+    Fv = ufl.variable(F)
+    return ufl.diff(psi(Fv), Fv)

@@ -18,8 +18,10 @@ vertex of each loaded triangle).
 
 Time stepping uses the integrators of :mod:`solver.integrators` on the same incremental
 potential; the implicit ones minimise it with Newton and an Armijo backtracking line search on
-``g`` (the seed's Algorithm 2), the spring Hessians made positive semi-definite by clamping the
-compressive term ``(1 - l0/l)`` at zero. Assembly is vectorised NumPy/SciPy (no Python loop
+``g`` (the seed's Algorithm 2): the exact Hessian's direction where it descends, else that of
+the Hessian made positive semi-definite by clamping the springs' compressive term
+``(1 - l0/l)`` at zero; near the round-off floor of ``g`` the FEM solver's residual switch.
+Assembly is vectorised NumPy/SciPy (no Python loop
 over springs or vertices). Under ``mpirun`` the model is computed on rank 0 while the other
 ranks wait; every rank returns the same result.
 """
@@ -40,6 +42,7 @@ import scipy.sparse.linalg
 
 from solver.integrators import ExplicitEuler, ImplicitEuler, State, make_integrator
 from solver.meshes import MeshError, RawMesh, raw_from_spec
+from solver.nonlinear import GRADIENT_SWITCH, POLISH_MAX_IT, POLISH_STEP
 from solver.output import StepLog, iteration_stats, versions, write_summary
 from solver.problem import rotation_matrix
 from solver.scene import Scene
@@ -298,9 +301,9 @@ class MassSpringModel:
                 g += self.damping.gradient(self.X + u.reshape(-1, 3), self.h).ravel()
         return g
 
-    def hessian(self, u: np.ndarray) -> scipy.sparse.csr_matrix:
-        """Return the clamped ``d2g/du2``."""
-        H = self.energy.hessian(self.X + u.reshape(-1, 3))
+    def hessian(self, u: np.ndarray, clamp: bool = True) -> scipy.sparse.csr_matrix:
+        """Return ``d2g/du2``; ``clamp``: the springs' compressive part dropped (PSD)."""
+        H = self.energy.hessian(self.X + u.reshape(-1, 3), clamp=clamp)
         if self.inertia_weight:
             H = H + scipy.sparse.diags(self.inertia_weight * self.m3)
             if self.damping is not None:
@@ -334,11 +337,7 @@ class MassSpringModel:
                 return True, it
             if it == max_it:
                 return False, it
-            H = self.hessian(u)[free][:, free]
-            du = scipy.sparse.linalg.spsolve(H.tocsc(), -grad)
-            slope = float(grad @ du)
-            if slope > 0.0:
-                du, slope = -du, -slope
+            du, slope = self._direction(u, grad)
             terms = self.terms(u)
             value, scale = sum(terms.values()), sum(abs(v) for v in terms.values())
             if -slope <= 1e-13 * scale:
@@ -351,13 +350,52 @@ class MassSpringModel:
                     break
                 alpha *= 0.5
                 if alpha < 1e-12:
-                    # at the round-off floor of g: accept when the residual is at its floor
-                    trial[free] = u[free] + du
-                    ok = np.linalg.norm(self.gradient(trial)[free]) < norm
-                    small = float(np.linalg.norm(du)) <= 1e-8 * float(np.linalg.norm(u))
-                    return bool(ok and small), it + 1
+                    if -slope > GRADIENT_SWITCH * scale:
+                        return False, it + 1
+                    # at the round-off floor of g: the FEM solver's residual switch
+                    done, extra = self._polish(u, rtol * g0)
+                    return done, it + 1 + extra
             u[free] = trial[free]
         return False, max_it
+
+    def _direction(self, u: np.ndarray, grad: np.ndarray) -> tuple[np.ndarray, float]:
+        """The Newton direction on the free dofs and its slope ``dg . du < 0``.
+
+        The exact Hessian first (quadratic convergence; the mass term usually keeps it positive
+        definite); where its direction is not a descent direction, the clamped (positive
+        semi-definite) Hessian's.
+        """
+        free = self.free
+        for clamp in (False, True):
+            H = self.hessian(u, clamp=clamp)[free][:, free]
+            du = scipy.sparse.linalg.spsolve(H.tocsc(), -grad)
+            slope = float(grad @ du)
+            if np.all(np.isfinite(du)) and slope < 0.0:
+                return du, slope
+        return -du, -slope
+
+    def _polish(self, u: np.ndarray, target: float) -> tuple[bool, int]:
+        """Full Newton steps accepted while ``||dg||`` decreases (see ``solver.nonlinear``).
+
+        Converged when ``||dg|| <= target``, or when ``||dg||`` stops decreasing (its own
+        round-off floor) with a correction below ``POLISH_STEP ||u||``.
+        """
+        free = self.free
+        grad = self.gradient(u)[free]
+        norm = float(np.linalg.norm(grad))
+        for k in range(POLISH_MAX_IT):
+            if norm <= target:
+                return True, k
+            H = self.hessian(u)[free][:, free]
+            du = scipy.sparse.linalg.spsolve(H.tocsc(), -grad)
+            trial = u.copy()
+            trial[free] = u[free] + du
+            new_grad = self.gradient(trial)[free]
+            new = float(np.linalg.norm(new_grad))
+            if not new < norm:
+                return float(np.linalg.norm(du)) <= POLISH_STEP * float(np.linalg.norm(u)), k + 1
+            u[free], grad, norm = trial[free], new_grad, new
+        return norm <= target, POLISH_MAX_IT
 
 
 def _vec(arr: np.ndarray) -> PETSc.Vec:

@@ -143,6 +143,9 @@ class Problem:
         self.J = dolfinx.fem.petsc.create_matrix(self.forms.jacobian)
         self.mass = self._mass()
         self.load = self._load(mesh_data)
+        self._declared_load = self.load
+        self._extra_loads: list[Any] = []
+        self._extra_vector: PETSc.Vec | None = None
 
         self.y = _compat.petsc_vec(self.u).duplicate()
         self.inertia_weight = 0.0
@@ -242,6 +245,33 @@ class Problem:
             else:
                 f.axpy(1.0, ft)
         return f
+
+    def add_load(self, form: Any) -> None:
+        """Add the linear form ``L(v)`` to the load: ``f = f_scene + assemble(L)``.
+
+        For loads a scene file cannot declare, e.g. the body force ``int rho b(x, t) . v dx``
+        and traction ``int t(x, t) . v ds`` of a manufactured solution. ``form`` is a UFL form
+        linear in ``ufl.TestFunction(problem.V)``; when it depends on ``dolfinx.fem.Constant``
+        values (time), change them and call :meth:`update_loads` before each step.
+        """
+        self._extra_loads.append(dolfinx.fem.form(form))
+        if self._extra_vector is None:
+            self._extra_vector = self.new_vector()
+        self.update_loads()
+
+    def update_loads(self) -> None:
+        """Reassemble ``f = f_scene + sum assemble(L)`` of the forms given to :meth:`add_load`."""
+        f = self._extra_vector
+        if f is None:
+            return
+        with f.localForm() as f_local:
+            f_local.set(0.0)
+        for form in self._extra_loads:
+            dolfinx.fem.petsc.assemble_vector(f, form)
+        f.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        if self._declared_load is not None:
+            f.axpy(1.0, self._declared_load)
+        self.load = f
 
     def new_vector(self) -> PETSc.Vec:
         """Return a new ghosted vector of the displacement space."""

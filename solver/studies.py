@@ -59,3 +59,112 @@ def nodal_values(u: Any) -> np.ndarray:
     values = np.concatenate(comm.allgather(values))
     order = np.lexsort(np.round(coords, 10).T[::-1])
     return np.asarray(values[order])
+
+
+def peak_memory_mb() -> float:
+    """Peak resident memory of this process in MiB (``getrusage``: ``ru_maxrss`` in KiB)."""
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def benchmark_record(summary: dict[str, Any], rows: Sequence[dict[str, Any]],
+                     comm: Any) -> dict[str, Any]:
+    """Return the benchmark record of one run (collective: every rank calls it).
+
+    Phase times are the largest over the ranks (the slowest rank sets the pace): ``mesh``,
+    ``compile`` (forms, mass matrix, solver set-up), ``objective`` (evaluations of ``g``,
+    line-search pre-check included), ``residual`` and ``jacobian`` (assembly), ``linear_solve``
+    (PETSc's ``KSPSolve`` event, preconditioner set-up and factorisation included), ``output``
+    (energies, probes, files). ``other`` is the rest of the step time: vector work and Python
+    in and around the SNES. ``outside_petsc`` is ``other / step time``.
+    """
+    from mpi4py import MPI
+
+    wall = summary["wall_s"]
+    phases = ("mesh", "compile", "objective", "residual", "jacobian", "linear_solve",
+              "pc_setup", "output", "total")
+    times = {k: float(comm.allreduce(float(wall.get(k, 0.0)), op=MPI.MAX)) for k in phases}
+    step_times = np.array([r["wall_s"] for r in rows if r["step"] > 0])
+    steps_total = float(comm.allreduce(float(step_times.sum()), op=MPI.MAX))
+    inside = times["objective"] + times["residual"] + times["jacobian"] + times["linear_solve"]
+    newton = summary["newton_its"]
+    ksp_total = summary["ksp_its"]["total"]
+    memory = comm.allgather(peak_memory_mb())
+    return {
+        "cells": summary["cells"], "dofs": summary["dofs"], "ranks": comm.size,
+        "degree": summary["degree"], "preset": (summary.get("solver") or {}).get("preset"),
+        "resolved_preset": (summary.get("solver") or {}).get("resolved_preset"),
+        "status": summary["status"], "steps": summary["steps"],
+        "wall_s": {**times, "steps": steps_total, "other": max(0.0, steps_total - inside)},
+        "time_per_step_s": steps_total / max(summary["steps"], 1),
+        "median_step_s": float(np.median(step_times)) if step_times.size else 0.0,
+        "time_per_newton_s": steps_total / max(newton["total"], 1),
+        "newton_per_step": newton["per_step"],
+        "newton_median": float(np.median(newton["per_step"])) if newton["per_step"] else 0.0,
+        "ksp_per_newton": ksp_total / max(newton["total"], 1),
+        "ksp_per_step": summary["ksp_its"]["per_step"],
+        "outside_petsc": max(0.0, steps_total - inside) / steps_total if steps_total else 0.0,
+        "peak_memory_mb": memory,
+        "versions": summary["versions"],
+    }
+
+
+def observed_orders(sizes: Sequence[float], errors: Sequence[float]) -> list[float]:
+    """Return the observed orders ``log(e_i / e_{i+1}) / log(h_i / h_{i+1})``.
+
+    One order per pair of successive levels; the sizes ``h_i`` are mesh sizes or time steps.
+    """
+    return [float(np.log(errors[i] / errors[i + 1]) / np.log(sizes[i] / sizes[i + 1]))
+            for i in range(len(sizes) - 1)]
+
+
+def error_norms(u_h: Any, degree: int, exact: Callable[[np.ndarray], np.ndarray],
+                raise_by: int = 2) -> tuple[float, float]:
+    """Return the ``L2`` norm and the ``H1`` seminorm of ``u_h - u``.
+
+    Both ``u_h`` and the exact solution (``exact(x)``: values at the points ``x``, shape
+    ``(3, n)``) are interpolated into the Lagrange space of degree ``degree + raise_by``
+    (``degree``: that of ``u_h``) and the difference ``e`` is integrated exactly there:
+    ``||e||_0 = (int e . e dx)^(1/2)``, ``|e|_1 = (int grad e : grad e dx)^(1/2)``.
+    """
+    from mpi4py import MPI
+
+    import dolfinx.fem
+    import ufl
+
+    from solver import _compat
+
+    V = u_h.function_space
+    mesh = V.mesh
+    W = _compat.vector_function_space(mesh, "Lagrange", degree + raise_by)
+    e, w = dolfinx.fem.Function(W), dolfinx.fem.Function(W)
+    e.interpolate(u_h)
+    w.interpolate(exact)
+    e.x.array[:] -= w.x.array
+    dx = ufl.Measure("dx", domain=mesh,
+                     metadata={"quadrature_degree": 2 * (degree + raise_by)})
+
+    def integral(expr: Any) -> float:
+        local = dolfinx.fem.assemble_scalar(dolfinx.fem.form(expr * dx))
+        return float(mesh.comm.allreduce(local, op=MPI.SUM))
+
+    return (float(np.sqrt(integral(ufl.inner(e, e)))),
+            float(np.sqrt(integral(ufl.inner(ufl.grad(e), ufl.grad(e))))))
+
+
+def pareto_front(rows: Sequence[dict[str, Any]], cost: str, error: str) -> list[int]:
+    """Return the indices of the rows on the Pareto front of ``(cost, error)``.
+
+    A row is on the front when no other row has both a lower-or-equal cost and a
+    lower-or-equal error with at least one of them strictly lower.
+    """
+    front = []
+    for i, r in enumerate(rows):
+        dominated = any(
+            o[cost] <= r[cost] and o[error] <= r[error]
+            and (o[cost] < r[cost] or o[error] < r[error])
+            for j, o in enumerate(rows) if j != i)
+        if not dominated:
+            front.append(i)
+    return front

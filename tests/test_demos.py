@@ -100,3 +100,45 @@ def test_solver_study_table(tmp_path, np_):
             assert int(r["hessians"]) < int(lu["hessians"]), "L-BFGS factorises less often"
             assert float(r["nonlinear_per_step"]) > float(lu["nonlinear_per_step"]), r
     assert (tmp_path / "solvers.png").stat().st_size > 1000
+
+
+@pytest.mark.serial
+@pytest.mark.parametrize("np_", [1, 2])
+def test_benchmark_accounts_for_the_step_time(tmp_path, np_):
+    proc = run_demo("benchmark.py", tmp_path, np_, "--resolution", "0.1", "--steps", "3")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    record = json.loads((tmp_path / "benchmark.json").read_text())
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert record["dofs"] == summary["dofs"] and record["ranks"] == np_
+    assert record["preset"] == "auto" and record["resolved_preset"] == "newton-lu"
+    assert len(record["newton_per_step"]) == 3 == len(record["ksp_per_step"])
+    w = record["wall_s"]
+    inside = w["objective"] + w["residual"] + w["jacobian"] + w["linear_solve"]
+    assert 0 < inside <= 1.02 * w["steps"], f"phases {inside} exceed the step time {w['steps']}"
+    assert w["pc_setup"] <= w["linear_solve"], "the factorisation is part of the linear solve"
+    assert abs(record["time_per_step_s"] * 3 - w["steps"]) < 1e-9
+    assert 0.0 <= record["outside_petsc"] < 1.0
+    assert len(record["peak_memory_mb"]) == np_ and min(record["peak_memory_mb"]) > 10
+    assert "time per step" in proc.stdout and "linear_solve" in proc.stdout
+
+
+@pytest.mark.serial
+def test_scaling_study_fits_an_exponent(tmp_path):
+    env = {**os.environ, **mpi_env(), "PYTHONPATH": str(ROOT)}
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "demos" / "study_scaling.py"), "--out", str(tmp_path),
+         "--resolutions", "0.1", "0.05", "--steps", "2", "--fit-from", "0"],
+        capture_output=True, text=True, timeout=600, env=env, cwd=ROOT, check=False)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads((tmp_path / "scaling.json").read_text())
+    rows, findings = result["rows"], result["findings"]
+    assert {(r["preset"], r["ranks"]) for r in rows} == {
+        (p, k) for p in ("newton-lu", "newton-cg-gamg") for k in (1, 2)}
+    assert len({r["dofs"] for r in rows}) == 2
+    for r in rows:
+        assert r["status"] == "ok", r
+        if r["preset"] == "newton-lu":
+            assert 1 <= r["ksp_per_newton"] < 2, "LU: one solve per Newton iteration"
+    assert np.isfinite(findings["amg_exponent_np1"]) and findings["amg_exponent_np1"] > 0
+    assert "speedup_2_over_1_newton-cg-gamg" in findings
+    assert (tmp_path / "scaling.png").stat().st_size > 1000

@@ -44,3 +44,14 @@ def test_nodal_values_are_ordered_by_coordinates_on_every_rank():
     assert len({tuple(k) for k in keys}) == n_global, "every node once"
     gathered = MPI.COMM_WORLD.allgather(values)
     assert all(np.array_equal(g, values) for g in gathered), "the same on every rank"
+
+
+def test_observed_orders_and_pareto_front():
+    from solver.studies import observed_orders, pareto_front
+
+    h = [0.4, 0.2, 0.1]
+    assert np.allclose(observed_orders(h, [3 * x**2 for x in h]), [2.0, 2.0])
+    assert np.allclose(observed_orders(h, [x for x in h]), [1.0, 1.0])
+    rows = [{"c": 1.0, "e": 0.5}, {"c": 2.0, "e": 0.1}, {"c": 3.0, "e": 0.2},
+            {"c": 1.0, "e": 0.6}, {"c": 5.0, "e": 0.01}]
+    assert pareto_front(rows, "c", "e") == [0, 1, 4]
