@@ -98,3 +98,24 @@ def model_to_mesh(model: Any, comm: MPI.Comm, rank: int = 0) -> tuple[Any, Any, 
         mesh, cell_tags, facet_tags = result.mesh, result.cell_tags, result.facet_tags
     return mesh, cell_tags, facet_tags
 
+
+
+def has_adios2() -> bool:
+    """True when dolfinx was built with ADIOS2 (``dolfinx.io.VTXWriter``): 0.9 on Debian 13."""
+    import dolfinx.common
+    import dolfinx.io
+
+    return bool(getattr(dolfinx.common, "has_adios2", False)) and hasattr(dolfinx.io, "VTXWriter")
+
+
+def vtx_writer(comm: Any, path: str, functions: list[Any]) -> Any:
+    """Return an ADIOS2 ``VTXWriter`` for ``functions`` (kept at their own degree), or None.
+
+    ``None`` where dolfinx has no ADIOS2 (Debian 12's 0.5.2). The writer's ``write(t)`` writes
+    the functions' current values; ``close()`` ends the file.
+    """
+    if not has_adios2():
+        return None
+    import dolfinx.io
+
+    return dolfinx.io.VTXWriter(comm, path, functions, engine="BP4")

@@ -1,4 +1,10 @@
-"""Command line: ``python -m solver run SCENE.toml --out DIR [--steps N] [PETSc options...]``.
+"""Command line: ``python -m solver {run,validate,info,plot}``.
+
+* ``run SCENE.toml --out DIR [--steps N] [--preset NAME] [PETSc options...]``: run a scene;
+* ``validate SCENE.toml``: check a scene and its mesh groups and probes without running,
+  reporting every problem at once;
+* ``info``: versions of dolfinx, PETSc, MPI, and the PETSc external packages available;
+* ``plot DIR``: energy and probe histories of ``DIR/steps.csv`` to ``DIR/steps.png``.
 
 Runs the same under ``mpirun -n K``. Bad input gives exit code 2 and one line
 ``error: <message>`` printed by rank 0 (every rank reaches the same decision, so none hangs);
@@ -50,6 +56,23 @@ def _parser() -> argparse.ArgumentParser:
                    help="write a checkpoint to DIR/checkpoint every N steps")
     r.add_argument("--restart", default=None, metavar="PREVIOUS",
                    help="continue from the checkpoint in the output folder PREVIOUS")
+    r.add_argument("--progress", choices=["auto", "on", "off"], default="auto",
+                   help="progress bar on rank 0 (auto: when stdout is a terminal and neither "
+                   "--quiet nor --log is given)")
+    v = sub.add_parser("validate", help="check a scene file and its mesh without running",
+                       description="Check SCENE (keys, values, mesh file or generator, the "
+                       "groups that Dirichlet and traction conditions name, the probes) and "
+                       "report every problem at once. Exit code 0: valid, 2: problems.")
+    v.add_argument("scene", help="the scene TOML file")
+    i = sub.add_parser("info", help="versions and PETSc external packages",
+                       description="Print the versions of dolfinx, PETSc, MPI and Python and "
+                       "the PETSc external packages (solvers, partitioners, I/O) available.")
+    i.add_argument("--json", action="store_true", help="print JSON")
+    pl = sub.add_parser("plot", help="plot the histories of a run's steps.csv",
+                        description="Plot the energies and the probe displacements of "
+                        "DIR/steps.csv against time to a PNG (default DIR/steps.png).")
+    pl.add_argument("dir", help="an output folder of `run`")
+    pl.add_argument("--output", default=None, help="the PNG file")
     return p
 
 
@@ -79,6 +102,8 @@ def _run(ns: argparse.Namespace, extra: list[str], comm: MPI.Comm) -> int:
     try:
         solver_opts, global_opts = split_petsc_options(extra)
         scene = with_overrides(load_scene(ns.scene), ns.steps, ns.preset)
+        progress = {"on": True, "off": False}.get(
+            ns.progress, sys.stdout.isatty() and not (ns.quiet or ns.log))
     except (SceneError, ValueError) as err:
         return _error(comm, str(err))
     opts = PETSc.Options()
@@ -86,13 +111,101 @@ def _run(ns: argparse.Namespace, extra: list[str], comm: MPI.Comm) -> int:
         opts.setValue(key, value)
     try:
         result = run(scene, ns.out, comm, petsc_options=solver_opts, log=ns.log,
-                     checkpoint_every=ns.checkpoint_every, restart=ns.restart)
+                     checkpoint_every=ns.checkpoint_every, restart=ns.restart,
+                     progress=progress)
     except (SceneError, MeshError, OutputError, RestartError, ValueError) as err:
         return _error(comm, str(err))
     if comm.rank == 0 and not ns.quiet:
         print(format_summary(result.summary), flush=True)
         print(f"output      {ns.out}/summary.json, steps.csv, displacement.xdmf", flush=True)
     return EXIT_OK if result.status == "ok" else EXIT_FAILED_RUN
+
+
+EXTERNAL_PACKAGES = ("mumps", "hypre", "superlu_dist", "scalapack", "metis", "parmetis",
+                     "ptscotch", "suitesparse", "hdf5")
+"""PETSc external packages that ``info`` reports."""
+
+
+def _info(ns: argparse.Namespace, comm: MPI.Comm) -> int:
+    import json
+
+    from solver import _compat
+    from solver.nonlinear import PRESETS
+    from solver.output import versions
+
+    report = {
+        **versions(comm),
+        "petsc4py": __import__("petsc4py").__version__,
+        "mpi4py": __import__("mpi4py").__version__,
+        "scalar_type": str(PETSc.ScalarType.__name__),
+        "external_packages": {name: bool(PETSc.Sys.hasExternalPackage(name))
+                              for name in EXTERNAL_PACKAGES},
+        "adios2": _compat.has_adios2(),
+        "presets": ["auto", *PRESETS],
+    }
+    if comm.rank == 0:
+        if ns.json:
+            print(json.dumps(report, indent=2))
+        else:
+            width = max(len(k) for k in report)
+            for key, value in report.items():
+                if isinstance(value, dict):
+                    value = ", ".join(f"{k} {'yes' if v else 'no'}" for k, v in value.items())
+                elif isinstance(value, list):
+                    value = ", ".join(value)
+                elif isinstance(value, bool):
+                    value = "yes" if value else "no"
+                print(f"{key:{width}s}  {value}")
+    return EXIT_OK
+
+
+def _validate(ns: argparse.Namespace, comm: MPI.Comm) -> int:
+    import tomllib
+    from pathlib import Path
+
+    from solver.scene import scene_problems
+    from solver.simulation import check_mesh
+
+    path = Path(ns.scene)
+    problems: list[str] = []
+    try:
+        data = tomllib.loads(path.read_text())
+    except OSError as err:
+        return _error(comm, f"cannot read scene file {str(path)!r}: {err.strerror}")
+    except tomllib.TOMLDecodeError as err:
+        return _error(comm, f"{path}: invalid TOML: {err}")
+    problems, parts = scene_problems(data, path.parent)
+    summary = ""
+    if "mesh" in parts:
+        mesh_problems, summary = check_mesh(parts, comm)
+        problems += mesh_problems
+    if comm.rank == 0:
+        for message in problems:
+            print(f"error: {message}", file=sys.stderr, flush=True)
+        if problems:
+            print(f"{path}: {len(problems)} problem(s)", file=sys.stderr, flush=True)
+        else:
+            print(f"{path}: valid; {summary}", flush=True)
+    return EXIT_BAD_INPUT if problems else EXIT_OK
+
+
+def _plot(ns: argparse.Namespace, comm: MPI.Comm) -> int:
+    from pathlib import Path
+
+    from solver.output import plot_steps
+
+    steps = Path(ns.dir) / "steps.csv"
+    if not steps.is_file():
+        return _error(comm, f"no steps.csv in {ns.dir!r}: give the output folder of a run")
+    out = Path(ns.output) if ns.output else Path(ns.dir) / "steps.png"
+    if comm.rank == 0:
+        try:
+            plot_steps(steps, out)
+        except ValueError as err:
+            print(f"error: {err}", file=sys.stderr, flush=True)
+            return EXIT_BAD_INPUT
+        print(f"written to {out}", flush=True)
+    return EXIT_OK
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -103,6 +216,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if ns.command == "run":
             return _run(ns, extra, comm)
+        if extra:
+            return _error(comm, f"unrecognized arguments: {' '.join(extra)}")
+        if ns.command == "validate":
+            return _validate(ns, comm)
+        if ns.command == "info":
+            return _info(ns, comm)
+        if ns.command == "plot":
+            return _plot(ns, comm)
     except Exception:
         # An unexpected error on one rank would leave the others waiting in a collective
         # call: show it and abort the whole job.

@@ -18,6 +18,7 @@ import math
 import os
 import re
 import sys
+import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any
@@ -156,11 +157,19 @@ def parse_steps(path: str | Path) -> list[dict[str, float]]:
         ]
 
 
+XDMF_NOTE = ("displacement and velocity are the P1 interpolants (vertex values) of the "
+             "solver's degree-{degree} Lagrange fields")
+"""The statement stored in the XDMF file (``<Information Name="solver">``) for P2 results."""
+
+
 class FieldWriter:
     """``displacement.xdmf``: the P1 interpolants of displacement and velocity over time.
 
     The file is opened for each write and closed after it (append mode), so the XDMF and HDF5
-    files on disk are complete after every written step, also when the run is killed.
+    files on disk are complete after every written step, also when the run is killed. For P2
+    results the file says that it holds the P1 interpolants (:data:`XDMF_NOTE`, an XDMF
+    ``Information`` element), and where dolfinx has ADIOS2 (0.9) ``displacement.bp`` (VTX,
+    readable by ParaView) keeps the P2 fields themselves.
     """
 
     def __init__(self, path: Path, V: Any, degree: int, enabled: bool = True,
@@ -168,6 +177,9 @@ class FieldWriter:
         """Create ``path`` with the mesh, or with ``append`` continue an existing file."""
         self.enabled = enabled
         self.path = path
+        self.degree = degree
+        self._vtx: Any = None
+        self._vtx_path: Path | None = None
         if not enabled:
             return
         mesh = V.mesh
@@ -180,7 +192,7 @@ class FieldWriter:
                 f.write_mesh(mesh)
 
     def write(self, u: Any, v: Any, t: float) -> None:
-        """Write ``u`` and ``v`` at time ``t`` (interpolated to P1)."""
+        """Write ``u`` and ``v`` at time ``t`` (interpolated to P1; P2 also to VTX)."""
         if not self.enabled:
             return
         self._u1.interpolate(u)
@@ -190,10 +202,50 @@ class FieldWriter:
         with dolfinx.io.XDMFFile(self.comm, str(self.path), "a") as f:
             f.write_function(self._v1, t)
             f.write_function(self._u1, t)
+        if self.degree > 1:
+            if self._vtx is None and self._vtx_path is None:
+                self._vtx = _compat.vtx_writer(self.comm, str(self.path.with_suffix(".bp")),
+                                               [u, v])
+                if self._vtx is not None:
+                    self._vtx_path = self.path.with_suffix(".bp")
+            if self._vtx is not None:
+                self._vtx.write(t)
+
+    @property
+    def vtx_path(self) -> Path | None:
+        """The VTX file of the P2 fields, if one was written."""
+        return self._vtx_path
 
     def close(self) -> None:
-        """Nothing to do: the file is closed after every write."""
+        """Close the VTX file; mark a P2 result's XDMF file as P1 interpolants (rank 0)."""
+        if self._vtx is not None:
+            self._vtx.close()
+            self._vtx = None
+        if not self.enabled or self.degree == 1:
+            return
+        self.comm.barrier()
+        if self.comm.rank == 0 and self.path.is_file():
+            note_xdmf(self.path, XDMF_NOTE.format(degree=self.degree))
+        self.comm.barrier()
 
+
+def note_xdmf(path: Path, text: str) -> None:
+    """Put ``<Information Name="solver" Value="text"/>`` first in the XDMF ``Domain``.
+
+    A text edit (the rest of the file, DOCTYPE and XInclude prefixes, stays as dolfinx wrote
+    it); an earlier note is replaced.
+    """
+    from xml.sax.saxutils import quoteattr
+
+    content = _NOTE.sub("", path.read_text())
+    note = f'<Information Name="solver" Value={quoteattr(text)} />'
+    content, n = re.subn(r"(<Domain\b[^>]*>)", lambda m: m.group(1) + "\n    " + note,
+                         content, count=1)
+    if n:
+        path.write_text(content)
+
+
+_NOTE = re.compile(r'\s*<Information Name="solver"[^>]*/>')
 
 _TIME_GRID = re.compile(
     r'\s*<Grid Name="[^"]*" GridType="Uniform">\s*<xi:include[^>]*/>\s*'
@@ -280,6 +332,10 @@ def format_summary(summary: dict[str, Any]) -> str:
         f"{summary['t_end']:g} s, {summary['cutbacks']} cutbacks)",
         f"newton      {newton['total']} its, mean {newton['mean']:.2f}, max {newton['max']}"
         f"; per step: {per_step}",
+        f"linear      {summary['ksp_its']['total']} its "
+        f"({summary['ksp_its']['total'] / max(newton['total'], 1):.1f} per Newton it)"
+        + (f", preset {solver.get('resolved_preset') or solver.get('preset')}"
+           if (solver := summary.get("solver")) else ""),
         "wall time   "
         + ", ".join(f"{k} {wall[k]:.2f}s" for k in ("mesh", "compile", "assemble", "solve",
                                                      "output", "total")),
@@ -287,3 +343,88 @@ def format_summary(summary: dict[str, Any]) -> str:
     for name, value in summary.get("probes", {}).items():
         lines.append(f"probe {name:<5} u = [{value[0]:.6g}, {value[1]:.6g}, {value[2]:.6g}] m")
     return "\n".join(lines)
+
+
+class ProgressBar:
+    r"""A one-line progress display ``[####......]  45%  t = 0.225 / 0.5 s ...`` on rank 0.
+
+    Redrawn in place with ``\r`` at most every ``interval`` seconds and closed with a newline;
+    disabled (draws nothing) unless ``enabled``. The CLI enables it only when stdout is a
+    terminal and neither ``--quiet`` nor ``--log`` is given.
+    """
+
+    def __init__(self, t_end: float, enabled: bool, stream: Any = None, width: int = 30,
+                 interval: float = 0.2):
+        self.t_end, self.enabled, self.width, self.interval = t_end, enabled, width, interval
+        self.stream = stream if stream is not None else sys.stdout
+        self._start = time.perf_counter()
+        self._last = -math.inf
+        self._drawn = False
+
+    def update(self, step: int, t: float, newton_its: int, cutbacks: int = 0) -> None:
+        """Redraw for the state after ``step`` (time ``t``)."""
+        if not self.enabled:
+            return
+        now = time.perf_counter()
+        done = t >= self.t_end * (1 - 1e-12)
+        if now - self._last < self.interval and not done:
+            return
+        self._last = now
+        frac = min(1.0, t / self.t_end) if self.t_end > 0 else 1.0
+        filled = round(frac * self.width)
+        elapsed = now - self._start
+        eta = elapsed * (1 - frac) / frac if frac > 0 else math.inf
+        eta_text = f"{eta:6.1f} s" if math.isfinite(eta) else "     ?"
+        line = (f"\r[{'#' * filled}{'.' * (self.width - filled)}] {100 * frac:5.1f}%  "
+                f"t = {t:.4g} / {self.t_end:.4g} s  step {step}  newton {newton_its}  "
+                f"cutbacks {cutbacks}  eta {eta_text}")
+        self.stream.write(line)
+        self.stream.flush()
+        self._drawn = True
+
+    def close(self) -> None:
+        """End the line (only if something was drawn)."""
+        if self.enabled and self._drawn:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def plot_steps(steps_csv: str | Path, png: str | Path) -> Path:
+    """Plot the energies and the probe displacements of ``steps.csv`` against time to ``png``.
+
+    Raises:
+        ValueError: for a file without rows or without the ``t`` column.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = parse_steps(steps_csv)
+    if not rows or "t" not in rows[0]:
+        raise ValueError(f"{steps_csv}: no steps to plot")
+    t = np.array([r["t"] for r in rows])
+    probes = sorted({k[:-3] for k in rows[0] if re.fullmatch(r".+_u[xyz]", k)})
+    fig, axes = plt.subplots(1 + bool(probes), 1, figsize=(7, 3.2 * (1 + bool(probes))),
+                             sharex=True, squeeze=False)
+    ax = axes[0][0]
+    for key in ("kinetic", "elastic", "potential", "total_energy"):
+        ax.plot(t, [r[key] for r in rows], label=key.replace("_", " "))
+    ax.set_ylabel("energy (J)")
+    ax.legend(fontsize=8)
+    ax.grid(True, alpha=0.3)
+    if probes:
+        ax = axes[1][0]
+        for name in probes:
+            for comp in "xyz":
+                ax.plot(t, [r[f"{name}_u{comp}"] for r in rows], label=f"{name} u_{comp}")
+        ax.set_ylabel("displacement (m)")
+        ax.legend(fontsize=8)
+        ax.grid(True, alpha=0.3)
+    axes[-1][0].set_xlabel("t (s)")
+    fig.suptitle(f"{Path(steps_csv).parent.name}: {len(rows) - 1} steps to t = {t[-1]:.4g} s")
+    fig.tight_layout()
+    png = Path(png)
+    fig.savefig(png, dpi=100)
+    plt.close(fig)
+    return png

@@ -21,7 +21,8 @@ INTEGRATORS = ("implicit-euler", "bdf2", "quasi-static", "explicit-euler", "symp
 EXPLICIT_INTEGRATORS = ("explicit-euler", "symplectic-euler")
 """Integrators without a nonlinear solve; they need the lumped mass."""
 
-PRESETS = ("newton-lu", "newton-cg-gamg", "newton-cg-jacobi", "newton-gmres-sor", "lbfgs", "ncg")
+PRESETS = ("auto", "newton-lu", "newton-cg-gamg", "newton-cg-jacobi", "newton-gmres-sor", "lbfgs",
+           "ncg")
 """Named PETSc option sets available through ``[solver] preset``."""
 
 
@@ -133,7 +134,7 @@ class OutputSpec:
 class SolverSpec:
     """A named PETSc option set plus raw options (raw options win)."""
 
-    preset: str = "newton-lu"
+    preset: str = "auto"
     options: dict[str, str] = field(default_factory=dict)
 
 
@@ -421,11 +422,72 @@ def _output(data: dict[str, Any]) -> OutputSpec:
 
 def _solver(data: dict[str, Any]) -> SolverSpec:
     sec = data.get("solver", {})
-    preset = _choice(sec, "preset", "solver", PRESETS, "newton-lu")
+    preset = _choice(sec, "preset", "solver", PRESETS, "auto")
     options = sec.get("options", {})
     if not isinstance(options, dict):
         raise SceneError("solver.options must be a table of PETSc option = value")
     return SolverSpec(preset, {str(k).lstrip("-"): str(v) for k, v in options.items()})
+
+
+def _reflection(data: dict[str, Any]) -> Reflection | None:
+    initial = data.get("initial") or {}
+    if "reflect" not in initial:
+        return None
+    ref = initial["reflect"]
+    if not isinstance(ref, dict) or set(ref) != {"point", "normal"}:
+        raise SceneError("initial.reflect must be { point = [x, y, z], normal = [nx, ny, nz] }")
+    normal = _vector(ref["normal"], "initial.reflect.normal")
+    if math.hypot(*normal) == 0.0:
+        raise SceneError("initial.reflect.normal must not be zero")
+    return Reflection(_vector(ref["point"], "initial.reflect.point"), normal)  # type: ignore[arg-type]
+
+
+def _gravity(data: dict[str, Any]) -> tuple[float, float, float] | None:
+    gravity = data.get("gravity")
+    if gravity is None:
+        return None
+    return _vector(gravity.get("acceleration"), "gravity.acceleration")  # type: ignore[return-value]
+
+
+def _initial_velocity(data: dict[str, Any]) -> tuple[float, float, float] | None:
+    initial = data.get("initial") or {}
+    if "velocity" not in initial:
+        return None
+    return _vector(initial["velocity"], "initial.velocity")  # type: ignore[return-value]
+
+
+def _initial_spin(data: dict[str, Any]) -> Any:
+    initial = data.get("initial") or {}
+    if "angular_velocity" not in initial:
+        return None
+    return (_vector(initial["angular_velocity"], "initial.angular_velocity"),
+            _vector(initial.get("center", [0.0, 0.0, 0.0]), "initial.center"))
+
+
+def _parts(data: dict[str, Any], base: Path) -> dict[str, Any]:
+    """The validators of the scene's fields, in the order they are checked."""
+
+    def discretization() -> Discretization:
+        try:
+            integrator = _time(data).integrator
+        except SceneError:
+            integrator = "implicit-euler"  # reported by the time part
+        return _discretization(data, integrator)
+
+    return {
+        "mesh": lambda: _mesh(data, base),
+        "material": lambda: _material(data),
+        "time": lambda: _time(data),
+        "discretization": discretization,
+        "gravity": lambda: _gravity(data),
+        "dirichlet": lambda: _dirichlet(data),
+        "traction": lambda: _traction(data),
+        "initial_velocity": lambda: _initial_velocity(data),
+        "initial_reflection": lambda: _reflection(data),
+        "initial_spin": lambda: _initial_spin(data),
+        "output": lambda: _output(data),
+        "solver": lambda: _solver(data),
+    }
 
 
 def parse_scene(data: dict[str, Any], base: Path, path: Path | None = None) -> Scene:
@@ -437,46 +499,46 @@ def parse_scene(data: dict[str, Any], base: Path, path: Path | None = None) -> S
         path: the scene file, if any, for messages and the summary.
 
     Raises:
-        SceneError: naming the first offending key or value.
+        SceneError: naming the first offending key or value (:func:`scene_problems` lists
+            them all).
     """
     _check_keys(data)
-    gravity = data.get("gravity")
-    initial = data.get("initial") or {}
-    time = _time(data)
-    reflection = None
-    if "reflect" in initial:
-        ref = initial["reflect"]
-        if not isinstance(ref, dict) or set(ref) != {"point", "normal"}:
-            raise SceneError("initial.reflect must be { point = [x, y, z], normal = [nx, ny, nz] }")
-        normal = _vector(ref["normal"], "initial.reflect.normal")
-        if math.hypot(*normal) == 0.0:
-            raise SceneError("initial.reflect.normal must not be zero")
-        reflection = Reflection(_vector(ref["point"], "initial.reflect.point"), normal)  # type: ignore[arg-type]
-    return Scene(
-        path=path,
-        mesh=_mesh(data, base),
-        material=_material(data),
-        discretization=_discretization(data, time.integrator),
-        time=time,
-        gravity=None
-        if gravity is None
-        else _vector(gravity.get("acceleration"), "gravity.acceleration"),  # type: ignore[arg-type]
-        dirichlet=_dirichlet(data),
-        traction=_traction(data),
-        initial_velocity=None
-        if "velocity" not in initial
-        else _vector(initial["velocity"], "initial.velocity"),  # type: ignore[arg-type]
-        initial_reflection=reflection,
-        initial_spin=None
-        if "angular_velocity" not in initial
-        else (
-            _vector(initial["angular_velocity"], "initial.angular_velocity"),  # type: ignore[arg-type]
-            _vector(initial.get("center", [0.0, 0.0, 0.0]), "initial.center"),  # type: ignore[arg-type]
-        ),
-        output=_output(data),
-        solver=_solver(data),
-        raw=data,
-    )
+    fields = {name: build() for name, build in _parts(data, base).items()}
+    return Scene(path=path, raw=data, **fields)
+
+
+def scene_problems(data: dict[str, Any], base: Path) -> tuple[list[str], dict[str, Any]]:
+    """Return every problem of a scene dictionary, and the parts that are valid.
+
+    Unlike :func:`parse_scene`, which stops at the first problem, this checks the unknown
+    sections and keys of every section and then every part (``mesh``, ``material``, ...,
+    the fields of :class:`Scene`) on its own: one message per offending key or section.
+    """
+    problems: list[str] = []
+    usable: dict[str, Any] = {}
+    for name, value in data.items():
+        try:
+            _check_keys({name: value})
+            usable[name] = value
+        except SceneError as err:
+            problems.append(str(err))
+            if name in _SECTIONS:  # keep the known keys of the section: check them too
+                keys = _SECTIONS[name]
+                tables = value if isinstance(value, list) else [value]
+                kept = [{k: v for k, v in t.items() if k in keys} for t in tables
+                        if isinstance(t, dict)]
+                if name in _ARRAYS and isinstance(value, list):
+                    usable[name] = kept
+                elif name not in _ARRAYS and kept:
+                    usable[name] = kept[0]
+    valid: dict[str, Any] = {}
+    for name, build in _parts(usable, base).items():
+        try:
+            valid[name] = build()
+        except SceneError as err:
+            if str(err) not in problems:
+                problems.append(str(err))
+    return problems, valid
 
 
 def load_scene(path: str | Path) -> Scene:

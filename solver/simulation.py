@@ -44,6 +44,7 @@ from solver.nonlinear import NonlinearSolver, SolveResult
 from solver.output import (
     FieldWriter,
     Probes,
+    ProgressBar,
     StepLog,
     iteration_stats,
     parse_steps,
@@ -81,6 +82,10 @@ class RunResult:
     summary: dict[str, Any]
     rows: list[dict[str, float]] = field(default_factory=list)
     displacement: Any = None
+
+
+ASSEMBLY_PHASES = ("objective", "residual", "jacobian")
+"""Timed evaluations of ``g``, its gradient and Hessian (summed as ``wall_s.assemble``)."""
 
 
 class _Timers:
@@ -276,6 +281,7 @@ def run(
     log: bool = False,
     checkpoint_every: int = 0,
     restart: str | Path | None = None,
+    progress: bool = False,
 ) -> RunResult:
     """Run ``scene`` and write its outputs to the folder ``out``.
 
@@ -289,8 +295,9 @@ def run(
             :class:`solver.nonlinear.NonlinearSolver`.
         log: print one line per step (and every cutback) on rank 0.
         checkpoint_every: write a checkpoint every N steps (0: never).
-        restart: continue from the checkpoint in this output folder (same scene, same number
+        restart: continue from the checkpoint in this output folder (same scene, any number
             of ranks); ``steps.csv`` then continues row for row.
+        progress: draw a progress bar on rank 0 (:class:`solver.output.ProgressBar`).
 
     Returns:
         The :class:`RunResult`.
@@ -373,6 +380,7 @@ def run(
                          scene.output.xdmf, append=restart is not None)
     probe_values = np.zeros((len(probes.names), 3))
     status = "ok"
+    bar = ProgressBar(t_end, progress and comm.rank == 0)
 
     def record(step: int, t_now: float, dt: float, its: int, kits: int, cut: int,
                wall: float, energies: dict[str, float] | None = None) -> None:
@@ -442,7 +450,7 @@ def run(
         return {"scene": scene, "stats": stats, "timers": timers, "t_start": t_start,
                 "nls": nls, "probes": probes, "comm": comm, "cells": cells, "dofs": dofs,
                 "n": n, "t": t, "problem": problem, "merit": merit,
-                "probe_values": probe_values}
+                "probe_values": probe_values, "writer": writer}
 
     try:
         if restart is None:
@@ -488,6 +496,7 @@ def run(
             wall = time.perf_counter() - t_step
             stats["wall"].append(wall)
             record(n, t, h_try, its, kits, tries, wall, trial_energies)
+            bar.update(n, t, its, stats["cutbacks"])
             if log and comm.rank == 0:
                 print(f"step {n:5d}  t = {t:.5g}  dt = {h_try:.4g}  newton {its:2d}  "
                       f"E = {steplog.rows[-1]['total_energy']:.6e}", flush=True)
@@ -507,6 +516,7 @@ def run(
         status = "error"
         raise
     finally:
+        bar.close()
         steplog.close()
         writer.close()
         summary = _summary(status, locals_for_summary())
@@ -519,11 +529,15 @@ def _summary(status: str, ctx: dict[str, Any]) -> dict[str, Any]:
     """Assemble ``summary.json`` from the run's state."""
     scene, stats, timers = ctx["scene"], ctx["stats"], ctx["timers"]
     wall = dict(timers.totals)
-    wall["solve"] = max(0.0, wall.get("solve", 0.0) - wall.get("assemble", 0.0))
-    for k in ("mesh", "compile", "assemble", "solve", "output"):
-        wall.setdefault(k, 0.0)
-    wall["total"] = time.perf_counter() - ctx["t_start"]
     nls = ctx["nls"]
+    for k in ("mesh", "compile", "solve", "output", *ASSEMBLY_PHASES):
+        wall.setdefault(k, 0.0)
+    wall["assemble"] = sum(wall[k] for k in ASSEMBLY_PHASES)
+    # solve: the step solves outside assembly (linear solves, vector work, Python)
+    wall["solve"] = max(0.0, wall["solve"] - wall["assemble"])
+    wall["linear_solve"] = 0.0 if nls is None else nls.linear_solve_s
+    wall["pc_setup"] = 0.0 if nls is None else nls.pc_setup_s
+    wall["total"] = time.perf_counter() - ctx["t_start"]
     probes = ctx["probes"]
     return {
         "scene": {"path": scene.path, **scene.raw},
@@ -541,7 +555,8 @@ def _summary(status: str, ctx: dict[str, Any]) -> dict[str, Any]:
         "quadrature_degree": ctx["problem"].quadrature_degree,
         "cutbacks": stats["cutbacks"],
         "solver": None if nls is None else {
-            "prefix": nls.prefix, "preset": scene.solver.preset, "merit": ctx["merit"],
+            "prefix": nls.prefix, "preset": scene.solver.preset,
+            "resolved_preset": nls.preset, "merit": ctx["merit"],
             "options": nls.options, "reasons": dict(stats["reasons"]),
             "failed_attempt_its": stats["failed_its"], "shortened_directions": nls.shortened,
             "reversed_directions": nls.reversed, "evaluations": dict(nls.evaluations)},
@@ -550,4 +565,54 @@ def _summary(status: str, ctx: dict[str, Any]) -> dict[str, Any]:
         "ksp_its": iteration_stats(stats["krylov"]),
         "probes": {name: [float(c) for c in ctx["probe_values"][i]]
                    for i, name in enumerate(probes.names)},
+        "files": _files(scene, ctx["writer"]),
     }
+
+
+def _files(scene: Scene, writer: FieldWriter) -> dict[str, Any]:
+    """What the field files hold (``summary.json``: ``files``)."""
+    if not scene.output.xdmf:
+        return {"xdmf": None, "vtx": None}
+    degree = scene.discretization.degree
+    return {
+        "xdmf": "displacement.xdmf",
+        "xdmf_fields": "P1" if degree == 1 else f"P1 interpolants of the P{degree} fields",
+        "vtx": None if writer.vtx_path is None else writer.vtx_path.name,
+    }
+
+
+def check_mesh(parts: dict[str, Any], comm: MPI.Comm = MPI.COMM_WORLD) -> tuple[list[str], str]:
+    """Build a scene's mesh and check what the scene asks of it, without running.
+
+    Args:
+        parts: the valid parts of a scene (:func:`solver.scene.scene_problems`): ``mesh``
+            and, where valid, ``dirichlet``, ``traction`` and ``output``.
+        comm: the communicator the mesh is built on.
+
+    Returns:
+        ``(problems, summary)``: one message per missing group (Dirichlet and traction
+        conditions) or probe outside the mesh, and a one-line description of the mesh.
+    """
+    try:
+        mesh_data = meshes.from_spec(parts["mesh"], comm)
+    except meshes.MeshError as err:
+        return [str(err)], ""
+    problems = []
+    named: list[tuple[str, str]] = [(f"dirichlet[{i}]", d.group)
+                                    for i, d in enumerate(parts.get("dirichlet", ()))]
+    named += [(f"traction[{i}]", t.group) for i, t in enumerate(parts.get("traction", ()))]
+    for where, group in named:
+        try:
+            mesh_data.facets(group)
+        except meshes.MeshError as err:
+            problems.append(f"{where}: {err}")
+    if "output" in parts:
+        try:
+            Probes(mesh_data.mesh, parts["output"].probes)
+        except ValueError as err:
+            problems.append(str(err))
+    mesh = mesh_data.mesh
+    cells = mesh.topology.index_map(mesh.topology.dim).size_global
+    vertices = mesh.topology.index_map(0).size_global
+    groups = ", ".join(sorted(mesh_data.groups))
+    return problems, f"{cells} cells, {vertices} vertices, groups: {groups}"

@@ -169,7 +169,7 @@ def test_preset_on_the_command_line(tmp_path):
     proc = run_cli("run", str(scene), "--out", str(tmp_path / "x"), "--preset", "fastest")
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines() == [
-        "error: --preset 'fastest' is not known; choose one of newton-lu, newton-cg-gamg, "
+        "error: --preset 'fastest' is not known; choose one of auto, newton-lu, newton-cg-gamg, "
         "newton-cg-jacobi, newton-gmres-sor, lbfgs, ncg"]
     out = tmp_path / "o"
     proc = run_cli("run", str(scene), "--out", str(out), "--steps", "2", "--preset", "lbfgs",
@@ -194,3 +194,71 @@ def test_parse_petsc_args():
 
 def test_root_is_the_repository():
     assert (ROOT / "pyproject.toml").is_file()
+
+
+@pytest.mark.serial
+def test_info_reports_versions_and_external_packages():
+    proc = run_cli("info", "--json")
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads(proc.stdout)
+    from petsc4py import PETSc
+
+    import dolfinx
+
+    assert report["dolfinx"] == dolfinx.__version__
+    assert report["petsc"] == ".".join(str(p) for p in PETSc.Sys.getVersion())
+    assert report["external_packages"]["mumps"] is True, "the default preset needs MUMPS"
+    assert set(report["external_packages"]) >= {"mumps", "hypre", "hdf5"}
+    assert report["presets"][0] == "auto" and "lbfgs" in report["presets"]
+    text = run_cli("info")
+    assert text.returncode == 0 and "mumps yes" in text.stdout and "dolfinx" in text.stdout
+
+
+@pytest.mark.serial
+@pytest.mark.parametrize("np_", [1, 2])
+def test_validate_reports_every_problem_at_once(tmp_path, np_):
+    bad = beam_scene(
+        mesh={"generator": "box", "size": [1.0, 0.1, 0.1], "resolution": 0.1, "colour": "red"},
+        material={"model": "neo-hookean", "youngs_modulus": 5e5, "poisson_ratio": 0.7,
+                  "density": 1000.0},
+        time={"integrator": "leapfrog", "dt": 0.01, "steps": 3},
+        dirichlet=[{"group": "left"}],
+        traction=[{"group": "xmax", "value": [0.0, 0.0, "down"]}],
+        output={"probes": {"tip": [5.0, 0.05, 0.05]}},
+        solver={"preset": "fastest"},
+    )
+    bad["bogus"] = {"x": 1}
+    proc = run_cli("validate", str(write_scene(tmp_path / "bad.toml", bad)), np=np_)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    for needle in ("unknown section [bogus]", "unknown key mesh.colour",
+                   "material.poisson_ratio", "time.integrator = 'leapfrog'",
+                   "traction[0].value", "solver.preset = 'fastest'",
+                   "dirichlet[0]: the mesh has no facet group 'left'",
+                   "output.probes: tip"):
+        assert sum(needle in line for line in lines) == 1, f"{needle!r} not once in {lines}"
+    assert next(line for line in lines if "problem(s)" in line).endswith(": 8 problem(s)")
+    assert sum(line.startswith("error: ") for line in lines) == 8, "printed once (rank 0)"
+    good = run_cli("validate", str(ROOT / "demos" / "cantilever.toml"), np=np_)
+    assert good.returncode == 0, good.stderr
+    assert "valid" in good.stdout and "groups: body, xmax, xmin" in good.stdout
+
+
+@pytest.mark.serial
+def test_plot_writes_a_png_and_the_progress_bar_stays_out_of_pipes(tmp_path):
+    scene = write_scene(tmp_path / "s.toml", beam_scene())
+    out = tmp_path / "o"
+    proc = run_cli("run", str(scene), "--out", str(out), "--steps", "3")
+    assert proc.returncode == 0, proc.stderr
+    # (captured as text, the bar's carriage returns read as newlines)
+    assert "eta" not in proc.stdout and "[#" not in proc.stdout, "no bar without a terminal"
+    forced = run_cli("run", str(scene), "--out", str(tmp_path / "p"), "--steps", "3",
+                     "--progress", "on")
+    assert "[###" in forced.stdout and "] 100.0%  t = 0.05 / 0.05 s" in forced.stdout, \
+        forced.stdout
+    plot = run_cli("plot", str(out))
+    assert plot.returncode == 0, plot.stderr
+    png = out / "steps.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5000
+    missing = run_cli("plot", str(tmp_path))
+    assert missing.returncode == 2 and "no steps.csv" in missing.stderr

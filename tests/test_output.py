@@ -77,3 +77,18 @@ def test_probe_outside_the_mesh_is_an_error(result):
     mesh = res.displacement.function_space.mesh
     with pytest.raises(ValueError, match=r"far lie\(s\) outside the mesh"):
         Probes(mesh, {"far": [5.0, 0.0, 0.0]})
+
+
+def test_p2_fields_go_to_vtx_where_dolfinx_has_adios2(result):
+    from pathlib import Path
+
+    from solver import _compat
+
+    res, out = result
+    files = res.summary["files"]
+    assert files["xdmf"] == "displacement.xdmf"
+    assert files["xdmf_fields"] == "P1 interpolants of the P2 fields"
+    if _compat.has_adios2():
+        assert files["vtx"] == "displacement.bp" and (Path(out) / "displacement.bp").exists()
+    else:
+        assert files["vtx"] is None and not (Path(out) / "displacement.bp").exists()

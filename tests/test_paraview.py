@@ -1,0 +1,101 @@
+"""ParaView as a real client: pvpython opens the XDMF output and sees what the run wrote.
+
+Needs Debian's ``paraview``, ``python3-paraview`` and ``xvfb`` (``.ci/run`` installs them and
+sets ``SOLVER_REQUIRE_PARAVIEW=1``, which turns a missing ``pvpython`` into a failure).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+
+import meshio
+import numpy as np
+import pytest
+from conftest import ROOT, beam_scene
+from test_cli import write_scene
+from test_demos import run_demo
+
+from solver.output import parse_steps
+
+PVPYTHON = shutil.which("pvpython")
+if PVPYTHON is None and os.environ.get("SOLVER_REQUIRE_PARAVIEW") == "1":
+    raise RuntimeError("SOLVER_REQUIRE_PARAVIEW=1 but pvpython is not installed "
+                       "(apt-get install paraview python3-paraview xvfb)")
+pytestmark = [pytest.mark.serial,
+              pytest.mark.skipif(PVPYTHON is None, reason="ParaView (pvpython) not installed")]
+
+
+def pvpython(script, *args):
+    cmd = ["xvfb-run", "-a", PVPYTHON, str(ROOT / "scripts" / script), *map(str, args)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300,
+                          cwd=ROOT / "scripts", check=False)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc
+
+
+def last_displacement(xdmf):
+    with meshio.xdmf.TimeSeriesReader(str(xdmf)) as reader:
+        reader.read_points_cells()
+        t, data = None, None
+        for k in range(reader.num_steps):
+            t, point_data, _ = reader.read_data(k)
+            data = point_data["displacement"]
+    return t, np.asarray(data)
+
+
+def test_paraview_reads_the_demo_output(tmp_path):
+    proc = run_demo("cantilever.py", tmp_path, 2, "--steps", "6")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    seen = json.loads(pvpython("pv_check.py", tmp_path / "displacement.xdmf").stdout)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    steps = parse_steps(tmp_path / "steps.csv")
+    assert np.allclose(seen["times"], [r["t"] for r in steps], rtol=0, atol=1e-14)
+    last = seen["frames"][-1]
+    assert last["cells"] == summary["cells"]
+    assert last["points"] == summary["dofs"] // 3, "P1: one point per vertex"
+    assert "displacement" in last["arrays"]
+    t, u = last_displacement(tmp_path / "displacement.xdmf")
+    assert t == pytest.approx(summary["t"])
+    # ParaView reads dolfinx's HDF5 arrays in single precision (the XDMF DataItems state no
+    # Precision, and XDMF's default is 4 bytes): agreement to float32 round-off
+    scale = np.abs(u).max()
+    for c in range(3):
+        lo, hi = last["displacement_range"][c]
+        assert lo == pytest.approx(u[:, c].min(), abs=1e-7 * scale)
+        assert hi == pytest.approx(u[:, c].max(), abs=1e-7 * scale)
+    # the tip probe lies inside the range ParaView reports, near its lower end
+    tip_z = summary["probes"]["tip"][2]
+    lo, hi = last["displacement_range"][2]
+    assert lo <= tip_z <= hi and tip_z < 0.9 * lo, (lo, tip_z)
+    assert seen["frames"][0]["magnitude_range"][1] == 0.0, "at rest at t = 0"
+
+
+def test_p2_results_are_p1_interpolants_in_xdmf_and_say_so(tmp_path):
+    scene = write_scene(tmp_path / "p2.toml", beam_scene(
+        discretization={"degree": 2}, time={"integrator": "implicit-euler", "dt": 0.02,
+                                            "steps": 3},
+        output={"probes": {"tip": [1.0, 0.05, 0.05]}}))
+    from conftest import run_cli
+
+    out = tmp_path / "o"
+    proc = run_cli("run", str(scene), "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["files"]["xdmf_fields"] == "P1 interpolants of the P2 fields"
+    text = (out / "displacement.xdmf").read_text()
+    assert '<Information Name="solver" Value="displacement and velocity are the P1' in text
+    seen = json.loads(pvpython("pv_check.py", out / "displacement.xdmf").stdout)
+    assert len(seen["times"]) == 4 and seen["frames"][-1]["cells"] == summary["cells"]
+    assert seen["frames"][-1]["points"] < summary["dofs"] // 3, "vertices, not P2 nodes"
+
+
+def test_render_writes_a_picture(tmp_path):
+    proc = run_demo("cantilever.py", tmp_path, 1, "--steps", "3")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    png = tmp_path / "picture.png"
+    pvpython("pv_render.py", tmp_path / "displacement.xdmf", png)
+    data = png.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20000
