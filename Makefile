@@ -7,7 +7,8 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.solver-installed
 NP ?= 2
 
-.PHONY: setup demo test lint stress compare solvers test-debian13 clean
+.PHONY: setup demo test lint stress compare solvers bench scaling studies time-convergence \
+	space-convergence verification speed-vs-error pictures test-debian13 clean
 
 setup: $(STAMP)
 
@@ -39,6 +40,40 @@ compare: $(STAMP)
 solvers: $(STAMP)
 	mpirun -n $(NP) $(PY) demos/study_solvers.py --out out/solvers
 	cp out/solvers/solvers.png docs/
+
+## make bench: where the time of a step goes (demos/benchmark.py, out/bench/benchmark.json)
+bench: $(STAMP)
+	mpirun -n $(NP) $(PY) demos/benchmark.py --out out/bench
+
+## make scaling: time per step against dofs, LU and AMG, 1 and 2 ranks (out/scaling/)
+scaling: $(STAMP)
+	$(PY) demos/study_scaling.py --out out/scaling
+	cp out/scaling/scaling.png docs/
+
+## make studies: the four convergence and accuracy studies (tables, CSV, PNG in out/)
+studies: time-convergence space-convergence verification speed-vs-error
+
+time-convergence: $(STAMP)
+	mpirun -n $(NP) $(PY) demos/study_time_convergence.py --out out/time
+	cp out/time/time_convergence.png docs/
+
+space-convergence: $(STAMP)
+	mpirun -n $(NP) $(PY) demos/study_space_convergence.py --out out/space
+	cp out/space/space_convergence.png docs/
+
+verification: $(STAMP)
+	mpirun -n $(NP) $(PY) demos/study_verification.py --out out/verification
+	cp out/verification/verification.png docs/
+
+speed-vs-error: $(STAMP)
+	mpirun -n $(NP) $(PY) demos/study_speed_vs_error.py --out out/speed
+	cp out/speed/speed_vs_error.png docs/
+
+## make pictures: ParaView (pvpython under xvfb-run) renders the demo result to docs/cantilever.png
+pictures: demo
+	command -v pvpython >/dev/null && command -v xvfb-run >/dev/null || scripts/setup-paraview.sh
+	cd scripts && xvfb-run -a pvpython pv_render.py ../out/cantilever/displacement.xdmf \
+		../docs/cantilever.png
 
 ## make test-debian13: the same suite on Debian 13's dolfinx 0.9 (debootstrap root, cached)
 test-debian13:
