@@ -262,3 +262,17 @@ def test_plot_writes_a_png_and_the_progress_bar_stays_out_of_pipes(tmp_path):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5000
     missing = run_cli("plot", str(tmp_path))
     assert missing.returncode == 2 and "no steps.csv" in missing.stderr
+
+
+@pytest.mark.serial
+def test_form_compilation_does_not_flood_the_terminal(tmp_path):
+    import os
+
+    # a Young's modulus never used before: its forms are compiled (FFCx JIT) in this run
+    E = 1.0e6 + os.getpid() + 0.123
+    scene = write_scene(tmp_path / "s.toml", beam_scene(
+        material={"model": "neo-hookean", "youngs_modulus": E, "poisson_ratio": 0.3,
+                  "density": 1000.0}))
+    proc = run_cli("run", str(scene), "--out", str(tmp_path / "o"), "--steps", "1")
+    assert proc.returncode == 0, proc.stderr
+    assert "INFO:" not in proc.stderr and "build_ext" not in proc.stderr, proc.stderr[:500]
