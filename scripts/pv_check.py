@@ -32,5 +32,6 @@ for t in times:
         "arrays": sorted(arrays.GetArrayName(i) for i in range(arrays.GetNumberOfArrays())),
         "displacement_range": [list(u.GetRange(c)) for c in range(3)],
         "magnitude_range": list(u.GetRange(-1)),
+        "array_type": u.GetClassName(),
     })
 print(json.dumps({"times": times, "frames": frames}))

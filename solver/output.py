@@ -217,16 +217,34 @@ class FieldWriter:
         return self._vtx_path
 
     def close(self) -> None:
-        """Close the VTX file; mark a P2 result's XDMF file as P1 interpolants (rank 0)."""
+        """Close the VTX file and finish the XDMF file (rank 0).
+
+        The XDMF data items are marked double precision, a P2 result's file as P1 interpolants.
+        """
         if self._vtx is not None:
             self._vtx.close()
             self._vtx = None
-        if not self.enabled or self.degree == 1:
+        if not self.enabled:
             return
         self.comm.barrier()
         if self.comm.rank == 0 and self.path.is_file():
-            note_xdmf(self.path, XDMF_NOTE.format(degree=self.degree))
+            mark_double_precision(self.path)
+            if self.degree > 1:
+                note_xdmf(self.path, XDMF_NOTE.format(degree=self.degree))
         self.comm.barrier()
+
+
+def mark_double_precision(path: Path) -> None:
+    """State ``NumberType="Float" Precision="8"`` on the XDMF data items that state no type.
+
+    dolfinx writes float64 HDF5 data without saying so, and XDMF's default is 4-byte floats:
+    ParaView then reads the geometry and the fields in single precision.
+    """
+    content = path.read_text()
+    marked = re.sub(r'<DataItem (?![^>]*NumberType)([^>]*)Format="HDF">',
+                    r'<DataItem \1NumberType="Float" Precision="8" Format="HDF">', content)
+    if marked != content:
+        path.write_text(marked)
 
 
 def note_xdmf(path: Path, text: str) -> None:

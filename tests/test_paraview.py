@@ -59,13 +59,12 @@ def test_paraview_reads_the_demo_output(tmp_path):
     assert "displacement" in last["arrays"]
     t, u = last_displacement(tmp_path / "displacement.xdmf")
     assert t == pytest.approx(summary["t"])
-    # ParaView reads dolfinx's HDF5 arrays in single precision (the XDMF DataItems state no
-    # Precision, and XDMF's default is 4 bytes): agreement to float32 round-off
-    scale = np.abs(u).max()
+    # double precision: the file states Precision="8" (XDMF's default would be 4 bytes)
+    assert last["array_type"] == "vtkTypeFloat64Array"
     for c in range(3):
         lo, hi = last["displacement_range"][c]
-        assert lo == pytest.approx(u[:, c].min(), abs=1e-7 * scale)
-        assert hi == pytest.approx(u[:, c].max(), abs=1e-7 * scale)
+        assert lo == pytest.approx(u[:, c].min(), abs=1e-15)
+        assert hi == pytest.approx(u[:, c].max(), abs=1e-15)
     # the tip probe lies inside the range ParaView reports, near its lower end
     tip_z = summary["probes"]["tip"][2]
     lo, hi = last["displacement_range"][2]
