@@ -24,7 +24,7 @@ import numpy as np
 
 from solver.scene import MeshSpec, load_scene
 from solver.simulation import run
-from solver.studies import markdown_table, write_csv
+from solver.studies import finish_axes, markdown_table, save_figure, subplots, write_csv
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--out", default="out/compare", help="output folder")
@@ -77,23 +77,15 @@ if comm.rank == 0:
         ("wall_s", "wall (s)", "{:.2f}".format),
         ("wall_per_sim_s", "wall per simulated s", "{:.2f}".format),
     ]))
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig, ax = subplots(figsize=(6, 4))
     for label in dict.fromkeys(r["model"] for r in rows):
         pts = [r for r in rows if r["model"] == label]
         ax.loglog([r["wall_per_sim_s"] for r in pts], [r["rel_error"] for r in pts], "o-",
                   label=label)
         for r in pts:
             ax.annotate(f"h={r['h']:g}", (r["wall_per_sim_s"], r["rel_error"]), fontsize=7)
-    ax.set_xlabel("wall time per simulated second (s)")
-    ax.set_ylabel("largest relative tip error over 0.5 s")
-    ax.set_title("cantilever: mass-spring vs FEM")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(OUT / "mass_spring_vs_fem.png", dpi=110)
+    finish_axes(ax, "wall time per simulated second (s)", "largest relative tip error over 0.5 s",
+                "cantilever: mass-spring vs FEM")
+    save_figure(fig, OUT / "mass_spring_vs_fem.png")
     print(f"\nwritten to {OUT / 'compare.csv'} and {OUT / 'mass_spring_vs_fem.png'}")

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from solver.studies import markdown_table, write_csv
+from solver.studies import finish_axes, markdown_table, save_figure, subplots, write_csv
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -132,12 +132,8 @@ print()
 for key, value in findings.items():
     print(f"{key}: {value}")
 
-import matplotlib
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
-
-fig, ax = plt.subplots(figsize=(6, 4.2))
+fig, ax = subplots(figsize=(6, 4.2))
 for k, preset in enumerate(("newton-lu", "newton-cg-gamg")):
     for ranks in args.ranks:
         pts = [r for r in rows if r["preset"] == preset and r["ranks"] == ranks]
@@ -150,11 +146,6 @@ if len(amg) >= 2:
     d0, t0 = amg[0]["dofs"], amg[0]["time_per_step_s"]
     ds = np.array([d0, amg[-1]["dofs"]])
     ax.loglog(ds, t0 * ds / d0, ":", color="gray", label="linear growth")
-ax.set_xlabel("dofs")
-ax.set_ylabel("time per step (s)")
-ax.set_title("P1 cantilever, dt = 1/60 s")
-ax.grid(True, which="both", alpha=0.3)
-ax.legend(fontsize=8)
-fig.tight_layout()
-fig.savefig(OUT / "scaling.png", dpi=110)
+finish_axes(ax, "dofs", "time per step (s)", "P1 cantilever, dt = 1/60 s")
+save_figure(fig, OUT / "scaling.png")
 print(f"\nwritten to {OUT / 'scaling.csv'}, {OUT / 'scaling.json'} and {OUT / 'scaling.png'}")

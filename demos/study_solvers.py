@@ -31,7 +31,7 @@ import numpy as np
 from solver.nonlinear import PRESETS
 from solver.scene import parse_scene
 from solver.simulation import run
-from solver.studies import markdown_table, nodal_values, write_csv
+from solver.studies import markdown_table, nodal_values, save_figure, subplots, write_csv
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--out", default="out/solvers", help="output folder")
@@ -131,12 +131,8 @@ if comm.rank == 0:
         ("wall_per_step_s", "wall/step (s)", "{:.3f}".format),
         ("diff_vs_lu", "diff vs newton-lu", lambda d: "-" if math.isnan(d) else f"{d:.1e}"),
     ]))
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, len(cases), figsize=(3.2 * len(cases), 3.6), sharey=True,
+    fig, axes = subplots(1, len(cases), figsize=(3.2 * len(cases), 3.6), sharey=True,
                              squeeze=False)
     width = 0.8 / len(args.dt)
     for ax, case in zip(axes[0], cases, strict=True):
@@ -157,6 +153,5 @@ if comm.rank == 0:
         ax.grid(True, axis="y", which="both", alpha=0.3)
     axes[0][0].set_ylabel("wall time per step (s); hatched: failed")
     axes[0][0].legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(OUT / "solvers.png", dpi=110)
+    save_figure(fig, OUT / "solvers.png")
     print(f"\nwritten to {OUT / 'solvers.csv'} and {OUT / 'solvers.png'}")

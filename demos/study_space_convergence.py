@@ -36,7 +36,15 @@ from solver.materials import make_material
 from solver.nonlinear import NonlinearSolver
 from solver.problem import Problem
 from solver.scene import parse_scene
-from solver.studies import error_norms, markdown_table, observed_orders, write_csv
+from solver.studies import (
+    error_norms,
+    finish_axes,
+    markdown_table,
+    observed_orders,
+    save_figure,
+    subplots,
+    write_csv,
+)
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--out", default="out/space", help="output folder")
@@ -137,12 +145,8 @@ if comm.rank == 0:
         ("h1", "H1 error", "{:.3e}".format), ("order_h1", "order", order),
         ("newton_max", "max Newton its", str),
     ]))
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 4.2))
+    fig, ax = subplots(figsize=(6, 4.2))
     for degree, marker in ((1, "o"), (2, "s")):
         pts = [r for r in rows if r["degree"] == degree]
         hs = np.array([r["h"] for r in pts])
@@ -152,11 +156,7 @@ if comm.rank == 0:
             ax.loglog(hs, es, marker + "-", color=f"C{2 * (degree - 1) + k}",
                       label=f"P{degree} {label}")
             ax.loglog(hs, es[-1] * (hs / hs[-1]) ** rate, ":", color="gray", lw=0.8)
-    ax.set_xlabel("mesh size h (m)")
-    ax.set_ylabel("error at t = 1")
-    ax.set_title("manufactured solution (dotted: slopes 1, 2, 3)")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(OUT / "space_convergence.png", dpi=110)
+    finish_axes(ax, "mesh size h (m)", "error at t = 1",
+                "manufactured solution (dotted: slopes 1, 2, 3)")
+    save_figure(fig, OUT / "space_convergence.png")
     print(f"\nwritten to {OUT / 'space_convergence.csv'} and {OUT / 'space_convergence.png'}")

@@ -24,7 +24,14 @@ import numpy as np
 
 from solver.scene import MeshSpec, load_scene
 from solver.simulation import run
-from solver.studies import markdown_table, pareto_front, write_csv
+from solver.studies import (
+    finish_axes,
+    markdown_table,
+    pareto_front,
+    save_figure,
+    subplots,
+    write_csv,
+)
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--out", default="out/speed", help="output folder")
@@ -100,12 +107,8 @@ if comm.rank == 0:
                   f"{best['wall_s']:.2f} s)")
         else:
             print(f"cheapest below {100 * target:.0f}%: none of the configurations")
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    fig, ax = subplots(figsize=(6.5, 4.5))
     for k, model in enumerate(MODELS):
         for integrator, marker in (("implicit-euler", "o"), ("bdf2", "^")):
             pts = [r for r in rows if r["model"] == model and r["integrator"] == integrator]
@@ -120,11 +123,7 @@ if comm.rank == 0:
               label="Pareto front")
     for target in (0.01, 0.05):
         ax.axhline(target, color="gray", ls=":", lw=0.8)
-    ax.set_xlabel("wall time (s)")
-    ax.set_ylabel(f"largest relative tip error over {args.end} s")
-    ax.set_title("cantilever: speed against error")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(OUT / "speed_vs_error.png", dpi=110)
+    finish_axes(ax, "wall time (s)", f"largest relative tip error over {args.end} s",
+                "cantilever: speed against error")
+    save_figure(fig, OUT / "speed_vs_error.png")
     print(f"\nwritten to {OUT / 'speed_vs_error.csv'} and {OUT / 'speed_vs_error.png'}")

@@ -24,7 +24,14 @@ import numpy as np
 
 from solver.scene import parse_scene
 from solver.simulation import run
-from solver.studies import markdown_table, observed_orders, write_csv
+from solver.studies import (
+    finish_axes,
+    markdown_table,
+    observed_orders,
+    save_figure,
+    subplots,
+    write_csv,
+)
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--out", default="out/time", help="output folder")
@@ -85,23 +92,15 @@ if comm.rank == 0:
         ("order", "order", lambda v: "-" if np.isnan(v) else f"{v:.2f}"),
         ("wall_s", "wall (s)", "{:.2f}".format),
     ]))
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 4.2))
+    fig, ax = subplots(figsize=(6, 4.2))
     for k, name in enumerate(("implicit-euler", "bdf2", "explicit-euler")):
         pts = [r for r in rows if r["integrator"] == name]
         dts, errs = np.array([r["dt"] for r in pts]), np.array([r["error"] for r in pts])
         ax.loglog(dts, errs, "o-", color=f"C{k}", label=name)
         rate = 2 if name == "bdf2" else 1
         ax.loglog(dts, errs[-1] * (dts / dts[-1]) ** rate, ":", color="gray", lw=0.8)
-    ax.set_xlabel("dt (s)")
-    ax.set_ylabel(f"corner error at t = {args.end} s (m)")
-    ax.set_title("time convergence (dotted: slopes 1 and 2)")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(OUT / "time_convergence.png", dpi=110)
+    finish_axes(ax, "dt (s)", f"corner error at t = {args.end} s (m)",
+                "time convergence (dotted: slopes 1 and 2)")
+    save_figure(fig, OUT / "time_convergence.png")
     print(f"\nwritten to {OUT / 'time_convergence.csv'} and {OUT / 'time_convergence.png'}")

@@ -34,7 +34,7 @@ import numpy as np
 
 from solver.scene import parse_scene
 from solver.simulation import run
-from solver.studies import markdown_table, write_csv
+from solver.studies import finish_axes, markdown_table, save_figure, subplots, write_csv
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--out", default="out/verification", help="output folder")
@@ -160,12 +160,8 @@ if comm.rank == 0:
         ("measured", "measured", "{:.5g}".format), ("expected", "expected", "{:.5g}".format),
         ("ratio", "measured / expected", lambda v: "-" if np.isnan(v) else f"{v:.4f}"),
     ]))
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    fig, axes = subplots(1, 2, figsize=(10, 4))
     for degree, marker in ((1, "o"), (2, "s")):
         pts = [r for r in rows if r["check"] == "euler-bernoulli"
                and r["variant"].startswith(f"P{degree}")]
@@ -174,21 +170,14 @@ if comm.rank == 0:
     axes[0].axhline(1.0, color="k", lw=0.8, label="Euler-Bernoulli")
     axes[0].axhline(TIMOSHENKO, color="gray", ls=":", label="Timoshenko")
     axes[0].invert_xaxis()
-    axes[0].set_xlabel("mesh size h (m)")
-    axes[0].set_ylabel("tip deflection / (q L^4 / 8 E I)")
-    axes[0].set_title("cantilever under its weight (P1 locks)")
-    axes[0].legend(fontsize=8)
-    axes[0].grid(True, which="both", alpha=0.3)
+    finish_axes(axes[0], "mesh size h (m)", "tip deflection / (q L^4 / 8 E I)",
+                "cantilever under its weight (P1 locks)")
     hs = np.array([r["dt"] for r in freq_rows])
     axes[1].semilogx(hs, [r["decay_measured"] for r in freq_rows], "o", label="measured")
     fine = np.geomspace(hs.min(), hs.max(), 50)
     axes[1].semilogx(fine, (1 + (OMEGA_1 * fine) ** 2) ** (-math.pi / (OMEGA_1 * fine)), "-",
                      label="(1 + (omega h)^2)^(-pi / (omega h))")
-    axes[1].set_xlabel("dt (s)")
-    axes[1].set_ylabel("amplitude ratio per period")
-    axes[1].set_title("implicit-Euler damping of the first bending mode")
-    axes[1].legend(fontsize=8)
-    axes[1].grid(True, which="both", alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(OUT / "verification.png", dpi=110)
+    finish_axes(axes[1], "dt (s)", "amplitude ratio per period",
+                "implicit-Euler damping of the first bending mode")
+    save_figure(fig, OUT / "verification.png")
     print(f"\nwritten to {OUT / 'verification.csv'} and {OUT / 'verification.png'}")

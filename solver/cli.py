@@ -129,14 +129,17 @@ EXTERNAL_PACKAGES = ("mumps", "hypre", "superlu_dist", "scalapack", "metis", "pa
 def _info(ns: argparse.Namespace, comm: MPI.Comm) -> int:
     import json
 
+    import mpi4py
+    import petsc4py
+
     from solver import _compat
     from solver.nonlinear import PRESETS
     from solver.output import versions
 
     report = {
         **versions(comm),
-        "petsc4py": __import__("petsc4py").__version__,
-        "mpi4py": __import__("mpi4py").__version__,
+        "petsc4py": petsc4py.__version__,
+        "mpi4py": mpi4py.__version__,
         "scalar_type": str(PETSc.ScalarType.__name__),
         "external_packages": {name: bool(PETSc.Sys.hasExternalPackage(name))
                               for name in EXTERNAL_PACKAGES},
@@ -167,7 +170,6 @@ def _validate(ns: argparse.Namespace, comm: MPI.Comm) -> int:
     from solver.simulation import check_mesh
 
     path = Path(ns.scene)
-    problems: list[str] = []
     try:
         data = tomllib.loads(path.read_text())
     except OSError as err:

@@ -358,6 +358,22 @@ class MassSpringModel:
             u[free] = trial[free]
         return False, max_it
 
+    def implicit_step(self, integrator: ImplicitEuler, state: State, h: float, y: PETSc.Vec,
+                      x: np.ndarray, t_new: float = 0.0, factor: float = 1.0,
+                      rtol: float = 1e-9) -> tuple[bool, int]:
+        """Solve one implicit step into ``x``: ``x = argmin g``, from the predictor ``y``.
+
+        Sets the integrator's inertia weight and predictor (into the vector ``y``), starts
+        Newton from ``y`` with the Dirichlet values of time ``t_new`` (:meth:`prescribed`) and
+        returns :meth:`newton`'s ``(converged, iterations)``.
+        """
+        self.inertia_weight = integrator.inertia_weight(state, h)
+        integrator.predictor(state, h, y)
+        self.y[:] = y.getArray(readonly=True)
+        x[:] = self.y
+        self.prescribed(x, t_new, factor)
+        return self.newton(x, rtol=rtol)
+
     def _direction(self, u: np.ndarray, grad: np.ndarray) -> tuple[np.ndarray, float]:
         """The Newton direction on the free dofs and its slope ``dg . du < 0``.
 
@@ -469,12 +485,7 @@ def _serial_run(scene: Scene, out: Path, log: bool) -> dict[str, Any]:
         model.load_factor = s
         model.begin_step(arrays["u"], h)
         if isinstance(integrator, ImplicitEuler):
-            model.inertia_weight = integrator.inertia_weight(state, h)
-            integrator.predictor(state, h, y)
-            model.y[:] = arrays["y"]
-            arrays["x"][:] = arrays["y"]
-            model.prescribed(arrays["x"], t + h, s)
-            ok, its = model.newton(arrays["x"])
+            ok, its = model.implicit_step(integrator, state, h, y, arrays["x"], t + h, s)
             if not ok or not np.all(np.isfinite(arrays["x"])):
                 status = "diverged:NEWTON"
                 break

@@ -271,3 +271,12 @@ def _compress(points: np.ndarray, tets: np.ndarray, facets: dict[str, np.ndarray
     new = np.full(len(points), -1, dtype=np.int64)
     new[used] = np.arange(len(used))
     return RawMesh(points[used], new[tets], {k: new[v] for k, v in facets.items()}, groups)
+
+
+def node_grid(coords: np.ndarray, scale: float) -> np.ndarray:
+    """Integer, partition-independent coordinates of nodes: ``round(x / (1e-10 scale))``.
+
+    Two meshes built from the same input have the same grid values at the same node whatever
+    their partition or rank count; used to match checkpoints and to compare runs node by node.
+    """
+    return np.round(np.asarray(coords, dtype=float) / (1e-10 * scale)).astype(np.int64)

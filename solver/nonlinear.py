@@ -484,15 +484,14 @@ class NonlinearSolver:
         self._solves += 1
         self._relative_decrement = math.inf
         self._g_previous = self._decrement_previous = math.inf
-        solves0 = _ksp_solves()
-        ksp0, pc0 = _linear_seconds(), _event_seconds("PCSetUp")
+        before = _LinearLog.now()
         self.snes.solve(None, self.x)
         reason = int(self.snes.getConvergedReason())
         its = int(self.snes.getIterationNumber())
         ksp_its = int(self.snes.getLinearSolveIterations())
         if ksp_its == 0 and self.snes.getType() == "qn":
             # SNES qn applies its KSP (the initial Hessian) without counting it
-            ksp_its = _ksp_solves() - solves0
+            ksp_its = _LinearLog.now().solves - before.solves
         stuck = reason == PETSc.SNES.ConvergedReason.DIVERGED_LINE_SEARCH
         if self._stop == "roundoff":
             reason = CONVERGED_ROUNDOFF
@@ -506,8 +505,9 @@ class NonlinearSolver:
             its, ksp_its = its + extra, ksp_its + extra
             reason = CONVERGED_ROUNDOFF if done else int(
                 PETSc.SNES.ConvergedReason.DIVERGED_LINE_SEARCH)
-        self.linear_solve_s += _linear_seconds() - ksp0
-        self.pc_setup_s += _event_seconds("PCSetUp") - pc0
+        after = _LinearLog.now()
+        self.linear_solve_s += after.seconds - before.seconds
+        self.pc_setup_s += after.pc_setup - before.pc_setup
         self.x.copy(x)
         return SolveResult(
             reason=reason,
@@ -517,35 +517,31 @@ class NonlinearSolver:
         )
 
 
-def _event(name: str) -> dict[str, Any]:
-    """PETSc's performance record of the log event ``name`` (logging starts on first use)."""
-    global _LOG_STARTED
-    if not _LOG_STARTED:
-        PETSc.Log.begin()
-        _LOG_STARTED = True
-    return dict(PETSc.Log.Event(name).getPerfInfo())
-
-
-def _ksp_solves() -> int:
-    """The number of ``KSPSolve`` calls so far on this rank."""
-    return int(_event("KSPSolve")["count"])
-
-
-def _event_seconds(name: str) -> float:
-    """Seconds spent in the PETSc event ``name`` so far on this rank (nested calls included)."""
-    return float(_event(name)["time"])
-
-
 _LOG_STARTED = False
 
 
-def _linear_seconds() -> float:
-    """Seconds in linear solves so far on this rank.
+@dataclass(frozen=True)
+class _LinearLog:
+    """This rank's linear-solver totals so far, from PETSc's event log (started on first use).
 
-    PETSc logs the preconditioner set-up (``PCSetUp``: factorisation, AMG hierarchy) before and
-    outside ``KSPSolve``; nested set-ups (AMG levels) count once.
+    ``seconds`` is ``KSPSolve`` plus ``PCSetUp``: PETSc logs the preconditioner set-up
+    (factorisation, AMG hierarchy) before and outside ``KSPSolve``; nested set-ups (AMG levels)
+    count once. ``solves`` counts ``KSPSolve`` calls.
     """
-    return _event_seconds("KSPSolve") + _event_seconds("PCSetUp")
+
+    solves: int
+    seconds: float
+    pc_setup: float
+
+    @staticmethod
+    def now() -> _LinearLog:
+        global _LOG_STARTED
+        if not _LOG_STARTED:
+            PETSc.Log.begin()
+            _LOG_STARTED = True
+        ksp = PETSc.Log.Event("KSPSolve").getPerfInfo()
+        pc = float(PETSc.Log.Event("PCSetUp").getPerfInfo()["time"])
+        return _LinearLog(int(ksp["count"]), float(ksp["time"]) + pc, pc)
 
 
 def _unprefixed(key: str, prefix: str) -> str:

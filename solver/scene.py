@@ -466,19 +466,13 @@ def _initial_spin(data: dict[str, Any]) -> Any:
 
 def _parts(data: dict[str, Any], base: Path) -> dict[str, Any]:
     """The validators of the scene's fields, in the order they are checked."""
-
-    def discretization() -> Discretization:
-        try:
-            integrator = _time(data).integrator
-        except SceneError:
-            integrator = "implicit-euler"  # reported by the time part
-        return _discretization(data, integrator)
-
+    # the mass check needs the integrator's name only; a bad name is the time part's problem
+    integrator = str((data.get("time") or {}).get("integrator", "implicit-euler"))
     return {
         "mesh": lambda: _mesh(data, base),
         "material": lambda: _material(data),
         "time": lambda: _time(data),
-        "discretization": discretization,
+        "discretization": lambda: _discretization(data, integrator),
         "gravity": lambda: _gravity(data),
         "dirichlet": lambda: _dirichlet(data),
         "traction": lambda: _traction(data),

@@ -180,7 +180,7 @@ def _comparable(raw: dict[str, Any]) -> dict[str, Any]:
 
 def _node_keys(coords: np.ndarray, scale: float) -> np.ndarray:
     """Exact, partition-independent keys of dof nodes: coordinates on a 1e-10 * scale grid."""
-    grid = np.round(np.asarray(coords, dtype=float) / (1e-10 * scale)).astype(np.int64)
+    grid = meshes.node_grid(coords, scale)
     return np.ascontiguousarray(grid).view(np.dtype((np.void, 24))).ravel()
 
 

@@ -1,7 +1,8 @@
-"""Tables of study results: CSV files for tools and Markdown for the README.
+"""What the study and benchmark scripts in ``demos/`` share.
 
-Used by the demo studies (``demos/stress_tests.py``, ``demos/mass_spring_vs_fem.py``,
-``demos/study_solvers.py``); rows are dictionaries with the same keys.
+Tables (rows are dictionaries with the same keys) as CSV for tools and Markdown for the README,
+figures with one look, error norms and observed orders, the Pareto front of speed against
+error, nodal values that compare across partitions, and the benchmark record of a run.
 """
 
 from __future__ import annotations
@@ -42,13 +43,48 @@ def markdown_table(rows: Sequence[dict[str, Any]],
     return "\n".join(lines)
 
 
+def subplots(*args: Any, **kwargs: Any) -> tuple[Any, Any]:
+    """``matplotlib.pyplot.subplots`` on the file-only ``Agg`` backend (no display needed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt.subplots(*args, **kwargs)
+
+
+def finish_axes(ax: Any, xlabel: str, ylabel: str, title: str | None = None,
+                legend: bool = True) -> None:
+    """Label ``ax``, draw the grid of both tick levels and the legend, in the studies' style."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    if title is not None:
+        ax.set_title(title)
+    ax.grid(True, which="both", alpha=0.3)
+    if legend:
+        ax.legend(fontsize=8)
+
+
+def save_figure(fig: Any, path: str | Path) -> Path:
+    """Lay out ``fig``, write it to ``path`` as PNG (110 dpi) and close it."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
 def nodal_values(u: Any) -> np.ndarray:
     """Return the values of the vector function ``u`` at its dof nodes, on every rank.
 
     The rows are ordered by the node coordinates (lexicographically), not by the dof
     numbering, so that two runs of the same mesh compare row by row even when their
-    partitions differ: ``nodal_values(u1) - nodal_values(u2)``.
+    partitions differ: ``nodal_values(u1) - nodal_values(u2)``. Coordinates are compared on
+    the grid of :func:`solver.meshes.node_grid`, as checkpoints are.
     """
+    from solver.meshes import node_grid
+
     V = u.function_space
     imap, bs = V.dofmap.index_map, V.dofmap.index_map_bs
     n = imap.size_local
@@ -57,7 +93,8 @@ def nodal_values(u: Any) -> np.ndarray:
     comm = V.mesh.comm
     coords = np.concatenate(comm.allgather(coords))
     values = np.concatenate(comm.allgather(values))
-    order = np.lexsort(np.round(coords, 10).T[::-1])
+    scale = max(float(np.ptp(coords)), 1e-300)
+    order = np.lexsort(node_grid(coords, scale).T[::-1])
     return np.asarray(values[order])
 
 
@@ -88,6 +125,7 @@ def benchmark_record(summary: dict[str, Any], rows: Sequence[dict[str, Any]],
     step_times = np.array([r["wall_s"] for r in rows if r["step"] > 0])
     steps_total = float(comm.allreduce(float(step_times.sum()), op=MPI.MAX))
     inside = times["objective"] + times["residual"] + times["jacobian"] + times["linear_solve"]
+    other = max(0.0, steps_total - inside)
     newton = summary["newton_its"]
     ksp_total = summary["ksp_its"]["total"]
     memory = comm.allgather(peak_memory_mb())
@@ -96,7 +134,7 @@ def benchmark_record(summary: dict[str, Any], rows: Sequence[dict[str, Any]],
         "degree": summary["degree"], "preset": (summary.get("solver") or {}).get("preset"),
         "resolved_preset": (summary.get("solver") or {}).get("resolved_preset"),
         "status": summary["status"], "steps": summary["steps"],
-        "wall_s": {**times, "steps": steps_total, "other": max(0.0, steps_total - inside)},
+        "wall_s": {**times, "steps": steps_total, "other": other},
         "time_per_step_s": steps_total / max(summary["steps"], 1),
         "median_step_s": float(np.median(step_times)) if step_times.size else 0.0,
         "time_per_newton_s": steps_total / max(newton["total"], 1),
@@ -104,7 +142,7 @@ def benchmark_record(summary: dict[str, Any], rows: Sequence[dict[str, Any]],
         "newton_median": float(np.median(newton["per_step"])) if newton["per_step"] else 0.0,
         "ksp_per_newton": ksp_total / max(newton["total"], 1),
         "ksp_per_step": summary["ksp_its"]["per_step"],
-        "outside_petsc": max(0.0, steps_total - inside) / steps_total if steps_total else 0.0,
+        "outside_petsc": other / steps_total if steps_total else 0.0,
         "peak_memory_mb": memory,
         "versions": summary["versions"],
     }

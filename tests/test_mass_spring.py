@@ -40,11 +40,7 @@ def oscillate(integrator, h, steps, amplitude=0.01, damping=0.0):
         positions.append(arrays["u"][3] - arrays["u"][0])
         model.begin_step(arrays["u"], h)
         if isinstance(integrator, ImplicitEuler):
-            model.inertia_weight = integrator.inertia_weight(state, h)
-            integrator.predictor(state, h, y)
-            model.y[:] = arrays["y"]
-            arrays["x"][:] = arrays["y"]
-            converged, _ = model.newton(arrays["x"], rtol=1e-13)
+            converged, _ = model.implicit_step(integrator, state, h, y, arrays["x"], rtol=1e-13)
             assert converged
             integrator.velocity(state, h, x, vn)
         else:
