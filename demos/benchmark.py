@@ -12,7 +12,9 @@ see ``solver.nonlinear.auto_preset``) and prints, and writes to ``benchmark.json
   output, and "other": vector work and Python in and around the SNES;
 * Newton iterations per step, linear iterations per Newton iteration, time per step and per
   Newton iteration, the share of the step spent outside PETSc assembly and solves;
-* the peak resident memory of every rank.
+* the peak resident memory of every rank;
+* how often PETSc ran ``SNESSolve``, ``KSPSolve``, ``PCSetUp`` and the symbolic and numeric LU
+  factorisations (what is reused between Newton iterations shows there).
 
 Extra arguments are PETSc options for the step solver (``-ksp_type cg -pc_type hypre``).
 """
@@ -23,6 +25,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from mpi4py import MPI
+from petsc4py import PETSc
 
 from solver.cli import split_petsc_options
 from solver.scene import MeshSpec, load_scene, with_overrides
@@ -50,6 +53,10 @@ scene = replace(
 solver_options, _ = split_petsc_options(extra)
 result = run(scene, args.out, comm, petsc_options=solver_options)
 record = benchmark_record(result.summary, result.rows, comm)
+# how often PETSc did the expensive things (rank 0's counts): what is reused shows here
+record["petsc_event_counts"] = {
+    name: int(PETSc.Log.Event(name).getPerfInfo()["count"])
+    for name in ("SNESSolve", "KSPSolve", "PCSetUp", "MatLUFactorSym", "MatLUFactorNum")}
 
 if comm.rank == 0:
     out = Path(args.out) / "benchmark.json"
@@ -69,6 +76,8 @@ if comm.rank == 0:
                 "pc_setup", "other", "output", "total"):
         note = "  (part of linear_solve)" if key == "pc_setup" else ""
         print(f"  {key:12s} {w[key]:9.4f}{note}")
+    print("PETSc event counts: " + ", ".join(
+        f"{k} {v}" for k, v in record["petsc_event_counts"].items()))
     print("peak memory per rank (MiB): "
           + ", ".join(f"{m:.0f}" for m in record["peak_memory_mb"]))
     print(f"written to {out}")
