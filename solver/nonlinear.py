@@ -452,7 +452,7 @@ class NonlinearSolver:
         target = max(atol, rtol * self._f0)
         F, du, trial = self.b, self._du, self._trial
         J, ksp = self.problem.J, self.snes.getKSP()
-        ksp.setOperators(J)  # a Jacobian-free SNES (ncg) never set them
+        ksp.setOperators(J)  # SNES qn without Jacobian scaling never sets them
         residual, jacobian = self._residual, self._jacobian
         residual(None, self.x, F)
         fnorm = F.norm()
