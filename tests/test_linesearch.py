@@ -1,0 +1,157 @@
+"""The energy line-search policy on one- and two-dimensional energies (no PETSc).
+
+Each test puts the policy where its rule matters: the round-off floor of ``g = 1e5 + ...``, an
+ascent direction of an indefinite quadratic, ``ln x`` undefined at ``x <= 0``, and a residual
+with a floor of its own.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from solver import linesearch
+from solver.linesearch import EnergyPolicy, backtrack, newton, oriented, polish, shorten
+
+
+class Energy1D:
+    """``g(x) = offset + f(x)`` on one free dof, with the exact Newton direction."""
+
+    def __init__(self, f, df, d2f, offset=0.0):
+        self.f, self.df, self.d2f, self.offset = f, df, d2f, offset
+
+    def terms(self, x):
+        return {"offset": self.offset, "f": float(self.f(x[0]))}
+
+    def gradient(self, x):
+        return np.array([self.df(x[0])])
+
+    def direction(self, x, grad):
+        return -grad / self.d2f(x[0])
+
+    def moved(self, x, step):
+        return x + step
+
+
+def quartic(offset):
+    """``offset + (x - 1)^2 + (x - 1)^4``: minimiser 1, round-off floor at ``~1e-16 offset``."""
+    return Energy1D(lambda x: (x - 1) ** 2 + (x - 1) ** 4,
+                    lambda x: 2 * (x - 1) + 4 * (x - 1) ** 3,
+                    lambda x: 2 + 12 * (x - 1) ** 2, offset)
+
+
+def test_newton_stops_at_the_round_off_floor_of_g():
+    x = np.array([0.0])
+    out = newton(quartic(1e5), x, rtol=1e-14)
+    assert out.converged and out.stop == "roundoff", out
+    assert abs(x[0] - 1.0) < 1e-4, "stopped only once the decrement is at round-off"
+    # there the decrease a direction offers is below one ulp of g: an Armijo test would be
+    # decided by rounding, not by the energy (the floor is real, not a policy artefact)
+    e, near = quartic(1e5), np.array([1.0 + 1e-7])
+    d = e.direction(near, e.gradient(near))
+    decrement = -float(e.gradient(near) @ d)
+    g = sum(e.terms(near).values())
+    assert decrement < np.spacing(g)
+    assert EnergyPolicy().examine(g, g, decrement) == "roundoff"
+    # without the offset the same point is far above the floor and the search succeeds
+    e0 = quartic(0.0)
+    g0 = sum(e0.terms(near).values())
+    assert decrement > 1e6 * np.spacing(g0)
+    assert backtrack(g0, decrement, lambda a: sum(e0.terms(near + a * d).values())) == 1.0
+    assert EnergyPolicy().examine(g0, g0, decrement) is None
+
+
+def test_without_an_offset_newton_reaches_the_gradient_tolerance():
+    x = np.array([0.0])
+    out = newton(quartic(0.0), x, rtol=1e-12)
+    assert out.converged and out.stop == "tolerance", out
+    assert abs(x[0] - 1.0) < 1e-12
+
+
+def test_an_ascent_direction_of_an_indefinite_quadratic_is_reversed():
+    # g = (x^2 - y^2) / 2 at (1, 2): the Newton direction -H^{-1} dg = (-1, -2) climbs
+    def g(p):
+        return 0.5 * (p[0] ** 2 - p[1] ** 2)
+
+    p = np.array([1.0, 2.0])
+    grad = np.array([p[0], -p[1]])
+    d = -np.array([grad[0] / 1.0, grad[1] / -1.0])
+    decrement, flip = oriented(-float(grad @ d))
+    assert flip and decrement == pytest.approx(3.0)
+    assert g(p + 1e-3 * d) > g(p), "the Newton direction is an ascent direction"
+    assert g(p - 1e-3 * d) < g(p), "its reverse descends"
+
+
+def test_newton_on_a_double_well_reverses_and_still_converges():
+    # g = x^4/4 - x^2/2: at x = 0.2 the Hessian is negative, the Newton step points uphill
+    well = Energy1D(lambda x: x**4 / 4 - x**2 / 2, lambda x: x**3 - x, lambda x: 3 * x**2 - 1)
+    x = np.array([0.2])
+    out = newton(well, x, rtol=1e-12)
+    assert out.converged and out.reversed >= 1, out
+    assert x[0] == pytest.approx(1.0, abs=1e-10), "descends into the well it faced"
+
+
+def test_ln_x_safeguard_halves_until_the_energy_is_finite():
+    # g = x - ln x from x = 10: the Newton step (to x = -80) leaves the domain of ln
+    def g(x):
+        return x - math.log(x) if x > 0 else math.nan
+
+    x, d = 10.0, [-(1 - 1 / 10.0) / (1 / 10.0**2)]
+    assert not math.isfinite(g(x + d[0]))
+
+    def finite():
+        return math.isfinite(g(x + d[0]))
+
+    def halve():
+        d[0] *= 0.5
+
+    assert shorten(finite, halve) == 4, "90 / 2^4 = 5.6 < 10 is the first finite step"
+    assert math.isfinite(g(x + d[0])) and x + d[0] > 0
+    log = Energy1D(lambda x: x - math.log(x) if x > 0 else math.nan, lambda x: 1 - 1 / x,
+                   lambda x: 1 / x**2)
+    start = np.array([10.0])
+    assert newton(log, start, rtol=1e-12).converged
+    assert start[0] == pytest.approx(1.0, abs=1e-6), "to the round-off floor of g ~ 1"
+
+
+def residual_with_a_floor(x):
+    """``dg/dx`` of ``g = 1e5 + (x - 1)^2`` by central differences of ``g`` (round-off ~1e-8)."""
+    delta = 1e-3
+    return ((1e5 + (x + delta - 1) ** 2) - (1e5 + (x - delta - 1) ** 2)) / (2 * delta)
+
+
+def test_polish_accepts_a_residual_at_its_floor_with_a_tiny_correction():
+    x = [1.0 + 1e-3]
+    trial = [0.0]
+
+    def newton_step():
+        du = -residual_with_a_floor(x[0]) / 2.0
+        trial[0] = x[0] + du
+        return abs(residual_with_a_floor(trial[0])), abs(du)
+
+    def accept():
+        x[0] = trial[0]
+
+    done, steps = polish(abs(residual_with_a_floor(x[0])), 1e-14, newton_step, accept,
+                         lambda: abs(x[0]))
+    assert done and 1 <= steps <= linesearch.POLISH_MAX_IT
+    assert abs(x[0] - 1.0) < 1e-7
+
+
+def test_polish_refuses_a_stuck_residual_with_a_large_correction():
+    done, steps = polish(1.0, 1e-10, lambda: (1.0, 0.5), lambda: None, lambda: 1.0)
+    assert not done and steps == 1
+    done, steps = polish(1.0, 1e-10, lambda: (1.0, 1e-12), lambda: None, lambda: 1.0)
+    assert done and steps == 1, "a correction below POLISH_STEP ||x|| is converged"
+
+
+def test_a_stalled_search_switches_to_the_residual_near_the_floor():
+    policy = EnergyPolicy()
+    assert policy.examine(g=1.0, scale=1.0, decrement=1e-7) is None, "first iterate: no stall"
+    assert policy.examine(g=1.0, scale=1.0, decrement=1e-7) == "switch", "no gain: stalled"
+    policy.begin()
+    policy.examine(g=1.0, scale=1.0, decrement=1e-7)
+    assert policy.examine(g=1.0 - 1e-7, scale=1.0, decrement=1e-8) is None, "it gained"
+    assert EnergyPolicy(can_switch=False).examine(1.0, 1.0, 1e-7) is None
