@@ -14,27 +14,23 @@ without time error (its difference quotients are exact for linear functions and 
 so the error at ``t = 1`` after ``--steps`` steps is the spatial error alone. The errors
 ``||u_h - u||_L2`` and ``|u_h - u|_H1`` are computed in the Lagrange space two degrees higher;
 the observed orders between successive mesh sizes should approach 2 and 1 (P1), 3 and 2 (P2).
-The script drives :class:`solver.problem.Problem`, :class:`solver.nonlinear.NonlinearSolver`
-and :class:`solver.integrators.ImplicitEuler` directly (a scene file cannot declare a
-space-dependent load). It prints a table, writes ``space_convergence.csv`` and
-``space_convergence.png``.
+The script builds the FEM model of a scene (:func:`solver.fem.build`), adds the manufactured
+loads to its :class:`solver.problem.Problem` (a scene file cannot declare a space-dependent
+load) and advances it with the time loop's public step (:class:`solver.timeloop.Stepper`).
+It prints a table, writes ``space_convergence.csv`` and ``space_convergence.png``.
 """
 
 import argparse
 from pathlib import Path
 
 from mpi4py import MPI
-from petsc4py import PETSc
 
 import dolfinx.fem
 import numpy as np
 import ufl
 
-from solver import _compat, kinematics, meshes
-from solver.integrators import ImplicitEuler, State
-from solver.materials import make_material
-from solver.nonlinear import NonlinearSolver
-from solver.problem import Problem
+from solver import _compat, fem, kinematics
+from solver.integrators import ImplicitEuler
 from solver.scene import parse_scene
 from solver.studies import (
     error_norms,
@@ -45,6 +41,7 @@ from solver.studies import (
     subplots,
     write_csv,
 )
+from solver.timeloop import Stepper
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--out", default="out/space", help="output folder")
@@ -73,11 +70,11 @@ def solve(degree, h):
         "time": {"integrator": "implicit-euler", "dt": T / args.steps, "steps": args.steps},
         "dirichlet": [{"group": "xmin"}],
         "output": {"xdmf": False},
+        "solver": {"preset": "newton-lu"},
     }, Path.cwd())
-    mesh_data = meshes.from_spec(scene.mesh, comm)
-    mesh = mesh_data.mesh
-    material = make_material("neo-hookean", E, NU)
-    problem = Problem(scene, mesh_data, material)
+    model = fem.build(scene, comm, implicit=True, petsc_options={})
+    problem = model.problem
+    mesh, material = problem.V.mesh, problem.material
 
     # the manufactured loads, in UFL, at the time t (a Constant updated every step)
     t = dolfinx.fem.Constant(mesh, 0.0)
@@ -91,30 +88,21 @@ def solve(degree, h):
     # rho b = rho u_tt - Div P = -Div P; the clamped face's rows are Dirichlet rows
     problem.add_load(ufl.inner(-ufl.div(P), v) * dx + ufl.inner(P * N, v) * ds)
 
-    integrator, nls = ImplicitEuler(), NonlinearSolver(problem, "newton-lu")
-    u_vec = _compat.petsc_vec(problem.u)
-    state = State.at_rest_like(u_vec)
+    # the time loop's public step: attempt(h) solves the step, accept(h) makes it the state
+    stepper = Stepper(model, ImplicitEuler(), T)
     v0 = dolfinx.fem.Function(problem.V)
     v0.interpolate(lambda x: A * np.stack(shape(x, np)))
-    _compat.petsc_vec(v0).copy(state.v)
-    x, v_new = u_vec.duplicate(), u_vec.duplicate()
+    _compat.petsc_vec(v0).copy(stepper.state.v)
     dt, newton = T / args.steps, []
     for n in range(1, args.steps + 1):
         t.value = n * dt
         problem.update_loads()
-        problem.set_dirichlet(n * dt)
-        problem.inertia_weight = integrator.inertia_weight(state, dt)
-        integrator.predictor(state, dt, problem.y)
-        problem.y.copy(x)
-        problem.apply_dirichlet(x)
-        result = nls.solve(x)
-        if not result.converged:
-            raise SystemExit(f"P{degree}, h = {h}: step {n} failed ({result.reason_name})")
-        newton.append(result.newton_its)
-        integrator.velocity(state, dt, x, v_new)
-        state.advance(x, v_new, dt)
-    state.u.copy(u_vec)
-    u_vec.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+        outcome = stepper.attempt(dt)
+        if outcome.failure is not None:
+            raise SystemExit(f"P{degree}, h = {h}: step {n} failed ({outcome.failure})")
+        newton.append(outcome.newton_its)
+        stepper.accept(dt)
+    model.set_fields(stepper.state.u, stepper.state.v)
     l2, h1 = error_norms(problem.u, degree, lambda x: A * T * np.stack(shape(x, np)))
     dofs = problem.V.dofmap.index_map.size_global * 3
     return {"degree": degree, "h": h, "dofs": dofs, "l2": l2, "h1": h1,

@@ -24,7 +24,7 @@ from collections.abc import Sequence
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from solver.nonlinear import DEFAULT_PREFIX, parse_petsc_args
+from solver.presets import DEFAULT_PREFIX, PRESET_NAMES, parse_petsc_args
 
 SOLVER_OPTION_STARTS = ("snes_", "ksp_", "pc_", "mat_", "mg_", DEFAULT_PREFIX)
 """Option names with these starts are given to the step solver."""
@@ -49,7 +49,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--steps", type=int, default=None, help="override the number of steps")
     r.add_argument("--preset", default=None, metavar="NAME",
                    help="solver preset, over the scene's [solver] preset "
-                   "(newton-lu, newton-cg-gamg, newton-cg-jacobi, newton-gmres-sor, lbfgs, ncg)")
+                   f"({', '.join(PRESET_NAMES)})")
     r.add_argument("--log", action="store_true", help="print one line per step")
     r.add_argument("--quiet", action="store_true", help="print nothing but errors")
     r.add_argument("--checkpoint-every", type=int, default=0, metavar="N",
@@ -133,7 +133,6 @@ def _info(ns: argparse.Namespace, comm: MPI.Comm) -> int:
     import petsc4py
 
     from solver import _compat
-    from solver.nonlinear import PRESETS
     from solver.output import versions
 
     report = {
@@ -144,7 +143,7 @@ def _info(ns: argparse.Namespace, comm: MPI.Comm) -> int:
         "external_packages": {name: bool(PETSc.Sys.hasExternalPackage(name))
                               for name in EXTERNAL_PACKAGES},
         "adios2": _compat.has_adios2(),
-        "presets": ["auto", *PRESETS],
+        "presets": list(PRESET_NAMES),
     }
     if comm.rank == 0:
         if ns.json:
@@ -166,8 +165,8 @@ def _validate(ns: argparse.Namespace, comm: MPI.Comm) -> int:
     import tomllib
     from pathlib import Path
 
+    from solver.meshes import check_mesh
     from solver.scene import scene_problems
-    from solver.simulation import check_mesh
 
     path = Path(ns.scene)
     try:

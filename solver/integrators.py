@@ -24,7 +24,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Protocol, runtime_checkable
 
 from petsc4py import PETSc
 
@@ -40,14 +40,6 @@ class State:
     h_prev: float = 0.0
     """The size of the step that led to ``(u, v)``; 0 at the start (no history)."""
 
-    @classmethod
-    def at_rest_like(cls, template: PETSc.Vec) -> State:
-        """Return a zero state with vectors shaped like ``template``."""
-        vecs = [template.duplicate() for _ in range(4)]
-        for vec in vecs:
-            vec.set(0.0)
-        return cls(*vecs)
-
     def advance(self, u_new: PETSc.Vec, v_new: PETSc.Vec, h: float) -> None:
         """Shift the history and make ``(u_new, v_new)`` the current state."""
         self.u.copy(self.u_prev)
@@ -57,12 +49,61 @@ class State:
         self.h_prev = h
 
 
+@runtime_checkable
+class ImplicitScheme(Protocol):
+    """A step as one minimisation: predictor ``y``, inertia weight ``w``, load factor ``s``.
+
+    ``u_{n+1} = argmin_u w/2 ||u - y||_M^2 + Pi_s(u)``, then the velocity update.
+    """
+
+    name: str
+
+    def predictor(self, state: State, h: float, y: PETSc.Vec) -> None:
+        """Set the predictor ``y`` of a step of size ``h``."""
+        ...
+
+    def inertia_weight(self, state: State, h: float) -> float:
+        """Return ``w``."""
+        ...
+
+    def load_factor(self, t_new: float, t_end: float) -> float:
+        """Return ``s`` for the step that ends at ``t_new``."""
+        ...
+
+    def velocity(self, state: State, h: float, u_new: PETSc.Vec, v_new: PETSc.Vec) -> None:
+        """Set ``v_{n+1}`` from the minimiser ``u_new``."""
+        ...
+
+
+Acceleration = Callable[[PETSc.Vec, PETSc.Vec], None]
+"""``acceleration(u, a)`` writes ``a = M^{-1} (f - dPsi(u))``, zero on constrained dofs."""
+
+
+@runtime_checkable
+class ExplicitScheme(Protocol):
+    """A step without a solve: ``(u, v)`` advanced from the acceleration (lumped mass)."""
+
+    name: str
+
+    def load_factor(self, t_new: float, t_end: float) -> float:
+        """Return ``s`` for the step that ends at ``t_new``."""
+        ...
+
+    def step(self, state: State, h: float, acceleration: Acceleration, work: PETSc.Vec,
+             u_new: PETSc.Vec, v_new: PETSc.Vec) -> None:
+        """Set ``(u_new, v_new)`` from ``state``; ``work`` is scratch space."""
+        ...
+
+
+def _full_load(t_new: float, t_end: float) -> float:
+    return 1.0
+
+
 class ImplicitEuler:
     """Backward Euler: first order, dissipative, stable for every ``h``."""
 
-    name: ClassVar[str] = "implicit-euler"
-    implicit: ClassVar[bool] = True
-    lumped_mass_only: ClassVar[bool] = False
+    name = "implicit-euler"
+    load_factor = staticmethod(_full_load)
 
     def predictor(self, state: State, h: float, y: PETSc.Vec) -> None:
         """Set ``y = u_n + h v_n``."""
@@ -72,26 +113,25 @@ class ImplicitEuler:
         """Return ``1/h^2``."""
         return 1.0 / (h * h)
 
-    def load_factor(self, t_new: float, t_end: float) -> float:
-        """Return 1: loads act at full strength from the start."""
-        return 1.0
-
     def velocity(self, state: State, h: float, u_new: PETSc.Vec, v_new: PETSc.Vec) -> None:
         """Set ``v_{n+1} = (u_{n+1} - u_n) / h``."""
         v_new.waxpy(-1.0, state.u, u_new)
         v_new.scale(1.0 / h)
 
 
-class BDF2(ImplicitEuler):
+class BDF2:
     """Second-order backward differentiation, written as an incremental potential.
 
     From ``(3 u_{n+1} - 4 u_n + u_{n-1}) / (2h) = v_{n+1}`` and
     ``(3 v_{n+1} - 4 v_n + v_{n-1}) / (2h) = M^{-1} f(u_{n+1})`` follows
     ``u_{n+1} = y + 4/9 h^2 M^{-1} f(u_{n+1})``, the minimiser of
-    ``9/(8 h^2) ||u - y||_M^2 + Pi(u)``.
+    ``9/(8 h^2) ||u - y||_M^2 + Pi(u)``. A step without a predecessor of the same size is an
+    implicit-Euler step.
     """
 
-    name: ClassVar[str] = "bdf2"
+    name = "bdf2"
+    load_factor = staticmethod(_full_load)
+    _first = ImplicitEuler()
 
     @staticmethod
     def _has_history(state: State, h: float) -> bool:
@@ -100,7 +140,7 @@ class BDF2(ImplicitEuler):
     def predictor(self, state: State, h: float, y: PETSc.Vec) -> None:
         """Set ``y = (4 u_n - u_{n-1})/3 + 2h/9 (4 v_n - v_{n-1})`` (BDF1 without history)."""
         if not self._has_history(state, h):
-            super().predictor(state, h, y)
+            self._first.predictor(state, h, y)
             return
         y.set(0.0)
         y.axpy(4.0 / 3.0, state.u)
@@ -111,13 +151,13 @@ class BDF2(ImplicitEuler):
     def inertia_weight(self, state: State, h: float) -> float:
         """Return ``9/(4 h^2)`` (``1/h^2`` without history)."""
         if not self._has_history(state, h):
-            return super().inertia_weight(state, h)
+            return self._first.inertia_weight(state, h)
         return 9.0 / (4.0 * h * h)
 
     def velocity(self, state: State, h: float, u_new: PETSc.Vec, v_new: PETSc.Vec) -> None:
         """Set ``v_{n+1} = (3 u_{n+1} - 4 u_n + u_{n-1}) / (2h)`` (BDF1 without history)."""
         if not self._has_history(state, h):
-            super().velocity(state, h, u_new, v_new)
+            self._first.velocity(state, h, u_new, v_new)
             return
         v_new.set(0.0)
         v_new.axpy(1.5 / h, u_new)
@@ -125,13 +165,13 @@ class BDF2(ImplicitEuler):
         v_new.axpy(0.5 / h, state.u_prev)
 
 
-class QuasiStatic(ImplicitEuler):
+class QuasiStatic:
     """The limit ``h -> inf``: no inertia, loads and prescribed values ramped by ``t/t_end``.
 
     Each step minimises ``Pi_s(u)`` from the previous equilibrium; the velocity is zero.
     """
 
-    name: ClassVar[str] = "quasi-static"
+    name = "quasi-static"
 
     def predictor(self, state: State, h: float, y: PETSc.Vec) -> None:
         """Set ``y = u_n`` (the previous equilibrium)."""
@@ -150,20 +190,11 @@ class QuasiStatic(ImplicitEuler):
         v_new.set(0.0)
 
 
-Acceleration = Callable[[PETSc.Vec, PETSc.Vec], None]
-"""``acceleration(u, a)`` writes ``a = M^{-1} (f - dPsi(u))``, zero on constrained dofs."""
-
-
 class ExplicitEuler:
     """Forward Euler with the lumped mass: no solve; stable only for small ``h``."""
 
-    name: ClassVar[str] = "explicit-euler"
-    implicit: ClassVar[bool] = False
-    lumped_mass_only: ClassVar[bool] = True
-
-    def load_factor(self, t_new: float, t_end: float) -> float:
-        """Return 1."""
-        return 1.0
+    name = "explicit-euler"
+    load_factor = staticmethod(_full_load)
 
     def step(self, state: State, h: float, acceleration: Acceleration, work: PETSc.Vec,
              u_new: PETSc.Vec, v_new: PETSc.Vec) -> None:
@@ -173,10 +204,11 @@ class ExplicitEuler:
         v_new.waxpy(h, work, state.v)
 
 
-class SymplecticEuler(ExplicitEuler):
+class SymplecticEuler:
     """Semi-implicit (symplectic) Euler: velocity first, then position with the new velocity."""
 
-    name: ClassVar[str] = "symplectic-euler"
+    name = "symplectic-euler"
+    load_factor = staticmethod(_full_load)
 
     def step(self, state: State, h: float, acceleration: Acceleration, work: PETSc.Vec,
              u_new: PETSc.Vec, v_new: PETSc.Vec) -> None:
@@ -186,19 +218,22 @@ class SymplecticEuler(ExplicitEuler):
         u_new.waxpy(h, v_new, state.u)
 
 
-Integrator = ImplicitEuler | ExplicitEuler
+Scheme = ImplicitScheme | ExplicitScheme
 
-INTEGRATORS: dict[str, type[ImplicitEuler] | type[ExplicitEuler]] = {
-    cls.name: cls
-    for cls in (ImplicitEuler, BDF2, QuasiStatic, ExplicitEuler, SymplecticEuler)
+INTEGRATORS: dict[str, type] = {
+    cls.name: cls for cls in (ImplicitEuler, BDF2, QuasiStatic, ExplicitEuler, SymplecticEuler)
 }
-"""Integrator classes by their scene name."""
+"""Integrator classes by their scene name (the one list)."""
+
+EXPLICIT_INTEGRATORS = tuple(name for name, cls in INTEGRATORS.items()
+                             if not isinstance(cls(), ImplicitScheme))
+"""The integrators without a nonlinear solve; they need the lumped mass."""
 
 
-def make_integrator(name: str) -> Integrator:
+def make_integrator(name: str) -> Scheme:
     """Return the integrator called ``name`` (names as in ``[time] integrator``)."""
     try:
-        return INTEGRATORS[name]()
+        return INTEGRATORS[name]()  # type: ignore[no-any-return]
     except KeyError:
         raise ValueError(
             f"unknown integrator {name!r}; known: {', '.join(INTEGRATORS)}"

@@ -16,14 +16,13 @@ modulus in uniaxial stress. Known limits: a central-force network obeys the Cauc
 shear are only approximated. Gravity and tractions are nodal forces (``m_i g``; ``t A / 3`` per
 vertex of each loaded triangle).
 
-Time stepping uses the integrators of :mod:`solver.integrators` on the same incremental
-potential; the implicit ones minimise it with Newton and an Armijo backtracking line search on
-``g`` (the seed's Algorithm 2): the exact Hessian's direction where it descends, else that of
-the Hessian made positive semi-definite by clamping the springs' compressive term
-``(1 - l0/l)`` at zero; near the round-off floor of ``g`` the FEM solver's residual switch.
-Assembly is vectorised NumPy/SciPy (no Python loop
-over springs or vertices). Under ``mpirun`` the model is computed on rank 0 while the other
-ranks wait; every rank returns the same result.
+The model satisfies the time loop's :class:`solver.timeloop.Model` protocol, so it runs
+through the same loop as the FEM (integrators, cutbacks, checkpoints, output); the implicit
+schemes minimise the same incremental potential with :func:`solver.linesearch.newton` (Newton
+with the energy line search, the seed's Algorithm 2): the exact Hessian's direction where it
+descends, else that of the Hessian made positive semi-definite by clamping the springs'
+compressive term ``(1 - l0/l)`` at zero. Assembly is vectorised NumPy/SciPy (no Python loop
+over springs or vertices); the model is serial (under ``mpirun`` rank 0 computes it).
 """
 
 from __future__ import annotations
@@ -40,16 +39,14 @@ import numpy as np
 import scipy.sparse
 import scipy.sparse.linalg
 
-from solver.integrators import ExplicitEuler, ImplicitEuler, State, make_integrator
-from solver.meshes import MeshError, RawMesh, raw_from_spec
-from solver.nonlinear import GRADIENT_SWITCH, POLISH_MAX_IT, POLISH_STEP
-from solver.output import StepLog, iteration_stats, versions, write_summary
-from solver.problem import rotation_matrix
-from solver.scene import Scene
+from solver import kinematics, linesearch
+from solver.diagnostics import Diagnostics
+from solver.integrators import State
+from solver.meshes import RawMesh
+from solver.nonlinear import CONVERGED_ROUNDOFF, SolveResult
+from solver.output import VertexFieldWriter
 
 _EDGES = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]])
-ARMIJO = 1e-4
-"""Sufficient-decrease constant of the backtracking line search."""
 
 
 def tet_volumes(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
@@ -199,10 +196,25 @@ def barycentric_cells(points: np.ndarray, tets: np.ndarray, probes: np.ndarray,
     return out
 
 
+_REASONS = {
+    "tolerance": int(PETSc.SNES.ConvergedReason.CONVERGED_FNORM_RELATIVE),
+    "roundoff": CONVERGED_ROUNDOFF,
+    "polished": CONVERGED_ROUNDOFF,
+    "max_it": int(PETSc.SNES.ConvergedReason.DIVERGED_MAX_IT),
+    "line_search": int(PETSc.SNES.ConvergedReason.DIVERGED_LINE_SEARCH),
+}
+"""The SNES reason each end of :func:`solver.linesearch.newton` is reported as."""
+
+
+def _vec(arr: np.ndarray) -> PETSc.Vec:
+    return PETSc.Vec().createWithArray(arr, comm=PETSc.COMM_SELF)
+
+
 class MassSpringModel:
     """The incremental potential ``g`` on a spring network (serial, NumPy).
 
-    ``g(u) = w/2 sum_i m_i |u_i - y_i|^2 + sum_s E_s(X + u) - s f.u`` over the free dofs.
+    ``g(u) = w/2 sum_i m_i |u_i - y_i|^2 + sum_s E_s(X + u) (+ dashpots) - s f.u`` over the
+    free dofs; the time loop's :class:`solver.timeloop.Model`.
     """
 
     def __init__(self, points: np.ndarray, springs: Springs, mass: np.ndarray):
@@ -216,33 +228,43 @@ class MassSpringModel:
         self.constraints: list[tuple[Any, np.ndarray, np.ndarray, np.ndarray]] = []
         self.fixed = np.zeros(3 * n, dtype=bool)
         self.free = np.arange(3 * n)
+        self.constrained_dofs = np.zeros(0, dtype=np.int32)
         self.y = np.zeros(3 * n)
         self.inertia_weight = 0.0
         self.load_factor = 1.0
         self.damping: SpringDamping | None = None
-        self.h = 1.0
+        self.h = self.t = 0.0
+        self.rtol = 1e-9
+        self._v = np.zeros(3 * n)
+        self.probes: list[tuple[np.ndarray, np.ndarray]] = []
+        self.cells, self.dofs, self.tets = 0, 3 * n, np.zeros((0, 4), dtype=np.int64)
+        self.comm = MPI.COMM_SELF
+        self._m3 = _vec(self.m3)
+        self.diagnostics = Diagnostics(
+            self.comm, _vec(points.ravel().copy()), lambda x, y: y.pointwiseMult(self._m3, x),
+            lambda u: self.energy.value(self.X + u.getArray(readonly=True).reshape(-1, 3)),
+            lambda u: -self.load_factor * float(self.force.ravel() @ u.getArray(readonly=True)),
+            0.0)
 
     def set_damping(self, c: float) -> None:
         """Add dashpots of coefficient ``c`` (N s/m) along every spring (0: none)."""
         self.damping = SpringDamping(self.energy, c) if c > 0.0 else None
 
-    def begin_step(self, u: np.ndarray, h: float) -> None:
-        """Start a step of size ``h`` from the displacement ``u`` (freezes the dashpots)."""
-        self.h = h
-        if self.damping is not None:
-            self.damping.begin(self.X + u.reshape(-1, 3))
-
     @classmethod
-    def from_scene(cls, scene: Scene, raw: RawMesh) -> MassSpringModel:
-        """The network, masses, loads and Dirichlet groups of ``scene`` on ``raw``."""
+    def from_scene(cls, scene: Any, raw: RawMesh) -> MassSpringModel:
+        """The network, masses, loads, Dirichlet groups and probes of ``scene`` on ``raw``."""
         m = scene.material
         model = cls(raw.points, spring_network(raw.points, raw.tets, m.youngs_modulus),
                     lumped_masses(raw.points, raw.tets, m.density))
         model._loads_and_constraints(scene, raw)
         model.set_damping(scene.discretization.spring_damping)
+        names = list(scene.output.probes)
+        points = np.array([scene.output.probes[k] for k in names]).reshape(-1, 3)
+        model.probes = barycentric_cells(raw.points, raw.tets, points, names) if names else []
+        model.cells, model.tets = len(raw.tets), raw.tets
         return model
 
-    def _loads_and_constraints(self, scene: Scene, raw: RawMesh) -> None:
+    def _loads_and_constraints(self, scene: Any, raw: RawMesh) -> None:
         n = self.n
         if scene.gravity is not None:
             self.force += self.mass[:, None] * np.asarray(scene.gravity)
@@ -261,23 +283,25 @@ class MassSpringModel:
             self.constraints.append((d, nodes, np.asarray(comps), dofs))
         self.fixed = fixed
         self.free = np.flatnonzero(~fixed)
+        self.constrained_dofs = np.flatnonzero(fixed).astype(np.int32)
+        self.diagnostics.load_norm1 = float(np.abs(self.force).sum())
 
     def prescribed(self, u: np.ndarray, t: float, factor: float) -> None:
         """Write the Dirichlet values at time ``t`` into the displacement ``u`` (flat)."""
         for d, nodes, comps, dofs in self.constraints:
             if d.rotation is not None:
                 rot = d.rotation
-                R = rotation_matrix(np.asarray(rot.axis), rot.rate * t)
-                c = np.asarray(rot.center)
-                X = self.X[nodes]
-                u[dofs] = ((X - c) @ R.T + c - X).ravel()
+                u[dofs] = kinematics.rotation_displacement(self.X[nodes], rot.axis, rot.center,
+                                                           rot.rate * t).ravel()
             else:
-                ramp = 1.0 if d.ramp <= 0.0 else min(1.0, t / d.ramp)
-                value = factor * ramp * np.asarray(d.displacement)[comps]
+                value = factor * kinematics.ramp_factor(t, d.ramp) * np.asarray(
+                    d.displacement)[comps]
                 u[dofs] = np.tile(value, len(nodes))
 
+    # -- the energy (solver.linesearch.Energy) ----------------------------------------------
+
     def terms(self, u: np.ndarray) -> dict[str, float]:
-        """The terms of ``g(u)``: inertia, elastic (springs) and potential."""
+        """The terms of ``g(u)``: inertia, elastic (springs), damping and potential."""
         out = {"elastic": self.energy.value(self.X + u.reshape(-1, 3)),
                "potential": -self.load_factor * float(self.force.ravel() @ u)}
         if self.inertia_weight:
@@ -291,8 +315,8 @@ class MassSpringModel:
         """Return ``g(u)``."""
         return sum(self.terms(u).values())
 
-    def gradient(self, u: np.ndarray) -> np.ndarray:
-        """Return ``dg/du`` (flat)."""
+    def full_gradient(self, u: np.ndarray) -> np.ndarray:
+        """Return ``dg/du`` (flat, every dof)."""
         g = self.energy.gradient(self.X + u.reshape(-1, 3)).ravel() - self.load_factor * (
             self.force.ravel())
         if self.inertia_weight:
@@ -300,6 +324,10 @@ class MassSpringModel:
             if self.damping is not None:
                 g += self.damping.gradient(self.X + u.reshape(-1, 3), self.h).ravel()
         return g
+
+    def gradient(self, u: np.ndarray) -> np.ndarray:
+        """Return ``dg/du`` on the free dofs."""
+        return self.full_gradient(u)[self.free]
 
     def hessian(self, u: np.ndarray, clamp: bool = True) -> scipy.sparse.csr_matrix:
         """Return ``d2g/du2``; ``clamp``: the springs' compressive part dropped (PSD)."""
@@ -310,267 +338,89 @@ class MassSpringModel:
                 H = H + self.damping.hessian(self.h)
         return H
 
-    def acceleration(self, u: np.ndarray, v: np.ndarray | None = None) -> np.ndarray:
-        """Return ``M^{-1} (s f - dE + dashpot forces)``, zero on constrained dofs."""
-        x = self.X + u.reshape(-1, 3)
-        f = self.load_factor * self.force.ravel() - self.energy.gradient(x).ravel()
-        if self.damping is not None and v is not None:
-            f += self.damping.force(x, v.reshape(-1, 3)).ravel()
-        a = f / self.m3
-        a[self.fixed] = 0.0
-        return a
+    def direction(self, u: np.ndarray, grad: np.ndarray) -> np.ndarray:
+        """The Newton direction on the free dofs.
 
-    def newton(self, u: np.ndarray, rtol: float = 1e-9, max_it: int = 100) -> tuple[bool, int]:
-        """Minimise ``g`` over the free dofs from ``u`` (in place): Newton + Armijo on ``g``.
-
-        Returns:
-            ``(converged, iterations)``. Convergence: ``||dg|| <= rtol ||dg_0||``, or a Newton
-            decrement at the round-off of ``g`` (``<= 1e-13`` of the magnitudes of its terms).
-        """
-        free = self.free
-        g0 = None
-        for it in range(max_it + 1):
-            grad = self.gradient(u)[free]
-            norm = float(np.linalg.norm(grad))
-            g0 = norm if g0 is None else g0
-            if norm <= rtol * g0 or norm == 0.0:
-                return True, it
-            if it == max_it:
-                return False, it
-            du, slope = self._direction(u, grad)
-            terms = self.terms(u)
-            value, scale = sum(terms.values()), sum(abs(v) for v in terms.values())
-            if -slope <= 1e-13 * scale:
-                return True, it
-            alpha, trial = 1.0, u.copy()
-            while True:
-                trial[free] = u[free] + alpha * du
-                new = self.objective(trial)
-                if np.isfinite(new) and new <= value + ARMIJO * alpha * slope:
-                    break
-                alpha *= 0.5
-                if alpha < 1e-12:
-                    if -slope > GRADIENT_SWITCH * scale:
-                        return False, it + 1
-                    # at the round-off floor of g: the FEM solver's residual switch
-                    done, extra = self._polish(u, rtol * g0)
-                    return done, it + 1 + extra
-            u[free] = trial[free]
-        return False, max_it
-
-    def implicit_step(self, integrator: ImplicitEuler, state: State, h: float, y: PETSc.Vec,
-                      x: np.ndarray, t_new: float = 0.0, factor: float = 1.0,
-                      rtol: float = 1e-9) -> tuple[bool, int]:
-        """Solve one implicit step into ``x``: ``x = argmin g``, from the predictor ``y``.
-
-        Sets the integrator's inertia weight and predictor (into the vector ``y``), starts
-        Newton from ``y`` with the Dirichlet values of time ``t_new`` (:meth:`prescribed`) and
-        returns :meth:`newton`'s ``(converged, iterations)``.
-        """
-        self.inertia_weight = integrator.inertia_weight(state, h)
-        integrator.predictor(state, h, y)
-        self.y[:] = y.getArray(readonly=True)
-        x[:] = self.y
-        self.prescribed(x, t_new, factor)
-        return self.newton(x, rtol=rtol)
-
-    def _direction(self, u: np.ndarray, grad: np.ndarray) -> tuple[np.ndarray, float]:
-        """The Newton direction on the free dofs and its slope ``dg . du < 0``.
-
-        The exact Hessian first (quadratic convergence; the mass term usually keeps it positive
-        definite); where its direction is not a descent direction, the clamped (positive
-        semi-definite) Hessian's.
+        The exact Hessian's where it descends (quadratic convergence; the mass term usually
+        keeps it positive definite), else the clamped (positive semi-definite) Hessian's.
         """
         free = self.free
         for clamp in (False, True):
             H = self.hessian(u, clamp=clamp)[free][:, free]
             du = scipy.sparse.linalg.spsolve(H.tocsc(), -grad)
-            slope = float(grad @ du)
-            if np.all(np.isfinite(du)) and slope < 0.0:
-                return du, slope
-        return -du, -slope
+            if np.all(np.isfinite(du)) and float(grad @ du) < 0.0:
+                break
+        return np.asarray(du)
 
-    def _polish(self, u: np.ndarray, target: float) -> tuple[bool, int]:
-        """Full Newton steps accepted while ``||dg||`` decreases (see ``solver.nonlinear``).
+    def moved(self, u: np.ndarray, step: np.ndarray) -> np.ndarray:
+        """Return ``u`` with ``step`` added to the free dofs."""
+        out = u.copy()
+        out[self.free] = u[self.free] + step
+        return out
 
-        Converged when ``||dg|| <= target``, or when ``||dg||`` stops decreasing (its own
-        round-off floor) with a correction below ``POLISH_STEP ||u||``.
+    # -- the time loop's Model ----------------------------------------------------------------
+
+    def new_vector(self) -> PETSc.Vec:
+        """A zero vector of the ``3 n`` nodal dofs."""
+        return _vec(np.zeros(3 * self.n))
+
+    def begin_step(self, t: float, h: float, load_factor: float, state: State,
+                   weight: float = 0.0, predictor: PETSc.Vec | None = None) -> None:
+        """Set ``g`` (or the acceleration) for the step of size ``h`` that ends at ``t``.
+
+        The dashpots are frozen at ``u_n``.
         """
-        free = self.free
-        grad = self.gradient(u)[free]
-        norm = float(np.linalg.norm(grad))
-        for k in range(POLISH_MAX_IT):
-            if norm <= target:
-                return True, k
-            H = self.hessian(u)[free][:, free]
-            du = scipy.sparse.linalg.spsolve(H.tocsc(), -grad)
-            trial = u.copy()
-            trial[free] = u[free] + du
-            new_grad = self.gradient(trial)[free]
-            new = float(np.linalg.norm(new_grad))
-            if not new < norm:
-                return float(np.linalg.norm(du)) <= POLISH_STEP * float(np.linalg.norm(u)), k + 1
-            u[free], grad, norm = trial[free], new_grad, new
-        return norm <= target, POLISH_MAX_IT
+        self.t, self.h, self.load_factor, self.inertia_weight = t, h, load_factor, weight
+        if predictor is not None:
+            self.y[:] = predictor.getArray(readonly=True)
+        self._v = state.v.array
+        if self.damping is not None:
+            self.damping.begin(self.X + state.u.getArray(readonly=True).reshape(-1, 3))
 
+    def apply_dirichlet(self, x: PETSc.Vec) -> None:
+        """Write the step's prescribed values into ``x``."""
+        self.prescribed(x.array, self.t, self.load_factor)
 
-def _vec(arr: np.ndarray) -> PETSc.Vec:
-    return PETSc.Vec().createWithArray(arr, comm=PETSc.COMM_SELF)
+    def finite_energy(self, x: PETSc.Vec) -> bool:
+        """Springs are defined everywhere."""
+        return True
 
+    def solve(self, x: PETSc.Vec) -> SolveResult:
+        """Minimise ``g`` from ``x`` with :func:`solver.linesearch.newton`."""
+        t0 = time.perf_counter()
+        out = linesearch.newton(self, x.array, rtol=self.rtol)
+        # one direct (SciPy) solve per Newton iteration
+        return SolveResult(_REASONS[out.stop], out.iterations, out.iterations,
+                           time.perf_counter() - t0)
 
-def _serial_run(scene: Scene, out: Path, log: bool) -> dict[str, Any]:
-    t_start = time.perf_counter()
-    wall: dict[str, float] = {}
-    t0 = time.perf_counter()
-    raw = raw_from_spec(scene.mesh)
-    wall["mesh"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    model = MassSpringModel.from_scene(scene, raw)
-    probes = scene.output.probes
-    names = list(probes)
-    cells = barycentric_cells(raw.points, raw.tets, np.array([probes[k] for k in names]).reshape(
-        -1, 3), names) if names else []
-    integrator = make_integrator(scene.time.integrator)
-    wall["compile"] = time.perf_counter() - t0
-    n3 = 3 * model.n
-    arrays = {k: np.zeros(n3) for k in ("u", "v", "u_prev", "v_prev", "x", "v_new", "a", "y")}
-    state = State(*(_vec(arrays[k]) for k in ("u", "v", "u_prev", "v_prev")))
-    x, v_new, y = (_vec(arrays[k]) for k in ("x", "v_new", "y"))
-    v = arrays["v"].reshape(-1, 3)
-    if scene.initial_velocity is not None:
-        v += np.asarray(scene.initial_velocity)
-    if scene.initial_spin is not None:
-        omega, center = (np.asarray(a) for a in scene.initial_spin)
-        v += np.cross(omega, raw.points - center)
-    arrays["v"][model.fixed] = 0.0
+    def acceleration(self, u: PETSc.Vec, a: PETSc.Vec) -> None:
+        """``a = M^{-1} (s f - dE + dashpot forces)``, zero on constrained dofs."""
+        x = self.X + u.getArray(readonly=True).reshape(-1, 3)
+        f = self.load_factor * self.force.ravel() - self.energy.gradient(x).ravel()
+        if self.damping is not None:
+            f += self.damping.force(x, self._v.reshape(-1, 3)).ravel()
+        acc = f / self.m3
+        acc[self.fixed] = 0.0
+        a.setArray(acc)
 
-    columns = [f"{name}_u{c}" for name in names for c in "xyz"]
-    steplog = StepLog(out / "steps.csv", MPI.COMM_SELF, columns)
-    total_mass = float(model.mass.sum())
-    frames: list[tuple[float, np.ndarray, np.ndarray]] = []
-    newton: list[int] = []
-    status, t, n, h_max = "ok", 0.0, 0, scene.time.dt
-    t_end = scene.time.end
-    solve_time = 0.0
+    def all_finite(self, vecs: list[PETSc.Vec]) -> bool:
+        """True if every entry is finite."""
+        return all(bool(np.isfinite(v.getArray(readonly=True)).all()) for v in vecs)
 
-    def record(step: int, t_now: float, dt: float, its: int, wall_s: float) -> None:
-        u_, v_ = arrays["u"], arrays["v"]
-        row: dict[str, float] = {"step": step, "t": t_now, "dt": dt, "newton_its": its,
-                                 "ksp_its": its}
-        model_terms = model.terms(u_)
-        kinetic = 0.5 * float(v_ @ (model.m3 * v_))
-        row.update(kinetic=kinetic, elastic=model_terms["elastic"],
-                   potential=model_terms["potential"])
-        row["total_energy"] = kinetic + row["elastic"] + row["potential"]
-        p = (model.m3 * v_).reshape(-1, 3).sum(axis=0)
-        com = (model.mass[:, None] * (raw.points + u_.reshape(-1, 3))).sum(axis=0) / total_mass
-        for c, comp in enumerate("xyz"):
-            row[f"momentum_{comp}"] = float(p[c])
-            row[f"com_{comp}"] = float(com[c])
-        row["wall_s"] = wall_s
-        for name, (verts, w) in zip(names, cells, strict=True):
-            value = w @ u_.reshape(-1, 3)[verts]
-            for c, comp in enumerate("xyz"):
-                row[f"{name}_u{comp}"] = float(value[c])
-        row["cutbacks"] = 0
-        steplog.append(row)
-        if scene.output.xdmf and (step % scene.output.every == 0 or t_now >= t_end * (1 - 1e-12)):
-            frames.append((t_now, u_.reshape(-1, 3).copy(), v_.reshape(-1, 3).copy()))
+    def energies(self, u: PETSc.Vec, v: PETSc.Vec) -> dict[str, float]:
+        """The energy, momentum and centre-of-mass columns of ``(u, v)``."""
+        return self.diagnostics.record(u, v)
 
-    record(0, 0.0, 0.0, 0, 0.0)
-    while t < t_end - 1e-12 * h_max:
-        t_step = time.perf_counter()
-        h = min(h_max, t_end - t)
-        s = integrator.load_factor(t + h, t_end)
-        model.load_factor = s
-        model.begin_step(arrays["u"], h)
-        if isinstance(integrator, ImplicitEuler):
-            ok, its = model.implicit_step(integrator, state, h, y, arrays["x"], t + h, s)
-            if not ok or not np.all(np.isfinite(arrays["x"])):
-                status = "diverged:NEWTON"
-                break
-            integrator.velocity(state, h, x, v_new)
-        else:
-            assert isinstance(integrator, ExplicitEuler)
-            its = 0
+    def reference_energy(self, first: dict[str, float]) -> float:
+        """``E_ref = K_0 + |Psi_0| + ||f||_1 * diameter``."""
+        return self.diagnostics.reference_energy(first)
 
-            def accel(u_vec: PETSc.Vec, a_vec: PETSc.Vec) -> None:
-                a_vec.setArray(model.acceleration(u_vec.getArray(readonly=True), arrays["v"]))
+    def probe_values(self, u: PETSc.Vec) -> np.ndarray:
+        """The displacement at the probes (barycentric interpolation)."""
+        nodal = u.getArray(readonly=True).reshape(-1, 3)
+        return np.array([w @ nodal[verts] for verts, w in self.probes]).reshape(-1, 3)
 
-            integrator.step(state, h, accel, _vec(arrays["a"]), x, v_new)
-            model.prescribed(arrays["x"], t + h, s)
-            fx = model.fixed
-            arrays["v_new"][fx] = (arrays["x"][fx] - arrays["u"][fx]) / h
-            if not (np.all(np.isfinite(arrays["x"])) and np.all(np.isfinite(arrays["v_new"]))):
-                status = "blew-up"
-                break
-        state.advance(x, v_new, h)
-        t, n = t + h, n + 1
-        newton.append(its)
-        wall_s = time.perf_counter() - t_step
-        solve_time += wall_s
-        record(n, t, h, its, wall_s)
-        if isinstance(integrator, ExplicitEuler):
-            first, last = steplog.rows[0], steplog.rows[-1]
-            scale = max(first["kinetic"] + abs(first["elastic"]) + np.abs(model.force).sum()
-                        * float(np.ptp(raw.points, axis=0).max()), 1e-300)
-            if last["total_energy"] > first["total_energy"] + 1e3 * scale:
-                status = "blew-up"
-                break
-        if log:
-            print(f"step {n:5d}  t = {t:.5g}  newton {its:2d}  "
-                  f"E = {steplog.rows[-1]['total_energy']:.6e}", flush=True)
-    steplog.close()
-    t0 = time.perf_counter()
-    if scene.output.xdmf and frames:
-        import meshio
-
-        with meshio.xdmf.TimeSeriesWriter(str(out / "displacement.xdmf")) as writer:
-            writer.write_points_cells(raw.points, [("tetra", raw.tets)])
-            for t_frame, u_frame, v_frame in frames:
-                writer.write_data(t_frame, point_data={"displacement": u_frame,
-                                                       "velocity": v_frame})
-    wall.update(assemble=solve_time, solve=0.0, output=time.perf_counter() - t0)
-    wall["total"] = time.perf_counter() - t_start
-    last = steplog.rows[-1]
-    return {
-        "status": status, "cells": len(raw.tets), "dofs": n3, "springs": len(model.springs.k),
-        "steps": n, "t": t, "t_end": t_end, "dt": h_max, "cutbacks": 0,
-        "integrator": scene.time.integrator, "wall_s": wall,
-        "newton_its": iteration_stats(newton),
-        "ksp_its": iteration_stats(newton),  # one direct (SciPy) solve per Newton iteration
-        "probes": {name: [last[f"{name}_u{c}"] for c in "xyz"] for name in names},
-        "rows": steplog.rows,
-    }
-
-
-def run(scene: Scene, out: str | Path, comm: MPI.Comm = MPI.COMM_WORLD,
-        log: bool = False) -> Any:
-    """Run ``scene`` with the mass-spring model (rank 0 computes) and write the outputs.
-
-    Returns:
-        A :class:`solver.simulation.RunResult` (``displacement`` is ``None``), the same on
-        every rank.
-    """
-    from solver.output import prepare_directory
-    from solver.simulation import RunResult
-
-    out = prepare_directory(out, comm)
-    result: dict[str, Any] | None = None
-    error: tuple[str, str] | None = None
-    if comm.rank == 0:
-        try:
-            result = _serial_run(scene, out, log)
-        except (MeshError, ValueError) as err:
-            error = (type(err).__name__, str(err))
-    error = comm.bcast(error, root=0)
-    if error is not None:
-        raise (MeshError if error[0] == "MeshError" else ValueError)(error[1])
-    result = comm.bcast(result, root=0)
-    assert result is not None
-    rows = result.pop("rows")
-    summary = {"scene": {"path": scene.path, **scene.raw}, "versions": versions(comm),
-               "method": "mass-spring", "computed_on": "rank 0", **result}
-    write_summary(out / "summary.json", summary, comm)
-    return RunResult(summary["status"], summary, rows, None)
-
+    def field_writer(self, path: Path, degree: int, enabled: bool,
+                     append: bool) -> VertexFieldWriter:
+        """The XDMF writer of the nodal ``(u, v)``."""
+        return VertexFieldWriter(path, self.X, self.tets, enabled, append=append)

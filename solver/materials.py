@@ -11,7 +11,8 @@ with ``E > 0`` and ``-1 < nu < 0.5`` enforced.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+import numbers
+from dataclasses import dataclass, field, replace
 from typing import Any, ClassVar, Protocol
 
 import ufl
@@ -33,33 +34,52 @@ class Material(Protocol):
         ...
 
 
-def lame_parameters(youngs_modulus: float, poisson_ratio: float) -> tuple[float, float]:
+def lame_parameters(youngs_modulus: Any, poisson_ratio: Any) -> tuple[Any, Any]:
     """Return ``(mu, lambda)`` from ``(E, nu)``.
 
-    ``mu = E / (2 (1 + nu))`` and ``lambda = E nu / ((1 + nu)(1 - 2 nu))``.
+    ``mu = E / (2 (1 + nu))`` and ``lambda = E nu / ((1 + nu)(1 - 2 nu))``. Numbers are
+    checked; UFL expressions (e.g. ``dolfinx.fem.Constant``) give UFL expressions.
 
     Raises:
         ValueError: if ``E`` is not a finite positive number or ``nu`` is not in ``(-1, 0.5)``.
     """
-    E, nu = float(youngs_modulus), float(poisson_ratio)
-    if not math.isfinite(E) or E <= 0.0:
-        raise ValueError(f"youngs_modulus must be a finite number > 0, got {youngs_modulus!r}")
-    if not math.isfinite(nu) or not -1.0 < nu < 0.5:
-        raise ValueError(f"poisson_ratio must be in (-1, 0.5), got {poisson_ratio!r}")
+    E, nu = youngs_modulus, poisson_ratio
+    if _is_number(E) and _is_number(nu):
+        E, nu = float(E), float(nu)
+        if not math.isfinite(E) or E <= 0.0:
+            raise ValueError(f"youngs_modulus must be a finite number > 0, got {youngs_modulus!r}")
+        if not math.isfinite(nu) or not -1.0 < nu < 0.5:
+            raise ValueError(f"poisson_ratio must be in (-1, 0.5), got {poisson_ratio!r}")
     return E / (2.0 * (1.0 + nu)), E * nu / ((1.0 + nu) * (1.0 - 2.0 * nu))
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, numbers.Real)
 
 
 @dataclass(frozen=True)
 class _Isotropic:
-    youngs_modulus: float
-    poisson_ratio: float
-    mu: float = field(init=False)
-    lmbda: float = field(init=False)
+    """An isotropic material of Young's modulus ``E`` and Poisson's ratio ``nu``.
+
+    ``(E, nu)`` are numbers, or UFL expressions such as ``dolfinx.fem.Constant`` (then one
+    compiled kernel serves every value, see :func:`with_parameters`).
+    """
+
+    youngs_modulus: Any
+    poisson_ratio: Any
+    mu: Any = field(init=False, compare=False)
+    lmbda: Any = field(init=False, compare=False)
 
     def __post_init__(self) -> None:
         mu, lmbda = lame_parameters(self.youngs_modulus, self.poisson_ratio)
         object.__setattr__(self, "mu", mu)
         object.__setattr__(self, "lmbda", lmbda)
+
+
+def with_parameters(material: Material, youngs_modulus: Any, poisson_ratio: Any) -> Material:
+    """Return the same model with other parameters, e.g. ``dolfinx.fem.Constant`` ``(E, nu)``."""
+    return replace(material, youngs_modulus=youngs_modulus,  # type: ignore[type-var]
+                   poisson_ratio=poisson_ratio)
 
 
 @dataclass(frozen=True)

@@ -280,3 +280,65 @@ def node_grid(coords: np.ndarray, scale: float) -> np.ndarray:
     their partition or rank count; used to match checkpoints and to compare runs node by node.
     """
     return np.round(np.asarray(coords, dtype=float) / (1e-10 * scale)).astype(np.int64)
+
+
+def locate_points(mesh: Any, points: dict[str, Any]) -> tuple[list[int], np.ndarray]:
+    """Find named points in the distributed ``mesh``: each is owned by the lowest rank that has it.
+
+    Returns:
+        ``(local, cells)``: the indices (into ``points``' order) of the points this rank owns,
+        and a containing local cell of each.
+
+    Raises:
+        MeshError: on every rank, naming the points that lie outside the mesh.
+    """
+    names = list(points)
+    comm = mesh.comm
+    pts = np.array([points[n] for n in names], dtype=np.float64).reshape(-1, 3)
+    cells = _compat.colliding_cells(mesh, _compat.bounding_box_tree(mesh), pts) if len(pts) else []
+    rank, size = comm.rank, comm.size
+    found = np.array([rank if c >= 0 else size for c in cells], dtype=np.int64)
+    owners = np.empty_like(found)
+    comm.Allreduce(found, owners, op=MPI.MIN)
+    missing = [n for n, o in zip(names, owners, strict=True) if o == size]
+    if missing:
+        raise MeshError(f"output.probes: {', '.join(missing)} lie(s) outside the mesh "
+                        f"(at {[list(points[n]) for n in missing]})")
+    local = [i for i, o in enumerate(owners) if o == rank]
+    return local, np.array([cells[i] for i in local], dtype=np.int32)
+
+
+def check_mesh(parts: dict[str, Any], comm: MPI.Comm = MPI.COMM_WORLD) -> tuple[list[str], str]:
+    """Build a scene's mesh and check what the scene asks of it, without running.
+
+    Args:
+        parts: the valid parts of a scene (:func:`solver.scene.scene_problems`): ``mesh``
+            and, where valid, ``dirichlet``, ``traction`` and ``output``.
+        comm: the communicator the mesh is built on.
+
+    Returns:
+        ``(problems, summary)``: one message per missing group (Dirichlet and traction
+        conditions) or probe outside the mesh, and a one-line description of the mesh.
+    """
+    try:
+        mesh_data = from_spec(parts["mesh"], comm)
+    except MeshError as err:
+        return [str(err)], ""
+    named = [(f"dirichlet[{i}]", d.group) for i, d in enumerate(parts.get("dirichlet", ()))]
+    named += [(f"traction[{i}]", t.group) for i, t in enumerate(parts.get("traction", ()))]
+    problems = []
+    for where, group in named:
+        try:
+            mesh_data.facets(group)
+        except MeshError as err:
+            problems.append(f"{where}: {err}")
+    if "output" in parts:
+        try:
+            locate_points(mesh_data.mesh, parts["output"].probes)
+        except MeshError as err:
+            problems.append(str(err))
+    mesh = mesh_data.mesh
+    cells = mesh.topology.index_map(mesh.topology.dim).size_global
+    vertices = mesh.topology.index_map(0).size_global
+    groups = ", ".join(sorted(mesh_data.groups))
+    return problems, f"{cells} cells, {vertices} vertices, groups: {groups}"

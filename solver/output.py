@@ -32,6 +32,8 @@ import dolfinx.io
 import numpy as np
 
 from solver import _compat
+from solver.meshes import locate_points
+from solver.parallel import on_rank0
 
 STEP_COLUMNS = (
     "step", "t", "dt", "newton_its", "ksp_its", "kinetic", "elastic", "potential",
@@ -56,18 +58,18 @@ def prepare_directory(out: str | Path, comm: MPI.Comm) -> Path:
         OutputError: on every rank, with a one-line message, if it cannot be written.
     """
     out = Path(out)
-    error = None
-    if comm.rank == 0:
+
+    def check() -> None:
         try:
             out.mkdir(parents=True, exist_ok=True)
             probe = out / ".write-test"
             probe.write_text("")
             probe.unlink()
         except OSError as err:
-            error = f"--out {str(out)!r} cannot be written: {err.strerror or err}"
-    error = comm.bcast(error, root=0)
-    if error:
-        raise OutputError(error)
+            raise OutputError(f"--out {str(out)!r} cannot be written: "
+                              f"{err.strerror or err}") from None
+
+    on_rank0(comm, check)
     return out
 
 
@@ -75,29 +77,14 @@ class Probes:
     """Point values of a function at named points, gathered on every rank.
 
     Raises:
-        ValueError: (on every rank) if a point lies outside the mesh.
+        MeshError: (on every rank) if a point lies outside the mesh.
     """
 
     def __init__(self, mesh: Any, points: Mapping[str, Sequence[float]]):
         self.names = list(points)
         self.comm = mesh.comm
-        pts = np.array([points[n] for n in self.names], dtype=np.float64).reshape(-1, 3)
-        self.points = pts
-        cells = (
-            _compat.colliding_cells(mesh, _compat.bounding_box_tree(mesh), pts) if len(pts) else []
-        )
-        rank, size = self.comm.rank, self.comm.size
-        found = np.array([rank if c >= 0 else size for c in cells], dtype=np.int64)
-        owners = np.empty_like(found)
-        self.comm.Allreduce(found, owners, op=MPI.MIN)  # the lowest rank that has the point
-        missing = [n for n, o in zip(self.names, owners, strict=True) if o == size]
-        if missing:
-            raise ValueError(
-                f"output.probes: {', '.join(missing)} lie(s) outside the mesh "
-                f"(at {[list(points[n]) for n in missing]})"
-            )
-        self._local = [i for i, o in enumerate(owners) if o == rank]
-        self._cells = np.array([cells[i] for i in self._local], dtype=np.int32)
+        self.points = np.array([points[n] for n in self.names], dtype=np.float64).reshape(-1, 3)
+        self._local, self._cells = locate_points(mesh, dict(points))
 
     def columns(self) -> list[str]:
         """Return the CSV column names ``<probe>_ux, <probe>_uy, <probe>_uz`` per probe."""
@@ -120,11 +107,14 @@ class StepLog:
         self.columns = [*STEP_COLUMNS, *extra_columns, "cutbacks"]
         self.rows: list[dict[str, float]] = []
         self._file: IO[str] | None = None
-        if comm.rank == 0:
+
+        def open_file() -> None:
             self._file = open(path, "w", newline="")  # closed in close()
             self._writer = csv.writer(self._file)
             self._writer.writerow(self.columns)
             self._file.flush()
+
+        on_rank0(comm, open_file)
         for row in rows:
             self.append(row)
 
@@ -226,12 +216,15 @@ class FieldWriter:
             self._vtx = None
         if not self.enabled:
             return
-        self.comm.barrier()
-        if self.comm.rank == 0 and self.path.is_file():
-            mark_double_precision(self.path)
-            if self.degree > 1:
-                note_xdmf(self.path, XDMF_NOTE.format(degree=self.degree))
-        self.comm.barrier()
+        self.comm.barrier()  # every rank has written its part
+
+        def finish() -> None:
+            if self.path.is_file():
+                mark_double_precision(self.path)
+                if self.degree > 1:
+                    note_xdmf(self.path, XDMF_NOTE.format(degree=self.degree))
+
+        on_rank0(self.comm, finish)
 
 
 def mark_double_precision(path: Path) -> None:
@@ -316,11 +309,13 @@ def iteration_stats(values: list[int]) -> dict[str, Any]:
 
 def write_summary(path: Path, summary: dict[str, Any], comm: MPI.Comm) -> None:
     """Write ``summary`` as JSON atomically (rank 0); non-finite numbers become ``null``."""
-    if comm.rank != 0:
-        return
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(_finite(summary), indent=2, sort_keys=False) + "\n")
-    os.replace(tmp, path)
+
+    def write() -> None:
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(_finite(summary), indent=2, sort_keys=False) + "\n")
+        os.replace(tmp, path)
+
+    on_rank0(comm, write)
 
 
 def _finite(obj: Any) -> Any:
@@ -446,3 +441,82 @@ def plot_steps(steps_csv: str | Path, png: str | Path) -> Path:
     fig.savefig(png, dpi=100)
     plt.close(fig)
     return png
+
+
+class VertexFieldWriter:
+    """``displacement.xdmf`` (+ ``.h5``) of vertex fields on a fixed tetrahedral mesh.
+
+    For models without a dolfinx mesh (the mass-spring network): the mesh is stored once, each
+    write adds the datasets ``Function/<name>/<t>`` (the time, ``.`` written ``_``, as dolfinx
+    names them) and rewrites the XDMF file atomically, so both files are complete after every
+    step. With ``append`` the existing time steps are kept (a restart trims them first).
+    """
+
+    FIELDS = ("displacement", "velocity")
+
+    def __init__(self, path: Path, points: np.ndarray, tets: np.ndarray, enabled: bool = True,
+                 append: bool = False):
+        import h5py
+
+        self.enabled, self.path, self.vtx_path = enabled, Path(path), None
+        if not enabled:
+            return
+        self.h5_path = self.path.with_suffix(".h5")
+        self.n_points, self.n_cells = len(points), len(tets)
+        self.h5 = h5py.File(self.h5_path, "a" if append and self.h5_path.is_file() else "w")
+        if "Mesh" not in self.h5:
+            self.h5["Mesh/geometry"] = np.asarray(points, dtype=np.float64)
+            self.h5["Mesh/topology"] = np.asarray(tets, dtype=np.int64)
+        group = self.h5.require_group(f"Function/{self.FIELDS[0]}")
+        self.times = sorted(float(name.replace("_", ".")) for name in group)
+        self._write_xml()
+
+    def write(self, u: PETSc.Vec, v: PETSc.Vec, t: float) -> None:
+        """Append ``u`` and ``v`` (nodal, ``3 n`` entries) at time ``t``."""
+        if not self.enabled:
+            return
+        key = repr(float(t)).replace(".", "_")
+        for name, vec in zip(self.FIELDS, (u, v), strict=True):
+            self.h5[f"Function/{name}/{key}"] = vec.getArray(readonly=True).reshape(-1, 3)
+        self.h5.flush()
+        self.times.append(float(t))
+        self._write_xml()
+
+    def _write_xml(self) -> None:
+        import xml.etree.ElementTree as ET
+
+        h5 = self.h5_path.name
+        root = ET.Element("Xdmf", Version="3.0")
+        domain = ET.SubElement(root, "Domain")
+        mesh = ET.SubElement(domain, "Grid", Name="mesh", GridType="Uniform")
+        top = ET.SubElement(mesh, "Topology", TopologyType="Tetrahedron",
+                            NumberOfElements=str(self.n_cells), NodesPerElement="4")
+        ET.SubElement(top, "DataItem", Dimensions=f"{self.n_cells} 4", NumberType="Int",
+                      Precision="8", Format="HDF").text = f"{h5}:/Mesh/topology"
+        geo = ET.SubElement(mesh, "Geometry", GeometryType="XYZ")
+        ET.SubElement(geo, "DataItem", Dimensions=f"{self.n_points} 3", NumberType="Float",
+                      Precision="8", Format="HDF").text = f"{h5}:/Mesh/geometry"
+        series = ET.SubElement(domain, "Grid", Name="TimeSeries", GridType="Collection",
+                               CollectionType="Temporal")
+        pointer = 'xpointer(//Grid[@Name="mesh"]/*[self::Topology or self::Geometry])'
+        for t in self.times:
+            grid = ET.SubElement(series, "Grid", Name=f"t={t!r}", GridType="Uniform")
+            ET.SubElement(grid, "{http://www.w3.org/2003/XInclude}include", xpointer=pointer)
+            ET.SubElement(grid, "Time", Value=repr(t))
+            key = repr(t).replace(".", "_")
+            for name in self.FIELDS:
+                att = ET.SubElement(grid, "Attribute", Name=name, AttributeType="Vector",
+                                    Center="Node")
+                ET.SubElement(att, "DataItem", Dimensions=f"{self.n_points} 3",
+                              NumberType="Float", Precision="8",
+                              Format="HDF").text = f"{h5}:/Function/{name}/{key}"
+        ET.register_namespace("xi", "http://www.w3.org/2003/XInclude")
+        tmp = self.path.with_suffix(".xdmf.tmp")
+        ET.ElementTree(root).write(tmp, xml_declaration=True, encoding="utf-8")
+        os.replace(tmp, self.path)
+
+    def close(self) -> None:
+        """Close the HDF5 file."""
+        if self.enabled:
+            self.h5.close()
+            self.enabled = False

@@ -14,6 +14,7 @@ Dirichlet rows are handled the dolfinx way (identity rows, residual ``x - x_D``)
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -27,9 +28,8 @@ import numpy as np
 import ufl
 
 from solver import _compat, kinematics
-from solver.materials import Material, default_quadrature_degree
+from solver.materials import Material, default_quadrature_degree, with_parameters
 from solver.meshes import MeshData
-from solver.scene import Scene
 
 
 class ConsistentMass:
@@ -113,55 +113,76 @@ def _assembled_vector(form: Any) -> PETSc.Vec:
     return b
 
 
+@dataclass(frozen=True)
+class Loads:
+    """The declared loads: gravity (an acceleration) and tractions ``(facet group, value)``."""
+
+    gravity: tuple[float, float, float] | None = None
+    traction: tuple[tuple[str, tuple[float, float, float]], ...] = ()
+
+
 class Problem:
-    """Value, gradient and Hessian of the incremental potential ``g`` of one scene.
+    """Value, gradient and Hessian of the incremental potential ``g`` on one mesh.
+
+    Args:
+        mesh_data: the mesh with its named groups.
+        material: the material (its ``(E, nu)`` become ``dolfinx.fem.Constant`` values, so one
+            compiled kernel serves every value).
+        density: ``rho`` (also a ``Constant``).
+        degree: the Lagrange degree of ``u``.
+        mass: ``"consistent"`` or ``"lumped"``.
+        quadrature_degree: of the elastic forms (``None``: the documented default).
+        dirichlet: prescribed displacements (:class:`solver.scene.Dirichlet` records).
+        loads: the declared loads.
 
     Attributes:
         V: the displacement space; ``u`` the displacement function the forms are built on.
-        bcs: the Dirichlet conditions (values updated by :meth:`set_dirichlet`).
+        bcs: the Dirichlet conditions (values set by :meth:`begin_step`).
         mass: a :class:`ConsistentMass` or :class:`LumpedMass`.
-        load: the external load vector ``f`` (``None`` if the scene declares no load).
-        y: the predictor; ``inertia_weight`` and ``load_factor`` are set per step.
+        load: the external load vector ``f`` (``None`` if nothing is declared).
+        constants: the ``Constant`` objects ``youngs_modulus``, ``poisson_ratio``, ``density``.
     """
 
-    def __init__(self, scene: Scene, mesh_data: MeshData, material: Material):
+    def __init__(self, mesh_data: MeshData, material: Material, density: float,
+                 degree: int = 1, mass: str = "consistent",
+                 quadrature_degree: int | None = None, dirichlet: Sequence[Any] = (),
+                 loads: Loads = Loads()):
         mesh = mesh_data.mesh
         self.comm = mesh.comm
-        self.scene = scene
-        self.material = material
-        degree = scene.discretization.degree
         self.V = _compat.vector_function_space(mesh, "Lagrange", degree)
         self.u = dolfinx.fem.Function(self.V, name="displacement")
-        q = scene.discretization.quadrature_degree
-        self.quadrature_degree = default_quadrature_degree(material, degree) if q is None else q
-        self.forms = elastic_forms(self.u, material, self.quadrature_degree)
-        self.rho = scene.material.density
-
-        self.bcs, self._bc_values = self._dirichlet(mesh_data)
+        self.constants = {
+            "youngs_modulus": _constant(mesh, material.youngs_modulus),  # type: ignore[attr-defined]
+            "poisson_ratio": _constant(mesh, material.poisson_ratio),  # type: ignore[attr-defined]
+            "density": _constant(mesh, density),
+        }
+        self.material = with_parameters(material, self.constants["youngs_modulus"],
+                                        self.constants["poisson_ratio"])
+        self.rho = self.constants["density"]
+        self.quadrature_degree = (default_quadrature_degree(material, degree)
+                                  if quadrature_degree is None else quadrature_degree)
+        self.forms = elastic_forms(self.u, self.material, self.quadrature_degree)
+        self.bcs, self._bc_values = self._dirichlet(mesh_data, dirichlet)
         self.constrained_dofs = self._owned_bc_dofs()
-
         self.J = dolfinx.fem.petsc.create_matrix(self.forms.jacobian)
-        self.mass = self._mass()
-        self.load = self._load(mesh_data)
+        self.mass = self._mass(degree, mass)
+        self.load = self._load(mesh_data, loads)
         self._declared_load = self.load
         self._extra_loads: list[Any] = []
         self._extra_vector: PETSc.Vec | None = None
-
         self.y = _compat.petsc_vec(self.u).duplicate()
-        self.inertia_weight = 0.0
-        self.load_factor = 1.0
-        self._w = self.y.duplicate()
-        self._Mw = self.y.duplicate()
+        self.inertia_weight, self.load_factor = 0.0, 1.0
+        self._w, self._Mw = self.y.duplicate(), self.y.duplicate()
         self.nearnullspace = rigid_body_modes(self.V)
 
     # -- set-up -------------------------------------------------------------------------------
 
-    def _dirichlet(self, mesh_data: MeshData) -> tuple[list[Any], list[Any]]:
+    def _dirichlet(self, mesh_data: MeshData, specs: Sequence[Any]) -> tuple[list[Any], list[Any]]:
         mesh = mesh_data.mesh
         fdim = mesh.topology.dim - 1
         bcs: list[Any] = []
         updates: list[Any] = []
-        for d in self.scene.dirichlet:
+        for d in specs:
             facets = mesh_data.facets(d.group)
             if d.rotation is not None:
                 value = dolfinx.fem.Function(self.V)
@@ -185,22 +206,17 @@ class Problem:
         zero.set(0.0)
         dolfinx.fem.petsc.set_bc(ones, self.bcs, zero, 0.0)  # b_D = 0 * (x_D - 0) = 0
         arr = ones.getArray(readonly=True)
-        dofs = np.flatnonzero(arr == 0.0).astype(np.int32)
-        return dofs
+        return np.flatnonzero(arr == 0.0).astype(np.int32)
 
-    def _mass(self) -> ConsistentMass | LumpedMass:
+    def _mass(self, degree: int, kind: str) -> ConsistentMass | LumpedMass:
         u, v = ufl.TrialFunction(self.V), ufl.TestFunction(self.V)
-        dx = ufl.Measure(
-            "dx",
-            domain=self.V.mesh,
-            metadata={"quadrature_degree": 2 * self.scene.discretization.degree},
-        )
+        dx = ufl.Measure("dx", domain=self.V.mesh, metadata={"quadrature_degree": 2 * degree})
         a = dolfinx.fem.form(self.rho * ufl.inner(u, v) * dx)
         M = dolfinx.fem.petsc.create_matrix(self.forms.jacobian)
         M.zeroEntries()
         dolfinx.fem.petsc.assemble_matrix(M, a)
         M.assemble()
-        if self.scene.discretization.mass == "consistent":
+        if kind == "consistent":
             M_bc = dolfinx.fem.petsc.create_matrix(self.forms.jacobian)
             M_bc.zeroEntries()
             dolfinx.fem.petsc.assemble_matrix(M_bc, a, bcs=self.bcs, diagonal=0.0)
@@ -210,9 +226,7 @@ class Problem:
         # affine simplices the per-element HRZ factor is the same for every element, so one
         # global factor is exact; for P1 this equals the row sums (vertex quadrature).
         d = M.getDiagonal()
-        total = 3.0 * _assemble_scalar(
-            dolfinx.fem.form(self.rho * dx), self.comm
-        )
+        total = 3.0 * _assemble_scalar(dolfinx.fem.form(self.rho * dx), self.comm)
         d.scale(total / d.sum())
         d_bc = d.copy()
         arr = d_bc.getArray()
@@ -221,24 +235,23 @@ class Problem:
         M.destroy()
         return LumpedMass(d, d_bc)
 
-    def _load(self, mesh_data: MeshData) -> PETSc.Vec | None:
+    def _load(self, mesh_data: MeshData, loads: Loads) -> PETSc.Vec | None:
         f = None
-        if self.scene.gravity is not None:
+        if loads.gravity is not None:
             g = _compat.petsc_vec(self.u).duplicate()
-            arr = np.tile(np.asarray(self.scene.gravity), g.getLocalSize() // 3)
-            g.setArray(arr)
+            g.setArray(np.tile(np.asarray(loads.gravity), g.getLocalSize() // 3))
             f = g.duplicate()
             self.mass.mult(g, f)  # f = M g: int rho g . phi_i dx (consistent) or m_i g
-        if self.scene.traction:
+        if loads.traction:
             mesh = mesh_data.mesh
             ds = ufl.Measure("ds", domain=mesh, subdomain_data=mesh_data.facet_tags)
             v = ufl.TestFunction(self.V)
             terms = []
-            for t in self.scene.traction:
-                mesh_data.facets(t.group)  # raises a MeshError naming the groups if missing
-                _, tag = mesh_data.groups[t.group]
-                value = dolfinx.fem.Constant(mesh, np.asarray(t.value, dtype=PETSc.ScalarType))
-                terms.append(ufl.inner(value, v) * ds(tag))
+            for group, value in loads.traction:
+                mesh_data.facets(group)  # raises a MeshError naming the groups if missing
+                _, tag = mesh_data.groups[group]
+                t = dolfinx.fem.Constant(mesh, np.asarray(value, dtype=PETSc.ScalarType))
+                terms.append(ufl.inner(t, v) * ds(tag))
             ft = _assembled_vector(dolfinx.fem.form(sum(terms[1:], terms[0])))
             if f is None:
                 f = ft
@@ -247,7 +260,7 @@ class Problem:
         return f
 
     def add_load(self, form: Any) -> None:
-        """Add the linear form ``L(v)`` to the load: ``f = f_scene + assemble(L)``.
+        """Add the linear form ``L(v)`` to the load: ``f = f_declared + assemble(L)``.
 
         For loads a scene file cannot declare, e.g. the body force ``int rho b(x, t) . v dx``
         and traction ``int t(x, t) . v ds`` of a manufactured solution. ``form`` is a UFL form
@@ -260,7 +273,7 @@ class Problem:
         self.update_loads()
 
     def update_loads(self) -> None:
-        """Reassemble ``f = f_scene + sum assemble(L)`` of the forms given to :meth:`add_load`."""
+        """Reassemble ``f = f_declared + sum assemble(L)`` of the forms of :meth:`add_load`."""
         f = self._extra_vector
         if f is None:
             return
@@ -279,10 +292,21 @@ class Problem:
 
     # -- per-step state -------------------------------------------------------------------------
 
-    def set_dirichlet(self, t: float, factor: float = 1.0) -> None:
-        """Set the prescribed displacements for time ``t``, scaled by ``factor`` (load step)."""
+    def begin_step(self, t: float, load_factor: float = 1.0, weight: float = 0.0,
+                   predictor: PETSc.Vec | None = None) -> None:
+        """Set ``g`` for the step that ends at time ``t``.
+
+        Args:
+            t: the time of the new state (prescribed displacements are taken there).
+            load_factor: ``s``, scaling the loads and the prescribed displacements.
+            weight: the inertia weight ``w`` (0: no inertia term).
+            predictor: ``y``, copied (needed when ``weight != 0``).
+        """
         for update in self._bc_values:
-            update(t, factor)
+            update(t, load_factor)
+        self.load_factor, self.inertia_weight = load_factor, weight
+        if predictor is not None:
+            predictor.copy(self.y)
 
     def apply_dirichlet(self, x: PETSc.Vec) -> None:
         """Overwrite the constrained entries of ``x`` with their prescribed values."""
@@ -314,15 +338,19 @@ class Problem:
 
     def residual(self, snes: Any, x: PETSc.Vec, b: PETSc.Vec) -> None:
         """SNES function: ``b = dg/dx`` with Dirichlet rows ``x - x_D``."""
+        self._gradient(x, b, self.inertia_weight)
+
+    def _gradient(self, x: PETSc.Vec, b: PETSc.Vec, weight: float) -> None:
+        """``b = dPsi(x) + weight M (x - y) - s f`` with Dirichlet rows ``x - x_D``."""
         self._update_u(x)
         with b.localForm() as b_local:
             b_local.set(0.0)
         dolfinx.fem.petsc.assemble_vector(b, self.forms.residual)
         b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-        if self.inertia_weight != 0.0:
+        if weight != 0.0:
             self._w.waxpy(-1.0, self.y, x)
             self.mass.mult(self._w, self._Mw)
-            b.axpy(self.inertia_weight, self._Mw)
+            b.axpy(weight, self._Mw)
         if self.load is not None:
             b.axpy(-self.load_factor, self.load)
         dolfinx.fem.petsc.set_bc(b, self.bcs, x, -1.0)
@@ -331,11 +359,7 @@ class Problem:
         """Set ``a = M^{-1} (s f - dPsi(x))`` with the lumped mass, zero on constrained dofs."""
         if not isinstance(self.mass, LumpedMass):
             raise ValueError("explicit integrators need the lumped mass")
-        weight, self.inertia_weight = self.inertia_weight, 0.0
-        try:
-            self.residual(None, x, a)  # dPsi - s f, Dirichlet rows x - x_D
-        finally:
-            self.inertia_weight = weight
+        self._gradient(x, a, 0.0)  # dPsi - s f, Dirichlet rows x - x_D
         a.pointwiseDivide(a, self.mass.m)
         a.scale(-1.0)
         arr = a.getArray()
@@ -362,6 +386,10 @@ class Problem:
         return 0.0 if self.load is None else -self.load_factor * self.load.dot(x)
 
 
+def _constant(mesh: Any, value: float) -> Any:
+    return dolfinx.fem.Constant(mesh, PETSc.ScalarType(value))
+
+
 class _RampValue:
     """Component ``c`` of ``displacement * min(1, t / ramp)``."""
 
@@ -369,15 +397,8 @@ class _RampValue:
         self.const, self.value, self.ramp = const, spec.displacement[c], spec.ramp
 
     def __call__(self, t: float, factor: float) -> None:
-        ramp = 1.0 if self.ramp <= 0.0 else min(1.0, t / self.ramp)
-        self.const.value = PETSc.ScalarType(factor * ramp * self.value)
-
-
-def rotation_matrix(axis: np.ndarray, angle: float) -> np.ndarray:
-    """Return the rotation by ``angle`` about ``axis`` (Rodrigues' formula)."""
-    a = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
-    K = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
-    return np.eye(3) + np.sin(angle) * K + (1.0 - np.cos(angle)) * (K @ K)
+        self.const.value = PETSc.ScalarType(factor * kinematics.ramp_factor(t, self.ramp)
+                                            * self.value)
 
 
 class _RotationValue:
@@ -390,9 +411,7 @@ class _RotationValue:
 
     def __call__(self, t: float, factor: float) -> None:
         rot = self.rotation
-        R = rotation_matrix(np.asarray(rot.axis), rot.rate * t)
-        c = np.asarray(rot.center)
-        values = (self.X - c) @ R.T + c - self.X
+        values = kinematics.rotation_displacement(self.X, rot.axis, rot.center, rot.rate * t)
         self.function.x.array[:] = values.ravel()
 
 

@@ -13,17 +13,9 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from solver.integrators import EXPLICIT_INTEGRATORS, INTEGRATORS
 from solver.materials import MATERIALS, lame_parameters
-
-INTEGRATORS = ("implicit-euler", "bdf2", "quasi-static", "explicit-euler", "symplectic-euler")
-"""Integrators available through ``[time] integrator``."""
-
-EXPLICIT_INTEGRATORS = ("explicit-euler", "symplectic-euler")
-"""Integrators without a nonlinear solve; they need the lumped mass."""
-
-PRESETS = ("auto", "newton-lu", "newton-cg-gamg", "newton-cg-jacobi", "newton-gmres-sor", "lbfgs",
-           "ncg")
-"""Named PETSc option sets available through ``[solver] preset``."""
+from solver.presets import PRESET_NAMES
 
 
 class SceneError(ValueError):
@@ -310,7 +302,7 @@ def _time(data: dict[str, Any]) -> TimeSpec:
     sec = data.get("time")
     if sec is None:
         raise SceneError("[time] is missing")
-    integrator = _choice(sec, "integrator", "time", INTEGRATORS, "implicit-euler")
+    integrator = _choice(sec, "integrator", "time", tuple(INTEGRATORS), "implicit-euler")
     dt = _number(sec, "dt", "time")
     if dt <= 0.0:
         raise SceneError(f"time.dt must be > 0, got {dt}")
@@ -422,7 +414,10 @@ def _output(data: dict[str, Any]) -> OutputSpec:
 
 def _solver(data: dict[str, Any]) -> SolverSpec:
     sec = data.get("solver", {})
-    preset = _choice(sec, "preset", "solver", PRESETS, "auto")
+    if sec and (data.get("discretization") or {}).get("method") == "mass-spring":
+        raise SceneError("[solver] does not apply to discretization.method = \"mass-spring\" "
+                         "(it has its own Newton solver): remove the section")
+    preset = _choice(sec, "preset", "solver", PRESET_NAMES, "auto")
     options = sec.get("options", {})
     if not isinstance(options, dict):
         raise SceneError("solver.options must be a table of PETSc option = value")
@@ -560,8 +555,11 @@ def with_overrides(scene: Scene, steps: int | None = None, preset: str | None = 
             raise SceneError(f"--steps must be >= 1, got {steps}")
         scene = replace(scene, time=replace(scene.time, steps=steps))
     if preset is not None:
-        if preset not in PRESETS:
+        if scene.discretization.method == "mass-spring":
+            raise SceneError("--preset does not apply to the mass-spring model (it has its own "
+                             "Newton solver)")
+        if preset not in PRESET_NAMES:
             raise SceneError(f"--preset {preset!r} is not known; choose one of "
-                             f"{', '.join(PRESETS)}")
+                             f"{', '.join(PRESET_NAMES)}")
         scene = replace(scene, solver=replace(scene.solver, preset=preset))
     return scene

@@ -82,6 +82,13 @@ def make_scene(**sections: Any) -> Scene:
     return parse_scene(beam_scene(**sections), ROOT)
 
 
+def make_problem(scene: Scene) -> Any:
+    """The :class:`solver.problem.Problem` that the builder maps ``scene`` onto."""
+    from solver import fem
+
+    return fem.build(scene, MPI.COMM_WORLD, implicit=False, petsc_options={}).problem
+
+
 def run_cli(*args: str, np: int = 1, timeout: float = 120) -> subprocess.CompletedProcess[str]:
     """Run ``python -m solver ARGS`` (under ``mpirun -n np`` if np > 1) and capture output."""
     cmd = [sys.executable, "-m", "solver", *args]

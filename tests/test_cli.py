@@ -9,7 +9,7 @@ import pytest
 from conftest import DATA, ROOT, beam_scene, run_cli
 
 from solver.cli import split_petsc_options
-from solver.nonlinear import parse_petsc_args
+from solver.presets import parse_petsc_args
 
 
 def write_scene(path, data):

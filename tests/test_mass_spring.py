@@ -12,8 +12,9 @@ from conftest import beam_scene, make_scene, run_cli
 from test_cli import write_scene
 
 from solver.integrators import ExplicitEuler, ImplicitEuler, State, SymplecticEuler
-from solver.mass_spring import MassSpringModel, SpringEnergy, Springs, _vec, spring_network
+from solver.mass_spring import MassSpringModel, SpringEnergy, Springs, spring_network
 from solver.simulation import run
+from solver.timeloop import Stepper
 
 K, M, L0 = 400.0, 2.0, 1.0
 OMEGA = np.sqrt(2 * K / M)  # two equal masses: reduced mass M/2
@@ -29,26 +30,18 @@ def oscillate(integrator, h, steps, amplitude=0.01, damping=0.0):
     """Stretch the spring by ``amplitude`` and release; return the energies per step."""
     model = two_masses()
     model.set_damping(damping)
-    arrays = {k: np.zeros(6) for k in ("u", "v", "up", "vp", "x", "vn", "a", "y")}
-    arrays["u"][[0, 3]] = [-amplitude / 2, amplitude / 2]
-    state = State(*(_vec(arrays[k]) for k in ("u", "v", "up", "vp")))
-    x, vn, y, a = (_vec(arrays[k]) for k in ("x", "vn", "y", "a"))
+    model.rtol = 1e-13
+    stepper = Stepper(model, integrator, t_end=steps * h)  # the time loop's public step
+    u = stepper.state.u.array
+    u[[0, 3]] = [-amplitude / 2, amplitude / 2]
     energies, positions = [], []
     for _ in range(steps + 1):
-        kinetic = 0.5 * float(arrays["v"] @ (model.m3 * arrays["v"]))
-        energies.append(kinetic + model.terms(arrays["u"])["elastic"])
-        positions.append(arrays["u"][3] - arrays["u"][0])
-        model.begin_step(arrays["u"], h)
-        if isinstance(integrator, ImplicitEuler):
-            converged, _ = model.implicit_step(integrator, state, h, y, arrays["x"], rtol=1e-13)
-            assert converged
-            integrator.velocity(state, h, x, vn)
-        else:
-            def accel(u, out):
-                out.setArray(model.acceleration(u.getArray(readonly=True), arrays["v"]))
-
-            integrator.step(state, h, accel, a, x, vn)
-        state.advance(x, vn, h)
+        e = model.energies(stepper.state.u, stepper.state.v)
+        energies.append(e["kinetic"] + e["elastic"])
+        positions.append(u[3] - u[0])
+        outcome = stepper.attempt(h)
+        assert outcome.failure is None, outcome
+        stepper.accept(h)
     return np.array(energies), np.array(positions)
 
 
@@ -159,9 +152,10 @@ def test_mass_spring_on_two_ranks_is_computed_on_rank_0(tmp_path):
 def test_spring_damping_derivatives_and_dissipation():
     model = two_masses()
     model.set_damping(3.0)
-    model.inertia_weight = 1e4
-    u0 = np.array([0.0, 0.0, 0.0, 0.01, 0.002, 0.0])
-    model.begin_step(u0, 0.01)
+    state = State(*(model.new_vector() for _ in range(4)))
+    state.u.array[:] = [0.0, 0.0, 0.0, 0.01, 0.002, 0.0]
+    u0 = state.u.array.copy()
+    model.begin_step(0.01, 0.01, 1.0, state, weight=1e4, predictor=model.new_vector())
     rng = np.random.default_rng(1)
     u, d = u0 + 1e-3 * rng.standard_normal(6), rng.standard_normal(6)
     for eps in (1e-6, 1e-7):
@@ -175,3 +169,60 @@ def test_spring_damping_derivatives_and_dissipation():
     assert damped[-1] < 0.9 * undamped[-1], "dashpots dissipate energy"
     explicit, _ = oscillate(ExplicitEuler(), 1e-4, 200, damping=3.0)
     assert explicit[-1] < explicit[0], "damping outweighs explicit Euler's growth"
+
+
+def test_a_reflected_start_is_reflected(shared_tmp):
+    """``[initial] reflect`` mirrors the network: an isometry (no spring energy), mirrored COM."""
+    scene = make_scene(discretization={"method": "mass-spring"}, dirichlet=None, gravity=None,
+                       initial={"reflect": {"point": [0.0, 0.0, 0.0], "normal": [1.0, 0.0, 0.0]}},
+                       time={"integrator": "implicit-euler", "dt": 0.01, "steps": 2})
+    result = run(scene, shared_tmp)
+    first = result.rows[0]
+    assert first["com_x"] == pytest.approx(-0.5, abs=1e-12), "the beam [0, 1] mirrored to [-1, 0]"
+    assert abs(first["elastic"]) < 1e-20 and result.status == "ok"
+
+
+def test_mass_spring_restarts_row_for_row(shared_tmp):
+    scene = make_scene(discretization={"method": "mass-spring"},
+                       time={"integrator": "bdf2", "dt": 1 / 60, "steps": 6})
+    full = run(scene, shared_tmp / "full", checkpoint_every=3)
+    cut = run(scene, shared_tmp / "cut", restart=shared_tmp / "full")  # from step 6 of 6
+    assert cut.rows == full.rows[: len(cut.rows)]
+    short = run(make_scene(discretization={"method": "mass-spring"},
+                           time={"integrator": "bdf2", "dt": 1 / 60, "steps": 3}),
+                shared_tmp / "short", checkpoint_every=3)
+    assert short.status == "ok"
+    resumed = run(scene, shared_tmp / "resumed", restart=shared_tmp / "short")
+    skip = {"wall_s"}
+    for a, b in zip(resumed.rows, full.rows, strict=True):
+        assert {k: v for k, v in a.items() if k not in skip} == pytest.approx(
+            {k: v for k, v in b.items() if k not in skip}, rel=1e-12, abs=1e-15)
+    assert resumed.summary["steps"] == 6
+
+
+def test_what_cannot_apply_to_the_mass_spring_model_is_an_error(shared_tmp):
+    from solver.scene import SceneError, with_overrides
+
+    with pytest.raises(SceneError, match=r"\[solver\] does not apply"):
+        make_scene(discretization={"method": "mass-spring"}, solver={"preset": "newton-lu"})
+    scene = make_scene(discretization={"method": "mass-spring"})
+    with pytest.raises(SceneError, match="--preset does not apply"):
+        with_overrides(scene, preset="lbfgs")
+    with pytest.raises(ValueError, match="PETSc solver options"):
+        run(scene, shared_tmp, petsc_options={"snes_rtol": "1e-12"})
+
+
+def test_mass_spring_fields_go_to_the_output_folder(tmp_path, monkeypatch):
+    import meshio
+
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "out"
+    run(make_scene(discretization={"method": "mass-spring"},
+                   output={"xdmf": True, "probes": {"tip": [1.0, 0.05, 0.05]}}), out,
+        comm=MPI.COMM_SELF)
+    assert not (tmp_path / "displacement.h5").exists(), "nothing written into the cwd"
+    with meshio.xdmf.TimeSeriesReader(str(out / "displacement.xdmf")) as reader:
+        points, _ = reader.read_points_cells()
+        times = [reader.read_data(k)[0] for k in range(reader.num_steps)]
+    assert len(times) == 6 and times[-1] == pytest.approx(5 / 60)
+    assert points.shape[1] == 3

@@ -4,13 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import make_scene
+from conftest import make_problem, make_scene
 
-from solver import meshes
-from solver.materials import make_material
-from solver.nonlinear import CONVERGED_ROUNDOFF, PRESETS, NonlinearSolver, reason_name
-from solver.problem import Problem
-from solver.scene import PRESETS as SCENE_PRESETS
+from solver import presets
+from solver.nonlinear import CONVERGED_ROUNDOFF, NonlinearSolver, reason_name
+from solver.presets import PRESET_NAMES, PRESETS, resolve_preset
 from solver.scene import SceneError, with_overrides
 from solver.simulation import run
 
@@ -76,21 +74,26 @@ def test_presets_differ_in_how_they_get_there(lu_reference, tmp_path_factory):
     assert ncg["ksp_its"]["total"] == 0
 
 
+def _linear_problem():
+    return make_problem(make_scene(material={"model": "linear", "youngs_modulus": 1e5,
+                                             "poisson_ratio": 0.3, "density": 1000.0}))
+
+
 def test_near_nullspace_is_attached_to_the_jacobian():
-    scene = make_scene()
-    p = Problem(scene, meshes.from_spec(scene.mesh), make_material("linear", 1e5, 0.3))
+    p = _linear_problem()
     NonlinearSolver(p)
     ns = p.J.getNearNullSpace()
     assert len(ns.getVecs()) == 6
 
 
 def test_unknown_preset_lists_the_valid_names():
-    scene = make_scene()
-    p = Problem(scene, meshes.from_spec(scene.mesh), make_material("linear", 1e5, 0.3))
+    p = _linear_problem()
     names = ", ".join(["auto", *PRESETS])
+    with pytest.raises(ValueError, match=f"known presets: {', '.join(PRESETS)}$"):
+        NonlinearSolver(p, preset="auto")  # the builder resolves auto, not the solver
     with pytest.raises(ValueError, match=f"known presets: {names}$"):
-        NonlinearSolver(p, preset="fastest")
-    assert ("auto", *PRESETS) == SCENE_PRESETS
+        resolve_preset("fastest", 100)
+    assert ("auto", *PRESETS) == PRESET_NAMES
     with pytest.raises(SceneError, match=f"choose one of {names}$"):
         make_scene(solver={"preset": "fastest"})
     with pytest.raises(SceneError, match=f"--preset 'fastest' is not known; choose one of {names}"):
@@ -98,24 +101,34 @@ def test_unknown_preset_lists_the_valid_names():
     assert with_overrides(make_scene(), preset="lbfgs").solver.preset == "lbfgs"
 
 
-def test_auto_picks_lu_for_small_and_amg_for_large_problems(monkeypatch):
-    from solver import nonlinear
-
-    assert nonlinear.auto_preset(nonlinear.AUTO_LU_MAX_DOFS) == "newton-lu"
-    assert nonlinear.auto_preset(nonlinear.AUTO_LU_MAX_DOFS + 1) == "newton-cg-gamg"
-    scene = make_scene()
+def test_auto_picks_lu_for_small_and_amg_for_large_problems(monkeypatch, shared_tmp):
+    assert presets.auto_preset(presets.AUTO_LU_MAX_DOFS) == "newton-lu"
+    assert presets.auto_preset(presets.AUTO_LU_MAX_DOFS + 1) == "newton-cg-gamg"
+    assert resolve_preset("lbfgs", 10**9) == "lbfgs", "a named preset is kept at any size"
+    scene = make_scene(time={"integrator": "implicit-euler", "dt": 1 / 60, "steps": 1})
     assert scene.solver.preset == "auto", "auto is the default"
-    p = Problem(scene, meshes.from_spec(scene.mesh), make_material("linear", 1e5, 0.3))
-    small = NonlinearSolver(p)
-    assert small.preset == "newton-lu" and small.options["pc_type"] == "lu"
-    monkeypatch.setattr(nonlinear, "AUTO_LU_MAX_DOFS", 10)
-    large = NonlinearSolver(p)
-    assert large.preset == "newton-cg-gamg" and large.options["pc_type"] == "gamg"
-    overridden = NonlinearSolver(p, options={"pc_type": "jacobi"})
-    assert overridden.options["pc_type"] == "jacobi", "PETSc options override the rule"
+    small = run(scene, shared_tmp / "small").summary["solver"]
+    assert small["resolved_preset"] == "newton-lu" and small["options"]["pc_type"] == "lu"
+    monkeypatch.setattr(presets, "AUTO_LU_MAX_DOFS", 10)
+    large = run(scene, shared_tmp / "large").summary["solver"]
+    assert large["resolved_preset"] == "newton-cg-gamg" and large["options"]["pc_type"] == "gamg"
+    overridden = run(scene, shared_tmp / "o", petsc_options={"pc_type": "jacobi"}).summary
+    assert overridden["solver"]["options"]["pc_type"] == "jacobi", "PETSc options override it"
 
 
 def test_reason_names():
     assert reason_name(CONVERGED_ROUNDOFF) == "CONVERGED_ROUNDOFF"
     assert reason_name(-6) == "DIVERGED_LINE_SEARCH"
     assert reason_name(3) == "CONVERGED_FNORM_RELATIVE"
+
+
+def test_large_steps_stop_at_the_round_off_floor_and_reverse_ascent_directions(shared_tmp):
+    """Dt = 1 s on the soft cantilever: negative curvature and the floor of g both occur."""
+    scene = make_scene(time={"integrator": "implicit-euler", "dt": 1.0, "steps": 3,
+                             "max_cutbacks": 0})
+    result = run(scene, shared_tmp)
+    assert result.status == "ok", result.summary["solver"]
+    solver = result.summary["solver"]
+    assert solver["reasons"].get("CONVERGED_ROUNDOFF", 0) >= 1, solver["reasons"]
+    assert solver["reversed_directions"] >= 1, "an uphill Newton direction was reversed"
+    assert solver["shortened_directions"] >= 1, "a direction inverting elements was shortened"

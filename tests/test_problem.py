@@ -10,10 +10,9 @@ from petsc4py import PETSc
 
 import numpy as np
 import pytest
-from conftest import make_scene
+from conftest import make_problem, make_scene
 
-from solver import meshes
-from solver.materials import MATERIALS, make_material
+from solver.materials import MATERIALS
 from solver.problem import Problem
 
 EPS = [1e-1, 5e-2, 2.5e-2, 1.25e-2]
@@ -26,10 +25,8 @@ def build(model: str, degree: int, mass: str = "consistent") -> Problem:
         traction=[{"group": "xmax", "value": [0.0, 50.0, -100.0]}],
         mesh={"generator": "box", "size": [1.0, 0.2, 0.2], "resolution": 0.2},
     )
-    md = meshes.from_spec(scene.mesh)
-    p = Problem(scene, md, make_material(model, 1e4, 0.3))
-    p.inertia_weight = 3600.0
-    p.load_factor = 1.0
+    p = make_problem(scene)
+    p.begin_step(0.0, load_factor=1.0, weight=3600.0)
     return p
 
 
@@ -55,7 +52,7 @@ def test_taylor_residual_and_jacobian(model, degree):
     p = build(model, degree)
     x = random_vec(p, 0.002, 1)  # small enough that no element inverts (J > 0)
     p.apply_dirichlet(x)
-    random_vec(p, 0.01, 2).copy(p.y)
+    p.begin_step(0.0, load_factor=1.0, weight=3600.0, predictor=random_vec(p, 0.01, 2))
     d = random_vec(p, 0.002, 3)
 
     g0 = p.objective(None, x)
@@ -119,19 +116,19 @@ def test_gravity_load_is_mass_times_g():
 
 def test_only_declared_terms_are_assembled():
     scene = make_scene(gravity=None)
-    md = meshes.from_spec(scene.mesh)
-    p = Problem(scene, md, make_material("linear", 1e4, 0.3))
+    p = make_problem(scene)
     assert p.load is None
     x = random_vec(p, 0.01, 1)
     assert set(p.terms(x)) == {"elastic"}
-    p.inertia_weight = 1.0
+    p.begin_step(0.0, weight=1.0, predictor=x)
     assert set(p.terms(x)) == {"elastic", "inertia"}
 
 
 def test_rigid_body_modes_are_in_the_kernel_of_the_elastic_jacobian():
-    scene = make_scene(dirichlet=None, gravity=None)
-    md = meshes.from_spec(scene.mesh)
-    p = Problem(scene, md, make_material("linear", 1e4, 0.3))
+    scene = make_scene(dirichlet=None, gravity=None,
+                       material={"model": "linear", "youngs_modulus": 1e4, "poisson_ratio": 0.3,
+                                 "density": 1e3})
+    p = make_problem(scene)
     x = p.new_vector()
     x.set(0.0)
     p.jacobian(None, x, p.J, p.J)
@@ -144,3 +141,36 @@ def test_rigid_body_modes_are_in_the_kernel_of_the_elastic_jacobian():
     for i, v in enumerate(vecs):
         for j, w in enumerate(vecs):
             assert v.dot(w) == pytest.approx(1.0 if i == j else 0.0, abs=1e-12)
+
+
+@pytest.mark.serial
+def test_a_new_material_value_reuses_the_compiled_kernels(tmp_path):
+    """E, nu and rho are Constants: a run with other values compiles nothing new.
+
+    Each run is a fresh process with its own, initially empty FFCx cache folder
+    (``XDG_CACHE_HOME``); the second run, with another E, nu and rho, must find every form of
+    the first in it (the form signatures do not contain the values).
+    """
+    import os
+    import subprocess
+    import sys
+
+    from conftest import ROOT, beam_scene, mpi_env
+    from test_cli import write_scene
+
+    env = {**os.environ, **mpi_env(), "XDG_CACHE_HOME": str(tmp_path / "cache")}
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+
+    def compiled_after(E, nu, rho):
+        material = {"model": "neo-hookean", "youngs_modulus": E, "poisson_ratio": nu,
+                    "density": rho}
+        scene = write_scene(tmp_path / f"s{E}.toml", beam_scene(material=material))
+        proc = subprocess.run([sys.executable, "-m", "solver", "run", str(scene), "--out",
+                               str(tmp_path / f"o{E}"), "--quiet"], env=env, cwd=ROOT,
+                              capture_output=True, text=True, timeout=300, check=False)
+        assert proc.returncode == 0, proc.stderr
+        return sorted(p.name for p in (tmp_path / "cache").rglob("*.so"))
+
+    first = compiled_after(5e5, 0.35, 1000.0)
+    assert first, "the first run compiled its forms into the cache folder"
+    assert compiled_after(2e6, 0.3, 800.0) == first, "another E, nu, rho: no new kernel"

@@ -1,0 +1,135 @@
+"""Checkpoints and restart: ``<out>/checkpoint/`` holds the state keyed by dof-node coordinates.
+
+The state is gathered on rank 0 with the coordinates of every dof node, so a restart depends
+neither on how the mesh was partitioned (which can differ from run to run) nor on the number of
+ranks. ``meta.json`` is written last (atomically): it is the commit point of a checkpoint.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+from typing import Any
+
+from mpi4py import MPI
+from petsc4py import PETSc
+
+import numpy as np
+
+from solver.integrators import State
+from solver.meshes import node_grid
+from solver.output import parse_steps, trim_xdmf
+from solver.parallel import on_rank0
+
+
+class RestartError(ValueError):
+    """A checkpoint that cannot continue this scene on this communicator."""
+
+
+def comparable(raw: dict[str, Any]) -> dict[str, Any]:
+    """The scene without the keys a restart may change (the length of the run)."""
+    out = json.loads(json.dumps(raw, default=str))
+    for key in ("steps", "end"):
+        out.get("time", {}).pop(key, None)
+    return out
+
+
+def _node_keys(coords: np.ndarray, scale: float) -> np.ndarray:
+    """Exact, partition-independent keys of dof nodes: coordinates on a 1e-10 * scale grid."""
+    grid = node_grid(coords, scale)
+    return np.ascontiguousarray(grid).view(np.dtype((np.void, 24))).ravel()
+
+
+class Checkpoints:
+    """``<out>/checkpoint/``: ``state<step>.npz`` and ``meta.json``.
+
+    Args:
+        out: the output folder.
+        comm: the communicator of the state vectors.
+        X: the dof-node coordinates (a Vec laid out like the state).
+    """
+
+    VECTORS = ("u", "v", "u_prev", "v_prev")
+
+    def __init__(self, out: Path, comm: MPI.Comm, X: PETSc.Vec):
+        self.dir = out / "checkpoint"
+        self.comm = comm
+        self.coords = X.getArray(readonly=True).reshape(-1, 3).copy()
+        lo = comm.allreduce(float(self.coords.min()) if len(self.coords) else np.inf, op=MPI.MIN)
+        hi = comm.allreduce(float(self.coords.max()) if len(self.coords) else -np.inf, op=MPI.MAX)
+        self.scale = max(hi - lo, 1e-300)
+
+    def write(self, meta: dict[str, Any], state: State) -> None:
+        """Write ``state`` and then ``meta`` (with the key scale) as the step ``meta['step']``."""
+        local = {k: getattr(state, k).getArray(readonly=True).reshape(-1, 3) for k in self.VECTORS}
+        gathered = self.comm.gather({"coords": self.coords, **local}, root=0)
+        on_rank0(self.comm, lambda: self._save(meta, gathered))
+
+    def _save(self, meta: dict[str, Any], gathered: Any) -> None:
+        self.dir.mkdir(exist_ok=True)
+        arrays = {k: np.concatenate([g[k] for g in gathered]) for k in gathered[0]}
+        name = self.dir / f"state{int(meta['step'])}.npz"
+        with open(str(name) + ".tmp", "wb") as f:
+            np.savez(f, **arrays)
+        os.replace(str(name) + ".tmp", name)
+        tmp = self.dir / "meta.json.tmp"
+        tmp.write_text(json.dumps({**meta, "scale": self.scale}, indent=1))
+        os.replace(tmp, self.dir / "meta.json")  # the commit point
+        for old in self.dir.glob("state*.npz"):
+            if old.name != name.name:
+                old.unlink()
+
+    def read(self, source: Path, scene_key: dict[str, Any], dofs: int,
+             state: State) -> dict[str, Any]:
+        """Load the checkpoint in ``source`` into ``state``; return its ``meta``.
+
+        Raises:
+            RestartError: on every rank, if there is none or it belongs to another scene
+                (``scene_key``: :func:`comparable` of the scene) or mesh.
+        """
+        meta, data = on_rank0(self.comm, lambda: _load(source, scene_key, dofs))
+        saved = _node_keys(data["coords"], meta["scale"])
+        order = np.argsort(saved)
+        mine = _node_keys(self.coords, meta["scale"])
+        pos = np.clip(np.searchsorted(saved[order], mine), 0, len(order) - 1)
+        found = bool(self.comm.allreduce(bool(np.all(saved[order][pos] == mine)), op=MPI.LAND))
+        if not found:
+            raise RestartError("--restart: the checkpoint's mesh nodes differ from this mesh")
+        index = order[pos]
+        for k in self.VECTORS:
+            getattr(state, k).setArray(data[k][index].ravel())
+        state.h_prev = float(meta["h_prev"])
+        return meta
+
+
+def _load(source: Path, scene_key: dict[str, Any], dofs: int) -> tuple[dict[str, Any], Any]:
+    meta_path = source / "checkpoint" / "meta.json"
+    if not meta_path.is_file():
+        raise RestartError(f"--restart {str(source)!r}: no checkpoint/meta.json there")
+    meta = json.loads(meta_path.read_text())
+    if meta["dofs"] != dofs or meta["scene"] != scene_key:
+        raise RestartError("--restart: the checkpoint belongs to another scene or mesh")
+    with np.load(source / "checkpoint" / f"state{meta['step']}.npz") as f:
+        return meta, {k: f[k] for k in f.files}
+
+
+def restore_outputs(source: Path, out: Path, comm: MPI.Comm, step: int, t: float,
+                    xdmf: bool) -> list[dict[str, float]]:
+    """Return the rows of ``source/steps.csv`` up to ``step``; bring the XDMF file up to ``t``.
+
+    The XDMF and HDF5 files are copied from ``source`` when it is another folder, then the time
+    steps after ``t`` are removed (rank 0; the rows are read before ``out`` is rewritten).
+    """
+
+    def restore() -> list[dict[str, float]]:
+        rows = [r for r in parse_steps(source / "steps.csv") if r["step"] <= step]
+        if xdmf:
+            if source.resolve() != out.resolve():
+                for suffix in (".xdmf", ".h5"):
+                    shutil.copyfile(source / f"displacement{suffix}", out / f"displacement{suffix}")
+            trim_xdmf(out / "displacement.xdmf", t)
+        return rows
+
+    return on_rank0(comm, restore)

@@ -1,0 +1,158 @@
+"""The finite-element model: a :class:`solver.problem.Problem`, its solver, probes and fields.
+
+:class:`FemModel` is what the time loop (:mod:`solver.timeloop`) drives; :func:`build` maps a
+scene onto the problem's parts (mesh, material, density, mass, boundary conditions, loads) and
+picks the concrete solver preset (``auto`` by the number of dofs).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from mpi4py import MPI
+from petsc4py import PETSc
+
+import dolfinx
+import dolfinx.fem
+import numpy as np
+
+from solver import _compat, meshes
+from solver.diagnostics import Diagnostics, all_finite
+from solver.integrators import State
+from solver.materials import make_material
+from solver.nonlinear import NonlinearSolver, SolveResult
+from solver.output import FieldWriter, Probes
+from solver.presets import resolve_preset
+from solver.problem import Loads, Problem
+
+
+class FemModel:
+    """The FEM discretisation behind the time loop's :class:`solver.timeloop.Model` protocol.
+
+    Args:
+        problem: the incremental potential.
+        solver: its nonlinear solver (``None`` for explicit schemes).
+        probes: the probe points (``None``: none).
+        safeguard: the material is undefined at ``J <= 0`` (initial guesses are checked).
+    """
+
+    def __init__(self, problem: Problem, solver: NonlinearSolver | None = None,
+                 probes: Probes | None = None, safeguard: bool = False):
+        self.problem, self.solver, self.probes, self.safeguard = problem, solver, probes, safeguard
+        self.comm = problem.comm
+        self.constrained_dofs = problem.constrained_dofs
+        self.u_vec = _compat.petsc_vec(problem.u)
+        self.v = dolfinx.fem.Function(problem.V, name="velocity")
+        X = dolfinx.fem.Function(problem.V)
+        X.interpolate(lambda x: x)
+        load = problem.load
+        self.diagnostics = Diagnostics(
+            self.comm, _compat.petsc_vec(X).copy(), problem.mass.mult, problem.elastic_energy,
+            problem.potential_energy, 0.0 if load is None else load.norm(PETSc.NormType.NORM_1))
+        mesh = problem.V.mesh
+        self.cells = mesh.topology.index_map(mesh.topology.dim).size_global
+        self.dofs = problem.V.dofmap.index_map.size_global * problem.V.dofmap.index_map_bs
+
+    @property
+    def X(self) -> PETSc.Vec:
+        """The reference coordinates of the dof nodes."""
+        return self.diagnostics.X
+
+    def new_vector(self) -> PETSc.Vec:
+        """A zero vector of the displacement dofs (ghosted)."""
+        vec = self.u_vec.duplicate()
+        vec.set(0.0)
+        return vec
+
+    def begin_step(self, t: float, h: float, load_factor: float, state: State,
+                   weight: float = 0.0, predictor: PETSc.Vec | None = None) -> None:
+        """:meth:`solver.problem.Problem.begin_step`."""
+        self.problem.begin_step(t, load_factor, weight, predictor)
+
+    def apply_dirichlet(self, x: PETSc.Vec) -> None:
+        """Overwrite the constrained entries of ``x`` with the prescribed values."""
+        self.problem.apply_dirichlet(x)
+
+    def finite_energy(self, x: PETSc.Vec) -> bool:
+        """False where ``g(x)`` is not finite (checked for ``ln J`` materials only)."""
+        return not self.safeguard or math.isfinite(self.problem.objective(None, x))
+
+    def solve(self, x: PETSc.Vec) -> SolveResult:
+        """Minimise ``g`` from ``x`` with the SNES."""
+        assert self.solver is not None, "an implicit step needs a NonlinearSolver"
+        return self.solver.solve(x)
+
+    def acceleration(self, u: PETSc.Vec, a: PETSc.Vec) -> None:
+        """``a = M^{-1} (s f - dPsi(u))`` with the lumped mass."""
+        self.problem.acceleration(u, a)
+
+    def all_finite(self, vecs: list[PETSc.Vec]) -> bool:
+        """True if every entry is finite on every rank."""
+        return all_finite(vecs, self.comm)
+
+    def energies(self, u: PETSc.Vec, v: PETSc.Vec) -> dict[str, float]:
+        """The energy, momentum and centre-of-mass columns of ``(u, v)``."""
+        return self.diagnostics.record(u, v)
+
+    def reference_energy(self, first: dict[str, float]) -> float:
+        """``E_ref = K_0 + |Psi_0| + ||f||_1 * diameter``."""
+        return self.diagnostics.reference_energy(first)
+
+    def set_fields(self, u: PETSc.Vec, v: PETSc.Vec) -> None:
+        """Copy ``(u, v)`` into the displacement and velocity functions (ghosts updated)."""
+        for src, dst in ((u, self.u_vec), (v, _compat.petsc_vec(self.v))):
+            src.copy(dst)
+            dst.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+
+    def probe_values(self, u: PETSc.Vec) -> np.ndarray:
+        """The displacement at the probes, on every rank."""
+        if self.probes is None:
+            return np.zeros((0, 3))
+        u.copy(self.u_vec)
+        self.u_vec.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+        return self.probes.evaluate(self.problem.u)
+
+    def field_writer(self, path: Path, degree: int, enabled: bool, append: bool) -> _Fields:
+        """The XDMF writer of ``(u, v)`` (P1 interpolants)."""
+        return _Fields(self, FieldWriter(path, self.problem.V, degree, enabled, append=append))
+
+
+class _Fields:
+    def __init__(self, model: FemModel, writer: FieldWriter):
+        self.model, self.writer = model, writer
+
+    def write(self, u: PETSc.Vec, v: PETSc.Vec, t: float) -> None:
+        self.model.set_fields(u, v)
+        self.writer.write(self.model.problem.u, self.model.v, t)
+
+    def close(self) -> None:
+        self.writer.close()
+
+    @property
+    def vtx_path(self) -> Path | None:
+        return self.writer.vtx_path
+
+
+def build(scene: Any, comm: MPI.Comm, implicit: bool, petsc_options: dict[str, str],
+          merit: str = "energy", timer: Callable[[str, float], None] | None = None,
+          mesh_data: meshes.MeshData | None = None) -> FemModel:
+    """Map ``scene`` onto a :class:`FemModel` (mesh built unless ``mesh_data`` is given)."""
+    if mesh_data is None:
+        mesh_data = meshes.from_spec(scene.mesh, comm)
+    m, d = scene.material, scene.discretization
+    material = make_material(m.model, m.youngs_modulus, m.poisson_ratio)
+    problem = Problem(mesh_data, material, m.density, degree=d.degree, mass=d.mass,
+                      quadrature_degree=d.quadrature_degree, dirichlet=scene.dirichlet,
+                      loads=Loads(scene.gravity, tuple((t.group, t.value)
+                                                       for t in scene.traction)))
+    solver = None
+    if implicit:
+        dofs = problem.V.dofmap.index_map.size_global * problem.V.dofmap.index_map_bs
+        preset = resolve_preset(scene.solver.preset, dofs)
+        solver = NonlinearSolver(problem, preset, {**scene.solver.options, **petsc_options},
+                                 merit=merit, safeguard=material.requires_positive_j, timer=timer)
+    return FemModel(problem, solver, Probes(mesh_data.mesh, scene.output.probes),
+                    safeguard=material.requires_positive_j)

@@ -1,0 +1,222 @@
+"""Named PETSc option sets for the step solver, the ``auto`` rule, and option handling.
+
+Every preset is a set of options without prefix; raw options given by the user (scene
+``[solver] options`` or the command line) override them. :func:`resolve_preset` is where
+``auto`` becomes a concrete preset, by the size of the problem: whoever builds the solver calls
+it; the solver itself only takes a concrete name.
+"""
+
+from __future__ import annotations
+
+from petsc4py import PETSc
+
+DEFAULT_PREFIX = "elasto_"
+"""The options prefix of the step solver."""
+
+_NEWTON = {
+    "snes_type": "newtonls",
+    "snes_linesearch_type": "bt",
+    "snes_rtol": "1e-9",
+    "snes_atol": "1e-12",
+    "snes_stol": "0",
+    "snes_max_it": "100",
+}
+
+_TRUNCATED = {"snes_max_linear_solve_fail": "1000000"}
+"""Iterative Newton: a Krylov solve stopped early still gives a direction for the search.
+
+The iterative presets solve each Newton system to ``ksp_rtol = 1e-6`` (inexact Newton): on the
+cantilever at 56049 dofs this halves the CG iterations (31.5 -> 17.5 per Newton iteration at
+``1e-10``) without adding Newton iterations.
+"""
+
+_LINE_SEARCH = {
+    "snes_linesearch_type": "bt",
+    "snes_atol": "1e-12",
+    "snes_stol": "0",
+}
+
+PRESETS: dict[str, dict[str, str]] = {
+    "newton-lu": {
+        **_NEWTON,
+        "ksp_type": "preonly",
+        "pc_type": "lu",
+        "pc_factor_mat_solver_type": "mumps",
+    },
+    "newton-cg-gamg": {
+        **_NEWTON,
+        **_TRUNCATED,
+        "ksp_type": "cg",
+        "ksp_rtol": "1e-6",
+        "ksp_max_it": "1000",
+        "pc_type": "gamg",
+        "pc_gamg_threshold": "0.01",
+        "mg_levels_ksp_type": "chebyshev",
+        "mg_levels_pc_type": "jacobi",
+    },
+    "newton-cg-jacobi": {
+        **_NEWTON,
+        **_TRUNCATED,
+        "ksp_type": "cg",
+        "ksp_rtol": "1e-6",
+        "ksp_max_it": "20000",
+        "pc_type": "jacobi",
+    },
+    "newton-gmres-sor": {
+        **_NEWTON,
+        **_TRUNCATED,
+        "ksp_type": "gmres",
+        "ksp_gmres_restart": "100",
+        "ksp_rtol": "1e-6",
+        "ksp_max_it": "20000",
+        "pc_type": "sor",
+    },
+    "lbfgs": {
+        **_LINE_SEARCH,
+        "snes_type": "qn",
+        "snes_qn_type": "lbfgs",
+        "snes_qn_m": "20",
+        "snes_qn_scale_type": "jacobian",
+        "snes_rtol": "1e-9",
+        "snes_max_it": "1000",
+        "ksp_type": "preonly",
+        "pc_type": "lu",
+        "pc_factor_mat_solver_type": "mumps",
+    },
+    "ncg": {
+        **_LINE_SEARCH,
+        "snes_type": "ncg",
+        "snes_ncg_type": "prp",
+        "snes_linesearch_type": "cp",
+        "snes_rtol": "1e-9",
+        "snes_max_it": "10000",
+    },
+}
+"""Named option sets (without prefix). Raw options given by the user override them.
+
+* ``newton-lu``: Newton (``newtonls`` + ``bt`` on ``g``), each linear system solved by MUMPS
+  LU. Robust and, up to some 1e5 dofs, the fastest.
+* ``newton-cg-gamg``: Newton with conjugate gradients preconditioned by smoothed-aggregation
+  algebraic multigrid (the six rigid-body modes as near-nullspace): memory and time per linear
+  solve grow about linearly with the mesh.
+* ``newton-cg-jacobi``: Newton with Jacobi-preconditioned CG: no set-up, but the iteration count
+  grows with the condition number (fine meshes, large ``dt``).
+* ``newton-gmres-sor``: Newton with GMRES preconditioned by SOR (Gauss-Seidel sweeps, local to
+  each rank).
+* ``lbfgs``: L-BFGS (SNES ``qn``) with the ``bt`` line search on ``g``; the initial inverse
+  Hessian is the Jacobian of the first iterate of each step (factorised by MUMPS once per step),
+  later iterations only back-substitute. Like Newton, it finishes with the residual switch
+  when the energy line search stalls at the round-off floor of ``g``.
+* ``ncg``: nonlinear conjugate gradients (Polak-Ribiere), unpreconditioned, with PETSc's ``cp``
+  line search (a secant search for ``dg/da = -F(x - a y) . y = 0`` along the direction): no
+  Jacobian, no linear solves, no residual switch.
+
+The iterative Newton presets are truncated Newton methods: a Krylov solve stopped by its
+iteration limit or by negative curvature (CG on an indefinite Hessian) still gives a descent
+direction for the line search (``snes_max_linear_solve_fail``); only a zero direction fails
+the step (``DIVERGED_LINEAR_SOLVE``).
+"""
+
+
+AUTO = "auto"
+"""The default preset name: :func:`auto_preset` picks a preset by the size of the problem."""
+
+AUTO_LU_MAX_DOFS = 20_000
+"""Largest problem (global dofs) for which ``auto`` picks MUMPS LU over CG + GAMG.
+
+Measured by ``demos/study_scaling.py`` on the cantilever (see the README's Performance
+section): below this size LU's factorisation per Newton iteration is cheaper than GAMG's set-up
+plus its CG iterations; above it LU's superlinear time and memory lose.
+"""
+
+
+def auto_preset(dofs: int) -> str:
+    """Return the preset ``auto`` stands for: ``newton-lu`` up to ``AUTO_LU_MAX_DOFS`` dofs.
+
+    Above :data:`AUTO_LU_MAX_DOFS` global dofs it is ``newton-cg-gamg``.
+    """
+    return "newton-lu" if dofs <= AUTO_LU_MAX_DOFS else "newton-cg-gamg"
+
+
+PRESET_NAMES: tuple[str, ...] = (AUTO, *PRESETS)
+"""Every name ``[solver] preset`` and ``--preset`` accept (the one list)."""
+
+
+def resolve_preset(preset: str, dofs: int) -> str:
+    """Return the concrete preset that ``preset`` names for a problem of ``dofs`` global dofs.
+
+    Raises:
+        ValueError: for an unknown name (the message lists the known ones).
+    """
+    if preset not in PRESET_NAMES:
+        raise ValueError(f"unknown solver preset {preset!r}; known presets: "
+                         f"{', '.join(PRESET_NAMES)}")
+    return auto_preset(dofs) if preset == AUTO else preset
+
+
+def apply_options(snes: PETSc.SNES, prefix: str, preset: str,
+                  user: dict[str, str]) -> dict[str, str]:
+    """Set the preset's and the user's options under ``prefix``, read them into ``snes``.
+
+    Options already in PETSc's database under the prefix (e.g. given to the process directly)
+    win over both; the options added here are removed again after reading.
+
+    Returns:
+        The options in effect (name without prefix -> value).
+    """
+    opts = PETSc.Options()
+    merged = {**PRESETS[preset], **{unprefixed(k, prefix): v for k, v in user.items()}}
+    added = []
+    for key, value in merged.items():
+        full = prefix + key
+        if not opts.hasName(full):
+            opts.setValue(full, value)
+            added.append(full)
+    snes.setFromOptions()
+    snes.getKSP().setFromOptions()
+    effective = {k: opts.getString(prefix + k, "") for k in merged}
+    for full in added:
+        opts.delValue(full)
+    return effective
+
+
+def unprefixed(key: str, prefix: str) -> str:
+    """Return the option name ``key`` without leading dashes and without ``prefix``."""
+    key = key.lstrip("-")
+    return key[len(prefix):] if key.startswith(prefix) else key
+
+
+def parse_petsc_args(args: list[str]) -> dict[str, str]:
+    """Turn ``["-snes_rtol", "1e-8", "-snes_monitor"]`` into ``{"snes_rtol": "1e-8", ...}``.
+
+    A token that starts with ``-`` and is not a number is an option name; the next token is
+    its value unless it is another option name (then the value is empty, a flag).
+
+    Raises:
+        ValueError: for a token that is neither an option name nor a value after one.
+    """
+
+    def is_name(tok: str) -> bool:
+        if not tok.startswith("-") or len(tok) < 2:
+            return False
+        try:
+            float(tok)
+        except ValueError:
+            return True
+        return False
+
+    out: dict[str, str] = {}
+    i = 0
+    while i < len(args):
+        tok = args[i]
+        if not is_name(tok):
+            raise ValueError(f"unexpected argument {tok!r}: PETSc options look like -name value")
+        value = ""
+        if i + 1 < len(args) and not is_name(args[i + 1]):
+            value = args[i + 1]
+            i += 1
+        out[tok.lstrip("-")] = value
+        i += 1
+    return out
+
+

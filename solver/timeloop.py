@@ -1,0 +1,320 @@
+"""The time loop: one step-size policy, one public step, one loop for every discretisation.
+
+Per step ``n -> n+1`` of size ``h`` (:class:`Stepper`, no I/O):
+
+1. the scheme's load factor ``s``; for an implicit scheme its inertia weight ``w`` and
+   predictor ``y`` define ``g(x) = w/2 ||x - y||_M^2 + Pi_s(x)`` (prescribed values at
+   ``t + h``), minimised from ``x = y`` (from ``u_n`` where ``g(y)`` is not finite), then the
+   velocity update; an explicit scheme advances ``(u, v)`` from the acceleration, and the
+   constrained dofs move with their prescribed values (``v = (x - u_n)/h`` there);
+2. a failed attempt (solver reason, non-finite values) leaves the state unchanged.
+   :class:`StepControl` retries it with ``h/2``, at most ``max_cutbacks`` times in a row, and
+   doubles ``h`` after :data:`GROW_AFTER` good steps, never beyond ``dt``. An explicit step
+   fails as ``blew-up``: non-finite values, or a total energy above
+   ``E_0 + BLOWUP_FACTOR * E_ref`` with ``E_ref = K_0 + |Psi_0| + ||f||_1 * diameter``; it is
+   not retried.
+
+A model (the FEM of :mod:`solver.fem`, the spring network of :mod:`solver.mass_spring`)
+satisfies :class:`Model`; :func:`run_steps` drives either through the same loop, with a
+recorder (rows, fields, progress) and optional checkpoints.
+
+Statuses: ``ok``, ``cutback-limit``, ``blew-up``, ``diverged:<reason>`` (cutbacks disabled).
+"""
+
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from petsc4py import PETSc
+
+import numpy as np
+
+from solver.integrators import ExplicitScheme, ImplicitScheme, Scheme, State
+
+BLOWUP_FACTOR = 1e3
+"""Energy growth (in units of ``E_ref``) at which an explicit run counts as blown up."""
+
+GROW_AFTER = 2
+"""Successful steps after which a cut-back step size doubles again."""
+
+
+class StepControl:
+    """Cutback and regrowth of the step size (pure Python).
+
+    Args:
+        dt: the largest step (the scene's ``dt``).
+        max_cutbacks: halvings allowed in a row for one step.
+        h: the current step size (default ``dt``); ``good``: good steps since the last change.
+    """
+
+    def __init__(self, dt: float, max_cutbacks: int, h: float | None = None, good: int = 0):
+        self.dt, self.max_cutbacks = dt, max_cutbacks
+        self.h = dt if h is None else h
+        self.good = good
+
+    def first_try(self, remaining: float) -> float:
+        """The first size to try for the next step (never past the end)."""
+        return min(self.h, remaining)
+
+    def may_retry(self, tries: int) -> bool:
+        """True while a failed step may be halved once more."""
+        return tries < self.max_cutbacks
+
+    def exhausted(self, failure: str) -> str:
+        """The status of a run whose step failed ``max_cutbacks`` times in a row."""
+        return failure if self.max_cutbacks == 0 else "cutback-limit"
+
+    def accepted(self, h: float, tries: int) -> None:
+        """Record a successful step of size ``h`` after ``tries`` cutbacks."""
+        if tries:
+            self.h, self.good = h, 0
+            return
+        self.good += 1
+        if self.h < self.dt and self.good >= GROW_AFTER:
+            self.h, self.good = min(2.0 * self.h, self.dt), 0
+
+
+@dataclass
+class RunStats:
+    """Counts of a run: per-step iterations and walls, cutbacks, failed work, solver reasons."""
+
+    newton: list[int] = field(default_factory=list)
+    krylov: list[int] = field(default_factory=list)
+    wall: list[float] = field(default_factory=list)
+    cutbacks: int = 0
+    failed_its: int = 0
+    reasons: dict[str, int] = field(default_factory=lambda: defaultdict(int))
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-able copy (checkpoints)."""
+        return {"newton": list(self.newton), "krylov": list(self.krylov),
+                "wall": list(self.wall), "cutbacks": self.cutbacks,
+                "failed_its": self.failed_its, "reasons": dict(self.reasons)}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> RunStats:
+        """The inverse of :meth:`to_dict`."""
+        return cls(list(data["newton"]), list(data["krylov"]), list(data["wall"]),
+                   int(data["cutbacks"]), int(data["failed_its"]),
+                   defaultdict(int, data["reasons"]))
+
+
+class Solved(Protocol):
+    """What a model's implicit solve returns (:class:`solver.nonlinear.SolveResult`)."""
+
+    newton_its: int
+    ksp_its: int
+    wall_s: float
+
+    @property
+    def converged(self) -> bool:
+        """True if the step converged."""
+        ...
+
+    @property
+    def reason_name(self) -> str:
+        """The solver's reason."""
+        ...
+
+
+class Model(Protocol):
+    """A discretisation the time loop can drive (vectors are PETSc Vecs)."""
+
+    constrained_dofs: np.ndarray
+    """Local indices of the dofs with prescribed values."""
+
+    def new_vector(self) -> PETSc.Vec:
+        """A zero vector of the unknowns."""
+        ...
+
+    def begin_step(self, t: float, h: float, load_factor: float, state: State,
+                   weight: float = 0.0, predictor: PETSc.Vec | None = None) -> None:
+        """Set up ``g`` (or the acceleration) for the step of size ``h`` that ends at ``t``."""
+        ...
+
+    def apply_dirichlet(self, x: PETSc.Vec) -> None:
+        """Overwrite the constrained entries of ``x`` with the step's prescribed values."""
+        ...
+
+    def finite_energy(self, x: PETSc.Vec) -> bool:
+        """False where ``g(x)`` is undefined (inverted elements of ``ln J`` materials)."""
+        ...
+
+    def solve(self, x: PETSc.Vec) -> Solved:
+        """Minimise ``g`` from ``x`` (overwritten)."""
+        ...
+
+    def acceleration(self, u: PETSc.Vec, a: PETSc.Vec) -> None:
+        """``a = M^{-1} (s f - dPsi(u))``, zero on constrained dofs (lumped mass)."""
+        ...
+
+    def all_finite(self, vecs: list[PETSc.Vec]) -> bool:
+        """True if every entry of every vector is finite (on every rank)."""
+        ...
+
+    def energies(self, u: PETSc.Vec, v: PETSc.Vec) -> dict[str, float]:
+        """Kinetic, elastic, potential and total energy, momentum and centre of mass."""
+        ...
+
+    def reference_energy(self, first: dict[str, float]) -> float:
+        """``E_ref = K_0 + |Psi_0| + ||f||_1 * diameter`` from the first row's energies."""
+        ...
+
+
+@dataclass
+class Outcome:
+    """One attempt of a step: ``failure`` is ``None`` or the failure word."""
+
+    failure: str | None
+    newton_its: int = 0
+    ksp_its: int = 0
+    energies: dict[str, float] | None = None
+    """Of the trial state, when the attempt computed them (explicit steps)."""
+
+
+class Stepper:
+    """The public step: :meth:`attempt` tries ``t -> t + h``, :meth:`accept` commits it.
+
+    Args:
+        model: the discretisation.
+        scheme: an implicit or explicit integrator.
+        t_end: the final time (for load factors).
+        state: the state to advance (default: at rest).
+        t, n: its time and step number.
+        timer: ``timer("solve", seconds)`` of the solves (explicit: the update).
+    """
+
+    def __init__(self, model: Model, scheme: Scheme, t_end: float, state: State | None = None,
+                 t: float = 0.0, n: int = 0,
+                 timer: Callable[[str, float], None] = lambda phase, s: None):
+        self.model, self.scheme, self.t_end, self.timer = model, scheme, t_end, timer
+        self.state = state if state is not None else State(
+            *(model.new_vector() for _ in range(4)))
+        self.t, self.n = t, n
+        self.x, self.v_new = model.new_vector(), model.new_vector()
+        self._y, self._work = model.new_vector(), model.new_vector()
+        self.implicit = isinstance(scheme, ImplicitScheme)
+        self.reasons: dict[str, int] = defaultdict(int)
+        self._blowup: float | None = None
+
+    def watch_energy(self, first: dict[str, float]) -> None:
+        """Set the blow-up bound of explicit steps from the first row's energies."""
+        self._blowup = first["total_energy"] + BLOWUP_FACTOR * self.model.reference_energy(first)
+
+    def attempt(self, h: float) -> Outcome:
+        """Try the step ``t -> t + h`` into ``(x, v_new)``; the state is left unchanged."""
+        t_new = self.t + h
+        s = self.scheme.load_factor(t_new, self.t_end)
+        if self.implicit:
+            return self._implicit(h, t_new, s)
+        return self._explicit(h, t_new, s)
+
+    def _implicit(self, h: float, t_new: float, s: float) -> Outcome:
+        scheme, state, model, x = self.scheme, self.state, self.model, self.x
+        assert isinstance(scheme, ImplicitScheme)
+        scheme.predictor(state, h, self._y)
+        model.begin_step(t_new, h, s, state, scheme.inertia_weight(state, h), self._y)
+        self._y.copy(x)
+        model.apply_dirichlet(x)
+        if not model.finite_energy(x):
+            state.u.copy(x)  # the predictor inverts elements (ln J undefined): start from u_n
+            model.apply_dirichlet(x)
+        result = model.solve(x)
+        self.timer("solve", result.wall_s)
+        self.reasons[result.reason_name] += 1
+        its, kits = result.newton_its, result.ksp_its
+        if not result.converged:
+            return Outcome(f"diverged:{result.reason_name}", its, kits)
+        if not model.all_finite([x]):
+            return Outcome("diverged:NON_FINITE", its, kits)
+        scheme.velocity(state, h, x, self.v_new)
+        return Outcome(None, its, kits)
+
+    def _explicit(self, h: float, t_new: float, s: float) -> Outcome:
+        scheme, state, model, x, v_new = self.scheme, self.state, self.model, self.x, self.v_new
+        assert isinstance(scheme, ExplicitScheme)
+        t0 = time.perf_counter()
+        model.begin_step(t_new, h, s, state)
+        scheme.step(state, h, model.acceleration, self._work, x, v_new)
+        model.apply_dirichlet(x)
+        # constrained dofs move with the prescribed motion: v = (x - u) / h there
+        va, xa, ua = v_new.array, x.getArray(readonly=True), state.u.getArray(readonly=True)
+        c = model.constrained_dofs
+        va[c] = (xa[c] - ua[c]) / h
+        self.timer("solve", time.perf_counter() - t0)
+        if not model.all_finite([x, v_new]):
+            return Outcome("blew-up")
+        e = model.energies(x, v_new)
+        bound = np.inf if self._blowup is None else self._blowup
+        if not np.isfinite(e["total_energy"]) or e["total_energy"] > bound:
+            return Outcome("blew-up")
+        return Outcome(None, energies=e)
+
+    def accept(self, h: float) -> None:
+        """Make the last successful attempt (of size ``h``) the state."""
+        self.state.advance(self.x, self.v_new, h)
+        self.t, self.n = self.t + h, self.n + 1
+
+
+class Recorder(Protocol):
+    """Where the rows and fields of accepted steps go (:class:`solver.recorder.Recorder`)."""
+
+    def record(self, row: dict[str, float], u: PETSc.Vec, v: PETSc.Vec,
+               energies: dict[str, float] | None = None) -> None:
+        """Record the state ``(u, v)`` with the step's counters in ``row``."""
+        ...
+
+
+Log = Callable[[str], None]
+
+
+def _step_with_cutbacks(stepper: Stepper, control: StepControl, stats: RunStats,
+                        log: Log) -> tuple[Outcome, float, int, str | None]:
+    """Attempt the next step, halving it after failures; returns the status if it gave up."""
+    h = control.first_try(stepper.t_end - stepper.t)
+    tries = 0
+    while True:
+        outcome = stepper.attempt(h)
+        if outcome.failure is None:
+            return outcome, h, tries, None
+        stats.failed_its += outcome.newton_its
+        if not stepper.implicit:
+            return outcome, h, tries, outcome.failure
+        if not control.may_retry(tries):
+            return outcome, h, tries, control.exhausted(outcome.failure)
+        tries += 1
+        stats.cutbacks += 1
+        log(f"step {stepper.n + 1:5d}  {outcome.failure}: retrying with dt = {h / 2:.4g}")
+        h *= 0.5
+
+
+def run_steps(stepper: Stepper, control: StepControl, stats: RunStats, recorder: Recorder,
+              log: Log = lambda line: None,
+              after_step: Callable[[], None] = lambda: None) -> str:
+    """Advance ``stepper`` to its final time; return the status.
+
+    Each accepted step updates ``control`` and ``stats``, is recorded, logged, and followed by
+    ``after_step()`` (checkpoints).
+    """
+    t_end = stepper.t_end
+    stats.reasons = stepper.reasons = defaultdict(int, stats.reasons)
+    while stepper.t < t_end - 1e-12 * control.dt:
+        t_step = time.perf_counter()
+        outcome, h, tries, status = _step_with_cutbacks(stepper, control, stats, log)
+        if status is not None:
+            return status
+        stepper.accept(h)
+        control.accepted(h, tries)
+        stats.newton.append(outcome.newton_its)
+        stats.krylov.append(outcome.ksp_its)
+        wall = time.perf_counter() - t_step
+        stats.wall.append(wall)
+        row = {"step": stepper.n, "t": stepper.t, "dt": h, "newton_its": outcome.newton_its,
+               "ksp_its": outcome.ksp_its, "wall_s": wall, "cutbacks": tries}
+        recorder.record(row, stepper.state.u, stepper.state.v, outcome.energies)
+        after_step()
+    return "ok"
