@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.solver-installed
 NP ?= 2
 
-.PHONY: setup demo test lint stress compare solvers bench scaling studies time-convergence \
+.PHONY: setup demo test lint keys stress compare solvers bench scaling studies time-convergence \
 	space-convergence verification speed-vs-error pictures test-debian13 clean
 
 setup: $(STAMP)
@@ -26,6 +26,10 @@ test: $(STAMP) lint
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/mypy
+
+## make keys: the README's table of scene keys, from the schema (solver/scene.py)
+keys: $(STAMP)
+	$(PY) scripts/scene_keys.py
 
 ## make stress: the stress suite table (demos/stress_tests.py) in out/stress/stress.csv
 stress: $(STAMP)

@@ -56,6 +56,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="write a checkpoint to DIR/checkpoint every N steps")
     r.add_argument("--restart", default=None, metavar="PREVIOUS",
                    help="continue from the checkpoint in the output folder PREVIOUS")
+    r.add_argument("--trust-scene", action="store_true",
+                   help="allow a .geo mesh to run commands that reach the system or other files "
+                   "(refused by default: scene files may come from others)")
     r.add_argument("--progress", choices=["auto", "on", "off"], default="auto",
                    help="progress bar on rank 0 (auto: when stdout is a terminal and neither "
                    "--quiet nor --log is given)")
@@ -64,6 +67,8 @@ def _parser() -> argparse.ArgumentParser:
                        "groups that Dirichlet and traction conditions name, the probes) and "
                        "report every problem at once. Exit code 0: valid, 2: problems.")
     v.add_argument("scene", help="the scene TOML file")
+    v.add_argument("--trust-scene", action="store_true",
+                   help="allow a .geo mesh to run commands that reach the system or other files")
     i = sub.add_parser("info", help="versions and PETSc external packages",
                        description="Print the versions of dolfinx, PETSc, MPI and Python and "
                        "the PETSc external packages (solvers, partitioners, I/O) available.")
@@ -112,7 +117,7 @@ def _run(ns: argparse.Namespace, extra: list[str], comm: MPI.Comm) -> int:
     try:
         result = run(scene, ns.out, comm, petsc_options=solver_opts, log=ns.log,
                      checkpoint_every=ns.checkpoint_every, restart=ns.restart,
-                     progress=progress)
+                     progress=progress, trust_scene=ns.trust_scene)
     except (SceneError, MeshError, OutputError, RestartError, ValueError) as err:
         return _error(comm, str(err))
     if comm.rank == 0 and not ns.quiet:
@@ -162,23 +167,20 @@ def _info(ns: argparse.Namespace, comm: MPI.Comm) -> int:
 
 
 def _validate(ns: argparse.Namespace, comm: MPI.Comm) -> int:
-    import tomllib
     from pathlib import Path
 
     from solver.meshes import check_mesh
-    from solver.scene import scene_problems
+    from solver.scene import SceneError, read_toml, scene_problems
 
     path = Path(ns.scene)
     try:
-        data = tomllib.loads(path.read_text())
-    except OSError as err:
-        return _error(comm, f"cannot read scene file {str(path)!r}: {err.strerror}")
-    except tomllib.TOMLDecodeError as err:
-        return _error(comm, f"{path}: invalid TOML: {err}")
+        data = read_toml(path)
+    except SceneError as err:
+        return _error(comm, str(err))
     problems, parts = scene_problems(data, path.parent)
     summary = ""
     if "mesh" in parts:
-        mesh_problems, summary = check_mesh(parts, comm)
+        mesh_problems, summary = check_mesh(parts, comm, trust=ns.trust_scene)
         problems += mesh_problems
     if comm.rank == 0:
         for message in problems:

@@ -1,15 +1,27 @@
-"""The declarative scene: a TOML file parsed and validated into frozen dataclasses.
+"""The declarative scene: one schema, from which parsing, validation, echo and overrides follow.
 
-Every problem is reported as a :class:`SceneError` whose one-line message names the offending
-key (``section.key``), value or file. Unknown sections and keys are errors too, so that a typo
-never silently falls back to a default. The format is documented in the README.
+:data:`SCHEMA` declares every section and key once (kind, default, units, check, help); the
+choices come from the registries (materials, integrators, presets). From it:
+
+* :func:`parse_scene` / :func:`load_scene`: the first problem, as a :class:`SceneError`;
+* :func:`scene_problems`: every problem at once (``validate``), and the parts that are valid;
+* :meth:`Scene.to_dict`: the validated scene as a TOML-like dict, defaults filled in (what
+  ``summary.json`` echoes and checkpoints compare);
+* :func:`with_changes`: a validated override, ``with_changes(scene, {"time.steps": 8})``;
+* :func:`key_table`: the README's table of keys.
+
+Checks across keys are the named :data:`RULES`. Every message is one line naming the key
+(``section.key``, ``dirichlet[0].group``), the value or the file. Unknown sections and keys are
+errors, so a typo never silently falls back to a default.
 """
 
 from __future__ import annotations
 
+import copy
 import math
 import tomllib
-from dataclasses import dataclass, field, replace
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -22,14 +34,18 @@ class SceneError(ValueError):
     """A scene file that cannot be run; the message is one line naming the key or file."""
 
 
+# -- the typed scene ---------------------------------------------------------------------------
+
+
 @dataclass(frozen=True)
 class MeshSpec:
-    """Where the mesh comes from: a ``.msh`` file or the ``box`` generator."""
+    """Where the mesh comes from: a ``.msh`` or ``.geo`` file, or the ``box`` generator."""
 
     file: Path | None = None
     generator: str | None = None
     size: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    resolution: float = 0.1
+    resolution: float | None = 0.1
+    """The element size of the generator or of a ``.geo`` file (``None``: the file's own)."""
 
 
 @dataclass(frozen=True)
@@ -56,11 +72,7 @@ class Discretization:
 
 @dataclass(frozen=True)
 class TimeSpec:
-    """The integrator, its step ``dt``, the number of steps and the step-size control.
-
-    A failed step is retried with half the step, at most ``max_cutbacks`` times in a row;
-    after two successful steps the step doubles again, never beyond ``dt``.
-    """
+    """The integrator, its step ``dt``, the number of steps and the step-size control."""
 
     integrator: str
     dt: float
@@ -132,7 +144,7 @@ class SolverSpec:
 
 @dataclass(frozen=True)
 class Scene:
-    """A complete, validated scene."""
+    """A complete, validated scene (make changed copies with :func:`with_changes`)."""
 
     path: Path | None
     mesh: MeshSpec
@@ -148,338 +160,540 @@ class Scene:
     initial_reflection: Reflection | None = None
     output: OutputSpec = field(default_factory=OutputSpec)
     solver: SolverSpec = field(default_factory=SolverSpec)
-    raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
+    values: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
+    """The validated TOML-like form, defaults filled in (read it through :meth:`to_dict`)."""
+
+    def to_dict(self) -> dict[str, Any]:
+        """Return the scene as a TOML-like dict that :func:`parse_scene` turns back into it."""
+        return copy.deepcopy(self.values)
 
 
-_SECTIONS: dict[str, set[str]] = {
-    "mesh": {"file", "generator", "size", "resolution"},
-    "material": {"model", "youngs_modulus", "poisson_ratio", "density"},
-    "discretization": {"method", "degree", "mass", "quadrature_degree", "spring_damping"},
-    "time": {"integrator", "dt", "end", "steps", "max_cutbacks"},
-    "gravity": {"acceleration"},
-    "dirichlet": {"group", "displacement", "components", "ramp", "rotation"},
-    "traction": {"group", "value"},
-    "initial": {"velocity", "angular_velocity", "center", "reflect"},
-    "output": {"every", "xdmf", "probes"},
-    "solver": {"preset", "options"},
-}
-_ARRAYS = {"dirichlet", "traction"}
-_COMPONENTS = {"x": 0, "y": 1, "z": 2}
+# -- the schema --------------------------------------------------------------------------------
+
+REQUIRED = object()
+"""The default of a key that must be given."""
+
+_COMPONENTS = ("x", "y", "z")
 
 
-def _number(section: dict[str, Any], key: str, where: str, default: Any = None) -> float:
-    if key not in section:
-        if default is None:
-            raise SceneError(f"{where}.{key} is missing")
-        return float(default)
-    value = section[key]
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise SceneError(f"{where}.{key} must be a number, got {value!r}")
-    if not math.isfinite(value):
-        raise SceneError(f"{where}.{key} must be finite, got {value!r}")
-    return float(value)
+@dataclass(frozen=True)
+class Key:
+    """One key of a section.
+
+    Attributes:
+        name: the key.
+        kind: ``number``, ``integer``, ``bool``, ``text``, ``choice``, ``vector``,
+            ``numbers`` (1 to 3), ``components``, ``path``, ``points`` (name -> vector),
+            ``options`` (name -> scalar) or ``table`` (the sub-keys ``keys``).
+        default: a value, :data:`REQUIRED`, ``None`` (absent: not used), or a callable of the
+            section's converted values so far.
+        check: ``(predicate, requirement)``, e.g. ``(lambda v: v > 0, "must be > 0")``.
+        choices: for ``choice``: the allowed values (a callable reads a registry).
+        units: for the key table.
+        help: for the key table.
+        keys: the sub-keys of a ``table``.
+    """
+
+    name: str
+    kind: str
+    default: Any = None
+    check: tuple[Callable[[Any], bool], str] | None = None
+    choices: Callable[[], Sequence[str]] | None = None
+    units: str = ""
+    help: str = ""
+    keys: tuple[Key, ...] = ()
 
 
-def _integer(section: dict[str, Any], key: str, where: str, default: int) -> int:
-    value = section.get(key, default)
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise SceneError(f"{where}.{key} must be an integer, got {value!r}")
-    return value
+@dataclass(frozen=True)
+class Section:
+    """A ``[section]`` (or an array of tables ``[[section]]``) and its keys."""
+
+    name: str
+    keys: tuple[Key, ...]
+    array: bool = False
+    required: bool = False
+    always: bool = False
+    """Present with its defaults when the file has no such section."""
+    help: str = ""
 
 
-def _vector(value: Any, where: str, n: int = 3) -> tuple[float, ...]:
-    if (
-        not isinstance(value, list)
-        or len(value) != n
-        or any(isinstance(v, bool) or not isinstance(v, int | float) for v in value)
-    ):
-        raise SceneError(f"{where} must be a list of {n} numbers, got {value!r}")
-    if not all(math.isfinite(v) for v in value):
-        raise SceneError(f"{where} must be finite, got {value!r}")
-    return tuple(float(v) for v in value)
+def _positive(v: float) -> bool:
+    return v > 0
 
 
-def _choice(section: dict[str, Any], key: str, where: str, choices: tuple[str, ...],
-            default: str | None = None) -> str:
-    value = section.get(key, default)
-    if value is None:
-        raise SceneError(f"{where}.{key} is missing (one of {', '.join(choices)})")
-    if value not in choices:
-        raise SceneError(
-            f"{where}.{key} = {value!r} is not known; choose one of {', '.join(choices)}"
-        )
-    return str(value)
+POSITIVE = (_positive, "must be > 0")
+NON_NEGATIVE = (lambda v: v >= 0, "must be >= 0")
+AT_LEAST_ONE = (lambda v: v >= 1, "must be >= 1")
 
 
-def _check_keys(data: dict[str, Any]) -> None:
-    for name, value in data.items():
-        if name not in _SECTIONS:
-            raise SceneError(
-                f"unknown section [{name}]; known sections: {', '.join(sorted(_SECTIONS))}"
-            )
-        tables = value if name in _ARRAYS else [value]
-        if name in _ARRAYS and not isinstance(value, list):
-            raise SceneError(f"[{name}] must be an array of tables: write [[{name}]]")
-        for i, table in enumerate(tables):
-            if not isinstance(table, dict):
-                raise SceneError(f"[{name}] must be a table")
-            for key in table:
-                if key not in _SECTIONS[name]:
-                    where = f"{name}[{i}]" if name in _ARRAYS else name
-                    known = ", ".join(sorted(_SECTIONS[name]))
-                    raise SceneError(f"unknown key {where}.{key}; known keys: {known}")
+SCHEMA: tuple[Section, ...] = (
+    Section("mesh", (
+        Key("file", "path", help="a gmsh `.msh` (tetrahedra, named physical groups) or `.geo` "
+            "(meshed by gmsh at `resolution`), relative to the scene file"),
+        Key("generator", "choice", choices=lambda: ("box",),
+            help='`"box"`: `[0,Lx]x[0,Ly]x[0,Lz]`, faces `xmin xmax ymin ymax zmin zmax`, '
+            "volume `body`"),
+        Key("size", "vector", default=lambda s: [1.0, 1.0, 1.0] if "generator" in s else None,
+            check=(lambda v: min(v) > 0, "must be positive"), units="m",
+            help="`[Lx, Ly, Lz]` of the box"),
+        Key("resolution", "number", check=POSITIVE, units="m",
+            default=lambda s: min(s["size"]) / 4 if "generator" in s and "size" in s else None,
+            help="element size (box: default `min(size)/4`; `.geo`: default the file's own)"),
+    ), required=True),
+    Section("material", (
+        Key("model", "choice", REQUIRED, choices=lambda: tuple(MATERIALS),
+            help="the strain-energy density (see the table above)"),
+        Key("youngs_modulus", "number", REQUIRED, POSITIVE, units="Pa", help="`E`"),
+        Key("poisson_ratio", "number", REQUIRED,
+            (lambda v: -1.0 < v < 0.5, "must be in (-1, 0.5)"), help="`nu`"),
+        Key("density", "number", REQUIRED, POSITIVE, units="kg/m^3", help="`rho`"),
+    ), required=True),
+    Section("time", (
+        Key("integrator", "choice", "implicit-euler", choices=lambda: tuple(INTEGRATORS),
+            help='`"implicit-euler"`, `"bdf2"` (second order), `"quasi-static"` (no inertia, '
+            'loads ramped by `t/end`), `"explicit-euler"`, `"symplectic-euler"` (lumped mass, '
+            "no solve)"),
+        Key("dt", "number", REQUIRED, POSITIVE, units="s", help="the (largest) step"),
+        Key("end", "number", check=POSITIVE, units="s",
+            help="the final time, a whole number of steps (or give `steps`)"),
+        Key("steps", "integer", check=AT_LEAST_ONE, help="the number of steps (or give `end`)"),
+        Key("max_cutbacks", "integer", 8, (lambda v: 0 <= v <= 40, "must be in [0, 40]"),
+            help="halvings of a failed step before the run stops"),
+    ), required=True),
+    Section("discretization", (
+        Key("method", "choice", "fem", choices=lambda: ("fem", "mass-spring"),
+            help='`"fem"` or `"mass-spring"` (the reference model: degree 1, lumped mass)'),
+        Key("degree", "integer", 1, (lambda v: v in (1, 2), "must be 1 or 2"),
+            help="Lagrange degree"),
+        Key("mass", "choice", lambda s: None, choices=lambda: ("consistent", "lumped"),
+            help='`"consistent"` or `"lumped"` (HRZ diagonal); default `"lumped"` for explicit '
+            'integrators and the mass-spring model, else `"consistent"`'),
+        Key("quadrature_degree", "integer", check=NON_NEGATIVE,
+            help="of the elastic forms (default P1: 1; P2: `linear` 2, others 4)"),
+        Key("spring_damping", "number", 0.0, NON_NEGATIVE, units="N s/m",
+            help="dashpots along the springs (mass-spring only)"),
+    ), always=True),
+    Section("gravity", (
+        Key("acceleration", "vector", REQUIRED, units="m/s^2", help="body force `rho g`"),
+    ), help="absent: no gravity"),
+    Section("dirichlet", (
+        Key("group", "text", REQUIRED, help="a facet group"),
+        Key("displacement", "numbers", help="prescribed displacement, one value per component "
+            "(default 0)", units="m"),
+        Key("components", "components", help='e.g. `["x", "z"]` (default all)'),
+        Key("ramp", "number", 0.0, NON_NEGATIVE, units="s",
+            help="the displacement grows linearly to its value over `ramp` s (0: at once)"),
+        Key("rotation", "table", keys=(
+            Key("axis", "vector", REQUIRED, (lambda v: math.hypot(*v) > 0, "must not be zero")),
+            Key("center", "vector", REQUIRED, units="m"),
+            Key("rate", "number", REQUIRED, units="rad/s"),
+        ), help="`{ axis, center, rate }`: the group turns rigidly (instead of `displacement`)"),
+    ), array=True, help="absent: no prescribed displacement"),
+    Section("traction", (
+        Key("group", "text", REQUIRED, help="a facet group"),
+        Key("value", "vector", REQUIRED, units="Pa", help="force per reference area"),
+    ), array=True, help="absent: no traction"),
+    Section("initial", (
+        Key("velocity", "vector", units="m/s", help="`v_0` (constrained dofs start at rest)"),
+        Key("angular_velocity", "vector", units="rad/s",
+            help="`omega`: `v_0 += omega x (X - center)`"),
+        Key("center", "vector", lambda s: [0.0, 0.0, 0.0] if "angular_velocity" in s else None,
+            units="m", help="of the initial rotation"),
+        Key("reflect", "table", keys=(
+            Key("point", "vector", REQUIRED, units="m"),
+            Key("normal", "vector", REQUIRED, (lambda v: math.hypot(*v) > 0, "must not be zero")),
+        ), help="`{ point, normal }`: start mirrored through a plane (every element inverted)"),
+    ), help="absent: at rest"),
+    Section("output", (
+        Key("every", "integer", 1, AT_LEAST_ONE, help="XDMF every N steps (and the last)"),
+        Key("xdmf", "bool", True, help="write `displacement.xdmf`"),
+        Key("probes", "points", {}, units="m", help="`{ name = [x, y, z] }`: columns of "
+            "`steps.csv`"),
+    ), always=True),
+    Section("solver", (
+        Key("preset", "choice", "auto", choices=lambda: PRESET_NAMES,
+            help="a named PETSc option set"),
+        Key("options", "options", {}, help="PETSc options without prefix, over the preset"),
+    )),
+)
+"""Every section and key of a scene file (the one declaration)."""
+
+SECTIONS: dict[str, Section] = {s.name: s for s in SCHEMA}
 
 
-def _mesh(data: dict[str, Any], base: Path) -> MeshSpec:
-    sec = data.get("mesh")
-    if sec is None:
-        raise SceneError("[mesh] is missing: give mesh.file or mesh.generator")
-    if ("file" in sec) == ("generator" in sec):
-        raise SceneError("[mesh] needs exactly one of mesh.file and mesh.generator")
-    if "file" in sec:
-        path = Path(sec["file"])
-        path = path if path.is_absolute() else base / path
-        if not path.is_file():
-            raise SceneError(f"mesh.file: no such file {str(path)!r}")
-        return MeshSpec(file=path)
-    generator = _choice(sec, "generator", "mesh", ("box",))
-    size = _vector(sec.get("size", [1.0, 1.0, 1.0]), "mesh.size")
-    if min(size) <= 0.0:
-        raise SceneError(f"mesh.size must be positive, got {list(size)}")
-    resolution = _number(sec, "resolution", "mesh", default=min(size) / 4)
-    if resolution <= 0.0:
-        raise SceneError(f"mesh.resolution must be > 0, got {resolution}")
-    return MeshSpec(generator=generator, size=size, resolution=resolution)  # type: ignore[arg-type]
+# -- converting values -------------------------------------------------------------------------
 
 
-def _material(data: dict[str, Any]) -> MaterialSpec:
-    sec = data.get("material")
-    if sec is None:
-        raise SceneError("[material] is missing")
-    model = _choice(sec, "model", "material", tuple(MATERIALS))
-    E = _number(sec, "youngs_modulus", "material")
-    nu = _number(sec, "poisson_ratio", "material")
-    rho = _number(sec, "density", "material")
-    if E <= 0.0:
-        raise SceneError(f"material.youngs_modulus must be > 0, got {E}")
-    if not -1.0 < nu < 0.5:
-        raise SceneError(f"material.poisson_ratio must be in (-1, 0.5), got {nu}")
-    if rho <= 0.0:
-        raise SceneError(f"material.density must be > 0, got {rho}")
-    lame_parameters(E, nu)
-    return MaterialSpec(model, E, nu, rho)
+def _is_number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
 
 
-def _discretization(data: dict[str, Any], integrator: str) -> Discretization:
-    sec = data.get("discretization", {})
-    method = _choice(sec, "method", "discretization", ("fem", "mass-spring"), "fem")
-    degree = _integer(sec, "degree", "discretization", 1)
-    if method == "mass-spring" and degree != 1:
-        raise SceneError("discretization.degree must be 1 for the mass-spring model (its nodes"
-                         f" are the mesh vertices), got {degree}")
-    if degree not in (1, 2):
-        raise SceneError(f"discretization.degree must be 1 or 2, got {degree}")
-    explicit = integrator in EXPLICIT_INTEGRATORS
-    default_mass = "lumped" if explicit or method == "mass-spring" else "consistent"
-    mass = _choice(sec, "mass", "discretization", ("consistent", "lumped"), default_mass)
-    if explicit and mass != "lumped":
-        raise SceneError(
-            f'time.integrator = "{integrator}" needs discretization.mass = "lumped", got {mass!r}'
-        )
-    if method == "mass-spring" and mass != "lumped":
-        raise SceneError(f'discretization.method = "mass-spring" has a lumped mass, got {mass!r}')
-    q = sec.get("quadrature_degree")
-    if q is not None and (isinstance(q, bool) or not isinstance(q, int) or q < 0):
-        raise SceneError(f"discretization.quadrature_degree must be an integer >= 0, got {q!r}")
-    damping = _number(sec, "spring_damping", "discretization", default=0.0)
-    if damping < 0.0 or (damping > 0.0 and method != "mass-spring"):
-        raise SceneError("discretization.spring_damping must be >= 0 and is for the "
-                         f'"mass-spring" method only, got {damping}')
-    return Discretization(method, degree, mass, q, damping)
+def _number(v: Any, where: str) -> float:
+    if not _is_number(v):
+        raise SceneError(f"{where} must be a number, got {v!r}")
+    if not math.isfinite(v):
+        raise SceneError(f"{where} must be finite, got {v!r}")
+    return float(v)
 
 
-def _time(data: dict[str, Any]) -> TimeSpec:
-    sec = data.get("time")
-    if sec is None:
-        raise SceneError("[time] is missing")
-    integrator = _choice(sec, "integrator", "time", tuple(INTEGRATORS), "implicit-euler")
-    dt = _number(sec, "dt", "time")
-    if dt <= 0.0:
-        raise SceneError(f"time.dt must be > 0, got {dt}")
-    if ("end" in sec) == ("steps" in sec):
-        raise SceneError("[time] needs exactly one of time.end and time.steps")
-    if "steps" in sec:
-        steps = _integer(sec, "steps", "time", 0)
-        if steps < 1:
-            raise SceneError(f"time.steps must be >= 1, got {steps}")
-    else:
-        end = _number(sec, "end", "time")
-        if end <= 0.0:
-            raise SceneError(f"time.end must be > 0, got {end}")
-        ratio = end / dt
-        steps = round(ratio)
-        if steps < 1 or abs(ratio - steps) > 1e-6 * max(1.0, ratio):
-            raise SceneError(
-                f"time.end = {end} is not a whole number of steps of time.dt = {dt}"
-            )
-    max_cutbacks = _integer(sec, "max_cutbacks", "time", 8)
-    if not 0 <= max_cutbacks <= 40:
-        raise SceneError(f"time.max_cutbacks must be in [0, 40], got {max_cutbacks}")
-    return TimeSpec(integrator, dt, steps, max_cutbacks)
+def _numbers(v: Any, where: str, n: Sequence[int]) -> list[float]:
+    if not isinstance(v, list) or len(v) not in n or not all(_is_number(x) for x in v):
+        count = " or ".join(str(k) for k in n)
+        raise SceneError(f"{where} must be a list of {count} numbers, got {v!r}")
+    if not all(math.isfinite(x) for x in v):
+        raise SceneError(f"{where} must be finite, got {v!r}")
+    return [float(x) for x in v]
 
 
-def _group(sec: dict[str, Any], where: str) -> str:
-    group = sec.get("group")
-    if not isinstance(group, str) or not group:
-        raise SceneError(f"{where}.group must be a group name, got {group!r}")
-    return group
+def _components(v: Any, where: str) -> list[str]:
+    if (not isinstance(v, list) or not v or any(c not in _COMPONENTS for c in v)
+            or len(set(v)) != len(v)):
+        raise SceneError(f'{where} must be a subset of ["x", "y", "z"], got {v!r}')
+    return list(v)
 
 
-def _dirichlet(data: dict[str, Any]) -> tuple[Dirichlet, ...]:
-    out = []
-    for i, sec in enumerate(data.get("dirichlet", [])):
-        where = f"dirichlet[{i}]"
-        group = _group(sec, where)
-        names = sec.get("components", ["x", "y", "z"])
-        if (
-            not isinstance(names, list)
-            or not names
-            or any(c not in _COMPONENTS for c in names)
-            or len(set(names)) != len(names)
-        ):
-            raise SceneError(
-                f'{where}.components must be a subset of ["x", "y", "z"], got {names!r}'
-            )
-        comps = tuple(_COMPONENTS[c] for c in names)
-        disp = sec.get("displacement", [0.0] * 3)
-        if isinstance(disp, list) and len(disp) == len(comps) and len(comps) < 3:
-            values = _vector(disp, f"{where}.displacement", len(comps))
-            full = [0.0, 0.0, 0.0]
-            for c, v in zip(comps, values, strict=True):
-                full[c] = v
-            disp_t = tuple(full)
-        else:
-            disp_t = _vector(disp, f"{where}.displacement")
-        ramp = _number(sec, "ramp", where, default=0.0)
-        if ramp < 0.0:
-            raise SceneError(f"{where}.ramp must be >= 0 (seconds), got {ramp}")
-        rotation = None
-        if "rotation" in sec:
-            rot = sec["rotation"]
-            if not isinstance(rot, dict) or set(rot) - {"axis", "center", "rate"}:
-                raise SceneError(f"{where}.rotation must be {{ axis, center, rate }}")
-            if "displacement" in sec or "components" in sec:
-                raise SceneError(f"{where}: give either rotation or displacement/components")
-            axis = _vector(rot.get("axis"), f"{where}.rotation.axis")
-            if math.hypot(*axis) == 0.0:
-                raise SceneError(f"{where}.rotation.axis must not be zero")
-            rotation = Rotation(
-                axis,  # type: ignore[arg-type]
-                _vector(rot.get("center"), f"{where}.rotation.center"),  # type: ignore[arg-type]
-                _number(rot, "rate", f"{where}.rotation"),
-            )
-        out.append(Dirichlet(group, disp_t, comps, ramp, rotation))
-    return tuple(out)
-
-
-def _traction(data: dict[str, Any]) -> tuple[Traction, ...]:
-    out = []
-    for i, sec in enumerate(data.get("traction", [])):
-        where = f"traction[{i}]"
-        group = _group(sec, where)
-        if "value" not in sec:
-            raise SceneError(f"{where}.value is missing")
-        out.append(Traction(group, _vector(sec["value"], f"{where}.value")))  # type: ignore[arg-type]
-    return tuple(out)
-
-
-def _output(data: dict[str, Any]) -> OutputSpec:
-    sec = data.get("output", {})
-    every = _integer(sec, "every", "output", 1)
-    if every < 1:
-        raise SceneError(f"output.every must be >= 1, got {every}")
-    xdmf = sec.get("xdmf", True)
-    if not isinstance(xdmf, bool):
-        raise SceneError(f"output.xdmf must be true or false, got {xdmf!r}")
-    probes_raw = sec.get("probes", {})
-    if not isinstance(probes_raw, dict):
-        raise SceneError("output.probes must be a table of name = [x, y, z]")
-    probes = {}
-    for name, point in probes_raw.items():
+def _points(v: Any, where: str) -> dict[str, list[float]]:
+    if not isinstance(v, dict):
+        raise SceneError(f"{where} must be a table of name = [x, y, z]")
+    out = {}
+    for name, point in v.items():
         if not name.replace("_", "").isalnum():
-            raise SceneError(f"output.probes: name {name!r} must be letters, digits or _")
-        probes[name] = _vector(point, f"output.probes.{name}")
-    return OutputSpec(every, xdmf, probes)  # type: ignore[arg-type]
+            raise SceneError(f"{where}: name {name!r} must be letters, digits or _")
+        out[name] = _numbers(point, f"{where}.{name}", (3,))
+    return out
 
 
-def _solver(data: dict[str, Any]) -> SolverSpec:
-    sec = data.get("solver", {})
-    if sec and (data.get("discretization") or {}).get("method") == "mass-spring":
-        raise SceneError("[solver] does not apply to discretization.method = \"mass-spring\" "
-                         "(it has its own Newton solver): remove the section")
-    preset = _choice(sec, "preset", "solver", PRESET_NAMES, "auto")
-    options = sec.get("options", {})
-    if not isinstance(options, dict):
-        raise SceneError("solver.options must be a table of PETSc option = value")
-    return SolverSpec(preset, {str(k).lstrip("-"): str(v) for k, v in options.items()})
+def _options(v: Any, where: str) -> dict[str, str]:
+    if not isinstance(v, dict) or any(isinstance(x, dict | list) for x in v.values()):
+        raise SceneError(f"{where} must be a table of PETSc option = value")
+    return {str(k).lstrip("-"): str(x).lower() if isinstance(x, bool) else str(x)
+            for k, x in v.items()}
 
 
-def _reflection(data: dict[str, Any]) -> Reflection | None:
-    initial = data.get("initial") or {}
-    if "reflect" not in initial:
-        return None
-    ref = initial["reflect"]
-    if not isinstance(ref, dict) or set(ref) != {"point", "normal"}:
-        raise SceneError("initial.reflect must be { point = [x, y, z], normal = [nx, ny, nz] }")
-    normal = _vector(ref["normal"], "initial.reflect.normal")
-    if math.hypot(*normal) == 0.0:
-        raise SceneError("initial.reflect.normal must not be zero")
-    return Reflection(_vector(ref["point"], "initial.reflect.point"), normal)  # type: ignore[arg-type]
+def _scalar(kind: str, v: Any, where: str) -> Any:
+    if kind == "number":
+        return _number(v, where)
+    if kind == "integer":
+        if not isinstance(v, int) or isinstance(v, bool):
+            raise SceneError(f"{where} must be an integer, got {v!r}")
+        return v
+    if kind == "bool":
+        if not isinstance(v, bool):
+            raise SceneError(f"{where} must be true or false, got {v!r}")
+        return v
+    if kind in ("text", "path"):
+        if not isinstance(v, str) or not v:
+            raise SceneError(f"{where} must be a {'file name' if kind == 'path' else 'name'}, "
+                             f"got {v!r}")
+        return v
+    raise AssertionError(kind)
 
 
-def _gravity(data: dict[str, Any]) -> tuple[float, float, float] | None:
-    gravity = data.get("gravity")
-    if gravity is None:
-        return None
-    return _vector(gravity.get("acceleration"), "gravity.acceleration")  # type: ignore[return-value]
+def _convert(key: Key, v: Any, where: str) -> Any:
+    """The value of ``key`` as the canonical TOML-like value; raises a :class:`SceneError`."""
+    if key.kind == "choice":
+        assert key.choices is not None
+        choices = tuple(key.choices())
+        if v not in choices:
+            raise SceneError(f"{where} = {v!r} is not known; choose one of {', '.join(choices)}")
+        out: Any = v
+    elif key.kind == "vector":
+        out = _numbers(v, where, (3,))
+    elif key.kind == "numbers":
+        out = _numbers(v, where, (1, 2, 3))
+    elif key.kind == "components":
+        out = _components(v, where)
+    elif key.kind == "points":
+        out = _points(v, where)
+    elif key.kind == "options":
+        out = _options(v, where)
+    elif key.kind == "table":
+        out = _table(key.keys, v, where)
+    else:
+        out = _scalar(key.kind, v, where)
+    if key.check is not None and not key.check[0](out):
+        raise SceneError(f"{where} {key.check[1]}, got {v!r}")
+    return out
 
 
-def _initial_velocity(data: dict[str, Any]) -> tuple[float, float, float] | None:
-    initial = data.get("initial") or {}
-    if "velocity" not in initial:
-        return None
-    return _vector(initial["velocity"], "initial.velocity")  # type: ignore[return-value]
+def _table(keys: Sequence[Key], table: Any, where: str,
+           problems: list[str] | None = None) -> dict[str, Any]:
+    """Convert a table by its keys (defaults filled); collect or raise the problems."""
+    if not isinstance(table, dict):
+        raise SceneError(f"{where} must be a table")
+    known = {k.name for k in keys}
+    unknown = [k for k in table if k not in known]
+    errors: list[str] = [f"unknown key {where}.{k}; known keys: {', '.join(sorted(known))}"
+                         for k in unknown]
+    out: dict[str, Any] = {}
+    for key in keys:
+        try:
+            value = _value(key, table, out, where)
+        except SceneError as err:
+            errors.append(str(err))
+            continue
+        if value is not None:
+            out[key.name] = value
+    if problems is None and errors:
+        raise SceneError(errors[0])
+    if problems is not None:
+        problems.extend(errors)
+    return out
 
 
-def _initial_spin(data: dict[str, Any]) -> Any:
-    initial = data.get("initial") or {}
-    if "angular_velocity" not in initial:
-        return None
-    return (_vector(initial["angular_velocity"], "initial.angular_velocity"),
-            _vector(initial.get("center", [0.0, 0.0, 0.0]), "initial.center"))
+def _value(key: Key, table: dict[str, Any], done: dict[str, Any], where: str) -> Any:
+    if key.name in table:
+        return _convert(key, table[key.name], f"{where}.{key.name}")
+    default = key.default(done) if callable(key.default) else key.default
+    if default is REQUIRED:
+        raise SceneError(f"{where}.{key.name} is missing")
+    return copy.deepcopy(default)
 
 
-def _parts(data: dict[str, Any], base: Path) -> dict[str, Any]:
-    """The validators of the scene's fields, in the order they are checked."""
-    # the mass check needs the integrator's name only; a bad name is the time part's problem
-    integrator = str((data.get("time") or {}).get("integrator", "implicit-euler"))
+# -- rules across keys -------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Rule:
+    """A check across keys: ``check(values)`` returns the problems (one line each)."""
+
+    name: str
+    check: Callable[[dict[str, Any]], list[str]]
+
+
+def _exactly_one(section: str, a: str, b: str) -> Rule:
+    def check(values: dict[str, Any]) -> list[str]:
+        sec = values.get(section)
+        if sec is None or (a in sec) != (b in sec):
+            return []
+        return [f"[{section}] needs exactly one of {section}.{a} and {section}.{b}"]
+
+    return Rule(f"{section}: one of {a} and {b}", check)
+
+
+def _whole_steps(values: dict[str, Any]) -> list[str]:
+    time = values.get("time", {})
+    if "end" not in time or "dt" not in time or "steps" in time:
+        return []
+    ratio = time["end"] / time["dt"]
+    steps = round(ratio) if math.isfinite(ratio) else 0
+    if steps < 1 or abs(ratio - steps) > 1e-6 * max(1.0, ratio):
+        return [f"time.end = {time['end']} is not a whole number of steps of "
+                f"time.dt = {time['dt']}"]
+    return []
+
+
+def _mass_kind(values: dict[str, Any]) -> list[str]:
+    disc, integrator = values.get("discretization", {}), values.get("time", {}).get("integrator")
+    mass, method = disc.get("mass"), disc.get("method", "fem")
+    if integrator in EXPLICIT_INTEGRATORS and mass == "consistent":
+        return [f'time.integrator = "{integrator}" needs discretization.mass = "lumped", '
+                f"got 'consistent'"]
+    if method == "mass-spring" and mass == "consistent":
+        return ['discretization.method = "mass-spring" has a lumped mass, got \'consistent\'']
+    return []
+
+
+def _mass_spring(values: dict[str, Any]) -> list[str]:
+    disc = values.get("discretization", {})
+    problems = []
+    if disc.get("method") == "mass-spring":
+        if disc.get("degree", 1) != 1:
+            problems.append("discretization.degree must be 1 for the mass-spring model (its "
+                            f"nodes are the mesh vertices), got {disc['degree']}")
+        if "solver" in values:
+            problems.append('[solver] does not apply to discretization.method = "mass-spring" '
+                            "(it has its own Newton solver): remove the section")
+    elif disc.get("spring_damping", 0.0) > 0.0:
+        problems.append('discretization.spring_damping is for the "mass-spring" method only, '
+                        f"got {disc['spring_damping']}")
+    return problems
+
+
+def _mesh_keys(values: dict[str, Any]) -> list[str]:
+    mesh = values.get("mesh", {})
+    problems = []
+    if "file" in mesh and "size" in mesh:
+        problems.append("mesh.size is for mesh.generator, not mesh.file")
+    if "file" in mesh and "resolution" in mesh and not str(mesh["file"]).endswith(".geo"):
+        problems.append("mesh.resolution is for mesh.generator or a .geo file, not a .msh")
+    if mesh and "file" not in mesh and "generator" not in mesh:
+        problems.append("[mesh] needs exactly one of mesh.file and mesh.generator")
+    return problems
+
+
+def _dirichlet_values(values: dict[str, Any]) -> list[str]:
+    problems = []
+    for i, d in enumerate(values.get("dirichlet", [])):
+        where = f"dirichlet[{i}]"
+        comps = d.get("components", list(_COMPONENTS))
+        disp = d.get("displacement")
+        if "rotation" in d and ("displacement" in d or "components" in d):
+            problems.append(f"{where}: give either rotation or displacement/components")
+        elif disp is not None and len(disp) not in (3, len(comps)):
+            problems.append(f"{where}.displacement must be a list of {len(comps)} or 3 numbers, "
+                            f"got {disp!r}")
+    return problems
+
+
+def _lame_finite(values: dict[str, Any]) -> list[str]:
+    m = values.get("material", {})
+    if "youngs_modulus" not in m or "poisson_ratio" not in m:
+        return []
+    mu, lmbda = lame_parameters(m["youngs_modulus"], m["poisson_ratio"])
+    if not (math.isfinite(mu) and math.isfinite(lmbda)):
+        return [f"material.youngs_modulus = {m['youngs_modulus']} gives non-finite Lame "
+                "parameters"]
+    return []
+
+
+RULES: tuple[Rule, ...] = (
+    _exactly_one("mesh", "file", "generator"),
+    Rule("mesh: keys of the mesh source", _mesh_keys),
+    _exactly_one("time", "end", "steps"),
+    Rule("time: end is a whole number of steps", _whole_steps),
+    Rule("time: steps or end given", lambda v: [] if "time" not in v or {"end", "steps"} & set(
+        v["time"]) else ["[time] needs exactly one of time.end and time.steps"]),
+    Rule("discretization: the mass an integrator and a model need", _mass_kind),
+    Rule("discretization: what the mass-spring model cannot use", _mass_spring),
+    Rule("dirichlet: a displacement or a rotation", _dirichlet_values),
+    Rule("material: finite Lame parameters", _lame_finite),
+)
+"""The checks across keys, in the order they are reported."""
+
+
+# -- parse, validate, build --------------------------------------------------------------------
+
+
+def _sections(data: Mapping[str, Any], problems: list[str]) -> dict[str, Any]:
+    """Convert every section of ``data`` (defaults filled); collect the problems."""
+    values: dict[str, Any] = {}
+    for name in data:
+        if name not in SECTIONS:
+            problems.append(f"unknown section [{name}]; known sections: "
+                            f"{', '.join(sorted(SECTIONS))}")
+    for section in SCHEMA:
+        if section.name not in data and not section.always:
+            if section.required:
+                problems.append(f"[{section.name}] is missing")
+            continue
+        content = data.get(section.name, {})
+        if section.array and not isinstance(content, list):
+            problems.append(f"[{section.name}] must be an array of tables: write "
+                            f"[[{section.name}]]")
+            continue
+        if not section.array and not isinstance(content, dict):
+            problems.append(f"[{section.name}] must be a table")
+            continue
+        tables = content if section.array else [content]
+        converted = []
+        for i, table in enumerate(tables):
+            where = f"{section.name}[{i}]" if section.array else section.name
+            try:
+                converted.append(_table(section.keys, table, where, problems))
+            except SceneError as err:
+                problems.append(str(err))
+        values[section.name] = converted if section.array else converted[0]
+    return values
+
+
+def _resolve_paths(values: dict[str, Any], base: Path, problems: list[str]) -> None:
+    mesh = values.get("mesh", {})
+    if "file" not in mesh:
+        return
+    path = Path(mesh["file"])
+    path = path if path.is_absolute() else base / path
+    if not path.is_file():
+        problems.append(f"mesh.file: no such file {str(path)!r}")
+    elif path.suffix not in (".msh", ".geo"):
+        problems.append(f"mesh.file must be a .msh or .geo file, got {str(path)!r}")
+    mesh["file"] = str(path)
+
+
+def _canonical(values: dict[str, Any]) -> dict[str, Any]:
+    """Fill the defaults that depend on other sections; ``end`` becomes ``steps``."""
+    time = values.get("time", {})
+    if "end" in time and "dt" in time and "steps" not in time:
+        time["steps"] = round(time.pop("end") / time["dt"])
+    disc = values.get("discretization")
+    if disc is not None and disc.get("mass") is None:
+        explicit = time.get("integrator") in EXPLICIT_INTEGRATORS
+        disc["mass"] = "lumped" if explicit or disc.get("method") == "mass-spring" else "consistent"
+    for d in values.get("dirichlet", []):
+        if "rotation" not in d:
+            comps = d.setdefault("components", list(_COMPONENTS))
+            disp = d.get("displacement", [0.0] * len(comps))
+            if len(disp) == len(comps) and len(comps) < 3:
+                full = [0.0, 0.0, 0.0]
+                for c, v in zip(comps, disp, strict=True):
+                    full[_COMPONENTS.index(c)] = v
+                disp = full
+            d["displacement"] = disp
+    return values
+
+
+def _validated(data: Mapping[str, Any], base: Path) -> tuple[list[str], dict[str, Any]]:
+    """Every problem of ``data`` and its canonical values (valid where no problem names them)."""
+    problems: list[str] = []
+    values = _sections(data, problems)
+    _resolve_paths(values, base, problems)
+    for rule in RULES:
+        problems += [p for p in rule.check(values) if p not in problems]
+    return problems, _canonical(values)
+
+
+def _vec(v: Sequence[float]) -> tuple[float, float, float]:
+    return (float(v[0]), float(v[1]), float(v[2]))
+
+
+def _mesh_spec(m: dict[str, Any]) -> MeshSpec:
+    if "file" in m:
+        return MeshSpec(file=Path(m["file"]), resolution=m.get("resolution"))
+    return MeshSpec(generator=m["generator"], size=_vec(m["size"]), resolution=m["resolution"])
+
+
+def _dirichlet(d: dict[str, Any]) -> Dirichlet:
+    if "rotation" in d:
+        r = d["rotation"]
+        return Dirichlet(d["group"], (0.0, 0.0, 0.0), (0, 1, 2), d["ramp"],
+                         Rotation(_vec(r["axis"]), _vec(r["center"]), r["rate"]))
+    comps = tuple(_COMPONENTS.index(c) for c in d["components"])
+    return Dirichlet(d["group"], tuple(d["displacement"]), comps, d["ramp"])
+
+
+def _initial(i: dict[str, Any]) -> dict[str, Any]:
+    reflect = i.get("reflect")
     return {
-        "mesh": lambda: _mesh(data, base),
-        "material": lambda: _material(data),
-        "time": lambda: _time(data),
-        "discretization": lambda: _discretization(data, integrator),
-        "gravity": lambda: _gravity(data),
-        "dirichlet": lambda: _dirichlet(data),
-        "traction": lambda: _traction(data),
-        "initial_velocity": lambda: _initial_velocity(data),
-        "initial_reflection": lambda: _reflection(data),
-        "initial_spin": lambda: _initial_spin(data),
-        "output": lambda: _output(data),
-        "solver": lambda: _solver(data),
+        "initial_velocity": _vec(i["velocity"]) if "velocity" in i else None,
+        "initial_spin": (_vec(i["angular_velocity"]), _vec(i["center"]))
+        if "angular_velocity" in i else None,
+        "initial_reflection": Reflection(_vec(reflect["point"]), _vec(reflect["normal"]))
+        if reflect else None,
     }
 
 
-def parse_scene(data: dict[str, Any], base: Path, path: Path | None = None) -> Scene:
+def _build(values: dict[str, Any], path: Path | None) -> Scene:
+    """The typed :class:`Scene` of canonical, valid ``values``."""
+    t, out = values["time"], values["output"]
+    return Scene(
+        path=path,
+        mesh=_mesh_spec(values["mesh"]),
+        material=MaterialSpec(**values["material"]),
+        discretization=Discretization(**values["discretization"]),
+        time=TimeSpec(t["integrator"], t["dt"], t["steps"], t["max_cutbacks"]),
+        gravity=_vec(values["gravity"]["acceleration"]) if "gravity" in values else None,
+        dirichlet=tuple(_dirichlet(d) for d in values.get("dirichlet", [])),
+        traction=tuple(Traction(t["group"], _vec(t["value"]))
+                       for t in values.get("traction", [])),
+        **_initial(values.get("initial", {})),
+        output=OutputSpec(out["every"], out["xdmf"], {k: _vec(v) for k, v in
+                                                      out["probes"].items()}),
+        solver=SolverSpec(**values["solver"]) if "solver" in values else SolverSpec(),
+        values=values,
+    )
+
+
+def parse_scene(data: Mapping[str, Any], base: Path, path: Path | None = None) -> Scene:
     """Validate a scene given as a TOML-like dictionary.
 
     Args:
@@ -491,43 +705,43 @@ def parse_scene(data: dict[str, Any], base: Path, path: Path | None = None) -> S
         SceneError: naming the first offending key or value (:func:`scene_problems` lists
             them all).
     """
-    _check_keys(data)
-    fields = {name: build() for name, build in _parts(data, base).items()}
-    return Scene(path=path, raw=data, **fields)
+    problems, values = _validated(data, base)
+    if problems:
+        raise SceneError(problems[0])
+    return _build(values, path)
 
 
-def scene_problems(data: dict[str, Any], base: Path) -> tuple[list[str], dict[str, Any]]:
+_PARTS = {"mesh": ("mesh",), "dirichlet": ("dirichlet",), "traction": ("traction",),
+          "output": ("output",)}
+
+
+def scene_problems(data: Mapping[str, Any], base: Path) -> tuple[list[str], dict[str, Any]]:
     """Return every problem of a scene dictionary, and the parts that are valid.
 
-    Unlike :func:`parse_scene`, which stops at the first problem, this checks the unknown
-    sections and keys of every section and then every part (``mesh``, ``material``, ...,
-    the fields of :class:`Scene`) on its own: one message per offending key or section.
+    The parts (``mesh``, ``dirichlet``, ``traction``, ``output``) are typed specs of the
+    sections that no problem names, for checking them against the mesh
+    (:func:`solver.meshes.check_mesh`).
     """
-    problems: list[str] = []
-    usable: dict[str, Any] = {}
-    for name, value in data.items():
-        try:
-            _check_keys({name: value})
-            usable[name] = value
-        except SceneError as err:
-            problems.append(str(err))
-            if name in _SECTIONS:  # keep the known keys of the section: check them too
-                keys = _SECTIONS[name]
-                tables = value if isinstance(value, list) else [value]
-                kept = [{k: v for k, v in t.items() if k in keys} for t in tables
-                        if isinstance(t, dict)]
-                if name in _ARRAYS and isinstance(value, list):
-                    usable[name] = kept
-                elif name not in _ARRAYS and kept:
-                    usable[name] = kept[0]
-    valid: dict[str, Any] = {}
-    for name, build in _parts(usable, base).items():
-        try:
-            valid[name] = build()
-        except SceneError as err:
-            if str(err) not in problems:
-                problems.append(str(err))
-    return problems, valid
+    problems, values = _validated(data, base)
+
+    def named(section: str) -> bool:
+        """True if a problem other than an unknown key (the rest is still checked) names it."""
+        return any(not p.startswith("unknown key") and (
+            p.startswith((f"{section}.", f"{section}[", f"[{section}]")) or f" {section}." in p)
+            for p in problems)
+
+    parts: dict[str, Any] = {}
+    if "mesh" in values and not named("mesh"):
+        parts["mesh"] = _mesh_spec(values["mesh"])
+    if not named("dirichlet"):
+        parts["dirichlet"] = tuple(_dirichlet(d) for d in values.get("dirichlet", []))
+    if not named("traction"):
+        parts["traction"] = tuple(Traction(t["group"], _vec(t["value"]))
+                                  for t in values.get("traction", []))
+    if "output" in values and not named("output"):
+        parts["output"] = OutputSpec(probes={k: _vec(v) for k, v in
+                                             values["output"]["probes"].items()})
+    return problems, parts
 
 
 def load_scene(path: str | Path) -> Scene:
@@ -536,16 +750,71 @@ def load_scene(path: str | Path) -> Scene:
     Raises:
         SceneError: for a missing or unreadable file, TOML syntax errors and invalid values.
     """
+    return parse_scene(read_toml(path), Path(path).parent, Path(path))
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """The TOML document at ``path``, or a one-line :class:`SceneError`."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as err:
         raise SceneError(f"cannot read scene file {str(path)!r}: {err.strerror}") from None
+    except UnicodeDecodeError:
+        raise SceneError(f"{path}: not a UTF-8 text file") from None
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise SceneError(f"{path}: invalid TOML: {err}") from None
-    return parse_scene(data, path.parent, path)
+    except RecursionError:
+        raise SceneError(f"{path}: invalid TOML: nested too deeply") from None
+
+
+_EXCLUSIVE = {("time", "end"): "steps", ("time", "steps"): "end",
+              ("mesh", "file"): "generator", ("mesh", "generator"): "file"}
+"""Setting one key of a pair removes the other (:func:`with_changes`)."""
+
+
+def with_changes(scene: Scene, changes: Mapping[str, Any]) -> Scene:
+    """Return ``scene`` with ``changes`` applied and validated again.
+
+    Args:
+        scene: a validated scene.
+        changes: ``{"section.key": value}`` (``"dirichlet[0].group"`` for arrays; ``None``
+            removes a key, ``{"section": None}`` a section), e.g.
+            ``{"mesh.resolution": 0.025, "time.steps": 8}``.
+
+    Raises:
+        SceneError: for a change that makes the scene invalid, naming the key.
+    """
+    data = scene.to_dict()
+    for dotted, value in changes.items():
+        section, _, key = dotted.partition(".")
+        index = None
+        if section.endswith("]"):
+            section, _, idx = section[:-1].partition("[")
+            index = int(idx)
+        if not key:
+            if value is None:
+                data.pop(section, None)
+            else:
+                data[section] = copy.deepcopy(value)
+            continue
+        table = data.setdefault(section, [] if SECTIONS.get(section, Section("", ())).array
+                                else {})
+        target = table[index or 0] if isinstance(table, list) else table
+        if value is None:
+            target.pop(key, None)
+        else:
+            target[key] = copy.deepcopy(value)
+            other = _EXCLUSIVE.get((section, key))
+            if other:
+                target.pop(other, None)
+            if (section, key) == ("mesh", "file"):
+                target.pop("size", None)
+                target.pop("resolution", None)
+    base = scene.path.parent if scene.path is not None else Path.cwd()
+    return parse_scene(data, base, scene.path)
 
 
 def with_overrides(scene: Scene, steps: int | None = None, preset: str | None = None) -> Scene:
@@ -553,7 +822,7 @@ def with_overrides(scene: Scene, steps: int | None = None, preset: str | None = 
     if steps is not None:
         if steps < 1:
             raise SceneError(f"--steps must be >= 1, got {steps}")
-        scene = replace(scene, time=replace(scene.time, steps=steps))
+        scene = with_changes(scene, {"time.steps": steps})
     if preset is not None:
         if scene.discretization.method == "mass-spring":
             raise SceneError("--preset does not apply to the mass-spring model (it has its own "
@@ -561,5 +830,39 @@ def with_overrides(scene: Scene, steps: int | None = None, preset: str | None = 
         if preset not in PRESET_NAMES:
             raise SceneError(f"--preset {preset!r} is not known; choose one of "
                              f"{', '.join(PRESET_NAMES)}")
-        scene = replace(scene, solver=replace(scene.solver, preset=preset))
+        scene = with_changes(scene, {"solver.preset": preset})
     return scene
+
+
+def key_table() -> str:
+    """The Markdown table of every key (the README's "Scene files" table)."""
+    rows = ["| key | kind | default | units | meaning |", "|---|---|---|---|---|"]
+    for section in SCHEMA:
+        head = f"[[{section.name}]]" if section.array else f"[{section.name}]"
+        if section.help:
+            rows.append(f"| `{head}` | section | | | {section.help} |")
+        for key in section.keys:
+            rows.append(f"| `{head} {key.name}` | {_kind(key)} | {_default(key)} | "
+                        f"{key.units} | {key.help} |")
+    return "\n".join(rows) + "\n"
+
+
+def _kind(key: Key) -> str:
+    if key.kind == "choice" and key.choices is not None:
+        return "one of " + ", ".join(f"`{c}`" for c in key.choices())
+    if key.kind == "table":
+        return "table of " + ", ".join(f"`{k.name}`" for k in key.keys)
+    return {"vector": "`[x, y, z]`", "numbers": "1 to 3 numbers", "points": "table of vectors",
+            "options": "table", "components": "list of `x`, `y`, `z`"}.get(key.kind, key.kind)
+
+
+def _default(key: Key) -> str:
+    if key.default is REQUIRED:
+        return "required"
+    if key.default is None or callable(key.default):
+        return "see meaning" if callable(key.default) else ""
+    if isinstance(key.default, bool):
+        return f"`{str(key.default).lower()}`"
+    if isinstance(key.default, str):
+        return f'`"{key.default}"`'
+    return f"`{key.default}`"

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from conftest import ROOT, beam_scene, make_scene
 
-from solver.scene import SceneError, load_scene, parse_scene, with_overrides
+from solver.scene import SceneError, load_scene, parse_scene, with_changes, with_overrides
 
 
 def parse(data):
@@ -95,3 +95,52 @@ def test_steps_override():
 def test_the_demo_scenes_are_valid():
     for path in sorted((ROOT / "demos").glob("*.toml")):
         assert load_scene(path).time.steps > 0
+
+
+def test_the_readme_key_table_is_the_schema():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("scene_keys", ROOT / "scripts" / "scene_keys.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    readme = (ROOT / "README.md").read_text()
+    assert module.replace(readme) == readme, "README table is stale: run make keys"
+    from solver.scene import SCHEMA
+
+    for section in SCHEMA:
+        for key in section.keys:
+            assert f"] {key.name}` |" in readme, f"{section.name}.{key.name} not documented"
+
+
+def test_to_dict_round_trips_and_fills_the_defaults():
+    scene = make_scene(time={"integrator": "bdf2", "dt": 0.01, "end": 0.05},
+                       dirichlet=[{"group": "xmin", "components": ["z"], "displacement": [0.1]}])
+    data = scene.to_dict()
+    assert data["time"] == {"integrator": "bdf2", "dt": 0.01, "steps": 5, "max_cutbacks": 8}
+    assert data["dirichlet"][0]["displacement"] == [0.0, 0.0, 0.1]
+    assert data["discretization"]["mass"] == "consistent" and data["output"]["every"] == 1
+    assert parse(data) == scene, "parse(to_dict(s)) is s"
+    data["time"]["dt"] = 0.02
+    assert scene.time.dt == 0.01, "to_dict returns a copy"
+
+
+def test_with_changes_validates_and_updates_the_echo():
+    scene = make_scene()
+    changed = with_changes(scene, {"mesh.resolution": 0.025, "time.steps": 8})
+    assert changed.mesh.resolution == 0.025 and changed.time.steps == 8
+    assert changed.to_dict()["mesh"]["resolution"] == 0.025
+    assert changed.to_dict()["time"]["steps"] == 8
+    assert scene.time.steps == 5, "the original is unchanged"
+    with pytest.raises(SceneError, match=r"time\.dt must be > 0"):
+        with_changes(scene, {"time.dt": -1.0})
+    with pytest.raises(SceneError, match=r"unknown key mesh\.resolutoin"):
+        with_changes(scene, {"mesh.resolutoin": 0.1})
+    ended = with_changes(scene, {"time.end": 0.5})
+    assert ended.time.steps == 30, "end replaces steps"
+    explicit = with_changes(scene, {"time.integrator": "explicit-euler",
+                                    "discretization.mass": "lumped"})
+    assert explicit.discretization.mass == "lumped"
+    with pytest.raises(SceneError, match=r"needs discretization\.mass"):
+        with_changes(scene, {"time.integrator": "explicit-euler"})
+    assert with_changes(scene, {"dirichlet[0].group": "xmax"}).dirichlet[0].group == "xmax"
+    assert with_changes(scene, {"gravity": None}).gravity is None
