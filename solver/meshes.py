@@ -8,6 +8,7 @@ invalid mesh raises :class:`MeshError` on every rank, never on one rank only).
 from __future__ import annotations
 
 import contextlib
+import re
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,6 +19,7 @@ from mpi4py import MPI
 import numpy as np
 
 from solver import _compat
+from solver.parallel import on_rank0
 
 GMSH_TETRAHEDRON = 4
 """gmsh's element type number of the 4-node tetrahedron."""
@@ -137,7 +139,112 @@ def _msh_builder(path: str | Path) -> tuple[Any, str]:
         raise MeshError(f"mesh file {str(path)!r} does not exist")
 
     def build(gmsh: Any) -> None:
+        with open(path, "rb") as f:
+            if not f.read(64).lstrip().startswith(b"$MeshFormat"):
+                raise RuntimeError("not a gmsh .msh file (no $MeshFormat header)")
         gmsh.merge(str(path))
+
+    return build, str(path)
+
+
+GEO_REFUSED = (
+    "SystemCall", "NonBlockingSystemCall", "OnelabRun", "ShapeFromFile", "Save", "Print",
+    "Printf", "Sleep", "Exit", "Abort", "CreateDir", "CreateDirectory", "DeleteFile",
+    "RenameFile", "GetEnv", "Plugin", "MergeWithBoundingBox",
+)
+"""gmsh script commands a scene's ``.geo`` may not use: they run programs, read or write other
+files, read the environment, or stop and stall the process (gmsh's manual, "General
+commands"); ``Include`` and ``Merge`` are allowed for plain file names inside the ``.geo``'s
+folder. ``--trust-scene`` lifts the check (:func:`check_geo`)."""
+
+_GEO_COMMENT = re.compile(r"/\*.*?\*/|//[^\n]*", re.DOTALL)
+_GEO_STRING = re.compile(r'"(?:[^"\\\n]|\\.)*"')
+_GEO_WORD = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+_GEO_FILE = re.compile(r'\b(Include|Merge)\s*"([^"]*)"\s*;')
+
+
+def check_geo(path: Path, seen: frozenset[Path] = frozenset()) -> None:
+    """Refuse a ``.geo`` script that can reach the system or files outside its folder.
+
+    Comments and strings are stripped, then every word is compared case-insensitively with
+    :data:`GEO_REFUSED`; ``Include`` and ``Merge`` must name a literal file in the script's
+    folder (checked in turn, once each) and nothing else.
+
+    Raises:
+        MeshError: naming the file, the line and the command.
+    """
+    if not path.is_file():
+        raise MeshError(f"mesh file {str(path)!r} does not exist")
+    text = path.read_text(errors="replace")
+    code = _GEO_COMMENT.sub(lambda m: "\n" * m.group(0).count("\n"), text)
+    refused = {w.lower() for w in GEO_REFUSED}
+    for number, line in enumerate(code.splitlines(), start=1):
+        bare = _GEO_STRING.sub('""', line)
+        for word in _GEO_WORD.findall(bare):
+            if word.lower() in refused or (word in ("Include", "Merge") and
+                                           not _GEO_FILE.search(line)):
+                raise MeshError(f"{path}:{number}: the .geo command {word!r} is refused (it can "
+                                "reach the system or other files); pass --trust-scene to allow "
+                                "it")
+        for _, name in _GEO_FILE.findall(line):
+            target = (path.parent / name).resolve()
+            if target.parent != path.parent.resolve() or not target.is_file():
+                raise MeshError(f"{path}:{number}: {name!r} is not a file in the .geo's folder; "
+                                "pass --trust-scene to allow it")
+            if target.suffix == ".geo" and target not in seen:
+                check_geo(target, seen | {path.resolve()})
+
+
+_GEO_TO_MSH = """
+import sys
+import gmsh
+geo, msh, h = sys.argv[1], sys.argv[2], float(sys.argv[3])
+gmsh.initialize()
+gmsh.option.setNumber("General.Terminal", 0)
+try:
+    gmsh.merge(geo)
+    if h > 0:
+        gmsh.option.setNumber("Mesh.CharacteristicLengthMin", h)
+        gmsh.option.setNumber("Mesh.CharacteristicLengthMax", h)
+    if len(gmsh.model.mesh.getElements(dim=3)[0]) == 0:
+        gmsh.model.mesh.generate(3)
+    gmsh.option.setNumber("Mesh.Binary", 1)
+    gmsh.write(msh)
+except Exception as err:
+    print(str(err).splitlines()[0] if str(err) else type(err).__name__, file=sys.stderr)
+    sys.exit(1)
+finally:
+    gmsh.finalize()
+"""
+"""Meshes a ``.geo`` in a process of its own: gmsh's script parser keeps its error state for
+the life of a process (gmsh 4.8: after one syntax error every later script fails), and a
+script stays apart from the solver's memory."""
+
+GEO_TIMEOUT_S = 600.0
+"""The longest a ``.geo`` may take to mesh."""
+
+
+def _geo_builder(path: Path, resolution: float | None) -> tuple[Any, str]:
+    if not path.is_file():
+        raise MeshError(f"mesh file {str(path)!r} does not exist")
+
+    def build(gmsh: Any) -> None:
+        import subprocess
+        import sys
+        import tempfile
+
+        with tempfile.TemporaryDirectory(prefix="solver-geo-") as tmp:
+            msh = Path(tmp) / "mesh.msh"
+            try:
+                proc = subprocess.run(
+                    [sys.executable, "-c", _GEO_TO_MSH, str(path), str(msh),
+                     str(resolution or 0.0)], capture_output=True, text=True,
+                    timeout=GEO_TIMEOUT_S, check=False)
+            except subprocess.TimeoutExpired:
+                raise RuntimeError(f"meshing took more than {GEO_TIMEOUT_S:g} s") from None
+            if proc.returncode != 0:
+                raise RuntimeError((proc.stderr.strip().splitlines() or ["gmsh failed"])[-1])
+            gmsh.merge(str(msh))
 
     return build, str(path)
 
@@ -166,7 +273,16 @@ def _box_builder(size: tuple[float, float, float], resolution: float) -> tuple[A
     return build, "box generator"
 
 
-def _builder(spec: Any) -> tuple[Any, str]:
+def _is_geo(spec: Any) -> bool:
+    return spec.file is not None and Path(spec.file).suffix == ".geo"
+
+
+def _builder(spec: Any, trust: bool = False) -> tuple[Any, str]:
+    """How to build the mesh of ``spec`` in gmsh; a ``.geo`` is checked unless ``trust``."""
+    if _is_geo(spec):
+        if not trust:
+            check_geo(Path(spec.file))
+        return _geo_builder(Path(spec.file), spec.resolution)
     if spec.file is not None:
         return _msh_builder(spec.file)
     return _box_builder(spec.size, spec.resolution)
@@ -193,9 +309,18 @@ def box(
     return _to_dolfinx(comm, *_box_builder(size, resolution))
 
 
-def from_spec(spec: Any, comm: MPI.Comm = MPI.COMM_WORLD) -> MeshData:
-    """Return the mesh that a :class:`solver.scene.MeshSpec` describes."""
-    return _to_dolfinx(comm, *_builder(spec))
+def from_spec(spec: Any, comm: MPI.Comm = MPI.COMM_WORLD, trust: bool = False) -> MeshData:
+    """Return the mesh that a :class:`solver.scene.MeshSpec` describes.
+
+    A ``.geo`` file is meshed by gmsh at the spec's resolution, after :func:`check_geo`
+    unless ``trust`` (``--trust-scene``).
+
+    Raises:
+        MeshError: on every rank, for a missing, refused or unusable mesh.
+    """
+    if _is_geo(spec) and not trust:
+        on_rank0(comm, lambda: check_geo(Path(spec.file)))
+    return _to_dolfinx(comm, *_builder(spec, trust=True))
 
 
 @dataclass
@@ -226,13 +351,13 @@ class RawMesh:
         return np.unique(self.facets[name])
 
 
-def raw_from_spec(spec: Any) -> RawMesh:
+def raw_from_spec(spec: Any, trust: bool = False) -> RawMesh:
     """Mesh a :class:`solver.scene.MeshSpec` with gmsh in this process and return the arrays.
 
     Raises:
         MeshError: as :func:`from_spec`.
     """
-    build, source = _builder(spec)
+    build, source = _builder(spec, trust)
     with _gmsh_session() as gmsh:
         try:
             build(gmsh)
@@ -308,20 +433,22 @@ def locate_points(mesh: Any, points: dict[str, Any]) -> tuple[list[int], np.ndar
     return local, np.array([cells[i] for i in local], dtype=np.int32)
 
 
-def check_mesh(parts: dict[str, Any], comm: MPI.Comm = MPI.COMM_WORLD) -> tuple[list[str], str]:
+def check_mesh(parts: dict[str, Any], comm: MPI.Comm = MPI.COMM_WORLD,
+               trust: bool = False) -> tuple[list[str], str]:
     """Build a scene's mesh and check what the scene asks of it, without running.
 
     Args:
         parts: the valid parts of a scene (:func:`solver.scene.scene_problems`): ``mesh``
             and, where valid, ``dirichlet``, ``traction`` and ``output``.
         comm: the communicator the mesh is built on.
+        trust: skip the ``.geo`` check (``--trust-scene``).
 
     Returns:
         ``(problems, summary)``: one message per missing group (Dirichlet and traction
         conditions) or probe outside the mesh, and a one-line description of the mesh.
     """
     try:
-        mesh_data = from_spec(parts["mesh"], comm)
+        mesh_data = from_spec(parts["mesh"], comm, trust=trust)
     except MeshError as err:
         return [str(err)], ""
     named = [(f"dirichlet[{i}]", d.group) for i, d in enumerate(parts.get("dirichlet", ()))]

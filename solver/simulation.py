@@ -72,6 +72,8 @@ class RunOptions:
         restart: continue from the checkpoint in this output folder (same scene, any number
             of ranks); ``steps.csv`` then continues row for row.
         progress: draw a progress bar on rank 0.
+        trust_scene: mesh a ``.geo`` without refusing the commands that reach the system or
+            other files (:func:`solver.meshes.check_geo`): the user vouches for the scene.
     """
 
     petsc_options: dict[str, str] = field(default_factory=dict)
@@ -80,12 +82,13 @@ class RunOptions:
     checkpoint_every: int = 0
     restart: str | Path | None = None
     progress: bool = False
+    trust_scene: bool = False
 
 
 def run(scene: Scene, out: str | Path, comm: MPI.Comm = MPI.COMM_WORLD,
         petsc_options: dict[str, str] | None = None, merit: str = "energy", log: bool = False,
         checkpoint_every: int = 0, restart: str | Path | None = None,
-        progress: bool = False) -> RunResult:
+        progress: bool = False, trust_scene: bool = False) -> RunResult:
     """Run ``scene`` and write its outputs to the folder ``out``.
 
     Args:
@@ -98,6 +101,7 @@ def run(scene: Scene, out: str | Path, comm: MPI.Comm = MPI.COMM_WORLD,
         checkpoint_every: see :class:`RunOptions`.
         restart: see :class:`RunOptions`.
         progress: see :class:`RunOptions`.
+        trust_scene: see :class:`RunOptions`.
 
     Returns:
         The :class:`RunResult`, on every rank.
@@ -106,7 +110,8 @@ def run(scene: Scene, out: str | Path, comm: MPI.Comm = MPI.COMM_WORLD,
         RestartError: for a checkpoint that does not fit.
         ValueError: for options the scene's model cannot use.
     """
-    opts = RunOptions(dict(petsc_options or {}), merit, log, checkpoint_every, restart, progress)
+    opts = RunOptions(dict(petsc_options or {}), merit, log, checkpoint_every, restart, progress,
+                      trust_scene)
     if checkpoint_every < 0:
         raise ValueError(f"--checkpoint-every must be >= 0, got {checkpoint_every}")
     out = prepare_directory(out, comm)
@@ -147,11 +152,11 @@ def _build_model(scene: Scene, comm: MPI.Comm, implicit: bool, opts: RunOptions,
     """The scene's model: the FEM on ``comm``, or the mass-spring network (serial)."""
     if scene.discretization.method == "mass-spring":
         with timers.phase("mesh"):
-            raw = meshes.raw_from_spec(scene.mesh)
+            raw = meshes.raw_from_spec(scene.mesh, trust=opts.trust_scene)
         with timers.phase("compile"):
             return MassSpringModel.from_scene(scene, raw)
     with timers.phase("mesh"):
-        mesh_data = meshes.from_spec(scene.mesh, comm)
+        mesh_data = meshes.from_spec(scene.mesh, comm, trust=opts.trust_scene)
     with timers.phase("compile"):
         return fem.build(scene, comm, implicit, opts.petsc_options, opts.merit, timers.add,
                          mesh_data)
@@ -185,7 +190,7 @@ class _Run:
                               self.model.constrained_dofs, state)
             return []
         source = Path(self.opts.restart)
-        meta = self.checkpoints.read(source, comparable(scene.raw), self.model.dofs, state)
+        meta = self.checkpoints.read(source, comparable(scene.to_dict()), self.model.dofs, state)
         self.stepper.t, self.stepper.n = meta["t"], meta["step"]
         self.control.h, self.control.good = meta["h"], meta["good"]
         self.stats = RunStats.from_dict(meta["stats"])
@@ -214,7 +219,7 @@ class _Run:
             meta = {"step": n, "t": self.stepper.t, "h": self.control.h,
                     "good": self.control.good, "h_prev": self.stepper.state.h_prev,
                     "ranks": self.ranks, "dofs": self.model.dofs,
-                    "scene": comparable(self.scene.raw), "stats": self.stats.to_dict()}
+                    "scene": comparable(self.scene.to_dict()), "stats": self.stats.to_dict()}
             self.checkpoints.write(meta, self.stepper.state)
             write_summary(self.out / "summary.json", self.summary("running"), self.comm)
 
@@ -252,7 +257,7 @@ class _Run:
         scene, stats, model = self.scene, self.stats, self.model
         probes = getattr(self, "probe_values", np.zeros((len(scene.output.probes), 3)))
         return {
-            "scene": {"path": scene.path, **scene.raw},
+            "scene": {"path": scene.path, **scene.to_dict()},
             "versions": {**versions(self.comm), "mpi_ranks": self.ranks},
             "status": status,
             "cells": model.cells,

@@ -8,7 +8,7 @@ import dolfinx.fem
 import numpy as np
 import pytest
 import ufl
-from conftest import DATA
+from conftest import ROOT
 
 from solver import meshes
 
@@ -36,7 +36,7 @@ def test_box_generator_tags_every_face_and_the_volume():
 
 
 def test_reference_msh_file_with_physical_groups():
-    md = meshes.read_msh(DATA / "reference" / "cantilever_h0.05.msh")
+    md = meshes.read_msh(ROOT / "meshes" / "cantilever_h0.05.msh")
     assert md.mesh.topology.index_map(3).size_global == 434
     assert {"body", "xmin", "xmax"} <= set(md.groups)
 
@@ -101,3 +101,60 @@ def test_mesh_without_physical_groups_is_refused(shared_tmp):
     write_gmsh_box(path, hexahedra=False, groups=False)
     with pytest.raises(meshes.MeshError, match="no volume physical group"):
         meshes.read_msh(path)
+
+
+MESHES = ROOT / "meshes"
+
+
+@pytest.mark.parametrize(("name", "resolution", "volume", "groups", "rel"), [
+    ("beam", 0.05, 1.0 * 0.1 * 0.1, {"xmin": 0.01, "xmax": 0.01, "zmin": 0.1}, 1e-12),
+    ("cook", 0.004, 1.44e-3 * 0.01, {"clamped": 0.044 * 0.01, "loaded": 0.016 * 0.01,
+                                     "front": 1.44e-3, "back": 1.44e-3}, 1e-12),
+    ("ball", 0.03, 4 / 3 * np.pi * 0.1**3, {"surface": 4 * np.pi * 0.1**2}, 0.05),
+    ("bracket", 0.006, 0.1 * 0.04 * 0.01 + 0.01 * 0.04 * 0.07 - np.pi * 0.008**2 * 0.01,
+     {"wall": 0.04 * 0.08, "tip": 0.04 * 0.01, "hole": 2 * np.pi * 0.008 * 0.01}, 0.03),
+])
+def test_the_geo_sources_mesh_with_their_documented_groups(name, resolution, volume, groups,
+                                                           rel):
+    """Volumes and group areas against the geometry (curved shapes: within the facetting)."""
+    from solver.scene import MeshSpec
+
+    md = meshes.from_spec(MeshSpec(file=MESHES / f"{name}.geo", resolution=resolution))
+    mesh = md.mesh
+    assert md.groups["body"][0] == 3
+    assert global_sum(mesh, 1.0 * ufl.dx(domain=mesh)) == pytest.approx(volume, rel=rel)
+    ds = ufl.Measure("ds", domain=mesh, subdomain_data=md.facet_tags)
+    for group, area in groups.items():
+        got = global_sum(mesh, 1.0 * ds(md.groups[group][1]))
+        assert got == pytest.approx(area, rel=rel), f"{name}: {group}"
+
+
+@pytest.mark.parametrize("text", [
+    'SystemCall "touch /tmp/owned";',
+    'NonBlockingSystemCall "echo x";',
+    'systemcall("echo x");',
+    'OnelabRun("x", "y");',
+    'Merge "/etc/passwd";',
+    'Include "../outside.geo";',
+    'Merge StrCat("a", ".geo");',
+    'Printf("x") > "/tmp/owned";',
+    'x = GetEnv("HOME");',
+    '/* fine */ Sleep 1e9;',
+])
+def test_a_geo_that_reaches_the_system_or_other_files_is_refused(tmp_path, text):
+    geo = tmp_path / "bad.geo"
+    geo.write_text(f'SetFactory("OpenCASCADE");\nBox(1) = {{0, 0, 0, 1, 1, 1}};\n{text}\n')
+    with pytest.raises(meshes.MeshError, match=r"bad\.geo:3: .*--trust-scene") as err:
+        meshes.check_geo(geo)
+    assert "\n" not in str(err.value)
+
+
+def test_comments_strings_and_local_includes_are_allowed(tmp_path):
+    (tmp_path / "part.geo").write_text("Box(1) = {0, 0, 0, 1, 1, 1};\n")
+    geo = tmp_path / "ok.geo"
+    geo.write_text('SetFactory("OpenCASCADE"); // SystemCall "rm -rf /" in a comment\n'
+                   '/* OnelabRun */ Include "part.geo";\nPhysical Volume("SystemCall") = {1};\n')
+    meshes.check_geo(geo)
+    (tmp_path / "part.geo").write_text('SystemCall "echo x";\n')
+    with pytest.raises(meshes.MeshError, match=r"part\.geo:1"):
+        meshes.check_geo(geo)

@@ -122,13 +122,28 @@ def test_reason_names():
     assert reason_name(3) == "CONVERGED_FNORM_RELATIVE"
 
 
-def test_large_steps_stop_at_the_round_off_floor_and_reverse_ascent_directions(shared_tmp):
-    """Dt = 1 s on the soft cantilever: negative curvature and the floor of g both occur."""
+def test_an_unreachable_tolerance_ends_at_the_round_off_floor(shared_tmp):
+    """An rtol of 1e-14 is below what ||F|| reaches at the round-off of g.
+
+    Without the round-off stop every step would fail the line search; with it every step
+    converges there, to the solution of the default tolerance.
+    """
+    scene = make_scene(time={"integrator": "implicit-euler", "dt": 1 / 60, "steps": 3,
+                             "max_cutbacks": 0})
+    floor = run(scene, shared_tmp / "floor", petsc_options={"snes_rtol": "1e-14"})
+    assert floor.status == "ok", floor.summary["solver"]["reasons"]
+    assert floor.summary["solver"]["reasons"] == {"CONVERGED_ROUNDOFF": 3}
+    default = run(scene, shared_tmp / "default")
+    tip, ref = (np.array(r.summary["probes"]["tip"]) for r in (floor, default))
+    assert np.linalg.norm(tip - ref) < 1e-8 * np.linalg.norm(ref)
+
+
+def test_large_steps_reverse_ascent_directions(shared_tmp):
+    """Dt = 1 s on the soft cantilever: negative curvature turns Newton directions uphill."""
     scene = make_scene(time={"integrator": "implicit-euler", "dt": 1.0, "steps": 3,
                              "max_cutbacks": 0})
     result = run(scene, shared_tmp)
     assert result.status == "ok", result.summary["solver"]
     solver = result.summary["solver"]
-    assert solver["reasons"].get("CONVERGED_ROUNDOFF", 0) >= 1, solver["reasons"]
     assert solver["reversed_directions"] >= 1, "an uphill Newton direction was reversed"
     assert solver["shortened_directions"] >= 1, "a direction inverting elements was shortened"
