@@ -18,8 +18,8 @@ import math
 import os
 import re
 import sys
-import time
-from collections.abc import Mapping, Sequence
+import xml.etree.ElementTree as ET
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any
 
@@ -227,58 +227,78 @@ class FieldWriter:
         on_rank0(self.comm, finish)
 
 
+_XINCLUDE = "http://www.w3.org/2001/XInclude"
+
+
+def _edit_xdmf(path: Path, edit: Callable[[ET.Element], bool]) -> None:
+    """Parse the XDMF file, let ``edit(root)`` change it, and replace the file atomically.
+
+    ``edit`` returns whether it changed anything; the file is only rewritten then.
+    """
+    ET.register_namespace("xi", _XINCLUDE)
+    tree = ET.parse(path)
+    if edit(tree.getroot()):
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        tree.write(tmp, xml_declaration=True, encoding="utf-8")
+        os.replace(tmp, path)
+
+
 def mark_double_precision(path: Path) -> None:
     """State ``NumberType="Float" Precision="8"`` on the XDMF data items that state no type.
 
     dolfinx writes float64 HDF5 data without saying so, and XDMF's default is 4-byte floats:
     ParaView then reads the geometry and the fields in single precision.
     """
-    content = path.read_text()
-    marked = re.sub(r'<DataItem (?![^>]*NumberType)([^>]*)Format="HDF">',
-                    r'<DataItem \1NumberType="Float" Precision="8" Format="HDF">', content)
-    if marked != content:
-        path.write_text(marked)
+
+    def edit(root: ET.Element) -> bool:
+        items = [item for item in root.iter("DataItem")
+                 if item.get("Format") == "HDF" and "NumberType" not in item.attrib]
+        for item in items:
+            item.set("NumberType", "Float")
+            item.set("Precision", "8")
+        return bool(items)
+
+    _edit_xdmf(path, edit)
 
 
 def note_xdmf(path: Path, text: str) -> None:
     """Put ``<Information Name="solver" Value="text"/>`` first in the XDMF ``Domain``.
 
-    A text edit (the rest of the file, DOCTYPE and XInclude prefixes, stays as dolfinx wrote
-    it); an earlier note is replaced.
+    An earlier note is replaced.
     """
-    from xml.sax.saxutils import quoteattr
 
-    content = _NOTE.sub("", path.read_text())
-    note = f'<Information Name="solver" Value={quoteattr(text)} />'
-    content, n = re.subn(r"(<Domain\b[^>]*>)", lambda m: m.group(1) + "\n    " + note,
-                         content, count=1)
-    if n:
-        path.write_text(content)
+    def edit(root: ET.Element) -> bool:
+        domain = root.find("Domain")
+        if domain is None:
+            return False
+        for old in domain.findall("Information[@Name='solver']"):
+            domain.remove(old)
+        domain.insert(0, ET.Element("Information", Name="solver", Value=text))
+        return True
 
-
-_NOTE = re.compile(r'\s*<Information Name="solver"[^>]*/>')
-
-_TIME_GRID = re.compile(
-    r'\s*<Grid Name="[^"]*" GridType="Uniform">\s*<xi:include[^>]*/>\s*'
-    r'<Time Value="([^"]+)"\s*/>.*?</Grid>',
-    re.DOTALL,
-)
+    _edit_xdmf(path, edit)
 
 
 def trim_xdmf(path: Path, t_max: float) -> None:
-    """Remove the time steps after ``t_max`` from a dolfinx XDMF file and its HDF5 data.
+    """Remove the time steps after ``t_max`` from an XDMF file and its HDF5 data.
 
     Used on rank 0 before a restart appends to the file again.
     """
     import h5py
 
     limit = t_max * (1 + 1e-12) + 1e-300
-    text = path.read_text()
 
-    def keep(match: re.Match[str]) -> str:
-        return match.group(0) if float(match.group(1)) <= limit else ""
+    def edit(root: ET.Element) -> bool:
+        removed = False
+        for parent in root.iter("Grid"):
+            for grid in parent.findall("Grid"):
+                time = grid.find("Time")
+                if time is not None and float(time.get("Value", "0")) > limit:
+                    parent.remove(grid)
+                    removed = True
+        return removed
 
-    path.write_text(_TIME_GRID.sub(keep, text))
+    _edit_xdmf(path, edit)
     with h5py.File(path.with_suffix(".h5"), "a") as h5:
         for group in h5.get("Function", {}).values():
             for name in list(group):
@@ -359,47 +379,39 @@ def format_summary(summary: dict[str, Any]) -> str:
 
 
 class ProgressBar:
-    r"""A one-line progress display ``[####......]  45%  t = 0.225 / 0.5 s ...`` on rank 0.
+    r"""A one-line progress display on rank 0, drawn by tqdm.
 
-    Redrawn in place with ``\r`` at most every ``interval`` seconds and closed with a newline;
-    disabled (draws nothing) unless ``enabled``. The CLI enables it only when stdout is a
-    terminal and neither ``--quiet`` nor ``--log`` is given.
+    ``[#####.....]  45.0%  t = 0.225 / 0.5 s  step 27  newton 2  cutbacks 0  eta 00:03``,
+    redrawn in place at most every ``interval`` seconds and closed with a newline; it draws
+    nothing unless ``enabled``. The CLI enables it only when stdout is a terminal and neither
+    ``--quiet`` nor ``--log`` is given (``--progress on|off`` decides otherwise).
     """
 
-    def __init__(self, t_end: float, enabled: bool, stream: Any = None, width: int = 30,
-                 interval: float = 0.2):
-        self.t_end, self.enabled, self.width, self.interval = t_end, enabled, width, interval
-        self.stream = stream if stream is not None else sys.stdout
-        self._start = time.perf_counter()
-        self._last = -math.inf
-        self._drawn = False
+    FORMAT = ("[{bar:30}] {percentage:5.1f}%  t = {n:.4g} / {total:.4g} s  {postfix}  "
+              "eta {remaining}")
+
+    def __init__(self, t_end: float, enabled: bool, stream: Any = None, interval: float = 0.2):
+        self._bar = None
+        if enabled:
+            from tqdm import tqdm
+
+            self._bar = tqdm(total=t_end, file=stream if stream is not None else sys.stdout,
+                             bar_format=self.FORMAT, ascii=".#", mininterval=interval,
+                             dynamic_ncols=False, leave=True)
 
     def update(self, step: int, t: float, newton_its: int, cutbacks: int = 0) -> None:
         """Redraw for the state after ``step`` (time ``t``)."""
-        if not self.enabled:
+        if self._bar is None:
             return
-        now = time.perf_counter()
-        done = t >= self.t_end * (1 - 1e-12)
-        if now - self._last < self.interval and not done:
-            return
-        self._last = now
-        frac = min(1.0, t / self.t_end) if self.t_end > 0 else 1.0
-        filled = round(frac * self.width)
-        elapsed = now - self._start
-        eta = elapsed * (1 - frac) / frac if frac > 0 else math.inf
-        eta_text = f"{eta:6.1f} s" if math.isfinite(eta) else "     ?"
-        line = (f"\r[{'#' * filled}{'.' * (self.width - filled)}] {100 * frac:5.1f}%  "
-                f"t = {t:.4g} / {self.t_end:.4g} s  step {step}  newton {newton_its}  "
-                f"cutbacks {cutbacks}  eta {eta_text}")
-        self.stream.write(line)
-        self.stream.flush()
-        self._drawn = True
+        self._bar.set_postfix_str(f"step {step}  newton {newton_its}  cutbacks {cutbacks}",
+                                  refresh=False)
+        self._bar.update(t - self._bar.n)
 
     def close(self) -> None:
-        """End the line (only if something was drawn)."""
-        if self.enabled and self._drawn:
-            self.stream.write("\n")
-            self.stream.flush()
+        """End the line."""
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
 
 
 def plot_steps(steps_csv: str | Path, png: str | Path) -> Path:
@@ -483,8 +495,6 @@ class VertexFieldWriter:
         self._write_xml()
 
     def _write_xml(self) -> None:
-        import xml.etree.ElementTree as ET
-
         h5 = self.h5_path.name
         root = ET.Element("Xdmf", Version="3.0")
         domain = ET.SubElement(root, "Domain")
@@ -501,7 +511,7 @@ class VertexFieldWriter:
         pointer = 'xpointer(//Grid[@Name="mesh"]/*[self::Topology or self::Geometry])'
         for t in self.times:
             grid = ET.SubElement(series, "Grid", Name=f"t={t!r}", GridType="Uniform")
-            ET.SubElement(grid, "{http://www.w3.org/2003/XInclude}include", xpointer=pointer)
+            ET.SubElement(grid, f"{{{_XINCLUDE}}}include", xpointer=pointer)
             ET.SubElement(grid, "Time", Value=repr(t))
             key = repr(t).replace(".", "_")
             for name in self.FIELDS:
@@ -510,7 +520,7 @@ class VertexFieldWriter:
                 ET.SubElement(att, "DataItem", Dimensions=f"{self.n_points} 3",
                               NumberType="Float", Precision="8",
                               Format="HDF").text = f"{h5}:/Function/{name}/{key}"
-        ET.register_namespace("xi", "http://www.w3.org/2003/XInclude")
+        ET.register_namespace("xi", _XINCLUDE)
         tmp = self.path.with_suffix(".xdmf.tmp")
         ET.ElementTree(root).write(tmp, xml_declaration=True, encoding="utf-8")
         os.replace(tmp, self.path)
