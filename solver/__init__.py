@@ -4,9 +4,29 @@ Every time step minimises the incremental potential
 ``g(u) = 1/(2 h^2) ||u - y||_M^2 + Pi(u)`` with PETSc SNES (Newton, backtracking line search
 on g). The public surface is small:
 
-* :func:`solver.scene.load_scene` reads a scene TOML file into a :class:`solver.scene.Scene`;
+* :func:`solver.scene.load_scene` reads a scene TOML file into a :class:`solver.scene.Scene`,
+  :func:`solver.scene.with_changes` changes one;
 * :func:`solver.simulation.run` runs it and writes ``summary.json``, ``steps.csv`` and XDMF;
+* :func:`solver.fem.build` and :class:`solver.timeloop.Stepper` build and step a model by
+  hand (loads no scene can declare, studies);
 * :mod:`solver.materials` holds the strain-energy densities ``psi(F)``.
 """
+
+import logging
+
+
+def _not_a_form_build(record: logging.LogRecord) -> bool:
+    """False for the INFO lines of FFCx's form builds, True for every other record.
+
+    setuptools logs each build step on the root logger, whose level the build sets to INFO: a
+    first run would print a dozen compiler lines.
+    """
+    if record.levelno > logging.INFO:
+        return True
+    message = record.getMessage()
+    return not (message == "running build_ext" or "libffcx_" in message)
+
+
+logging.getLogger().addFilter(_not_a_form_build)
 
 __version__ = "0.1.0"

@@ -214,11 +214,6 @@ def _plot(ns: argparse.Namespace, comm: MPI.Comm) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``python -m solver``; returns the exit code."""
     comm = MPI.COMM_WORLD
-    # FFCx's build (setuptools) reports every form compilation at INFO on the root logger, and
-    # resets its level while building: a filter on the logger keeps those lines out
-    import logging
-
-    logging.getLogger().addFilter(lambda record: record.levelno >= logging.WARNING)
     args = list(sys.argv[1:] if argv is None else argv)
     ns, extra = _parser().parse_known_args(args)
     try:
