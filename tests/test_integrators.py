@@ -192,3 +192,90 @@ def test_near_incompressible_runs_complete(shared_tmp, nu):
                        discretization={"degree": 2})
     result = run(scene, shared_tmp)
     assert result.status == "ok"
+
+
+class Spring1D:
+    """One dof of unit mass on a spring ``k`` under a force ``f`` scaled by the load factor.
+
+    ``g(x) = w/2 (x - y)^2 + k/2 x^2 - s f x``, minimised exactly.
+    """
+
+    constrained_dofs = np.zeros(0, dtype=np.int32)
+
+    def __init__(self, k, f):
+        self.k, self.f = k, f
+
+    def new_vector(self):
+        from petsc4py import PETSc
+
+        return PETSc.Vec().createWithArray(np.zeros(1), comm=PETSc.COMM_SELF)
+
+    def begin_step(self, t, h, load_factor, state, weight=0.0, predictor=None):
+        self.s, self.w = load_factor, weight
+        self.y = predictor.getArray(readonly=True)[0]
+
+    def apply_dirichlet(self, x):
+        pass
+
+    def finite_energy(self, x):
+        return True
+
+    def solve(self, x):
+        from types import SimpleNamespace
+
+        x.setValue(0, (self.w * self.y + self.s * self.f) / (self.w + self.k))
+        return SimpleNamespace(converged=True, newton_its=1, ksp_its=1, reason_name="EXACT",
+                               wall_s=0.0)
+
+    def all_finite(self, vecs):
+        return True
+
+
+def test_bdf2_reproduces_a_quadratic_motion_exactly():
+    """BDF2 reproduces u = t^2 (u'' = f = 2, unit mass) to round-off.
+
+    Started from the exact history it is exact for quadratics.
+    """
+    from solver.integrators import BDF2
+    from solver.timeloop import Stepper
+
+    h, t0 = 0.1, 0.3
+    stepper = Stepper(Spring1D(k=0.0, f=2.0), BDF2(), t_end=10.0, t=t0)
+    s = stepper.state
+    s.u.setValue(0, t0**2)
+    s.v.setValue(0, 2 * t0)
+    s.u_prev.setValue(0, (t0 - h) ** 2)
+    s.v_prev.setValue(0, 2 * (t0 - h))
+    s.h_prev = h
+    for n in range(1, 6):
+        outcome = stepper.attempt(h)
+        assert outcome.failure is None
+        stepper.accept(h)
+        t = t0 + n * h
+        assert s.u.getValue(0) == pytest.approx(t**2, rel=1e-13), f"u at t = {t}"
+        assert s.v.getValue(0) == pytest.approx(2 * t, rel=1e-13), f"v at t = {t}"
+
+
+def test_implicit_euler_is_not_exact_for_the_same_motion():
+    from solver.integrators import ImplicitEuler
+    from solver.timeloop import Stepper
+
+    stepper = Stepper(Spring1D(k=0.0, f=2.0), ImplicitEuler(), t_end=1.0)
+    stepper.attempt(0.1)
+    stepper.accept(0.1)
+    assert stepper.state.u.getValue(0) == pytest.approx(2 * 0.1**2), "u_1 = h^2 f, not h^2"
+
+
+def test_quasi_static_ramps_the_load_and_has_no_inertia():
+    """A spring k = 4 under f = 2 ramped to t_end = 1: u(t) = (t / t_end) f / k, v = 0."""
+    from solver.integrators import QuasiStatic
+    from solver.timeloop import Stepper
+
+    stepper = Stepper(Spring1D(k=4.0, f=2.0), QuasiStatic(), t_end=1.0)
+    stepper.state.v.setValue(0, 7.0)  # an initial velocity is ignored: no inertia
+    for n in range(1, 5):
+        stepper.attempt(0.25)
+        stepper.accept(0.25)
+        assert stepper.state.u.getValue(0) == pytest.approx(0.25 * n * 2.0 / 4.0, rel=1e-14)
+        assert stepper.state.v.getValue(0) == 0.0
+    assert QuasiStatic().load_factor(2.0, 1.0) == 1.0, "full load after t_end"

@@ -89,10 +89,23 @@ def test_small_strain_limit_is_linear_elasticity(model):
     assert abs(value - lin) / lin < 1e-4, f"{model}: {value} vs linear {lin}"
 
 
-def test_rest_state_is_stress_free_for_stable_neo_hookean():
-    m = StableNeoHookean(E, NU)
-    # d psi / dJ at F = I: lambda' (1 - alpha) + (mu' - mu'/4) from the trace terms
-    assert m.lambda_s * (1 - m.alpha) + 0.75 * m.mu_s == pytest.approx(0.0, abs=1e-9 * E)
+@pytest.mark.parametrize("model", list(MATERIALS))
+def test_the_rest_state_has_no_energy_and_no_stress(model):
+    """psi(I) = 0 and P(I) = d psi / d F (I) = 0, evaluated on psi itself (UFL)."""
+    mesh = dolfinx.mesh.create_unit_cube(MPI.COMM_WORLD, 1, 1, 1)
+    material = make_material(model, E, NU)
+    identity = ufl.Identity(3)
+    P = kinematics.first_piola(material.psi, identity)
+    dx = ufl.dx(domain=mesh, metadata={"quadrature_degree": 1})
+
+    def integral(expr):
+        return mesh.comm.allreduce(dolfinx.fem.assemble_scalar(dolfinx.fem.form(expr * dx)),
+                                   op=MPI.SUM)
+
+    assert abs(integral(material.psi(identity))) < 1e-9 * E, "psi(I) = 0"
+    assert math.sqrt(integral(ufl.inner(P, P))) < 1e-9 * E, "P(I) = 0"
+    # a small stretch does store energy (the check above is not vacuous)
+    assert energy_of_homogeneous(model, np.diag([1.01, 1.0, 1.0])) > 1e-6 * E
 
 
 def test_stable_neo_hookean_is_finite_when_inverted_and_neo_hookean_is_not():
@@ -103,9 +116,12 @@ def test_stable_neo_hookean_is_finite_when_inverted_and_neo_hookean_is_not():
     assert NeoHookean.requires_positive_j and not StableNeoHookean.requires_positive_j
 
 
-def test_lame_parameters():
+def test_lame_parameters_against_hand_values_and_the_bulk_modulus():
+    assert lame_parameters(2.5, 0.25) == pytest.approx((1.0, 1.0)), "nu = 1/4: lambda = mu"
+    assert lame_parameters(3.0, 0.0) == pytest.approx((1.5, 0.0)), "nu = 0: lambda = 0"
     mu, lmbda = lame_parameters(E, NU)
-    assert (mu, lmbda) == pytest.approx((MU, LMBDA))
+    assert lmbda + 2 * mu / 3 == pytest.approx(E / (3 * (1 - 2 * NU))), "bulk modulus K"
+    assert mu * (3 * lmbda + 2 * mu) / (lmbda + mu) == pytest.approx(E), "Young's modulus"
 
 
 @pytest.mark.parametrize(

@@ -53,7 +53,10 @@ def test_summary_json_has_the_contract_keys(result):
     assert set(summary["wall_s"]) >= {"mesh", "compile", "assemble", "solve", "output", "total"}
     assert summary["versions"]["mpi_ranks"] == MPI.COMM_WORLD.size
     assert summary["scene"]["material"]["model"] == "neo-hookean"
-    assert summary["newton_its"]["total"] == sum(summary["newton_its"]["per_step"])
+    rows = parse_steps(f"{out}/steps.csv")
+    assert summary["newton_its"]["per_step"] == [r["newton_its"] for r in rows[1:]], \
+        "summary.json and steps.csv count the same Newton iterations"
+    assert summary["scene"]["time"]["steps"] == summary["steps"], "the echo is the scene run"
 
 
 def test_xdmf_is_read_back_by_meshio(result):
