@@ -31,46 +31,46 @@ lint: $(STAMP)
 keys: $(STAMP)
 	$(PY) scripts/scene_keys.py
 
-## make stress: the stress suite table (demos/stress_tests.py) in out/stress/stress.csv
+## make stress: the stress suite table (studies/stress.py) in out/stress/stress.csv
 stress: $(STAMP)
-	mpirun -n $(NP) $(PY) demos/stress_tests.py --out out/stress
+	mpirun -n $(NP) $(PY) studies/stress.py --out out/stress
 
 ## make compare: mass-spring against FEM on the cantilever (table, CSV, PNG in out/compare/)
 compare: $(STAMP)
-	mpirun -n $(NP) $(PY) demos/mass_spring_vs_fem.py --out out/compare
+	mpirun -n $(NP) $(PY) studies/mass_spring_vs_fem.py --out out/compare
 	cp out/compare/mass_spring_vs_fem.png docs/
 
 ## make solvers: every solver preset on the same steps (table, CSV, PNG in out/solvers/)
 solvers: $(STAMP)
-	mpirun -n $(NP) $(PY) demos/study_solvers.py --out out/solvers
+	mpirun -n $(NP) $(PY) studies/solvers.py --out out/solvers
 	cp out/solvers/solvers.png docs/
 
-## make bench: where the time of a step goes (demos/benchmark.py, out/bench/benchmark.json)
+## make bench: where the time of a step goes (studies/benchmark.py, out/bench/benchmark.json)
 bench: $(STAMP)
-	mpirun -n $(NP) $(PY) demos/benchmark.py --out out/bench
+	mpirun -n $(NP) $(PY) studies/benchmark.py --out out/bench
 
 ## make scaling: time per step against dofs, LU and AMG, 1 and 2 ranks (out/scaling/)
 scaling: $(STAMP)
-	$(PY) demos/study_scaling.py --out out/scaling
+	$(PY) studies/scaling.py --out out/scaling
 	cp out/scaling/scaling.png docs/
 
 ## make studies: the four convergence and accuracy studies (tables, CSV, PNG in out/)
 studies: time-convergence space-convergence verification speed-vs-error
 
 time-convergence: $(STAMP)
-	mpirun -n $(NP) $(PY) demos/study_time_convergence.py --out out/time
+	mpirun -n $(NP) $(PY) studies/time_convergence.py --out out/time
 	cp out/time/time_convergence.png docs/
 
 space-convergence: $(STAMP)
-	mpirun -n $(NP) $(PY) demos/study_space_convergence.py --out out/space
+	mpirun -n $(NP) $(PY) studies/space_convergence.py --out out/space
 	cp out/space/space_convergence.png docs/
 
 verification: $(STAMP)
-	mpirun -n $(NP) $(PY) demos/study_verification.py --out out/verification
+	mpirun -n $(NP) $(PY) studies/verification.py --out out/verification
 	cp out/verification/verification.png docs/
 
 speed-vs-error: $(STAMP)
-	mpirun -n $(NP) $(PY) demos/study_speed_vs_error.py --out out/speed
+	mpirun -n $(NP) $(PY) studies/speed_vs_error.py --out out/speed
 	cp out/speed/speed_vs_error.png docs/
 
 ## make pictures: ParaView (pvpython under xvfb-run) renders the demo result to docs/cantilever.png

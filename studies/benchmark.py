@@ -1,9 +1,10 @@
 r"""Benchmark: where the time of an implicit-Euler step goes, on the demo cantilever.
 
-Run with ``mpirun -n 2 python demos/benchmark.py --resolution 0.025 --out out/bench``
-(``make bench``). It runs ``demos/cantilever.py``'s scene (neo-Hookean, dt = 1/60 s) on a mesh
-of size ``--resolution`` for ``--steps`` steps with the solver ``--preset`` (default ``auto``:
-see ``solver.nonlinear.auto_preset``) and prints, and writes to ``benchmark.json``:
+Run with ``mpirun -n 2 python studies/benchmark.py --resolution 0.025 --out out/bench``
+(``make bench``). It runs the demo cantilever's scene (``demos/scenes/cantilever.toml``,
+neo-Hookean, dt = 1/60 s) on a mesh of size ``--resolution`` for ``--steps`` steps with the
+solver ``--preset`` (default ``auto``: see ``solver.presets.auto_preset``) and prints, and
+writes to ``benchmark.json``:
 
 * cells, dofs, ranks, the preset used;
 * wall time per phase, the slowest rank's: mesh, compile (forms, mass matrix, solver
@@ -21,16 +22,15 @@ Extra arguments are PETSc options for the step solver (``-ksp_type cg -pc_type h
 
 import argparse
 import json
-from dataclasses import replace
 from pathlib import Path
 
 from mpi4py import MPI
 from petsc4py import PETSc
 
 from solver.cli import split_petsc_options
-from solver.scene import MeshSpec, load_scene, with_overrides
 from solver.simulation import run
-from solver.studies import benchmark_record
+
+from study_tools import beam, benchmark_record
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--out", default="out/bench", help="output folder")
@@ -42,14 +42,9 @@ parser.add_argument("--xdmf", action="store_true", help="also write the XDMF tim
 args, extra = parser.parse_known_args()
 comm = MPI.COMM_WORLD
 
-scene = with_overrides(load_scene(Path(__file__).with_name("cantilever.toml")), args.steps,
-                       args.preset)
-scene = replace(
-    scene,
-    mesh=MeshSpec(generator="box", size=scene.mesh.size, resolution=args.resolution),
-    discretization=replace(scene.discretization, degree=args.degree),
-    output=replace(scene.output, xdmf=args.xdmf),
-)
+scene = beam({"time.steps": args.steps, "solver.preset": args.preset,
+              "mesh.resolution": args.resolution, "discretization.degree": args.degree,
+              "output.xdmf": args.xdmf})
 solver_options, _ = split_petsc_options(extra)
 result = run(scene, args.out, comm, petsc_options=solver_options)
 record = benchmark_record(result.summary, result.rows, comm)

@@ -1,7 +1,7 @@
 r"""Mass-spring against FEM on the cantilever: tip error against wall time.
 
-Run with ``mpirun -n 2 python demos/mass_spring_vs_fem.py --out out/compare``
-(``make compare``). The scene is the demo cantilever (``demos/cantilever.toml``: neo-Hookean,
+Run with ``mpirun -n 2 python studies/mass_spring_vs_fem.py --out out/compare``
+(``make compare``). The scene is the demo cantilever (``demos/scenes/cantilever.toml``: neo-Hookean,
 E = 0.5 MPa, nu = 0.35, clamped, falling under gravity, 30 implicit-Euler steps of 1/60 s),
 run as
 
@@ -15,16 +15,16 @@ table, writes ``compare.csv`` and plots error against time to ``mass_spring_vs_f
 """
 
 import argparse
-import dataclasses
 from pathlib import Path
 
 from mpi4py import MPI
 
 import numpy as np
 
-from solver.scene import MeshSpec, load_scene
+from solver.scene import with_changes
 from solver.simulation import run
-from solver.studies import finish_axes, markdown_table, save_figure, subplots, write_csv
+
+from study_tools import beam, finish_axes, markdown_table, save_figure, subplots, write_csv
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--out", default="out/compare", help="output folder")
@@ -35,14 +35,13 @@ parser.add_argument("--reference-size", type=float, default=None,
 args = parser.parse_args()
 OUT = Path(args.out)
 comm = MPI.COMM_WORLD
-base = load_scene(Path(__file__).with_name("cantilever.toml"))
+base = beam()
 
 
 def variant(method, degree, mass, size):
-    disc = dataclasses.replace(base.discretization, method=method, degree=degree, mass=mass)
-    mesh = MeshSpec(generator="box", size=base.mesh.size, resolution=size)
-    out = dataclasses.replace(base.output, xdmf=False)
-    return dataclasses.replace(base, discretization=disc, mesh=mesh, output=out)
+    return with_changes(base, {"discretization.method": method, "discretization.degree": degree,
+                               "discretization.mass": mass, "mesh.resolution": size,
+                               "output.xdmf": False})
 
 
 def tip(scene, name):

@@ -1,7 +1,7 @@
 r"""Scaling study: time per step against problem size, for LU and AMG, on 1 and 2 ranks.
 
-Run with ``python demos/study_scaling.py --out out/scaling`` (``make scaling``; it starts
-``mpirun`` itself). For every mesh size it runs ``demos/benchmark.py`` (the P1 cantilever,
+Run with ``python studies/scaling.py --out out/scaling`` (``make scaling``; it starts
+``mpirun`` itself). For every mesh size it runs ``studies/benchmark.py`` (the P1 cantilever,
 dt = 1/60 s, ``--steps`` steps, no XDMF) with the presets ``newton-lu`` (MUMPS) and
 ``newton-cg-gamg`` (CG + GAMG with the rigid-body near-nullspace) on 1 and 2 ranks, then prints
 a table, writes ``scaling.csv`` and plots time per step against dofs to ``scaling.png``. It
@@ -25,7 +25,14 @@ from pathlib import Path
 
 import numpy as np
 
-from solver.studies import finish_axes, markdown_table, save_figure, subplots, write_csv
+from study_tools import (
+    finish_axes,
+    markdown_table,
+    power_law_exponent,
+    save_figure,
+    subplots,
+    write_csv,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -50,7 +57,7 @@ def estimated_dofs(h):
 
 def benchmark(h, ranks, preset):
     out = OUT / "runs" / f"h{h:g}-np{ranks}-{preset}"
-    cmd = [sys.executable, str(ROOT / "demos" / "benchmark.py"), "--out", str(out),
+    cmd = [sys.executable, str(ROOT / "studies" / "benchmark.py"), "--out", str(out),
            "--resolution", str(h), "--steps", str(args.steps), "--preset", preset]
     if ranks > 1:
         cmd = ["mpirun", "-n", str(ranks), *cmd]
@@ -84,19 +91,11 @@ for h in args.resolutions:
                   f"{r['time_per_step_s']:8.3f} s/step", flush=True)
 
 
-def fit_exponent(points):
-    pts = [(d, t) for d, t in points if d >= args.fit_from]
-    if len(pts) < 2:
-        return float("nan")
-    x, y = np.log([p[0] for p in pts]), np.log([p[1] for p in pts])
-    return float(np.polyfit(x, y, 1)[0])
-
-
 findings = {}
 for ranks in args.ranks:
     amg = [(r["dofs"], r["time_per_step_s"]) for r in rows
            if r["preset"] == "newton-cg-gamg" and r["ranks"] == ranks]
-    findings[f"amg_exponent_np{ranks}"] = fit_exponent(amg)
+    findings[f"amg_exponent_np{ranks}"] = power_law_exponent(amg, args.fit_from)
     lu = {r["dofs"]: r["time_per_step_s"] for r in rows
           if r["preset"] == "newton-lu" and r["ranks"] == ranks}
     faster = [d for d, t in sorted(amg) if d in lu and t < lu[d]]

@@ -1,7 +1,7 @@
 r"""The solver families on the same time steps: which preset for which scene.
 
-Run with ``mpirun -n 2 python demos/study_solvers.py --out out/solvers`` (``make solvers``).
-Every preset of ``[solver] preset`` (see ``solver.nonlinear.PRESETS``) solves the same
+Run with ``mpirun -n 2 python studies/solvers.py --out out/solvers`` (``make solvers``).
+Every preset of ``[solver] preset`` (see ``solver.presets.PRESETS``) solves the same
 implicit-Euler minimisation ``g(u) = 1/(2h^2) ||u - y||_M^2 + Pi(u)`` on the same steps:
 
 * ``cantilever``: the demo beam (1 x 0.1 x 0.1 m, neo-Hookean, E = 0.5 MPa, nu = 0.35,
@@ -29,9 +29,9 @@ from mpi4py import MPI
 import numpy as np
 
 from solver.nonlinear import PRESETS
-from solver.scene import parse_scene
 from solver.simulation import run
-from solver.studies import markdown_table, nodal_values, save_figure, subplots, write_csv
+
+from study_tools import beam, markdown_table, nodal_values, save_figure, subplots, write_csv
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--out", default="out/solvers", help="output folder")
@@ -65,17 +65,10 @@ def scene(case, dt, steps, preset):
     material = {"model": "neo-hookean", "youngs_modulus": 5e5, "poisson_ratio": 0.35,
                 "density": 1000.0}
     material.update({k: v for k, v in change.items() if k != "resolution"})
-    return parse_scene({
-        "mesh": {"generator": "box", "size": [1.0, 0.1, 0.1],
-                 "resolution": change.get("resolution", H)},
-        "material": material,
-        "discretization": {"degree": 1},
-        "time": {"integrator": "implicit-euler", "dt": dt, "steps": steps, "max_cutbacks": 0},
-        "gravity": {"acceleration": [0.0, 0.0, -9.81]},
-        "dirichlet": [{"group": "xmin"}],
-        "solver": {"preset": preset},
-        "output": {"xdmf": False},
-    }, Path.cwd())
+    return beam({"mesh.resolution": change.get("resolution", H)}, material=material,
+                time={"integrator": "implicit-euler", "dt": dt, "steps": steps,
+                      "max_cutbacks": 0},
+                solver={"preset": preset}, output={"xdmf": False})
 
 
 def failure(summary):

@@ -1,6 +1,6 @@
 r"""Space convergence against a manufactured solution: observed orders of P1 and P2.
 
-Run with ``mpirun -n 2 python demos/study_space_convergence.py --out out/space``
+Run with ``mpirun -n 2 python studies/space_convergence.py --out out/space``
 (``make space-convergence``). The exact solution, on the beam ``[0, 1] x [0, 0.5] x [0, 0.5]``
 clamped at ``x = 0``, is
 
@@ -32,7 +32,9 @@ import ufl
 from solver import _compat, fem, kinematics
 from solver.integrators import ImplicitEuler
 from solver.scene import parse_scene
-from solver.studies import (
+from solver.timeloop import Stepper
+
+from study_tools import (
     error_norms,
     finish_axes,
     markdown_table,
@@ -41,7 +43,6 @@ from solver.studies import (
     subplots,
     write_csv,
 )
-from solver.timeloop import Stepper
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--out", default="out/space", help="output folder")

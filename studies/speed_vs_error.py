@@ -1,7 +1,7 @@
 r"""Speed against error on the cantilever: which discretisation reaches 1% and 5% cheapest.
 
-Run with ``mpirun -n 2 python demos/study_speed_vs_error.py --out out/speed``
-(``make speed-vs-error``). The scene is the demo cantilever (``demos/cantilever.toml``:
+Run with ``mpirun -n 2 python studies/speed_vs_error.py --out out/speed``
+(``make speed-vs-error``). The scene is the demo cantilever (``demos/scenes/cantilever.toml``:
 neo-Hookean, E = 0.5 MPa, nu = 0.35, clamped, falling under gravity for ``--end`` seconds),
 run as FEM P1 (consistent mass), FEM P2 and the mass-spring model over the mesh sizes
 ``--sizes``, the time steps ``--dt`` and the integrators ``--integrators`` (implicit Euler,
@@ -15,16 +15,17 @@ Prints the table with the cheapest configuration reaching 1% and 5% error, write
 """
 
 import argparse
-import dataclasses
 from pathlib import Path
 
 from mpi4py import MPI
 
 import numpy as np
 
-from solver.scene import MeshSpec, load_scene
+from solver.scene import with_changes
 from solver.simulation import run
-from solver.studies import (
+
+from study_tools import (
+    beam,
     finish_axes,
     markdown_table,
     pareto_front,
@@ -46,23 +47,19 @@ parser.add_argument("--reference-dt", type=float, default=1 / 480)
 args = parser.parse_args()
 OUT = Path(args.out)
 comm = MPI.COMM_WORLD
-base = load_scene(Path(__file__).with_name("cantilever.toml"))
+base = beam()
 MODELS = {"FEM P1": ("fem", 1), "FEM P2": ("fem", 2), "mass-spring": ("mass-spring", 1)}
 
 
 def simulate(model, size, dt, integrator="implicit-euler"):
     method, degree = MODELS[model]
     steps = round(args.end / dt)
-    scene = dataclasses.replace(
-        base,
-        mesh=MeshSpec(generator="box", size=base.mesh.size, resolution=size),
-        discretization=dataclasses.replace(base.discretization, method=method, degree=degree,
-                                           mass="lumped" if method == "mass-spring"
-                                           else "consistent"),
-        time=dataclasses.replace(base.time, integrator=integrator, dt=args.end / steps,
-                                 steps=steps),
-        output=dataclasses.replace(base.output, xdmf=False),
-    )
+    scene = with_changes(base, {
+        "mesh.resolution": size, "discretization.method": method,
+        "discretization.degree": degree,
+        "discretization.mass": "lumped" if method == "mass-spring" else "consistent",
+        "time.integrator": integrator, "time.dt": args.end / steps, "time.steps": steps,
+        "output.xdmf": False})
     name = f"{model.replace(' ', '-')}-h{size:g}-n{steps}-{integrator}"
     result = run(scene, OUT / "runs" / name, comm)
     assert result.status == "ok", f"{name}: {result.status}"

@@ -1,6 +1,6 @@
 r"""The stress suite: hard cases that break naive solvers, as one table.
 
-Run with ``mpirun -n 2 python demos/stress_tests.py --out out/stress`` (``make stress``); it
+Run with ``mpirun -n 2 python studies/stress.py --out out/stress`` (``make stress``); it
 prints a Markdown table and writes ``stress.csv``. Cases (a beam 1 x 0.1 x 0.1 m, rho = 1000):
 
 * explicit Euler on the cantilever: the largest step (halving from 1 ms) that survives 0.05 s
@@ -27,9 +27,9 @@ import numpy as np
 import ufl
 
 from solver import kinematics
-from solver.scene import parse_scene
 from solver.simulation import run
-from solver.studies import markdown_table, write_csv
+
+from study_tools import beam, markdown_table, write_csv
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--out", default="out/stress", help="output folder")
@@ -40,24 +40,14 @@ comm = MPI.COMM_WORLD
 H = args.resolution
 
 
-def scene(**sections):
-    """A beam scene; keyword arguments replace (or, given None, remove) sections."""
-    data = {
-        "mesh": {"generator": "box", "size": [1.0, 0.1, 0.1], "resolution": H},
-        "material": {"model": "neo-hookean", "youngs_modulus": 5e5, "poisson_ratio": 0.35,
-                     "density": 1000.0},
-        "discretization": {"degree": 1},
-        "time": {"integrator": "implicit-euler", "dt": 1 / 60, "steps": 10},
-        "gravity": {"acceleration": [0.0, 0.0, -9.81]},
-        "dirichlet": [{"group": "xmin"}],
-        "output": {"xdmf": False, "probes": {"tip": [1.0, 0.05, 0.05]}},
-    }
-    for key, value in sections.items():
-        if value is None:
-            data.pop(key)
-        else:
-            data[key] = value
-    return parse_scene(data, Path.cwd())
+def scene(resolution=None, **sections):
+    """The beam at mesh size ``resolution`` (default ``H``), 10 steps.
+
+    Keyword arguments replace (``None``: remove) whole sections.
+    """
+    defaults = {"time": {"integrator": "implicit-euler", "dt": 1 / 60, "steps": 10},
+                "output": {"xdmf": False, "probes": {"tip": [1.0, 0.05, 0.05]}}}
+    return beam({"mesh.resolution": resolution or H}, **{**defaults, **sections})
 
 
 rows = []
@@ -119,7 +109,7 @@ for nu in (0.49, 0.499):
     def sag(degree, resolution, name, nu=nu):
         sc = scene(material={"model": "neo-hookean", "youngs_modulus": 5e5,
                              "poisson_ratio": nu, "density": 1000.0},
-                   mesh={"generator": "box", "size": [1.0, 0.1, 0.1], "resolution": resolution},
+                   resolution=resolution,
                    discretization={"degree": degree},
                    time={"integrator": "quasi-static", "dt": 1.0, "steps": 4})
         return timed(sc, name)

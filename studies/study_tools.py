@@ -1,18 +1,48 @@
-"""What the study and benchmark scripts in ``demos/`` share.
+"""What the study and benchmark scripts in ``studies/`` share.
 
-Tables (rows are dictionaries with the same keys) as CSV for tools and Markdown for the README,
-figures with one look, error norms and observed orders, the Pareto front of speed against
-error, nodal values that compare across partitions, and the benchmark record of a run.
+The scenes of ``demos/scenes/`` (the beam is typed once, in ``cantilever.toml``), tables (rows
+are dictionaries with the same keys) as CSV for tools and Markdown for the README, figures with
+one look, error norms and observed orders, the Pareto front of speed against error, nodal
+values that compare across partitions, and the benchmark record of a run.
 """
 
 from __future__ import annotations
 
 import csv
-from collections.abc import Callable, Sequence
+import tomllib
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from solver.scene import Scene, parse_scene, with_changes
+
+SCENES = Path(__file__).resolve().parents[1] / "demos" / "scenes"
+"""The one folder of scene files."""
+
+
+def scene_data(name: str = "cantilever") -> dict[str, Any]:
+    """The TOML document of ``demos/scenes/<name>.toml``."""
+    with open(SCENES / f"{name}.toml", "rb") as f:
+        return tomllib.load(f)
+
+
+def beam(changes: Mapping[str, Any] | None = None, **sections: Any) -> Scene:
+    """The cantilever of ``demos/scenes/cantilever.toml``, changed.
+
+    Args:
+        changes: ``{"section.key": value}`` applied last (:func:`solver.scene.with_changes`).
+        sections: whole sections that replace the file's (``None`` removes one).
+    """
+    data = scene_data("cantilever")
+    for name, value in sections.items():
+        if value is None:
+            data.pop(name, None)
+        else:
+            data[name] = value
+    scene = parse_scene(data, SCENES, SCENES / "cantilever.toml")
+    return with_changes(scene, changes) if changes else scene
 
 Column = tuple[str, str, Callable[[Any], str]]
 """``(key, header, format)`` of one table column."""
@@ -206,3 +236,15 @@ def pareto_front(rows: Sequence[dict[str, Any]], cost: str, error: str) -> list[
         if not dominated:
             front.append(i)
     return front
+
+
+def power_law_exponent(points: Sequence[tuple[float, float]], min_size: float = 0.0) -> float:
+    """The exponent ``b`` of ``t = a n^b`` fitted (least squares in log-log) to ``(n, t)``.
+
+    Only points with ``n >= min_size`` count; fewer than two give ``nan``.
+    """
+    pts = [(n, t) for n, t in points if n >= min_size]
+    if len(pts) < 2:
+        return float("nan")
+    x, y = np.log([p[0] for p in pts]), np.log([p[1] for p in pts])
+    return float(np.polyfit(x, y, 1)[0])

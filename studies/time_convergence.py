@@ -1,6 +1,6 @@
 r"""Time convergence: observed orders of implicit Euler, BDF2 and explicit Euler in dt.
 
-Run with ``mpirun -n 2 python demos/study_time_convergence.py --out out/time``
+Run with ``mpirun -n 2 python studies/time_convergence.py --out out/time``
 (``make time-convergence``). The scene is smooth in time: a free beam (1 x 0.1 x 0.1 m, St.
 Venant-Kirchhoff, E = 0.1 MPa, nu = 0.3, rho = 1000, lumped mass so that the explicit
 integrator solves the same semi-discrete problem) set spinning at 2 rad/s about its centre; it
@@ -22,9 +22,10 @@ from mpi4py import MPI
 
 import numpy as np
 
-from solver.scene import parse_scene
 from solver.simulation import run
-from solver.studies import (
+
+from study_tools import (
+    beam,
     finish_axes,
     markdown_table,
     observed_orders,
@@ -49,16 +50,16 @@ comm = MPI.COMM_WORLD
 
 def tip(integrator, dt):
     steps = round(args.end / dt)
-    scene = parse_scene({
-        "mesh": {"generator": "box", "size": [1.0, 0.1, 0.1], "resolution": args.resolution},
-        "material": {"model": "stvk", "youngs_modulus": 1e5, "poisson_ratio": 0.3,
-                     "density": 1000.0},
-        "discretization": {"degree": 1, "mass": "lumped"},
-        "time": {"integrator": integrator, "dt": args.end / steps, "steps": steps,
-                 "max_cutbacks": 0},
-        "initial": {"angular_velocity": [0.0, 0.0, 2.0], "center": [0.5, 0.05, 0.05]},
-        "output": {"xdmf": False, "probes": {"corner": [1.0, 0.1, 0.1]}},
-    }, Path.cwd())
+    scene = beam(
+        {"mesh.resolution": args.resolution},
+        material={"model": "stvk", "youngs_modulus": 1e5, "poisson_ratio": 0.3,
+                  "density": 1000.0},
+        discretization={"degree": 1, "mass": "lumped"},
+        time={"integrator": integrator, "dt": args.end / steps, "steps": steps,
+              "max_cutbacks": 0},
+        gravity=None, dirichlet=None,
+        initial={"angular_velocity": [0.0, 0.0, 2.0], "center": [0.5, 0.05, 0.05]},
+        output={"xdmf": False, "probes": {"corner": [1.0, 0.1, 0.1]}})
     result = run(scene, OUT / "runs" / f"{integrator}-{steps}", comm)
     if result.status != "ok":
         raise SystemExit(f"{integrator} dt = {dt}: {result.status}")

@@ -1,6 +1,6 @@
 r"""Verification against closed forms: projectile, Euler-Bernoulli deflection, bending frequency.
 
-Run with ``mpirun -n 2 python demos/study_verification.py --out out/verification``
+Run with ``mpirun -n 2 python studies/verification.py --out out/verification``
 (``make verification``). Three checks, each against a formula:
 
 1. **Projectile.** A cube (0.2 m, neo-Hookean) thrown at ``theta = 60 deg`` with ``v0 = 5 m/s``,
@@ -32,9 +32,9 @@ from mpi4py import MPI
 
 import numpy as np
 
-from solver.scene import parse_scene
 from solver.simulation import run
-from solver.studies import finish_axes, markdown_table, save_figure, subplots, write_csv
+
+from study_tools import beam, finish_axes, markdown_table, save_figure, subplots, write_csv
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--out", default="out/verification", help="output folder")
@@ -58,15 +58,13 @@ H = SIDE / 2  # the cube [0, 0.2]^3: its centre of mass starts at (0.1, 0.1, 0.1
 v0 = [V0 * math.cos(THETA), 0.0, V0 * math.sin(THETA)]
 for dt in args.projectile_dt:
     steps = round(T_FLIGHT / dt)
-    scene = parse_scene({
-        "mesh": {"generator": "box", "size": [SIDE] * 3, "resolution": SIDE / 2},
-        "material": {"model": "neo-hookean", "youngs_modulus": 1e5, "poisson_ratio": 0.3,
-                     "density": 1000.0},
-        "time": {"integrator": "implicit-euler", "dt": dt, "steps": steps},
-        "gravity": {"acceleration": [0.0, 0.0, -G]},
-        "initial": {"velocity": v0},
-        "output": {"xdmf": False},
-    }, Path.cwd())
+    scene = beam(  # the beam's scene on a cube, free, thrown
+        {"mesh.size": [SIDE] * 3, "mesh.resolution": SIDE / 2},
+        material={"model": "neo-hookean", "youngs_modulus": 1e5, "poisson_ratio": 0.3,
+                  "density": 1000.0},
+        time={"integrator": "implicit-euler", "dt": dt, "steps": steps},
+        gravity={"acceleration": [0.0, 0.0, -G]}, dirichlet=None,
+        initial={"velocity": v0}, output={"xdmf": False})
     result = run(scene, OUT / "runs" / f"projectile-{steps}", comm)
     assert result.status == "ok", result.status
     last = result.rows[-1]
@@ -88,17 +86,15 @@ W_EB = RHO * G_SMALL * AREA * L**4 / (8 * E * I_AREA)
 TIMOSHENKO = 1 + 4 * E * I_AREA / ((5 / 6) * (E / 2) * AREA * L * L)
 
 
-def beam(degree, size, integrator, dt, steps, name):
-    scene = parse_scene({
-        "mesh": {"generator": "box", "size": [L, B, B], "resolution": size},
-        "material": {"model": "neo-hookean", "youngs_modulus": E, "poisson_ratio": 0.0,
-                     "density": RHO},
-        "discretization": {"degree": degree},
-        "time": {"integrator": integrator, "dt": dt, "steps": steps},
-        "gravity": {"acceleration": [0.0, 0.0, -G_SMALL]},
-        "dirichlet": [{"group": "xmin"}],
-        "output": {"xdmf": False, "probes": {"tip": [L, B / 2, B / 2]}},
-    }, Path.cwd())
+def eb_beam(degree, size, integrator, dt, steps, name):
+    scene = beam(
+        {"mesh.size": [L, B, B], "mesh.resolution": size},
+        material={"model": "neo-hookean", "youngs_modulus": E, "poisson_ratio": 0.0,
+                  "density": RHO},
+        discretization={"degree": degree},
+        time={"integrator": integrator, "dt": dt, "steps": steps},
+        gravity={"acceleration": [0.0, 0.0, -G_SMALL]},
+        output={"xdmf": False, "probes": {"tip": [L, B / 2, B / 2]}})
     result = run(scene, OUT / "runs" / name, comm)
     assert result.status == "ok", f"{name}: {result.status}"
     return result
@@ -106,7 +102,7 @@ def beam(degree, size, integrator, dt, steps, name):
 
 for degree in (1, 2):
     for size in args.beam_sizes:
-        result = beam(degree, size, "quasi-static", 1.0, 1, f"eb-p{degree}-{size:g}")
+        result = eb_beam(degree, size, "quasi-static", 1.0, 1, f"eb-p{degree}-{size:g}")
         w = -result.summary["probes"]["tip"][2]
         rows.append({"check": "euler-bernoulli", "variant": f"P{degree} h={size:g}",
                      "quantity": "tip deflection (m)", "measured": w, "expected": W_EB,
@@ -116,12 +112,12 @@ for degree in (1, 2):
 # -- 3. bending frequency and implicit-Euler damping ------------------------------------------
 OMEGA_1 = 1.875**2 * math.sqrt(E * I_AREA / (RHO * AREA * L**4))
 # the oscillation is about the static deflection of the same P2 beam
-w_static = -beam(2, args.frequency_size, "quasi-static", 1.0, 1, "freq-static").summary[
+w_static = -eb_beam(2, args.frequency_size, "quasi-static", 1.0, 1, "freq-static").summary[
     "probes"]["tip"][2]
 freq_rows = []
 for dt in args.frequency_dt:
     steps = round(args.periods * 2 * math.pi / OMEGA_1 / dt)
-    result = beam(2, args.frequency_size, "implicit-euler", dt, steps, f"freq-{steps}")
+    result = eb_beam(2, args.frequency_size, "implicit-euler", dt, steps, f"freq-{steps}")
     t = np.array([r["t"] for r in result.rows])
     w = np.array([r["tip_uz"] for r in result.rows])
     # oscillation about the static deflection: peaks of the deflection (local maxima of -w)

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
 import sys
 import tempfile
+import tomllib
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -57,18 +59,20 @@ def mpi_env() -> dict[str, str]:
     return out
 
 
+SCENES = ROOT / "demos" / "scenes"
+sys.path.insert(0, str(ROOT / "studies"))  # the studies' shared module, study_tools
+
+
 def beam_scene(**sections: Any) -> dict[str, Any]:
-    """A small cantilever scene as a TOML-like dict; keyword arguments replace sections."""
-    data: dict[str, Any] = {
-        "mesh": {"generator": "box", "size": [1.0, 0.1, 0.1], "resolution": 0.1},
-        "material": {"model": "neo-hookean", "youngs_modulus": 5e5, "poisson_ratio": 0.35,
-                     "density": 1000.0},
-        "discretization": {"degree": 1, "mass": "consistent"},
-        "time": {"integrator": "implicit-euler", "dt": 1.0 / 60.0, "steps": 5},
-        "gravity": {"acceleration": [0.0, 0.0, -9.81]},
-        "dirichlet": [{"group": "xmin"}],
-        "output": {"xdmf": False, "probes": {"tip": [1.0, 0.05, 0.05]}},
-    }
+    """The demo cantilever (``demos/scenes/cantilever.toml``, the beam typed once), small.
+
+    Mesh size 0.1, 5 steps, no XDMF; keyword arguments replace (``None``: remove) sections.
+    """
+    with open(SCENES / "cantilever.toml", "rb") as f:
+        data: dict[str, Any] = tomllib.load(f)
+    data["mesh"]["resolution"] = 0.1
+    data["time"] = {"integrator": "implicit-euler", "dt": 1.0 / 60.0, "steps": 5}
+    data["output"] = {"xdmf": False, "probes": data["output"]["probes"]}
     for key, value in sections.items():
         if value is None:
             data.pop(key, None)
@@ -87,6 +91,79 @@ def make_problem(scene: Scene) -> Any:
     from solver import fem
 
     return fem.build(scene, MPI.COMM_WORLD, implicit=False, petsc_options={}).problem
+
+
+def run_script(script: str, out: Path, np: int = 1, *args: str,
+               timeout: float = 600) -> subprocess.CompletedProcess[str]:
+    """Run ``python SCRIPT --out OUT ARGS`` as a user does (``mpirun -n np`` if np > 1).
+
+    ``script`` is a path relative to the repository, e.g. ``demos/cantilever.py``.
+    """
+    cmd = [sys.executable, str(ROOT / script), "--out", str(out), *args]
+    if np > 1:
+        cmd = ["mpirun", "-n", str(np), *cmd]
+    env = {**os.environ, **mpi_env(), "PYTHONPATH": str(ROOT)}
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env,
+                          cwd=ROOT, check=False)
+
+
+def write_scene(path: Path, data: dict[str, Any]) -> Path:
+    """Write a TOML-like dict as a TOML file (the small subset the scenes use)."""
+
+    def value(v: Any) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, list):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        if isinstance(v, dict):
+            return "{ " + ", ".join(f"{k} = {value(x)}" for k, x in v.items()) + " }"
+        if isinstance(v, float) and v != v:
+            return "nan"
+        if isinstance(v, float) and abs(v) == float("inf"):
+            return "inf" if v > 0 else "-inf"
+        return repr(v)
+
+    lines = []
+    for section, content in data.items():
+        tables = content if isinstance(content, list) else [content]
+        for table in tables:
+            lines.append(f"[[{section}]]" if isinstance(content, list) else f"[{section}]")
+            lines += [f"{k} = {value(v)}" for k, v in table.items()]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def write_gmsh_box(path: Path, hexahedra: bool, groups: bool) -> None:
+    """Write a unit-cube .msh on rank 0: hexahedra or tetrahedra, with or without groups."""
+    if MPI.COMM_WORLD.rank == 0:
+        import gmsh
+
+        gmsh.initialize()
+        try:
+            gmsh.option.setNumber("General.Terminal", 0)
+            gmsh.model.add("cube")
+            gmsh.model.occ.addBox(0, 0, 0, 1, 1, 1)
+            gmsh.model.occ.synchronize()
+            if hexahedra:
+                for _, tag in gmsh.model.getEntities(1):
+                    gmsh.model.mesh.setTransfiniteCurve(tag, 3)
+                for dim, tag in gmsh.model.getEntities(2):
+                    gmsh.model.mesh.setTransfiniteSurface(tag)
+                    gmsh.model.mesh.setRecombine(dim, tag)
+                gmsh.model.mesh.setTransfiniteVolume(1)
+                gmsh.model.mesh.setRecombine(3, 1)
+            if groups:
+                gmsh.model.setPhysicalName(3, gmsh.model.addPhysicalGroup(3, [1]), "body")
+            else:
+                gmsh.option.setNumber("Mesh.SaveAll", 1)
+            gmsh.option.setNumber("Mesh.CharacteristicLengthMax", 0.5)
+            gmsh.model.mesh.generate(3)
+            gmsh.write(str(path))
+        finally:
+            gmsh.finalize()
+    MPI.COMM_WORLD.barrier()
 
 
 def run_cli(*args: str, np: int = 1, timeout: float = 120) -> subprocess.CompletedProcess[str]:

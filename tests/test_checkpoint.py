@@ -13,8 +13,7 @@ from mpi4py import MPI
 
 import meshio
 import pytest
-from conftest import ROOT, beam_scene, make_scene, mpi_env
-from test_cli import write_scene
+from conftest import ROOT, beam_scene, make_scene, mpi_env, write_scene
 
 from solver.output import parse_steps
 from solver.scene import with_overrides

@@ -6,38 +6,10 @@ import json
 
 import numpy as np
 import pytest
-from conftest import DATA, ROOT, beam_scene, run_cli
+from conftest import ROOT, SCENES, beam_scene, run_cli, write_scene
 
 from solver.cli import split_petsc_options
 from solver.presets import parse_petsc_args
-
-
-def write_scene(path, data):
-    """Write a TOML-like dict as a TOML file (the small subset the scenes use)."""
-
-    def value(v):
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, str):
-            return json.dumps(v)
-        if isinstance(v, list):
-            return "[" + ", ".join(value(x) for x in v) + "]"
-        if isinstance(v, dict):
-            return "{ " + ", ".join(f"{k} = {value(x)}" for k, x in v.items()) + " }"
-        if isinstance(v, float) and v != v:
-            return "nan"
-        if isinstance(v, float) and abs(v) == float("inf"):
-            return "inf" if v > 0 else "-inf"
-        return repr(v)
-
-    lines = []
-    for section, content in data.items():
-        tables = content if isinstance(content, list) else [content]
-        for table in tables:
-            lines.append(f"[[{section}]]" if isinstance(content, list) else f"[{section}]")
-            lines += [f"{k} = {value(v)}" for k, v in table.items()]
-    path.write_text("\n".join(lines) + "\n")
-    return path
 
 
 def bad(**changes):
@@ -91,7 +63,7 @@ def test_bad_input_under_mpirun_neither_hangs_nor_repeats(tmp_path, case):
     [("hex", "only 4-node tetrahedra"), ("nogroups", "no volume physical group")],
 )
 def test_unusable_meshes_are_one_line_errors_on_two_ranks(tmp_path, case, needle):
-    from test_meshes import write_gmsh_box
+    from conftest import write_gmsh_box
 
     mesh = tmp_path / f"{case}.msh"
     write_gmsh_box(mesh, hexahedra=case == "hex", groups=case == "hex")
@@ -127,7 +99,7 @@ def test_missing_scene_file_and_unwritable_out(tmp_path):
 
 @pytest.mark.serial
 def test_one_and_two_ranks_give_the_same_summary(tmp_path):
-    scene = DATA / "reference" / "cantilever.toml"
+    scene = SCENES / "reference_cantilever.toml"
     summaries = []
     for np_ in (1, 2):
         out = tmp_path / f"np{np_}"
@@ -149,7 +121,7 @@ def test_one_and_two_ranks_give_the_same_summary(tmp_path):
 
 @pytest.mark.serial
 def test_petsc_options_reach_the_step_solver(tmp_path):
-    scene = DATA / "reference" / "cantilever.toml"
+    scene = SCENES / "reference_cantilever.toml"
     out = tmp_path / "o"
     proc = run_cli("run", str(scene), "--out", str(out), "--steps", "2",
                    "-elasto_snes_max_it", "1", "-snes_rtol", "1e-3")
@@ -239,7 +211,7 @@ def test_validate_reports_every_problem_at_once(tmp_path, np_):
         assert sum(needle in line for line in lines) == 1, f"{needle!r} not once in {lines}"
     assert next(line for line in lines if "problem(s)" in line).endswith(": 8 problem(s)")
     assert sum(line.startswith("error: ") for line in lines) == 8, "printed once (rank 0)"
-    good = run_cli("validate", str(ROOT / "demos" / "cantilever.toml"), np=np_)
+    good = run_cli("validate", str(ROOT / "demos" / "scenes" / "cantilever.toml"), np=np_)
     assert good.returncode == 0, good.stderr
     assert "valid" in good.stdout and "groups: body, xmax, xmin" in good.stdout
 
@@ -276,3 +248,49 @@ def test_form_compilation_does_not_flood_the_terminal(tmp_path):
     proc = run_cli("run", str(scene), "--out", str(tmp_path / "o"), "--steps", "1")
     assert proc.returncode == 0, proc.stderr
     assert "INFO:" not in proc.stderr and "build_ext" not in proc.stderr, proc.stderr[:500]
+
+
+@pytest.mark.serial
+def test_a_scene_meshed_from_a_geo_source_runs_on_one_and_two_ranks(tmp_path):
+    scene = ROOT / "demos" / "scenes" / "cook.toml"
+    corners = []
+    for np_ in (1, 2):
+        out = tmp_path / f"np{np_}"
+        proc = run_cli("run", str(scene), "--out", str(out), "--steps", "2", np=np_)
+        assert proc.returncode == 0, proc.stderr
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["status"] == "ok" and summary["cells"] == 1343
+        assert summary["scene"]["mesh"]["file"].endswith("meshes/cook.geo")
+        corners.append(np.array(summary["probes"]["corner"]))
+    assert corners[0][1] > 1e-3, "the sheared corner moved up"
+    assert np.allclose(corners[0], corners[1], rtol=1e-8, atol=1e-12), "1 and 2 ranks agree"
+
+
+@pytest.mark.serial
+def test_the_summary_echoes_the_scene_that_ran(tmp_path):
+    scene = write_scene(tmp_path / "s.toml", beam_scene())
+    proc = run_cli("run", str(scene), "--out", str(tmp_path / "o"), "--steps", "3",
+                   "--preset", "lbfgs")
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert summary["steps"] == 3 and summary["scene"]["time"]["steps"] == 3, "not the file's 5"
+    assert summary["scene"]["solver"]["preset"] == "lbfgs"
+    assert summary["scene"]["mesh"]["resolution"] == 0.1
+
+
+@pytest.mark.serial
+def test_a_geo_that_runs_a_command_is_refused_unless_trusted(tmp_path):
+    marker = tmp_path / "owned"
+    geo = tmp_path / "evil.geo"
+    geo.write_text((ROOT / "meshes" / "beam.geo").read_text()
+                   + f'SystemCall "touch {marker}";\n')
+    scene = write_scene(tmp_path / "s.toml", beam_scene(mesh={"file": "evil.geo",
+                                                              "resolution": 0.1}))
+    for command in (["validate", str(scene)], ["run", str(scene), "--out", str(tmp_path / "o")]):
+        proc = run_cli(*command)
+        assert proc.returncode == 2 and "--trust-scene" in proc.stderr, proc.stderr
+        assert "Traceback" not in proc.stderr and not marker.exists(), "nothing ran"
+    trusted = run_cli("run", str(scene), "--out", str(tmp_path / "t"), "--steps", "1",
+                      "--trust-scene")
+    assert trusted.returncode == 0, trusted.stderr
+    assert marker.exists(), "the user vouched for the scene"

@@ -8,8 +8,7 @@ from mpi4py import MPI
 
 import numpy as np
 import pytest
-from conftest import beam_scene, make_scene, run_cli
-from test_cli import write_scene
+from conftest import beam_scene, make_scene, run_cli, write_scene
 
 from solver.integrators import ExplicitEuler, ImplicitEuler, State, SymplecticEuler
 from solver.mass_spring import MassSpringModel, SpringEnergy, Springs, spring_network
@@ -146,7 +145,6 @@ def test_mass_spring_on_two_ranks_is_computed_on_rank_0(tmp_path):
         summaries.append(json.loads((tmp_path / f"o{np_}" / "summary.json").read_text()))
     assert summaries[1]["computed_on"] == "rank 0" and summaries[1]["versions"]["mpi_ranks"] == 2
     assert summaries[1]["probes"] == summaries[0]["probes"], "the same serial computation"
-    assert MPI.COMM_WORLD.size == 1
 
 
 def test_spring_damping_derivatives_and_dissipation():

@@ -8,7 +8,7 @@ import dolfinx.fem
 import numpy as np
 import pytest
 import ufl
-from conftest import ROOT
+from conftest import ROOT, write_gmsh_box
 
 from solver import meshes
 
@@ -56,37 +56,6 @@ def test_msh_problems_are_reported(shared_tmp):
     MPI.COMM_WORLD.barrier()
     with pytest.raises(meshes.MeshError, match=r"garbage\.msh"):
         meshes.read_msh(garbage)
-
-
-def write_gmsh_box(path, hexahedra: bool, groups: bool) -> None:
-    """Write a unit-cube .msh on rank 0: hexahedra or tetrahedra, with or without groups."""
-    if MPI.COMM_WORLD.rank == 0:
-        import gmsh
-
-        gmsh.initialize()
-        try:
-            gmsh.option.setNumber("General.Terminal", 0)
-            gmsh.model.add("cube")
-            gmsh.model.occ.addBox(0, 0, 0, 1, 1, 1)
-            gmsh.model.occ.synchronize()
-            if hexahedra:
-                for _, tag in gmsh.model.getEntities(1):
-                    gmsh.model.mesh.setTransfiniteCurve(tag, 3)
-                for dim, tag in gmsh.model.getEntities(2):
-                    gmsh.model.mesh.setTransfiniteSurface(tag)
-                    gmsh.model.mesh.setRecombine(dim, tag)
-                gmsh.model.mesh.setTransfiniteVolume(1)
-                gmsh.model.mesh.setRecombine(3, 1)
-            if groups:
-                gmsh.model.setPhysicalName(3, gmsh.model.addPhysicalGroup(3, [1]), "body")
-            else:
-                gmsh.option.setNumber("Mesh.SaveAll", 1)
-            gmsh.option.setNumber("Mesh.CharacteristicLengthMax", 0.5)
-            gmsh.model.mesh.generate(3)
-            gmsh.write(str(path))
-        finally:
-            gmsh.finalize()
-    MPI.COMM_WORLD.barrier()
 
 
 def test_hexahedral_mesh_is_refused(shared_tmp):

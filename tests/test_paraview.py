@@ -14,9 +14,7 @@ import subprocess
 import meshio
 import numpy as np
 import pytest
-from conftest import ROOT, beam_scene
-from test_cli import write_scene
-from test_demos import run_demo
+from conftest import ROOT, beam_scene, run_script, write_scene
 
 from solver.output import parse_steps
 
@@ -47,7 +45,7 @@ def last_displacement(xdmf):
 
 
 def test_paraview_reads_the_demo_output(tmp_path):
-    proc = run_demo("cantilever.py", tmp_path, 2, "--steps", "6")
+    proc = run_script("demos/cantilever.py", tmp_path, 2, "--steps", "6")
     assert proc.returncode == 0, proc.stderr[-2000:]
     seen = json.loads(pvpython("pv_check.py", tmp_path / "displacement.xdmf").stdout)
     summary = json.loads((tmp_path / "summary.json").read_text())
@@ -92,7 +90,7 @@ def test_p2_results_are_p1_interpolants_in_xdmf_and_say_so(tmp_path):
 
 
 def test_render_writes_a_picture(tmp_path):
-    proc = run_demo("cantilever.py", tmp_path, 1, "--steps", "3")
+    proc = run_script("demos/cantilever.py", tmp_path, 1, "--steps", "3")
     assert proc.returncode == 0, proc.stderr[-2000:]
     png = tmp_path / "picture.png"
     pvpython("pv_render.py", tmp_path / "displacement.xdmf", png)

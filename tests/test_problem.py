@@ -155,8 +155,7 @@ def test_a_new_material_value_reuses_the_compiled_kernels(tmp_path):
     import subprocess
     import sys
 
-    from conftest import ROOT, beam_scene, mpi_env
-    from test_cli import write_scene
+    from conftest import ROOT, beam_scene, mpi_env, write_scene
 
     env = {**os.environ, **mpi_env(), "XDG_CACHE_HOME": str(tmp_path / "cache")}
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")

@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
-from conftest import DATA
+from conftest import DATA, SCENES
 
 from solver.scene import load_scene
 from solver.simulation import run
@@ -17,7 +17,7 @@ from solver.simulation import run
 
 def test_cantilever_tip_history_matches_three_independent_codes(shared_tmp):
     ref = json.loads((DATA / "reference" / "cantilever_h0.05_tip_uz.json").read_text())
-    result = run(load_scene(DATA / "reference" / "cantilever.toml"), shared_tmp)
+    result = run(load_scene(SCENES / "reference_cantilever.toml"), shared_tmp)
     assert result.status == "ok"
     assert result.summary["cells"] == 434
     ours = np.array([row["tip_uz"] for row in result.rows[1:]])

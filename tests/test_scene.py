@@ -93,7 +93,7 @@ def test_steps_override():
 
 
 def test_the_demo_scenes_are_valid():
-    for path in sorted((ROOT / "demos").glob("*.toml")):
+    for path in sorted((ROOT / "demos" / "scenes").glob("*.toml")):
         assert load_scene(path).time.steps > 0
 
 

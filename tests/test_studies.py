@@ -1,12 +1,13 @@
-"""Study tables: CSV round trip and Markdown layout."""
+"""The studies' shared tools (studies/study_tools.py): tables, fits, fronts, scenes."""
 
 from __future__ import annotations
 
 import csv
 
 import numpy as np
+import pytest
 
-from solver.studies import markdown_table, nodal_values, write_csv
+from study_tools import beam, markdown_table, nodal_values, power_law_exponent, write_csv
 
 
 def test_csv_and_markdown(tmp_path):
@@ -47,7 +48,7 @@ def test_nodal_values_are_ordered_by_coordinates_on_every_rank():
 
 
 def test_observed_orders_and_pareto_front():
-    from solver.studies import observed_orders, pareto_front
+    from study_tools import observed_orders, pareto_front
 
     h = [0.4, 0.2, 0.1]
     assert np.allclose(observed_orders(h, [3 * x**2 for x in h]), [2.0, 2.0])
@@ -55,3 +56,21 @@ def test_observed_orders_and_pareto_front():
     rows = [{"c": 1.0, "e": 0.5}, {"c": 2.0, "e": 0.1}, {"c": 3.0, "e": 0.2},
             {"c": 1.0, "e": 0.6}, {"c": 5.0, "e": 0.01}]
     assert pareto_front(rows, "c", "e") == [0, 1, 4]
+
+
+def test_power_law_exponent_of_a_known_law():
+    n = [1e3, 1e4, 1e5, 1e6]
+    assert power_law_exponent([(x, 2e-4 * x**1.15) for x in n]) == pytest.approx(1.15)
+    assert power_law_exponent([(x, 3.0 / x) for x in n], min_size=1e4) == pytest.approx(-1.0)
+    assert np.isnan(power_law_exponent([(1e3, 1.0)])), "one point fits nothing"
+
+
+def test_the_studies_start_from_the_demo_scene():
+    from conftest import SCENES
+
+    from solver.scene import load_scene
+
+    assert beam() == load_scene(SCENES / "cantilever.toml"), "the beam is typed once"
+    changed = beam({"mesh.resolution": 0.025}, gravity=None)
+    assert changed.mesh.resolution == 0.025 and changed.gravity is None
+    assert changed.material == beam().material
