@@ -27,7 +27,7 @@ from typing import Any
 
 from solver.integrators import EXPLICIT_INTEGRATORS, INTEGRATORS
 from solver.materials import MATERIALS, lame_parameters
-from solver.presets import PRESET_NAMES
+from solver.presets import PRESET_NAMES, scene_option_problem
 
 
 class SceneError(ValueError):
@@ -217,6 +217,16 @@ class Section:
     help: str = ""
 
 
+MAX_STEPS = 10_000_000
+"""The most steps a scene may ask for."""
+
+MAX_QUADRATURE_DEGREE = 12
+"""The highest quadrature degree (degree 50 takes 50 s and 2.6 GB to compile)."""
+
+MIN_DT = 1e-100
+"""The smallest step: ``1/dt^2`` (and that of 40 cutbacks) stays a finite number."""
+
+
 def _positive(v: float) -> bool:
     return v > 0
 
@@ -256,7 +266,9 @@ SCHEMA: tuple[Section, ...] = (
         Key("dt", "number", REQUIRED, POSITIVE, units="s", help="the (largest) step"),
         Key("end", "number", check=POSITIVE, units="s",
             help="the final time, a whole number of steps (or give `steps`)"),
-        Key("steps", "integer", check=AT_LEAST_ONE, help="the number of steps (or give `end`)"),
+        Key("steps", "integer", check=(lambda v: 1 <= v <= MAX_STEPS,
+                                       f"must be in [1, {MAX_STEPS}]"),
+            help="the number of steps (or give `end`)"),
         Key("max_cutbacks", "integer", 8, (lambda v: 0 <= v <= 40, "must be in [0, 40]"),
             help="halvings of a failed step before the run stops"),
     ), required=True),
@@ -268,7 +280,9 @@ SCHEMA: tuple[Section, ...] = (
         Key("mass", "choice", lambda s: None, choices=lambda: ("consistent", "lumped"),
             help='`"consistent"` or `"lumped"` (HRZ diagonal); default `"lumped"` for explicit '
             'integrators and the mass-spring model, else `"consistent"`'),
-        Key("quadrature_degree", "integer", check=NON_NEGATIVE,
+        Key("quadrature_degree", "integer",
+            check=(lambda v: 0 <= v <= MAX_QUADRATURE_DEGREE,
+                   f"must be in [0, {MAX_QUADRATURE_DEGREE}]"),
             help="of the elastic forms (default P1: 1; P2: `linear` 2, others 4)"),
         Key("spring_damping", "number", 0.0, NON_NEGATIVE, units="N s/m",
             help="dashpots along the springs (mass-spring only)"),
@@ -366,8 +380,13 @@ def _points(v: Any, where: str) -> dict[str, list[float]]:
 def _options(v: Any, where: str) -> dict[str, str]:
     if not isinstance(v, dict) or any(isinstance(x, dict | list) for x in v.values()):
         raise SceneError(f"{where} must be a table of PETSc option = value")
-    return {str(k).lstrip("-"): str(x).lower() if isinstance(x, bool) else str(x)
-            for k, x in v.items()}
+    out = {str(k).lstrip("-"): str(x).lower() if isinstance(x, bool) else str(x)
+           for k, x in v.items()}
+    for name, value in out.items():
+        problem = scene_option_problem(name, value)
+        if problem is not None:
+            raise SceneError(f"{where}.{name} {problem}")
+    return out
 
 
 def _scalar(kind: str, v: Any, where: str) -> Any:
@@ -476,7 +495,9 @@ def _whole_steps(values: dict[str, Any]) -> list[str]:
     if "end" not in time or "dt" not in time or "steps" in time:
         return []
     ratio = time["end"] / time["dt"]
-    steps = round(ratio) if math.isfinite(ratio) else 0
+    if not math.isfinite(ratio) or ratio > MAX_STEPS:
+        return [f"time.end / time.dt = {ratio:g} steps; at most {MAX_STEPS} are allowed"]
+    steps = round(ratio)
     if steps < 1 or abs(ratio - steps) > 1e-6 * max(1.0, ratio):
         return [f"time.end = {time['end']} is not a whole number of steps of "
                 f"time.dt = {time['dt']}"]
@@ -547,7 +568,15 @@ def _lame_finite(values: dict[str, Any]) -> list[str]:
     return []
 
 
+def _small_dt(values: dict[str, Any]) -> list[str]:
+    dt = values.get("time", {}).get("dt")
+    if dt is not None and dt < MIN_DT:
+        return [f"time.dt must be >= {MIN_DT:g} s (1/dt^2 must stay a number), got {dt}"]
+    return []
+
+
 RULES: tuple[Rule, ...] = (
+    Rule("time: 1/dt^2 is a number", _small_dt),
     _exactly_one("mesh", "file", "generator"),
     Rule("mesh: keys of the mesh source", _mesh_keys),
     _exactly_one("time", "end", "steps"),
@@ -614,7 +643,10 @@ def _canonical(values: dict[str, Any]) -> dict[str, Any]:
     """Fill the defaults that depend on other sections; ``end`` becomes ``steps``."""
     time = values.get("time", {})
     if "end" in time and "dt" in time and "steps" not in time:
-        time["steps"] = round(time.pop("end") / time["dt"])
+        ratio = time["end"] / time["dt"]
+        if math.isfinite(ratio) and ratio <= MAX_STEPS:
+            time["steps"] = round(ratio)
+            time.pop("end")
     disc = values.get("discretization")
     if disc is not None and disc.get("mass") is None:
         explicit = time.get("integrator") in EXPLICIT_INTEGRATORS
@@ -822,6 +854,8 @@ def with_overrides(scene: Scene, steps: int | None = None, preset: str | None = 
     if steps is not None:
         if steps < 1:
             raise SceneError(f"--steps must be >= 1, got {steps}")
+        if steps > MAX_STEPS:
+            raise SceneError(f"--steps must be at most {MAX_STEPS}, got {steps}")
         scene = with_changes(scene, {"time.steps": steps})
     if preset is not None:
         if scene.discretization.method == "mass-spring":
