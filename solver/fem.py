@@ -8,6 +8,7 @@ picks the concrete solver preset (``auto`` by the number of dofs).
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -136,6 +137,34 @@ class _Fields:
         return self.writer.vtx_path
 
 
+_STALE_BUILD = re.compile(r"remove (\S+\.c)\b")
+
+
+def compiled(make: Callable[[], Any]) -> Any:
+    """``make()``, once more after removing an unfinished FFCx build it waited for in vain.
+
+    A run killed while FFCx compiled a form leaves the form's ``.c`` file in the cache without
+    its ``.c.cached`` mark; every later run waits for the mark, then fails with a
+    ``TimeoutError`` naming the file. The file is removed and the forms built again.
+    """
+    try:
+        return make()
+    except Exception as err:
+        stale = _STALE_BUILD.search(str(err))
+        if "timed out" not in str(err):
+            raise
+        if stale:
+            Path(stale.group(1)).unlink(missing_ok=True)
+        try:
+            return make()
+        except Exception as again:
+            if "timed out" in str(again):
+                where = stale.group(1) if stale else "the FFCx cache (~/.cache/fenics)"
+                raise ValueError(f"an unfinished form build in {where} blocks compiling: "
+                                 "delete it and run again") from None
+            raise
+
+
 def build(scene: Any, comm: MPI.Comm, implicit: bool, petsc_options: dict[str, str],
           merit: str = "energy", timer: Callable[[str, float], None] | None = None,
           mesh_data: meshes.MeshData | None = None) -> FemModel:
@@ -144,10 +173,10 @@ def build(scene: Any, comm: MPI.Comm, implicit: bool, petsc_options: dict[str, s
         mesh_data = meshes.from_spec(scene.mesh, comm)
     m, d = scene.material, scene.discretization
     material = make_material(m.model, m.youngs_modulus, m.poisson_ratio)
-    problem = Problem(mesh_data, material, m.density, degree=d.degree, mass=d.mass,
-                      quadrature_degree=d.quadrature_degree, dirichlet=scene.dirichlet,
-                      loads=Loads(scene.gravity, tuple((t.group, t.value)
-                                                       for t in scene.traction)))
+    problem = compiled(lambda: Problem(
+        mesh_data, material, m.density, degree=d.degree, mass=d.mass,
+        quadrature_degree=d.quadrature_degree, dirichlet=scene.dirichlet,
+        loads=Loads(scene.gravity, tuple((t.group, t.value) for t in scene.traction))))
     solver = None
     if implicit:
         dofs = problem.V.dofmap.index_map.size_global * problem.V.dofmap.index_map_bs

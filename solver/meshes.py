@@ -147,6 +147,23 @@ def _msh_builder(path: str | Path) -> tuple[Any, str]:
     return build, str(path)
 
 
+MAX_CELLS = 4_000_000
+"""The default limit of the cells a mesh may have (``--max-cells``): about 10 GB of P1 run."""
+
+CELLS_PER_CUBE = 6.0
+"""Tetrahedra gmsh makes per ``h^3`` of volume at element size ``h`` (measured: 5.7)."""
+
+
+def estimated_cells(volume: float, resolution: float) -> float:
+    """About how many tetrahedra of size ``resolution`` fill ``volume``."""
+    return CELLS_PER_CUBE * volume / resolution**3
+
+
+def _too_many(source: str, estimate: float, max_cells: int) -> MeshError:
+    return MeshError(f"{source}: mesh.resolution gives about {estimate:.3g} cells, more than the "
+                     f"limit of {max_cells}; use a larger resolution or raise --max-cells")
+
+
 GEO_REFUSED = (
     "SystemCall", "NonBlockingSystemCall", "OnelabRun", "ShapeFromFile", "Save", "Print",
     "Printf", "Sleep", "Exit", "Abort", "CreateDir", "CreateDirectory", "DeleteFile",
@@ -198,11 +215,17 @@ def check_geo(path: Path, seen: frozenset[Path] = frozenset()) -> None:
 _GEO_TO_MSH = """
 import sys
 import gmsh
-geo, msh, h = sys.argv[1], sys.argv[2], float(sys.argv[3])
+geo, msh, h, max_cells = sys.argv[1], sys.argv[2], float(sys.argv[3]), float(sys.argv[4])
 gmsh.initialize()
 gmsh.option.setNumber("General.Terminal", 0)
 try:
     gmsh.merge(geo)
+    x0, y0, z0, x1, y1, z1 = gmsh.model.getBoundingBox(-1, -1)
+    if h > 0 and 6.0 * (x1 - x0) * (y1 - y0) * (z1 - z0) / h**3 > max_cells:
+        print(f"mesh.resolution gives about {6.0 * (x1 - x0) * (y1 - y0) * (z1 - z0) / h**3:.3g}"
+              f" cells, more than the limit of {max_cells:.0f}; use a larger resolution or "
+              "raise --max-cells", file=sys.stderr)
+        sys.exit(1)
     if h > 0:
         gmsh.option.setNumber("Mesh.CharacteristicLengthMin", h)
         gmsh.option.setNumber("Mesh.CharacteristicLengthMax", h)
@@ -224,7 +247,8 @@ GEO_TIMEOUT_S = 600.0
 """The longest a ``.geo`` may take to mesh."""
 
 
-def _geo_builder(path: Path, resolution: float | None) -> tuple[Any, str]:
+def _geo_builder(path: Path, resolution: float | None,
+                 max_cells: int = MAX_CELLS) -> tuple[Any, str]:
     if not path.is_file():
         raise MeshError(f"mesh file {str(path)!r} does not exist")
 
@@ -238,7 +262,7 @@ def _geo_builder(path: Path, resolution: float | None) -> tuple[Any, str]:
             try:
                 proc = subprocess.run(
                     [sys.executable, "-c", _GEO_TO_MSH, str(path), str(msh),
-                     str(resolution or 0.0)], capture_output=True, text=True,
+                     str(resolution or 0.0), str(max_cells)], capture_output=True, text=True,
                     timeout=GEO_TIMEOUT_S, check=False)
             except subprocess.TimeoutExpired:
                 raise RuntimeError(f"meshing took more than {GEO_TIMEOUT_S:g} s") from None
@@ -277,14 +301,21 @@ def _is_geo(spec: Any) -> bool:
     return spec.file is not None and Path(spec.file).suffix == ".geo"
 
 
-def _builder(spec: Any, trust: bool = False) -> tuple[Any, str]:
-    """How to build the mesh of ``spec`` in gmsh; a ``.geo`` is checked unless ``trust``."""
+def _builder(spec: Any, trust: bool = False, max_cells: int = MAX_CELLS) -> tuple[Any, str]:
+    """How to build the mesh of ``spec`` in gmsh; a ``.geo`` is checked unless ``trust``.
+
+    Raises:
+        MeshError: for a refused ``.geo`` or a box of more than about ``max_cells`` cells.
+    """
     if _is_geo(spec):
         if not trust:
             check_geo(Path(spec.file))
-        return _geo_builder(Path(spec.file), spec.resolution)
+        return _geo_builder(Path(spec.file), spec.resolution, max_cells)
     if spec.file is not None:
         return _msh_builder(spec.file)
+    estimate = estimated_cells(float(np.prod(spec.size)), spec.resolution)
+    if estimate > max_cells:
+        raise _too_many("box generator", estimate, max_cells)
     return _box_builder(spec.size, spec.resolution)
 
 
@@ -309,7 +340,8 @@ def box(
     return _to_dolfinx(comm, *_box_builder(size, resolution))
 
 
-def from_spec(spec: Any, comm: MPI.Comm = MPI.COMM_WORLD, trust: bool = False) -> MeshData:
+def from_spec(spec: Any, comm: MPI.Comm = MPI.COMM_WORLD, trust: bool = False,
+              max_cells: int = MAX_CELLS) -> MeshData:
     """Return the mesh that a :class:`solver.scene.MeshSpec` describes.
 
     A ``.geo`` file is meshed by gmsh at the spec's resolution, after :func:`check_geo`
@@ -320,7 +352,7 @@ def from_spec(spec: Any, comm: MPI.Comm = MPI.COMM_WORLD, trust: bool = False) -
     """
     if _is_geo(spec) and not trust:
         on_rank0(comm, lambda: check_geo(Path(spec.file)))
-    return _to_dolfinx(comm, *_builder(spec, trust=True))
+    return _to_dolfinx(comm, *_builder(spec, trust=True, max_cells=max_cells))
 
 
 @dataclass
@@ -351,13 +383,13 @@ class RawMesh:
         return np.unique(self.facets[name])
 
 
-def raw_from_spec(spec: Any, trust: bool = False) -> RawMesh:
+def raw_from_spec(spec: Any, trust: bool = False, max_cells: int = MAX_CELLS) -> RawMesh:
     """Mesh a :class:`solver.scene.MeshSpec` with gmsh in this process and return the arrays.
 
     Raises:
         MeshError: as :func:`from_spec`.
     """
-    build, source = _builder(spec, trust)
+    build, source = _builder(spec, trust, max_cells)
     with _gmsh_session() as gmsh:
         try:
             build(gmsh)
@@ -434,7 +466,7 @@ def locate_points(mesh: Any, points: dict[str, Any]) -> tuple[list[int], np.ndar
 
 
 def check_mesh(parts: dict[str, Any], comm: MPI.Comm = MPI.COMM_WORLD,
-               trust: bool = False) -> tuple[list[str], str]:
+               trust: bool = False, max_cells: int = MAX_CELLS) -> tuple[list[str], str]:
     """Build a scene's mesh and check what the scene asks of it, without running.
 
     Args:
@@ -442,13 +474,14 @@ def check_mesh(parts: dict[str, Any], comm: MPI.Comm = MPI.COMM_WORLD,
             and, where valid, ``dirichlet``, ``traction`` and ``output``.
         comm: the communicator the mesh is built on.
         trust: skip the ``.geo`` check (``--trust-scene``).
+        max_cells: the size limit (``--max-cells``).
 
     Returns:
         ``(problems, summary)``: one message per missing group (Dirichlet and traction
         conditions) or probe outside the mesh, and a one-line description of the mesh.
     """
     try:
-        mesh_data = from_spec(parts["mesh"], comm, trust=trust)
+        mesh_data = from_spec(parts["mesh"], comm, trust=trust, max_cells=max_cells)
     except MeshError as err:
         return [str(err)], ""
     named = [(f"dirichlet[{i}]", d.group) for i, d in enumerate(parts.get("dirichlet", ()))]
