@@ -7,7 +7,10 @@ Per step ``n -> n+1`` of size ``h`` (:class:`Stepper`, no I/O):
    ``t + h``), minimised from ``x = y`` (from ``u_n`` where ``g(y)`` is not finite), then the
    velocity update; an explicit scheme advances ``(u, v)`` from the acceleration, and the
    constrained dofs move with their prescribed values (``v = (x - u_n)/h`` there);
-2. a failed attempt (solver reason, non-finite values) leaves the state unchanged.
+2. time is counted in steps of ``dt`` as an exact fraction: the state after ``n`` steps is at
+   ``t = n dt`` (not a sum of rounded steps), cutbacks included, and no sliver step is ever
+   taken at the end;
+3. a failed attempt (solver reason, non-finite values) leaves the state unchanged.
    :class:`StepControl` retries it with ``h/2``, at most ``max_cutbacks`` times in a row, and
    doubles ``h`` after :data:`GROW_AFTER` good steps, never beyond ``dt``. An explicit step
    fails as ``blew-up``: non-finite values, or a total energy above
@@ -27,6 +30,7 @@ import time
 from collections import defaultdict
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from fractions import Fraction
 from typing import Any, Protocol
 
 from petsc4py import PETSc
@@ -205,9 +209,12 @@ class Stepper:
         """Set the blow-up bound of explicit steps from the first row's energies."""
         self._blowup = first["total_energy"] + BLOWUP_FACTOR * self.model.reference_energy(first)
 
-    def attempt(self, h: float) -> Outcome:
-        """Try the step ``t -> t + h`` into ``(x, v_new)``; the state is left unchanged."""
-        t_new = self.t + h
+    def attempt(self, h: float, t_new: float | None = None) -> Outcome:
+        """Try the step ``t -> t + h`` into ``(x, v_new)``; the state is left unchanged.
+
+        ``t_new`` is the time reached (default ``t + h``; the loop passes ``n dt`` exactly).
+        """
+        t_new = self.t + h if t_new is None else t_new
         s = self.scheme.load_factor(t_new, self.t_end)
         if self.implicit:
             return self._implicit(h, t_new, s)
@@ -254,10 +261,10 @@ class Stepper:
             return Outcome("blew-up")
         return Outcome(None, energies=e)
 
-    def accept(self, h: float) -> None:
-        """Make the last successful attempt (of size ``h``) the state."""
+    def accept(self, h: float, t_new: float | None = None) -> None:
+        """Make the last successful attempt (of size ``h``, reaching ``t_new``) the state."""
         self.state.advance(self.x, self.v_new, h)
-        self.t, self.n = self.t + h, self.n + 1
+        self.t, self.n = (self.t + h if t_new is None else t_new), self.n + 1
 
 
 class Recorder(Protocol):
@@ -272,42 +279,72 @@ class Recorder(Protocol):
 Log = Callable[[str], None]
 
 
-def _step_with_cutbacks(stepper: Stepper, control: StepControl, stats: RunStats,
-                        log: Log) -> tuple[Outcome, float, int, str | None]:
-    """Attempt the next step, halving it after failures; returns the status if it gave up."""
-    h = control.first_try(stepper.t_end - stepper.t)
+def in_steps(t: float, dt: float) -> Fraction:
+    """The time ``t`` in steps of ``dt``, as a multiple of ``2^-40``.
+
+    At most 40 cutbacks halve a step; rounding to the nearest multiple undoes the rounding of
+    ``t`` itself.
+    """
+    return Fraction(round(Fraction(t) / Fraction(dt) * 2**40), 2**40)
+
+
+@dataclass
+class _Try:
+    """One step being tried: its size in steps of ``dt`` (exact) and what it gave."""
+
+    units: Fraction
+    outcome: Outcome
+    tries: int = 0
+    status: str | None = None
+
+
+def _step_with_cutbacks(stepper: Stepper, control: StepControl, stats: RunStats, log: Log,
+                        done: Fraction, end: Fraction) -> _Try:
+    """Attempt the next step, halving it after failures; ``status`` is set if it gave up.
+
+    Time is counted in steps of ``dt`` as an exact fraction, so the step ending at ``n`` steps
+    reaches ``t = n dt`` whatever cutbacks came before, and a run never takes a sliver step.
+    """
+    dt = control.dt
+    units = min(in_steps(control.h, dt), end - done)
     tries = 0
     while True:
-        outcome = stepper.attempt(h)
+        h = float(units) * dt
+        outcome = stepper.attempt(h, float(done + units) * dt)
         if outcome.failure is None:
-            return outcome, h, tries, None
+            return _Try(units, outcome, tries)
         stats.failed_its += outcome.newton_its
         if not stepper.implicit:
-            return outcome, h, tries, outcome.failure
+            return _Try(units, outcome, tries, outcome.failure)
         if not control.may_retry(tries):
-            return outcome, h, tries, control.exhausted(outcome.failure)
+            return _Try(units, outcome, tries, control.exhausted(outcome.failure))
         tries += 1
         stats.cutbacks += 1
         log(f"step {stepper.n + 1:5d}  {outcome.failure}: retrying with dt = {h / 2:.4g}")
-        h *= 0.5
+        units /= 2
 
 
 def run_steps(stepper: Stepper, control: StepControl, stats: RunStats, recorder: Recorder,
               log: Log = lambda line: None,
-              after_step: Callable[[], None] = lambda: None) -> str:
+              after_step: Callable[[], None] = lambda: None,
+              stop: Callable[[], str | None] = lambda: None) -> str:
     """Advance ``stepper`` to its final time; return the status.
 
     Each accepted step updates ``control`` and ``stats``, is recorded, logged, and followed by
-    ``after_step()`` (checkpoints).
+    ``after_step()`` (checkpoints); then ``stop()`` may end the run with the status it returns
+    (an interruption).
     """
-    t_end = stepper.t_end
+    dt = control.dt
+    done, end = in_steps(stepper.t, dt), in_steps(stepper.t_end, dt)
     stats.reasons = stepper.reasons = defaultdict(int, stats.reasons)
-    while stepper.t < t_end - 1e-12 * control.dt:
+    while done < end:
         t_step = time.perf_counter()
-        outcome, h, tries, status = _step_with_cutbacks(stepper, control, stats, log)
-        if status is not None:
-            return status
-        stepper.accept(h)
+        step = _step_with_cutbacks(stepper, control, stats, log, done, end)
+        if step.status is not None:
+            return step.status
+        outcome, tries, h = step.outcome, step.tries, float(step.units) * dt
+        done += step.units
+        stepper.accept(h, float(done) * dt)
         control.accepted(h, tries)
         stats.newton.append(outcome.newton_its)
         stats.krylov.append(outcome.ksp_its)
@@ -317,4 +354,7 @@ def run_steps(stepper: Stepper, control: StepControl, stats: RunStats, recorder:
                "ksp_its": outcome.ksp_its, "wall_s": wall, "cutbacks": tries}
         recorder.record(row, stepper.state.u, stepper.state.v, outcome.energies)
         after_step()
+        status = stop()
+        if status is not None:
+            return status
     return "ok"
