@@ -8,7 +8,6 @@ ranks. ``meta.json`` is written last (atomically): it is the commit point of a c
 from __future__ import annotations
 
 import json
-import os
 import shutil
 from pathlib import Path
 from typing import Any
@@ -20,7 +19,7 @@ import numpy as np
 
 from solver.integrators import State
 from solver.meshes import node_grid
-from solver.output import parse_steps, trim_xdmf
+from solver.output import parse_steps, replace_file, trim_xdmf
 from solver.parallel import on_rank0
 
 
@@ -69,14 +68,17 @@ class Checkpoints:
 
     def _save(self, meta: dict[str, Any], gathered: Any) -> None:
         self.dir.mkdir(exist_ok=True)
+        meta = {**meta, "steps_sha256": steps_digest(self.dir.parent / "steps.csv",
+                                                     int(meta["step"]))}
         arrays = {k: np.concatenate([g[k] for g in gathered]) for k in gathered[0]}
         name = self.dir / f"state{int(meta['step'])}.npz"
-        with open(str(name) + ".tmp", "wb") as f:
-            np.savez(f, **arrays)
-        os.replace(str(name) + ".tmp", name)
-        tmp = self.dir / "meta.json.tmp"
-        tmp.write_text(json.dumps({**meta, "scale": self.scale}, indent=1))
-        os.replace(tmp, self.dir / "meta.json")  # the commit point
+        def save(tmp: Path) -> None:
+            with open(tmp, "wb") as f:
+                np.savez(f, **arrays)
+
+        replace_file(name, save)
+        text = json.dumps({**meta, "scale": self.scale}, indent=1)
+        replace_file(self.dir / "meta.json", lambda tmp: tmp.write_text(text))  # commit point
         for old in self.dir.glob("state*.npz"):
             if old.name != name.name:
                 old.unlink()
@@ -104,15 +106,51 @@ class Checkpoints:
         return meta
 
 
-def _load(source: Path, scene_key: dict[str, Any], dofs: int) -> tuple[dict[str, Any], Any]:
+META_KEYS = ("step", "t", "h", "good", "h_prev", "dofs", "scene", "stats", "scale")
+"""What ``meta.json`` must hold."""
+
+
+def steps_digest(path: Path, step: int) -> str:
+    """SHA-256 of the header and rows ``0..step`` of ``steps.csv`` as written."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for _ in range(step + 2):
+            digest.update(f.readline())
+    return digest.hexdigest()
+
+
+def _read_meta(source: Path) -> dict[str, Any]:
     meta_path = source / "checkpoint" / "meta.json"
     if not meta_path.is_file():
         raise RestartError(f"--restart {str(source)!r}: no checkpoint/meta.json there")
-    meta = json.loads(meta_path.read_text())
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (ValueError, UnicodeDecodeError) as err:
+        raise RestartError(f"{meta_path}: not a checkpoint's meta.json ({err})") from None
+    missing = [k for k in META_KEYS if not isinstance(meta, dict) or k not in meta]
+    if missing:
+        raise RestartError(f"{meta_path}: lacks {', '.join(missing)}")
+    return meta
+
+
+def _load(source: Path, scene_key: dict[str, Any], dofs: int) -> tuple[dict[str, Any], Any]:
+    meta = _read_meta(source)
     if meta["dofs"] != dofs or meta["scene"] != scene_key:
         raise RestartError("--restart: the checkpoint belongs to another scene or mesh")
-    with np.load(source / "checkpoint" / f"state{meta['step']}.npz") as f:
-        return meta, {k: f[k] for k in f.files}
+    steps = source / "steps.csv"
+    if not steps.is_file():
+        raise RestartError(f"--restart: {steps} is missing")
+    if "steps_sha256" in meta and steps_digest(steps, int(meta["step"])) != meta["steps_sha256"]:
+        raise RestartError(f"--restart: the checkpoint (step {meta['step']}) belongs to another "
+                           f"run than {steps} (it was overwritten since); not continuing it")
+    state = source / "checkpoint" / f"state{meta['step']}.npz"
+    try:
+        with np.load(state) as f:
+            return meta, {k: f[k] for k in f.files}
+    except (OSError, ValueError) as err:
+        raise RestartError(f"--restart: {state} cannot be read ({err})") from None
 
 
 def restore_outputs(source: Path, out: Path, comm: MPI.Comm, step: int, t: float,
@@ -126,6 +164,9 @@ def restore_outputs(source: Path, out: Path, comm: MPI.Comm, step: int, t: float
     def restore() -> list[dict[str, float]]:
         rows = [r for r in parse_steps(source / "steps.csv") if r["step"] <= step]
         if xdmf:
+            for suffix in (".xdmf", ".h5"):
+                if not (source / f"displacement{suffix}").is_file():
+                    raise RestartError(f"--restart: {source / f'displacement{suffix}'} is missing")
             if source.resolve() != out.resolve():
                 for suffix in (".xdmf", ".h5"):
                     shutil.copyfile(source / f"displacement{suffix}", out / f"displacement{suffix}")

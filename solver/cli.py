@@ -18,12 +18,15 @@ PETSc options after the known arguments are passed through: options starting wit
 from __future__ import annotations
 
 import argparse
+import os
+import signal
 import sys
 from collections.abc import Sequence
 
 from mpi4py import MPI
 from petsc4py import PETSc
 
+from solver import interrupt
 from solver.presets import DEFAULT_PREFIX, PRESET_NAMES, parse_petsc_args
 
 SOLVER_OPTION_STARTS = ("snes_", "ksp_", "pc_", "mat_", "mg_", DEFAULT_PREFIX)
@@ -56,6 +59,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="write a checkpoint to DIR/checkpoint every N steps")
     r.add_argument("--restart", default=None, metavar="PREVIOUS",
                    help="continue from the checkpoint in the output folder PREVIOUS")
+    r.add_argument("--max-cells", type=int, default=None, metavar="N",
+                   help="refuse meshes of more cells, estimated before meshing (default 4e6)")
+    r.add_argument("--overwrite", action="store_true",
+                   help="replace the files of an earlier run in DIR (refused otherwise)")
     r.add_argument("--trust-scene", action="store_true",
                    help="allow a .geo mesh to run commands that reach the system or other files "
                    "(refused by default: scene files may come from others)")
@@ -67,6 +74,8 @@ def _parser() -> argparse.ArgumentParser:
                        "groups that Dirichlet and traction conditions name, the probes) and "
                        "report every problem at once. Exit code 0: valid, 2: problems.")
     v.add_argument("scene", help="the scene TOML file")
+    v.add_argument("--max-cells", type=int, default=None, metavar="N",
+                   help="refuse meshes of more cells (default 4e6)")
     v.add_argument("--trust-scene", action="store_true",
                    help="allow a .geo mesh to run commands that reach the system or other files")
     i = sub.add_parser("info", help="versions and PETSc external packages",
@@ -92,10 +101,16 @@ def split_petsc_options(args: Sequence[str]) -> tuple[dict[str, str], dict[str, 
     return solver_opts, global_opts
 
 
-def _error(comm: MPI.Comm, message: str) -> int:
+def _error(comm: MPI.Comm, message: str, code: int = 2) -> int:
     if comm.rank == 0:
         print(f"error: {message}", file=sys.stderr, flush=True)
-    return EXIT_BAD_INPUT
+    return code
+
+
+def _max_cells(ns: argparse.Namespace) -> int:
+    from solver.meshes import MAX_CELLS
+
+    return MAX_CELLS if ns.max_cells is None else ns.max_cells
 
 
 def _run(ns: argparse.Namespace, extra: list[str], comm: MPI.Comm) -> int:
@@ -107,8 +122,10 @@ def _run(ns: argparse.Namespace, extra: list[str], comm: MPI.Comm) -> int:
     try:
         solver_opts, global_opts = split_petsc_options(extra)
         scene = with_overrides(load_scene(ns.scene), ns.steps, ns.preset)
+        # under mpirun the ranks' stdout is a pty even when mpirun's output goes to a file
+        under_mpirun = any(k in os.environ for k in ("OMPI_COMM_WORLD_SIZE", "PMI_SIZE"))
         progress = {"on": True, "off": False}.get(
-            ns.progress, sys.stdout.isatty() and not (ns.quiet or ns.log))
+            ns.progress, sys.stdout.isatty() and not (ns.quiet or ns.log or under_mpirun))
     except (SceneError, ValueError) as err:
         return _error(comm, str(err))
     opts = PETSc.Options()
@@ -117,9 +134,18 @@ def _run(ns: argparse.Namespace, extra: list[str], comm: MPI.Comm) -> int:
     try:
         result = run(scene, ns.out, comm, petsc_options=solver_opts, log=ns.log,
                      checkpoint_every=ns.checkpoint_every, restart=ns.restart,
-                     progress=progress, trust_scene=ns.trust_scene)
+                     progress=progress, trust_scene=ns.trust_scene, overwrite=ns.overwrite,
+                     max_cells=_max_cells(ns))
     except (SceneError, MeshError, OutputError, RestartError, ValueError) as err:
         return _error(comm, str(err))
+    except OSError as err:  # a full disk, a folder removed under the run
+        return _error(comm, f"cannot write the outputs in {ns.out!r}: {err.strerror or err}",
+                      EXIT_FAILED_RUN)
+    if result.status == "interrupted":
+        name = result.summary.get("interrupted_by") or "SIGINT"
+        _error(comm, f"interrupted by {name} after step {result.summary['steps']}; "
+                     f"{ns.out}/summary.json says interrupted, steps.csv ends at that step")
+        return 128 + int(getattr(signal.Signals, name))
     if comm.rank == 0 and not ns.quiet:
         print(format_summary(result.summary), flush=True)
         print(f"output      {ns.out}/summary.json, steps.csv, displacement.xdmf", flush=True)
@@ -180,7 +206,8 @@ def _validate(ns: argparse.Namespace, comm: MPI.Comm) -> int:
     problems, parts = scene_problems(data, path.parent)
     summary = ""
     if "mesh" in parts:
-        mesh_problems, summary = check_mesh(parts, comm, trust=ns.trust_scene)
+        mesh_problems, summary = check_mesh(parts, comm, trust=ns.trust_scene,
+                                            max_cells=_max_cells(ns))
         problems += mesh_problems
     if comm.rank == 0:
         for message in problems:
@@ -218,6 +245,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ns, extra = _parser().parse_known_args(args)
     try:
         if ns.command == "run":
+            interrupt.install()
             return _run(ns, extra, comm)
         if extra:
             return _error(comm, f"unrecognized arguments: {' '.join(extra)}")
@@ -227,6 +255,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _info(ns, comm)
         if ns.command == "plot":
             return _plot(ns, comm)
+    except KeyboardInterrupt:  # a second Ctrl-C: stop at once
+        return _error(comm, "interrupted (a second SIGINT: the last step may be incomplete)",
+                      128 + signal.SIGINT)
     except Exception:
         # An unexpected error on one rank would leave the others waiting in a collective
         # call: show it and abort the whole job.

@@ -51,26 +51,87 @@ class OutputError(OSError):
     """An output directory that cannot be written."""
 
 
-def prepare_directory(out: str | Path, comm: MPI.Comm) -> Path:
-    """Create ``out`` (on rank 0) and check that it is writable, on every rank.
+RUN_FILES = ("summary.json", "steps.csv", "displacement.xdmf", "displacement.h5",
+             "displacement.bp", "checkpoint")
+"""What a run writes into its folder (and what ``--overwrite`` removes)."""
+
+
+def prepare_directory(out: str | Path, comm: MPI.Comm, overwrite: bool = False,
+                      keep: bool = False) -> Path:
+    """Create ``out`` (on rank 0), check that it is writable and holds no other run's files.
+
+    Args:
+        out: the folder.
+        comm: the communicator (the check runs on rank 0, its verdict on every rank).
+        overwrite: remove the files of an earlier run (:data:`RUN_FILES`) instead of refusing.
+        keep: the folder's run continues (a restart into it): its files stay.
 
     Raises:
-        OutputError: on every rank, with a one-line message, if it cannot be written.
+        OutputError: on every rank, with a one-line message.
     """
+    if not str(out).strip():
+        raise OutputError("--out must name a folder, got ''")
     out = Path(out)
-
-    def check() -> None:
-        try:
-            out.mkdir(parents=True, exist_ok=True)
-            probe = out / ".write-test"
-            probe.write_text("")
-            probe.unlink()
-        except OSError as err:
-            raise OutputError(f"--out {str(out)!r} cannot be written: "
-                              f"{err.strerror or err}") from None
-
-    on_rank0(comm, check)
+    on_rank0(comm, lambda: _check_directory(out, overwrite, keep))
     return out
+
+
+def _check_directory(out: Path, overwrite: bool, keep: bool) -> None:
+    import shutil
+
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as err:
+        raise OutputError(f"--out {str(out)!r} cannot be written: "
+                          f"{err.strerror or err}") from None
+    found = [name for name in RUN_FILES if (out / name).exists()]
+    if not found or keep:
+        return
+    if not overwrite:
+        raise OutputError(f"--out {str(out)!r} holds the files of an earlier run "
+                          f"({', '.join(found)}): pass --overwrite to replace them, or "
+                          f"--restart {str(out)!r} to continue it")
+    for name in found:
+        path = out / name
+        shutil.rmtree(path) if path.is_dir() else path.unlink()
+
+
+class DirectoryLock:
+    """``OUT/.lock``, held with ``flock`` by rank 0 for the whole run.
+
+    The kernel releases the lock when the process ends, also when it is killed, so a stale
+    lock never blocks a later run; the file keeps the pid of its last holder.
+    """
+
+    def __init__(self, out: Path, comm: MPI.Comm):
+        self._file: IO[str] | None = None
+        on_rank0(comm, lambda: self._acquire(out))
+
+    def _acquire(self, out: Path) -> None:
+        import fcntl
+
+        f = open(out / ".lock", "a+")  # closed in release()
+        try:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            pid = f.read().strip() or "?"
+            f.close()
+            raise OutputError(f"{out} is in use by pid {pid} (another run writes there)") from None
+        f.seek(0)
+        f.truncate()
+        f.write(f"{os.getpid()}\n")
+        f.flush()
+        self._file = f
+
+    def release(self) -> None:
+        """Let the next run have the folder."""
+        if self._file is not None:
+            self._file.close()
+            self._file = None
 
 
 class Probes:
@@ -109,14 +170,21 @@ class StepLog:
         self._file: IO[str] | None = None
 
         def open_file() -> None:
-            self._file = open(path, "w", newline="")  # closed in close()
+            # header and earlier rows to a new file that replaces the old one whole: a kill
+            # in between leaves the old file, never a truncated one
+            def write(tmp: Path) -> None:
+                with open(tmp, "w", newline="") as f:
+                    writer = csv.writer(f)
+                    writer.writerow(self.columns)
+                    for row in rows:
+                        writer.writerow([_fmt(row[c]) for c in self.columns])
+
+            replace_file(path, write)
+            self._file = open(path, "a", newline="")  # closed in close()
             self._writer = csv.writer(self._file)
-            self._writer.writerow(self.columns)
-            self._file.flush()
 
         on_rank0(comm, open_file)
-        for row in rows:
-            self.append(row)
+        self.rows.extend(rows)
 
     def append(self, row: dict[str, float]) -> None:
         """Record ``row`` (keys: the columns) and write it."""
@@ -236,11 +304,24 @@ def _edit_xdmf(path: Path, edit: Callable[[ET.Element], bool]) -> None:
     ``edit`` returns whether it changed anything; the file is only rewritten then.
     """
     ET.register_namespace("xi", _XINCLUDE)
-    tree = ET.parse(path)
-    if edit(tree.getroot()):
-        tmp = path.with_suffix(path.suffix + ".tmp")
-        tree.write(tmp, xml_declaration=True, encoding="utf-8")
+    text = path.read_text()
+    if "xi:" in text and "xmlns:xi" not in text:  # dolfinx 0.9 uses the prefix undeclared
+        text = text.replace("<Xdmf ", f'<Xdmf xmlns:xi="{_XINCLUDE}" ', 1)
+    root = ET.fromstring(text)
+    if edit(root):
+        replace_file(path, lambda tmp: ET.ElementTree(root).write(tmp, xml_declaration=True,
+                                                             encoding="utf-8"))
+
+
+def replace_file(path: Path, write: Callable[[Path], object]) -> None:
+    """Write ``path`` whole through ``write(tmp)`` and a rename; no ``.tmp`` stays on failure."""
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        write(tmp)
         os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def mark_double_precision(path: Path) -> None:
@@ -331,9 +412,8 @@ def write_summary(path: Path, summary: dict[str, Any], comm: MPI.Comm) -> None:
     """Write ``summary`` as JSON atomically (rank 0); non-finite numbers become ``null``."""
 
     def write() -> None:
-        tmp = path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(_finite(summary), indent=2, sort_keys=False) + "\n")
-        os.replace(tmp, path)
+        text = json.dumps(_finite(summary), indent=2, sort_keys=False) + "\n"
+        replace_file(path, lambda tmp: tmp.write_text(text))
 
     on_rank0(comm, write)
 
@@ -521,9 +601,8 @@ class VertexFieldWriter:
                               NumberType="Float", Precision="8",
                               Format="HDF").text = f"{h5}:/Function/{name}/{key}"
         ET.register_namespace("xi", _XINCLUDE)
-        tmp = self.path.with_suffix(".xdmf.tmp")
-        ET.ElementTree(root).write(tmp, xml_declaration=True, encoding="utf-8")
-        os.replace(tmp, self.path)
+        replace_file(self.path, lambda tmp: ET.ElementTree(root).write(
+            tmp, xml_declaration=True, encoding="utf-8"))
 
     def close(self) -> None:
         """Close the HDF5 file."""

@@ -13,6 +13,7 @@ Nothing non-finite is ever written to the XDMF file.
 from __future__ import annotations
 
 import time
+import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,11 +22,12 @@ from mpi4py import MPI
 
 import numpy as np
 
-from solver import fem, meshes
+from solver import fem, interrupt, meshes
 from solver.checkpoint import Checkpoints, RestartError, comparable, restore_outputs
 from solver.integrators import ImplicitScheme, State, make_integrator
 from solver.mass_spring import MassSpringModel
 from solver.output import (
+    DirectoryLock,
     ProgressBar,
     StepLog,
     iteration_stats,
@@ -74,6 +76,9 @@ class RunOptions:
         progress: draw a progress bar on rank 0.
         trust_scene: mesh a ``.geo`` without refusing the commands that reach the system or
             other files (:func:`solver.meshes.check_geo`): the user vouches for the scene.
+        overwrite: remove an earlier run's files from ``out`` (``False``: refuse to start;
+            the command line's default, ``--overwrite`` to allow).
+        max_cells: refuse a mesh of more cells (estimated before meshing).
     """
 
     petsc_options: dict[str, str] = field(default_factory=dict)
@@ -83,12 +88,15 @@ class RunOptions:
     restart: str | Path | None = None
     progress: bool = False
     trust_scene: bool = False
+    overwrite: bool = True
+    max_cells: int = meshes.MAX_CELLS
 
 
 def run(scene: Scene, out: str | Path, comm: MPI.Comm = MPI.COMM_WORLD,
         petsc_options: dict[str, str] | None = None, merit: str = "energy", log: bool = False,
         checkpoint_every: int = 0, restart: str | Path | None = None,
-        progress: bool = False, trust_scene: bool = False) -> RunResult:
+        progress: bool = False, trust_scene: bool = False,
+        overwrite: bool = True, max_cells: int = meshes.MAX_CELLS) -> RunResult:
     """Run ``scene`` and write its outputs to the folder ``out``.
 
     Args:
@@ -102,6 +110,8 @@ def run(scene: Scene, out: str | Path, comm: MPI.Comm = MPI.COMM_WORLD,
         restart: see :class:`RunOptions`.
         progress: see :class:`RunOptions`.
         trust_scene: see :class:`RunOptions`.
+        overwrite: see :class:`RunOptions`.
+        max_cells: see :class:`RunOptions`.
 
     Returns:
         The :class:`RunResult`, on every rank.
@@ -111,16 +121,23 @@ def run(scene: Scene, out: str | Path, comm: MPI.Comm = MPI.COMM_WORLD,
         ValueError: for options the scene's model cannot use.
     """
     opts = RunOptions(dict(petsc_options or {}), merit, log, checkpoint_every, restart, progress,
-                      trust_scene)
+                      trust_scene, overwrite, max_cells)
     if checkpoint_every < 0:
         raise ValueError(f"--checkpoint-every must be >= 0, got {checkpoint_every}")
-    out = prepare_directory(out, comm)
-    if scene.discretization.method != "mass-spring":
-        return _Run(scene, out, comm, opts, comm.size).execute()
-    if opts.petsc_options or merit != "energy":
+    if scene.discretization.method == "mass-spring" and (opts.petsc_options or merit != "energy"):
         raise ValueError("PETSc solver options and --merit do not apply to the mass-spring "
                          "model (it has its own Newton solver)")
-    return on_rank0(comm, lambda: _Run(scene, out, MPI.COMM_SELF, opts, comm.size).execute())
+    continues = restart is not None and Path(restart).resolve() == Path(out).resolve()
+    out = prepare_directory(out, comm, keep=True)  # exists, writable: the lock file goes there
+    lock = DirectoryLock(out, comm)
+    try:
+        prepare_directory(out, comm, overwrite=overwrite, keep=continues)
+        if scene.discretization.method != "mass-spring":
+            return _Run(scene, out, comm, opts, comm.size).execute()
+        return on_rank0(comm, lambda: _Run(scene, out, MPI.COMM_SELF, opts,
+                                           comm.size).execute())
+    finally:
+        lock.release()
 
 
 def set_initial_state(scene: Scene, X: np.ndarray, constrained: np.ndarray,
@@ -152,11 +169,13 @@ def _build_model(scene: Scene, comm: MPI.Comm, implicit: bool, opts: RunOptions,
     """The scene's model: the FEM on ``comm``, or the mass-spring network (serial)."""
     if scene.discretization.method == "mass-spring":
         with timers.phase("mesh"):
-            raw = meshes.raw_from_spec(scene.mesh, trust=opts.trust_scene)
+            raw = meshes.raw_from_spec(scene.mesh, trust=opts.trust_scene,
+                                       max_cells=opts.max_cells)
         with timers.phase("compile"):
             return MassSpringModel.from_scene(scene, raw)
     with timers.phase("mesh"):
-        mesh_data = meshes.from_spec(scene.mesh, comm, trust=opts.trust_scene)
+        mesh_data = meshes.from_spec(scene.mesh, comm, trust=opts.trust_scene,
+                                     max_cells=opts.max_cells)
     with timers.phase("compile"):
         return fem.build(scene, comm, implicit, opts.petsc_options, opts.merit, timers.add,
                          mesh_data)
@@ -177,6 +196,8 @@ class _Run:
         self.stats = RunStats()
         self.checkpoints = Checkpoints(out, comm, self.model.diagnostics.X)
         self.status = "running"
+        self.run_id = uuid.uuid4().hex if comm.rank == 0 else None
+        self.run_id = comm.bcast(self.run_id, root=0)
 
     def _say(self, line: str) -> None:
         if self.opts.log and self.comm.rank == 0:
@@ -194,6 +215,7 @@ class _Run:
         self.stepper.t, self.stepper.n = meta["t"], meta["step"]
         self.control.h, self.control.good = meta["h"], meta["good"]
         self.stats = RunStats.from_dict(meta["stats"])
+        self.run_id = meta.get("run_id", self.run_id)
         return restore_outputs(source, self.out, self.comm, meta["step"], meta["t"],
                                scene.output.xdmf)
 
@@ -211,6 +233,14 @@ class _Run:
         recorder.cutbacks = self.stats.cutbacks
         return recorder
 
+    def _stop(self) -> str | None:
+        """``interrupted`` once SIGINT or SIGTERM reached a rank (:mod:`solver.interrupt`)."""
+        signum = interrupt.stop_requested(self.comm)
+        if not signum:
+            return None
+        self.interrupted_by = interrupt.signal_name(signum)
+        return "interrupted"
+
     def _checkpoint(self) -> None:
         n, every = self.stepper.n, self.opts.checkpoint_every
         if not every or n % every:
@@ -219,7 +249,8 @@ class _Run:
             meta = {"step": n, "t": self.stepper.t, "h": self.control.h,
                     "good": self.control.good, "h_prev": self.stepper.state.h_prev,
                     "ranks": self.ranks, "dofs": self.model.dofs,
-                    "scene": comparable(self.scene.to_dict()), "stats": self.stats.to_dict()}
+                    "scene": comparable(self.scene.to_dict()), "stats": self.stats.to_dict(),
+                    "run_id": self.run_id}
             self.checkpoints.write(meta, self.stepper.state)
             write_summary(self.out / "summary.json", self.summary("running"), self.comm)
 
@@ -233,7 +264,7 @@ class _Run:
                                  "wall_s": 0.0, "cutbacks": 0}, stepper.state.u, stepper.state.v)
             stepper.watch_energy(recorder.steps.rows[0])
             self.status = run_steps(stepper, self.control, self.stats, recorder, self._say,
-                                    self._checkpoint)
+                                    self._checkpoint, self._stop)
         except KeyboardInterrupt:
             self.status = "interrupted"
             raise
@@ -257,6 +288,8 @@ class _Run:
         scene, stats, model = self.scene, self.stats, self.model
         probes = getattr(self, "probe_values", np.zeros((len(scene.output.probes), 3)))
         return {
+            "run_id": self.run_id,
+            "interrupted_by": getattr(self, "interrupted_by", None),
             "scene": {"path": scene.path, **scene.to_dict()},
             "versions": {**versions(self.comm), "mpi_ranks": self.ranks},
             "status": status,
