@@ -109,3 +109,21 @@ def test_an_error_on_rank_0_is_raised_on_every_rank():
     with pytest.raises(ValueError, match="cannot write the file"):
         on_rank0(comm, fail)
     assert on_rank0(comm, lambda: comm.rank + 41) == 41, "rank 0's result on every rank"
+
+
+@pytest.mark.parametrize(("steps", "dt"), [(384, 1 / 60), (255, 0.01), (1000, 0.1)])
+def test_n_steps_take_exactly_n_steps_at_n_dt(steps, dt):
+    """Accumulating t += dt drifts (384 steps of 1/60 s once took a 385th of 1.8e-14 s)."""
+    stepper = Stepper(FreeParticle(limit=1.0), ImplicitEuler(), t_end=steps * dt)
+    rows = Rows()
+    assert run_steps(stepper, StepControl(dt=dt, max_cutbacks=0), RunStats(), rows) == "ok"
+    assert len(rows.rows) == steps
+    assert all(r["t"] == (k + 1) * dt for k, r in enumerate(rows.rows)), "t = n dt exactly"
+
+
+def test_cutbacks_end_exactly_on_time():
+    stepper = Stepper(FreeParticle(limit=0.3 / 60), ImplicitEuler(), t_end=10 / 60)
+    rows, stats = Rows(), RunStats()
+    run_steps(stepper, StepControl(dt=1 / 60, max_cutbacks=8), stats, rows)
+    assert stats.cutbacks > 0 and rows.rows[-1]["t"] == 10 * (1 / 60)
+    assert min(r["dt"] for r in rows.rows) == (1 / 60) / 4, "only whole halvings"

@@ -1,0 +1,157 @@
+"""Faults: signals end a run cleanly, a stale checkpoint is refused, one run per folder.
+
+(A run killed with SIGKILL and restarted is in tests/test_checkpoint.py.)
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+from conftest import ROOT, beam_scene, mpi_env, run_cli, write_scene
+
+from solver.output import parse_steps
+
+
+def start(scene, out, *args, np_=1):
+    cmd = [sys.executable, "-m", "solver", "run", str(scene), "--out", str(out), *args]
+    if np_ > 1:
+        cmd = ["mpirun", "-n", str(np_), *cmd]
+    env = {**os.environ, **mpi_env(), "PYTHONPATH": str(ROOT)}
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=env, cwd=ROOT)
+
+
+def wait_for_rows(out, n, proc, timeout=120):
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        path = out / "steps.csv"
+        if path.is_file() and len(path.read_text().splitlines()) > n:
+            return
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.05)
+    raise AssertionError(f"fewer than {n} rows after {timeout} s")
+
+
+def long_scene(tmp_path):
+    return write_scene(tmp_path / "long.toml", beam_scene(
+        time={"integrator": "implicit-euler", "dt": 1 / 60, "steps": 5000}))
+
+
+@pytest.mark.serial
+@pytest.mark.parametrize(("sig", "code"), [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+def test_a_signal_ends_the_run_at_a_step_with_status_interrupted(tmp_path, sig, code):
+    out = tmp_path / "o"
+    proc = start(long_scene(tmp_path), out)
+    wait_for_rows(out, 5, proc)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == code, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert err.startswith(f"error: interrupted by {signal.Signals(sig).name}"), err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "interrupted" and summary["interrupted_by"] == sig.name
+    rows = parse_steps(out / "steps.csv")
+    assert len(rows) == summary["steps"] + 1, "the last complete step, every row whole"
+    assert rows[-1]["step"] == summary["steps"] < 5000
+
+
+@pytest.mark.serial
+def test_sigterm_to_mpirun_ends_both_ranks_with_status_interrupted(tmp_path):
+    out = tmp_path / "o"
+    proc = start(long_scene(tmp_path), out, np_=2)
+    wait_for_rows(out, 5, proc)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode != 0 and "Traceback" not in err, err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "interrupted", summary["status"]
+    rows = parse_steps(out / "steps.csv")
+    assert len(rows) == summary["steps"] + 1
+
+
+@pytest.mark.serial
+def test_a_second_run_on_the_same_folder_is_refused_while_the_first_runs(tmp_path):
+    scene = long_scene(tmp_path)
+    out = tmp_path / "o"
+    first = start(scene, out)
+    wait_for_rows(out, 3, first)
+    second = run_cli("run", str(scene), "--out", str(out), "--overwrite")
+    assert second.returncode == 2, second.stderr
+    assert f"is in use by pid {first.pid}" in second.stderr, second.stderr
+    first.send_signal(signal.SIGTERM)
+    first.communicate(timeout=60)
+    rows = parse_steps(out / "steps.csv")
+    assert [r["step"] for r in rows] == list(range(len(rows))), "one run's rows, in order"
+
+
+@pytest.mark.serial
+def test_a_checkpoint_of_an_earlier_run_is_refused(tmp_path):
+    scene = write_scene(tmp_path / "s.toml", beam_scene(
+        time={"integrator": "implicit-euler", "dt": 1 / 60, "steps": 12}))
+    out = tmp_path / "o"
+    assert run_cli("run", str(scene), "--out", str(out), "--checkpoint-every", "8").returncode == 0
+    shutil.copytree(out / "checkpoint", tmp_path / "old-checkpoint")
+    newer = run_cli("run", str(scene), "--out", str(out), "--overwrite", "--steps", "5")
+    assert newer.returncode == 0, newer.stderr
+    shutil.copytree(tmp_path / "old-checkpoint", out / "checkpoint")  # left behind somehow
+    again = run_cli("run", str(scene), "--out", str(out), "--restart", str(out))
+    assert again.returncode == 2 and "belongs to another run" in again.stderr, again.stderr
+    assert len(parse_steps(out / "steps.csv")) == 6, "the newer run's rows are untouched"
+
+
+@pytest.mark.serial
+def test_a_full_disk_is_one_line_and_leaves_no_temporary_file(tmp_path):
+    full = tmp_path / "full"
+    full.mkdir()
+    mount = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(full)],
+                           capture_output=True, check=False)
+    if mount.returncode != 0:
+        pytest.skip("cannot mount a small tmpfs here (needs root)")
+    try:
+        scene = write_scene(tmp_path / "s.toml", beam_scene(
+            output={"xdmf": True}, time={"integrator": "implicit-euler", "dt": 1 / 60,
+                                         "steps": 200}))
+        proc = run_cli("run", str(scene), "--out", str(full / "o"))
+        assert proc.returncode == 1, proc.stderr
+        # (HDF5's C library prints its own diagnostic stack first when the XDMF write fails)
+        errors = [line for line in proc.stderr.splitlines() if line.startswith("error: ")]
+        assert len(errors) == 1 and errors[0].startswith("error: cannot write the outputs"), \
+            proc.stderr[-2000:]
+        assert "Traceback" not in proc.stderr
+        assert not list((full / "o").glob("*.tmp")), "no temporary file left"
+    finally:
+        subprocess.run(["umount", str(full)], check=False)
+
+
+@pytest.mark.serial
+def test_a_killed_first_compile_does_not_poison_the_cache(tmp_path):
+    """A form build killed between its .c file and its .c.cached mark is redone.
+
+    Every later run used to wait for the mark and fail; the unfinished build is now removed.
+    """
+    env = {**os.environ, **mpi_env(), "XDG_CACHE_HOME": str(tmp_path / "cache"),
+           "PYTHONPATH": str(ROOT)}
+    scene = write_scene(tmp_path / "s.toml", beam_scene())
+
+    def run_once(out):
+        return subprocess.run([sys.executable, "-m", "solver", "run", str(scene), "--out",
+                               str(tmp_path / out), "--quiet"], env=env, cwd=ROOT,
+                              capture_output=True, text=True, timeout=300, check=False)
+
+    assert run_once("first").returncode == 0
+    marks = sorted((tmp_path / "cache").rglob("*.c.cached"))
+    assert marks, "the first run compiled its forms"
+    for mark in marks[:1]:  # make one build look killed half-way: .c present, no mark, no .so
+        mark.unlink()
+        for so in mark.parent.glob(mark.name.split(".")[0] + "*.so"):
+            so.unlink()
+    again = run_once("second")
+    assert again.returncode == 0, again.stderr
+    assert "Traceback" not in again.stderr
