@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.solver-installed
 NP ?= 2
 
-.PHONY: setup demo test lint keys stress compare solvers bench scaling studies time-convergence \
+.PHONY: setup demo test lint keys output-cost stress compare solvers bench scaling studies time-convergence \
 	space-convergence verification speed-vs-error pictures test-debian13 clean
 
 setup: $(STAMP)
@@ -48,6 +48,10 @@ solvers: $(STAMP)
 ## make bench: where the time of a step goes (studies/benchmark.py, out/bench/benchmark.json)
 bench: $(STAMP)
 	mpirun -n $(NP) $(PY) studies/benchmark.py --out out/bench
+
+## make output-cost: output time per step for runs of 100, 1000 and 10000 steps (out/output/)
+output-cost: $(STAMP)
+	$(PY) studies/output_cost.py --out out/output
 
 ## make scaling: time per step against dofs, LU and AMG, 1 and 2 ranks (out/scaling/)
 scaling: $(STAMP)

@@ -13,6 +13,7 @@ Differences handled (0.5.2 -> 0.9):
   ``bb_tree(mesh, tdim)`` / ``compute_collisions_points``;
 * ``gmshio.model_to_mesh``: a ``(mesh, cell_tags, facet_tags)`` triple in both, a ``MeshData``
   record from 0.10 on;
+* the dofs of the cells: an ``AdjacencyList`` -> a 2D array;
 * ``gmshio.read_from_msh`` is broken in 0.5.2 and finalises gmsh itself in 0.9, so a ``.msh``
   file is always merged into a gmsh model here and converted with ``model_to_mesh``.
 """
@@ -98,6 +99,14 @@ def model_to_mesh(model: Any, comm: MPI.Comm, rank: int = 0) -> tuple[Any, Any, 
         mesh, cell_tags, facet_tags = result.mesh, result.cell_tags, result.facet_tags
     return mesh, cell_tags, facet_tags
 
+
+
+def cell_dofs(V: Any) -> np.ndarray:
+    """The dofs of every local cell, shape ``(cells, dofs per cell)`` (unblocked)."""
+    dofs = V.dofmap.list
+    if _LEGACY:  # an AdjacencyList
+        return np.asarray(dofs.array).reshape(-1, V.dofmap.dof_layout.num_dofs)
+    return np.asarray(dofs)
 
 
 def has_adios2() -> bool:

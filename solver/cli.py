@@ -135,7 +135,7 @@ def _run(ns: argparse.Namespace, extra: list[str], comm: MPI.Comm) -> int:
         result = run(scene, ns.out, comm, petsc_options=solver_opts, log=ns.log,
                      checkpoint_every=ns.checkpoint_every, restart=ns.restart,
                      progress=progress, trust_scene=ns.trust_scene, overwrite=ns.overwrite,
-                     max_cells=_max_cells(ns))
+                     max_cells=_max_cells(ns), handle_signals=True)
     except (SceneError, MeshError, OutputError, RestartError, ValueError) as err:
         return _error(comm, str(err))
     except OSError as err:  # a full disk, a folder removed under the run
@@ -146,6 +146,11 @@ def _run(ns: argparse.Namespace, extra: list[str], comm: MPI.Comm) -> int:
         _error(comm, f"interrupted by {name} after step {result.summary['steps']}; "
                      f"{ns.out}/summary.json says interrupted, steps.csv ends at that step")
         return 128 + int(getattr(signal.Signals, name))
+    unread = (result.summary.get("solver") or {}).get("unread_options") or []
+    if unread and comm.rank == 0:
+        names = " ".join(f"-{DEFAULT_PREFIX}{name}" for name in unread)
+        print(f"warning: PETSc did not read {names} (misspelt, or for another solver type)",
+              file=sys.stderr, flush=True)
     if comm.rank == 0 and not ns.quiet:
         print(format_summary(result.summary), flush=True)
         print(f"output      {ns.out}/summary.json, steps.csv, displacement.xdmf", flush=True)
@@ -245,7 +250,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ns, extra = _parser().parse_known_args(args)
     try:
         if ns.command == "run":
-            interrupt.install()
+            interrupt.install()  # from the start; the run installs them again after set-up
             return _run(ns, extra, comm)
         if extra:
             return _error(comm, f"unrecognized arguments: {' '.join(extra)}")

@@ -133,15 +133,39 @@ def _to_dolfinx(comm: MPI.Comm, build: Any, source: str) -> MeshData:
     return MeshData(mesh, ct, ft, groups)
 
 
+def _msh_nodes(path: Path) -> int:
+    """The node count an ASCII ``.msh`` declares (0 if binary), read before gmsh allocates it.
+
+    Raises:
+        RuntimeError: for a file without the ``$MeshFormat`` header.
+    """
+    with open(path, "rb") as f:
+        if not f.read(64).lstrip().startswith(b"$MeshFormat"):
+            raise RuntimeError("not a gmsh .msh file (no $MeshFormat header)")
+        f.seek(0)
+        f.readline()
+        version = f.readline().split()
+        if len(version) < 2 or version[1] != b"0":
+            return 0  # binary: the counts are not text
+        for line in f:
+            if line.strip() == b"$Nodes":
+                counts = f.readline().split()
+                try:
+                    return int(counts[1] if version[0].startswith(b"4") else counts[0])
+                except (IndexError, ValueError):
+                    raise RuntimeError("a malformed $Nodes section") from None
+    return 0
+
+
 def _msh_builder(path: str | Path) -> tuple[Any, str]:
     path = Path(path)
     if not path.is_file():
         raise MeshError(f"mesh file {str(path)!r} does not exist")
 
     def build(gmsh: Any) -> None:
-        with open(path, "rb") as f:
-            if not f.read(64).lstrip().startswith(b"$MeshFormat"):
-                raise RuntimeError("not a gmsh .msh file (no $MeshFormat header)")
+        nodes = _msh_nodes(path)
+        if nodes > MAX_CELLS:
+            raise RuntimeError(f"its header declares {nodes} nodes, more than {MAX_CELLS}")
         gmsh.merge(str(path))
 
     return build, str(path)

@@ -113,7 +113,8 @@ class NonlinearSolver:
         self.snes.setConvergenceTest(self._converged)
         self.snes.setJacobian(self._jacobian, problem.J)
         problem.J.setNearNullSpace(problem.nearnullspace)
-        self.options = apply_options(self.snes, prefix, preset, options or {})
+        self.options, self.unread_options = apply_options(self.snes, prefix, preset,
+                                                          options or {})
         # the residual switch finishes with Newton steps: for the methods that assemble the
         # Jacobian anyway (Newton, quasi-Newton); nonlinear CG is measured as it is
         can_polish = self.snes.getType() in ("newtonls", "qn") and merit == "energy"

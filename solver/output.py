@@ -207,12 +207,29 @@ def _fmt(value: float) -> str:
 
 
 def parse_steps(path: str | Path) -> list[dict[str, float]]:
-    """Read ``steps.csv`` back into rows (integer columns as ``int``, the others ``float``)."""
+    """Read ``steps.csv`` back into rows (integer columns as ``int``, the others ``float``).
+
+    A torn last line (a run killed while writing it) is dropped.
+
+    Raises:
+        ValueError: naming the file and line of a row that is not a ``steps.csv`` row.
+    """
     with open(path, newline="") as f:
-        return [
-            {k: int(v) if k in INTEGER_COLUMNS else float(v) for k, v in row.items()}
-            for row in csv.DictReader(f)
-        ]
+        lines = list(csv.reader(f))
+    if not lines or "step" not in lines[0]:
+        raise ValueError(f"{path}: not a steps.csv file (no header with 'step')")
+    header, rows = lines[0], []
+    for number, line in enumerate(lines[1:], start=2):
+        try:
+            if len(line) != len(header):
+                raise ValueError
+            rows.append({k: int(v) if k in INTEGER_COLUMNS else float(v)
+                         for k, v in zip(header, line, strict=True)})
+        except ValueError:
+            if number == len(lines):
+                break
+            raise ValueError(f"{path}: line {number} is torn or not a steps.csv row") from None
+    return rows
 
 
 XDMF_NOTE = ("displacement and velocity are the P1 interpolants (vertex values) of the "
@@ -223,21 +240,20 @@ XDMF_NOTE = ("displacement and velocity are the P1 interpolants (vertex values) 
 class FieldWriter:
     """``displacement.xdmf``: the P1 interpolants of displacement and velocity over time.
 
-    The file is opened for each write and closed after it (append mode), so the XDMF and HDF5
-    files on disk are complete after every written step, also when the run is killed. For P2
-    results the file says that it holds the P1 interpolants (:data:`XDMF_NOTE`, an XDMF
-    ``Information`` element), and where dolfinx has ADIOS2 (0.9) ``displacement.bp`` (VTX,
-    readable by ParaView) keeps the P2 fields themselves.
+    The P1 values are gathered on rank 0 in the global numbering of the P1 dofs and written by
+    a :class:`VertexFieldWriter` (mesh once, O(1) work per step, both files complete after
+    every step). For P2 results the file says that it holds the P1 interpolants
+    (:data:`XDMF_NOTE`), and where dolfinx has ADIOS2 (0.9) ``displacement.bp`` (VTX, readable
+    by ParaView) keeps the P2 fields themselves.
     """
 
     def __init__(self, path: Path, V: Any, degree: int, enabled: bool = True,
                  append: bool = False):
         """Create ``path`` with the mesh, or with ``append`` continue an existing file."""
-        self.enabled = enabled
-        self.path = path
-        self.degree = degree
+        self.enabled, self.path, self.degree = enabled, path, degree
         self._vtx: Any = None
         self._vtx_path: Path | None = None
+        self._writer: VertexFieldWriter | None = None
         if not enabled:
             return
         mesh = V.mesh
@@ -245,9 +261,16 @@ class FieldWriter:
         self.V1 = V if degree == 1 else _compat.vector_function_space(mesh, "Lagrange", 1)
         self._u1 = dolfinx.fem.Function(self.V1, name="displacement")
         self._v1 = dolfinx.fem.Function(self.V1, name="velocity")
-        if not append:
-            with dolfinx.io.XDMFFile(self.comm, str(path), "w") as f:
-                f.write_mesh(mesh)
+        imap = self.V1.dofmap.index_map
+        self._owned = imap.size_local
+        self._first = imap.local_range[0]
+        points, cells = _gathered_mesh(self.V1, self.comm)
+        note = XDMF_NOTE.format(degree=degree) if degree > 1 else None
+
+        def open_writer() -> None:
+            self._writer = VertexFieldWriter(path, points, cells, True, append, note)
+
+        on_rank0(self.comm, open_writer)
 
     def write(self, u: Any, v: Any, t: float) -> None:
         """Write ``u`` and ``v`` at time ``t`` (interpolated to P1; P2 also to VTX)."""
@@ -255,19 +278,27 @@ class FieldWriter:
             return
         self._u1.interpolate(u)
         self._v1.interpolate(v)
-        # velocity first: meshio's TimeSeriesReader reads the last temporal collection of a
-        # file, which is then the displacement; ParaView shows both.
-        with dolfinx.io.XDMFFile(self.comm, str(self.path), "a") as f:
-            f.write_function(self._v1, t)
-            f.write_function(self._u1, t)
+        parts = self.comm.gather([(self._first, f.x.array[: 3 * self._owned].reshape(-1, 3))
+                                  for f in (self._u1, self._v1)], root=0)
+        writer = self._writer
+
+        def write_fields() -> None:
+            assert parts is not None and writer is not None
+            u_all, v_all = (np.concatenate([p[k][1] for p in sorted(parts, key=lambda p: p[0][0])])
+                            for k in (0, 1))
+            writer.write(u_all, v_all, t)
+
+        on_rank0(self.comm, write_fields)
         if self.degree > 1:
-            if self._vtx is None and self._vtx_path is None:
-                self._vtx = _compat.vtx_writer(self.comm, str(self.path.with_suffix(".bp")),
-                                               [u, v])
-                if self._vtx is not None:
-                    self._vtx_path = self.path.with_suffix(".bp")
+            self._write_vtx(u, v, t)
+
+    def _write_vtx(self, u: Any, v: Any, t: float) -> None:
+        if self._vtx is None and self._vtx_path is None:
+            self._vtx = _compat.vtx_writer(self.comm, str(self.path.with_suffix(".bp")), [u, v])
             if self._vtx is not None:
-                self._vtx.write(t)
+                self._vtx_path = self.path.with_suffix(".bp")
+        if self._vtx is not None:
+            self._vtx.write(t)
 
     @property
     def vtx_path(self) -> Path | None:
@@ -275,24 +306,30 @@ class FieldWriter:
         return self._vtx_path
 
     def close(self) -> None:
-        """Close the VTX file and finish the XDMF file (rank 0).
-
-        The XDMF data items are marked double precision, a P2 result's file as P1 interpolants.
-        """
+        """Close the VTX and HDF5 files."""
         if self._vtx is not None:
             self._vtx.close()
             self._vtx = None
-        if not self.enabled:
-            return
-        self.comm.barrier()  # every rank has written its part
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
 
-        def finish() -> None:
-            if self.path.is_file():
-                mark_double_precision(self.path)
-                if self.degree > 1:
-                    note_xdmf(self.path, XDMF_NOTE.format(degree=self.degree))
 
-        on_rank0(self.comm, finish)
+def _gathered_mesh(V1: Any, comm: MPI.Comm) -> tuple[np.ndarray, np.ndarray]:
+    """The P1 dof coordinates and the cells in the global P1 numbering, on rank 0."""
+    imap = V1.dofmap.index_map
+    owned = imap.size_local
+    coords = V1.tabulate_dof_coordinates()[:owned]
+    cells_owned = V1.mesh.topology.index_map(V1.mesh.topology.dim).size_local
+    local = _compat.cell_dofs(V1)[:cells_owned]
+    cells = np.asarray(imap.local_to_global(local.ravel().astype(np.int32))).reshape(-1, 4)
+    gathered = comm.gather((imap.local_range[0], coords, cells), root=0)
+    if comm.rank != 0:
+        return np.zeros((0, 3)), np.zeros((0, 4), dtype=np.int64)
+    assert gathered is not None
+    ordered = sorted(gathered, key=lambda g: g[0])
+    return (np.concatenate([g[1] for g in ordered]),
+            np.concatenate([g[2] for g in ordered]).astype(np.int64))
 
 
 _XINCLUDE = "http://www.w3.org/2001/XInclude"
@@ -324,42 +361,6 @@ def replace_file(path: Path, write: Callable[[Path], object]) -> None:
         raise
 
 
-def mark_double_precision(path: Path) -> None:
-    """State ``NumberType="Float" Precision="8"`` on the XDMF data items that state no type.
-
-    dolfinx writes float64 HDF5 data without saying so, and XDMF's default is 4-byte floats:
-    ParaView then reads the geometry and the fields in single precision.
-    """
-
-    def edit(root: ET.Element) -> bool:
-        items = [item for item in root.iter("DataItem")
-                 if item.get("Format") == "HDF" and "NumberType" not in item.attrib]
-        for item in items:
-            item.set("NumberType", "Float")
-            item.set("Precision", "8")
-        return bool(items)
-
-    _edit_xdmf(path, edit)
-
-
-def note_xdmf(path: Path, text: str) -> None:
-    """Put ``<Information Name="solver" Value="text"/>`` first in the XDMF ``Domain``.
-
-    An earlier note is replaced.
-    """
-
-    def edit(root: ET.Element) -> bool:
-        domain = root.find("Domain")
-        if domain is None:
-            return False
-        for old in domain.findall("Information[@Name='solver']"):
-            domain.remove(old)
-        domain.insert(0, ET.Element("Information", Name="solver", Value=text))
-        return True
-
-    _edit_xdmf(path, edit)
-
-
 def trim_xdmf(path: Path, t_max: float) -> None:
     """Remove the time steps after ``t_max`` from an XDMF file and its HDF5 data.
 
@@ -379,12 +380,18 @@ def trim_xdmf(path: Path, t_max: float) -> None:
                     removed = True
         return removed
 
+    def trim_h5(tmp: Path) -> None:
+        import shutil
+
+        shutil.copyfile(path.with_suffix(".h5"), tmp)
+        with h5py.File(tmp, "a") as h5:
+            for group in h5.get("Function", {}).values():
+                for name in list(group):
+                    if float(name.replace("_", ".")) > limit:
+                        del group[name]
+
+    replace_file(path.with_suffix(".h5"), trim_h5)  # the trimmed copy replaces the file whole
     _edit_xdmf(path, edit)
-    with h5py.File(path.with_suffix(".h5"), "a") as h5:
-        for group in h5.get("Function", {}).values():
-            for name in list(group):
-                if float(name.replace("_", ".")) > limit:
-                    del group[name]
 
 
 def versions(comm: MPI.Comm) -> dict[str, Any]:
@@ -538,16 +545,18 @@ def plot_steps(steps_csv: str | Path, png: str | Path) -> Path:
 class VertexFieldWriter:
     """``displacement.xdmf`` (+ ``.h5``) of vertex fields on a fixed tetrahedral mesh.
 
-    For models without a dolfinx mesh (the mass-spring network): the mesh is stored once, each
-    write adds the datasets ``Function/<name>/<t>`` (the time, ``.`` written ``_``, as dolfinx
-    names them) and rewrites the XDMF file atomically, so both files are complete after every
-    step. With ``append`` the existing time steps are kept (a restart trims them first).
+    The mesh is stored once; each write adds the datasets ``Function/<name>/<t>`` (the time,
+    ``.`` written ``_``, as dolfinx names them), flushes the HDF5 file and appends one grid to
+    the XDMF file in a single write before its closing tags: O(1) work per step, and both
+    files are complete after every step. With ``append`` the existing time steps are kept (a
+    restart trims them first). ``note``: an ``<Information Name="solver">`` text.
     """
 
     FIELDS = ("displacement", "velocity")
+    TAIL = "    </Grid>\n  </Domain>\n</Xdmf>\n"
 
     def __init__(self, path: Path, points: np.ndarray, tets: np.ndarray, enabled: bool = True,
-                 append: bool = False):
+                 append: bool = False, note: str | None = None):
         import h5py
 
         self.enabled, self.path, self.vtx_path = enabled, Path(path), None
@@ -555,57 +564,101 @@ class VertexFieldWriter:
             return
         self.h5_path = self.path.with_suffix(".h5")
         self.n_points, self.n_cells = len(points), len(tets)
+        # a failed write (a full disk) makes every HDF5 object freed later report it again
+        sys.unraisablehook = _quiet_after_a_failed_write
+        _check_space(self.path, np.asarray(points).nbytes + np.asarray(tets).nbytes)
         self.h5 = h5py.File(self.h5_path, "a" if append and self.h5_path.is_file() else "w")
         if "Mesh" not in self.h5:
             self.h5["Mesh/geometry"] = np.asarray(points, dtype=np.float64)
             self.h5["Mesh/topology"] = np.asarray(tets, dtype=np.int64)
         group = self.h5.require_group(f"Function/{self.FIELDS[0]}")
-        self.times = sorted(float(name.replace("_", ".")) for name in group)
-        self._write_xml()
+        times = sorted(float(name.replace("_", ".")) for name in group)
+        head = self._head(note) + "".join(self._grid(t) for t in times)
+        replace_file(self.path, lambda tmp: tmp.write_text(head + self.TAIL))
+        self._end = len(head.encode())
 
-    def write(self, u: PETSc.Vec, v: PETSc.Vec, t: float) -> None:
-        """Append ``u`` and ``v`` (nodal, ``3 n`` entries) at time ``t``."""
+    def _head(self, note: str | None) -> str:
+        from xml.sax.saxutils import quoteattr
+
+        h5, n, c = self.h5_path.name, self.n_points, self.n_cells
+        info = f"    <Information Name=\"solver\" Value={quoteattr(note)} />\n" if note else ""
+        return (
+            '<?xml version="1.0" encoding="utf-8"?>\n'
+            f'<Xdmf Version="3.0" xmlns:xi="{_XINCLUDE}">\n  <Domain>\n{info}'
+            '    <Grid Name="mesh" GridType="Uniform">\n'
+            f'      <Topology TopologyType="Tetrahedron" NumberOfElements="{c}" '
+            'NodesPerElement="4">\n'
+            f'        <DataItem Dimensions="{c} 4" NumberType="Int" Precision="8" '
+            f'Format="HDF">{h5}:/Mesh/topology</DataItem>\n      </Topology>\n'
+            '      <Geometry GeometryType="XYZ">\n'
+            f'        <DataItem Dimensions="{n} 3" NumberType="Float" Precision="8" '
+            f'Format="HDF">{h5}:/Mesh/geometry</DataItem>\n      </Geometry>\n    </Grid>\n'
+            '    <Grid Name="TimeSeries" GridType="Collection" CollectionType="Temporal">\n')
+
+    def _grid(self, t: float) -> str:
+        key = repr(float(t)).replace(".", "_")
+        pointer = "xpointer(//Grid[@Name=&quot;mesh&quot;]/*[self::Topology or self::Geometry])"
+        attributes = "".join(
+            f'        <Attribute Name="{name}" AttributeType="Vector" Center="Node">\n'
+            f'          <DataItem Dimensions="{self.n_points} 3" NumberType="Float" '
+            f'Precision="8" Format="HDF">{self.h5_path.name}:/Function/{name}/{key}'
+            "</DataItem>\n        </Attribute>\n" for name in self.FIELDS)
+        return (f'      <Grid Name="t={float(t)!r}" GridType="Uniform">\n'
+                f'        <xi:include xpointer="{pointer}" />\n'
+                f'        <Time Value="{float(t)!r}" />\n{attributes}      </Grid>\n')
+
+    def write(self, u: Any, v: Any, t: float) -> None:
+        """Append ``u`` and ``v`` (nodal values, ``(n, 3)`` arrays or Vecs) at time ``t``."""
         if not self.enabled:
             return
         key = repr(float(t)).replace(".", "_")
-        for name, vec in zip(self.FIELDS, (u, v), strict=True):
-            self.h5[f"Function/{name}/{key}"] = vec.getArray(readonly=True).reshape(-1, 3)
-        self.h5.flush()
-        self.times.append(float(t))
-        self._write_xml()
-
-    def _write_xml(self) -> None:
-        h5 = self.h5_path.name
-        root = ET.Element("Xdmf", Version="3.0")
-        domain = ET.SubElement(root, "Domain")
-        mesh = ET.SubElement(domain, "Grid", Name="mesh", GridType="Uniform")
-        top = ET.SubElement(mesh, "Topology", TopologyType="Tetrahedron",
-                            NumberOfElements=str(self.n_cells), NodesPerElement="4")
-        ET.SubElement(top, "DataItem", Dimensions=f"{self.n_cells} 4", NumberType="Int",
-                      Precision="8", Format="HDF").text = f"{h5}:/Mesh/topology"
-        geo = ET.SubElement(mesh, "Geometry", GeometryType="XYZ")
-        ET.SubElement(geo, "DataItem", Dimensions=f"{self.n_points} 3", NumberType="Float",
-                      Precision="8", Format="HDF").text = f"{h5}:/Mesh/geometry"
-        series = ET.SubElement(domain, "Grid", Name="TimeSeries", GridType="Collection",
-                               CollectionType="Temporal")
-        pointer = 'xpointer(//Grid[@Name="mesh"]/*[self::Topology or self::Geometry])'
-        for t in self.times:
-            grid = ET.SubElement(series, "Grid", Name=f"t={t!r}", GridType="Uniform")
-            ET.SubElement(grid, f"{{{_XINCLUDE}}}include", xpointer=pointer)
-            ET.SubElement(grid, "Time", Value=repr(t))
-            key = repr(t).replace(".", "_")
-            for name in self.FIELDS:
-                att = ET.SubElement(grid, "Attribute", Name=name, AttributeType="Vector",
-                                    Center="Node")
-                ET.SubElement(att, "DataItem", Dimensions=f"{self.n_points} 3",
-                              NumberType="Float", Precision="8",
-                              Format="HDF").text = f"{h5}:/Function/{name}/{key}"
-        ET.register_namespace("xi", _XINCLUDE)
-        replace_file(self.path, lambda tmp: ET.ElementTree(root).write(
-            tmp, xml_declaration=True, encoding="utf-8"))
+        _check_space(self.path, 2 * 24 * self.n_points)
+        try:
+            for name, values in zip(self.FIELDS, (u, v), strict=True):
+                array = values.getArray(readonly=True) if hasattr(values, "getArray") else values
+                self.h5[f"Function/{name}/{key}"] = np.asarray(array).reshape(-1, 3)
+            self.h5.flush()
+        except (OSError, RuntimeError) as err:  # a full disk
+            raise OSError(f"{self.h5_path}: {str(err).split('(')[0].strip()}") from None
+        grid = self._grid(t).encode()
+        with open(self.path, "r+b") as f:
+            f.seek(self._end)
+            f.write(grid + self.TAIL.encode())  # one write: the old end or the new one
+        self._end += len(grid)
 
     def close(self) -> None:
         """Close the HDF5 file."""
         if self.enabled:
-            self.h5.close()
             self.enabled = False
+            try:
+                self.h5.close()
+            except (OSError, RuntimeError):  # after a failed write: it said so already
+                pass
+
+
+SPACE_MARGIN = 1 << 20
+"""Free bytes the field files keep in reserve: HDF5 must never fail half-way through a write
+(its objects then report the failure again and again, and the file may be left unreadable)."""
+
+
+def _check_space(path: Path, nbytes: int) -> None:
+    """Raise ``OSError`` (no space) before a write of ``nbytes`` could fill the disk."""
+    import shutil
+
+    free = shutil.disk_usage(path.parent).free
+    if free < nbytes + SPACE_MARGIN:
+        raise OSError(28, f"no space left for the fields ({free // 1024} KiB free)", str(path))
+
+
+def _quiet_after_a_failed_write(unraisable: Any) -> None:
+    """Drop what h5py's objects report while they are freed after a failed write.
+
+    Once a write failed (a full disk), every HDF5 object freed later reports the same error
+    through ``sys.unraisablehook``; the one ``error:`` line has said it already.
+    """
+    import traceback
+
+    where = repr(getattr(unraisable, "object", "")) + "".join(
+        traceback.format_tb(getattr(unraisable, "exc_traceback", None)))
+    if "h5py" not in where:
+        sys.__unraisablehook__(unraisable)

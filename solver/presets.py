@@ -8,6 +8,7 @@ it; the solver itself only takes a concrete name.
 
 from __future__ import annotations
 
+import ctypes
 import math
 import re
 
@@ -158,14 +159,15 @@ def resolve_preset(preset: str, dofs: int) -> str:
 
 
 def apply_options(snes: PETSc.SNES, prefix: str, preset: str,
-                  user: dict[str, str]) -> dict[str, str]:
+                  user: dict[str, str]) -> tuple[dict[str, str], list[str]]:
     """Set the preset's and the user's options under ``prefix``, read them into ``snes``.
 
     Options already in PETSc's database under the prefix (e.g. given to the process directly)
     win over both; the options added here are removed again after reading.
 
     Returns:
-        The options in effect (name without prefix -> value).
+        The options in effect (name without prefix -> value), and the user's options PETSc
+        did not read (misspelt, or meant for another solver type).
     """
     opts = PETSc.Options()
     merged = {**PRESETS[preset], **{unprefixed(k, prefix): v for k, v in user.items()}}
@@ -185,10 +187,42 @@ def apply_options(snes: PETSc.SNES, prefix: str, preset: str,
         why = _PETSC_ERRORS.get(err.ierr, f"PETSc error {err.ierr}")
         raise ValueError(f"PETSc refused the solver options ({why}): {given}") from None
     finally:
-        effective = {k: opts.getString(prefix + k, "") for k in merged}
+        unread = unread_options(prefix, [unprefixed(k, prefix) for k in user])
+        effective = {k: opts.getString(prefix + k, "") for k in merged if k not in unread}
         for full in added:
             opts.delValue(full)
-    return effective
+    return effective, unread
+
+
+def unread_options(prefix: str, names: list[str]) -> list[str]:
+    """The options ``prefix + name`` that PETSc's database holds but nothing has read.
+
+    Asked through ``PetscOptionsUsed`` (petsc4py does not wrap it); ``mat_*`` options are
+    read only when a factorisation is set up and are not judged. An empty list where the
+    library cannot be asked.
+    """
+    lib = _petsc_library()
+    if lib is None:
+        return []
+    unread = []
+    for name in names:
+        if name.startswith("mat_"):
+            continue
+        used = ctypes.c_int(1)
+        if lib.PetscOptionsUsed(None, (prefix + name).encode(), ctypes.byref(used)) == 0 \
+                and not used.value:
+            unread.append(name)
+    return unread
+
+
+def _petsc_library() -> ctypes.CDLL | None:
+    """The PETSc library petsc4py loaded (found in this process's memory map)."""
+    try:
+        with open("/proc/self/maps") as f:
+            paths = {line.split()[-1] for line in f if "/libpetsc" in line}
+        return ctypes.CDLL(sorted(paths)[0]) if paths else None
+    except (OSError, IndexError):
+        return None
 
 
 _PETSC_ERRORS = {56: "not supported", 62: "an invalid argument", 63: "a value out of range",

@@ -79,6 +79,9 @@ class RunOptions:
         overwrite: remove an earlier run's files from ``out`` (``False``: refuse to start;
             the command line's default, ``--overwrite`` to allow).
         max_cells: refuse a mesh of more cells (estimated before meshing).
+        handle_signals: SIGINT and SIGTERM stop the run after the current step with status
+            ``interrupted`` (:mod:`solver.interrupt`; installed when the time loop starts,
+            after every library that could reset them has loaded).
     """
 
     petsc_options: dict[str, str] = field(default_factory=dict)
@@ -90,13 +93,15 @@ class RunOptions:
     trust_scene: bool = False
     overwrite: bool = True
     max_cells: int = meshes.MAX_CELLS
+    handle_signals: bool = False
 
 
 def run(scene: Scene, out: str | Path, comm: MPI.Comm = MPI.COMM_WORLD,
         petsc_options: dict[str, str] | None = None, merit: str = "energy", log: bool = False,
         checkpoint_every: int = 0, restart: str | Path | None = None,
         progress: bool = False, trust_scene: bool = False,
-        overwrite: bool = True, max_cells: int = meshes.MAX_CELLS) -> RunResult:
+        overwrite: bool = True, max_cells: int = meshes.MAX_CELLS,
+        handle_signals: bool = False) -> RunResult:
     """Run ``scene`` and write its outputs to the folder ``out``.
 
     Args:
@@ -112,6 +117,7 @@ def run(scene: Scene, out: str | Path, comm: MPI.Comm = MPI.COMM_WORLD,
         trust_scene: see :class:`RunOptions`.
         overwrite: see :class:`RunOptions`.
         max_cells: see :class:`RunOptions`.
+        handle_signals: see :class:`RunOptions`.
 
     Returns:
         The :class:`RunResult`, on every rank.
@@ -121,7 +127,7 @@ def run(scene: Scene, out: str | Path, comm: MPI.Comm = MPI.COMM_WORLD,
         ValueError: for options the scene's model cannot use.
     """
     opts = RunOptions(dict(petsc_options or {}), merit, log, checkpoint_every, restart, progress,
-                      trust_scene, overwrite, max_cells)
+                      trust_scene, overwrite, max_cells, handle_signals)
     if checkpoint_every < 0:
         raise ValueError(f"--checkpoint-every must be >= 0, got {checkpoint_every}")
     if scene.discretization.method == "mass-spring" and (opts.petsc_options or merit != "energy"):
@@ -258,6 +264,8 @@ class _Run:
         """Run to the end (or the first failure); write ``summary.json`` in every case."""
         recorder = self._recorder(self._start())
         stepper = self.stepper
+        if self.opts.handle_signals:
+            interrupt.install()
         try:
             if self.opts.restart is None:
                 recorder.record({"step": 0, "t": 0.0, "dt": 0.0, "newton_its": 0, "ksp_its": 0,
@@ -337,7 +345,8 @@ def _model_summary(model: Any, scene: Scene, stats: RunStats) -> dict[str, Any]:
         "solver": None if nls is None else {
             "prefix": nls.prefix, "preset": scene.solver.preset,
             "resolved_preset": nls.preset, "merit": nls.merit,
-            "options": nls.options, "reasons": dict(stats.reasons),
+            "options": nls.options, "unread_options": nls.unread_options,
+            "reasons": dict(stats.reasons),
             "failed_attempt_its": stats.failed_its, "shortened_directions": nls.shortened,
             "reversed_directions": nls.reversed, "evaluations": dict(nls.evaluations)},
     }

@@ -232,6 +232,7 @@ def test_an_unreadable_scene_file_is_one_line(text, needle, tmp_path, capsys):
     ("geo syscall", "the .geo command 'SystemCall' is refused"),
     ("geo merge outside", "is not a file in the .geo's folder"),
     ("wrong suffix", "must be a .msh or .geo file"),
+    ("claims 1e12 nodes", "declares 1000000000000 nodes"),
 ])
 def test_a_bad_mesh_is_one_line(kind, needle, tmp_path, capsys):
     mesh = tmp_path / ("m.geo" if kind.startswith("geo") else "m.msh")
@@ -250,6 +251,9 @@ def test_a_bad_mesh_is_one_line(kind, needle, tmp_path, capsys):
         mesh.write_text('SystemCall "touch owned";\n')
     elif kind == "geo merge outside":
         mesh.write_text('Merge "/etc/hostname";\n')
+    elif kind == "claims 1e12 nodes":
+        mesh.write_text("$MeshFormat\n4.1 0 8\n$EndMeshFormat\n$Nodes\n1 1000000000000 1 "
+                        "1000000000000\n")
     elif kind == "wrong suffix":
         mesh = tmp_path / "m.stl"
         mesh.write_text("solid x\n")
@@ -338,3 +342,26 @@ def test_under_mpirun_the_line_is_printed_once(case, tmp_path):
         lines = [line for line in proc.stderr.splitlines() if line.startswith("error: ")]
         assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
         assert len(lines) >= 1 and sum(needle in line for line in lines) == 1, proc.stderr
+
+
+@pytest.mark.serial
+def test_plot_of_a_torn_steps_csv_is_one_line(tmp_path, capsys):
+    (tmp_path / "steps.csv").write_text("step,t,dt\n0,0.0,0.0\n1,0.1\n2,0.2,0.1\n")
+    one_error_line(capsys, main(["plot", str(tmp_path)]), "line 3 is torn")
+    (tmp_path / "steps.csv").write_text("garbage\n")
+    one_error_line(capsys, main(["plot", str(tmp_path)]), "not a steps.csv file")
+
+
+@pytest.mark.serial
+def test_a_misspelt_petsc_option_is_named_and_not_listed_as_in_effect(tmp_path, capsys):
+    import json
+
+    scene = write_scene(tmp_path / "scene.toml", beam_scene())
+    out = tmp_path / "o"
+    assert main(["run", str(scene), "--out", str(out), "--steps", "2", "--quiet",
+                 "-snes_rtoll", "1e-8", "-snes_rtol", "1e-10"]) == 0
+    err = capsys.readouterr().err
+    assert "warning: PETSc did not read -elasto_snes_rtoll" in err, err
+    solver = json.loads((out / "summary.json").read_text())["solver"]
+    assert solver["unread_options"] == ["snes_rtoll"]
+    assert "snes_rtoll" not in solver["options"] and solver["options"]["snes_rtol"] == "1e-10"
