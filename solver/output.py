@@ -342,7 +342,7 @@ def _edit_xdmf(path: Path, edit: Callable[[ET.Element], bool]) -> None:
     """
     ET.register_namespace("xi", _XINCLUDE)
     text = path.read_text()
-    if "xi:" in text and "xmlns:xi" not in text:  # dolfinx 0.9 uses the prefix undeclared
+    if "xi:" in text and "xmlns:xi" not in text:  # as in files written by dolfinx 0.9
         text = text.replace("<Xdmf ", f'<Xdmf xmlns:xi="{_XINCLUDE}" ', 1)
     root = ET.fromstring(text)
     if edit(root):
