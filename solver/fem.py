@@ -104,16 +104,16 @@ class FemModel:
 
     def set_fields(self, u: PETSc.Vec, v: PETSc.Vec) -> None:
         """Copy ``(u, v)`` into the displacement and velocity functions (ghosts updated)."""
-        for src, dst in ((u, self.u_vec), (v, _compat.petsc_vec(self.v))):
-            src.copy(dst)
-            dst.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+        self.problem.set_u(u)
+        vv = _compat.petsc_vec(self.v)
+        v.copy(vv)
+        vv.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
 
     def probe_values(self, u: PETSc.Vec) -> np.ndarray:
         """The displacement at the probes, on every rank."""
         if self.probes is None:
             return np.zeros((0, 3))
-        u.copy(self.u_vec)
-        self.u_vec.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+        self.problem.set_u(u)
         return self.probes.evaluate(self.problem.u)
 
     def field_writer(self, path: Path, degree: int, enabled: bool, append: bool) -> _Fields:

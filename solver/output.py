@@ -2,12 +2,13 @@
 
 * ``steps.csv``: one row per step (row 0 is the initial state), written and flushed as the run
   goes, so a run that stops early keeps every completed step.
-* ``displacement.xdmf`` (+ ``.h5``): ``displacement`` and ``velocity`` as P1 functions on the
-  mesh (a P2 solution is interpolated to P1 first), with the physical time as time value;
-  meshio's ``TimeSeriesReader`` sees the displacement series, ParaView both.
+* ``displacement.xdmf`` (+ ``.h5``): ``displacement`` and ``velocity`` as P1 fields on the
+  mesh's vertices (a P2 solution is interpolated to P1 first), one grid per written step with
+  the physical time as time value, appended in O(1) (:class:`VertexFieldWriter`); meshio's
+  ``TimeSeriesReader`` and ParaView read it.
 * ``summary.json``: written atomically at the end of a run, also when it failed.
 
-Only rank 0 writes the CSV and JSON files; XDMF is written collectively.
+Only rank 0 writes files; the FEM's fields are gathered there.
 """
 
 from __future__ import annotations
@@ -28,7 +29,6 @@ from petsc4py import PETSc
 
 import dolfinx
 import dolfinx.fem
-import dolfinx.io
 import numpy as np
 
 from solver import _compat
@@ -147,16 +147,17 @@ class Probes:
         self.points = np.array([points[n] for n in self.names], dtype=np.float64).reshape(-1, 3)
         self._local, self._cells = locate_points(mesh, dict(points))
 
-    def columns(self) -> list[str]:
-        """Return the CSV column names ``<probe>_ux, <probe>_uy, <probe>_uz`` per probe."""
-        return [f"{n}_u{c}" for n in self.names for c in "xyz"]
-
     def evaluate(self, u: Any) -> np.ndarray:
         """Return the values of ``u`` at the probes, shape ``(n_probes, 3)``, on every rank."""
         values = np.zeros((len(self.names), 3))
         if self._local:
             values[self._local] = u.eval(self.points[self._local], self._cells).reshape(-1, 3)
         return self.comm.allreduce(values, op=MPI.SUM)
+
+
+def probe_columns(names: Sequence[str]) -> list[str]:
+    """The ``steps.csv`` columns of the probes: ``<probe>_ux, <probe>_uy, <probe>_uz`` each."""
+    return [f"{n}_u{c}" for n in names for c in "xyz"]
 
 
 class StepLog:

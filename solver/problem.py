@@ -313,7 +313,8 @@ class Problem:
         dolfinx.fem.petsc.set_bc(x, self.bcs)
         x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
 
-    def _update_u(self, x: PETSc.Vec) -> None:
+    def set_u(self, x: PETSc.Vec) -> None:
+        """Copy ``x`` into the displacement function ``u`` (ghosts updated)."""
         uv = _compat.petsc_vec(self.u)
         x.copy(uv)
         uv.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
@@ -322,7 +323,7 @@ class Problem:
 
     def terms(self, x: PETSc.Vec) -> dict[str, float]:
         """Return the separate terms of ``g(x)``: inertia, elastic and load (potential)."""
-        self._update_u(x)
+        self.set_u(x)
         out = {"elastic": _assemble_scalar(self.forms.energy, self.comm)}
         if self.inertia_weight != 0.0:
             self._w.waxpy(-1.0, self.y, x)
@@ -342,7 +343,7 @@ class Problem:
 
     def _gradient(self, x: PETSc.Vec, b: PETSc.Vec, weight: float) -> None:
         """``b = dPsi(x) + weight M (x - y) - s f`` with Dirichlet rows ``x - x_D``."""
-        self._update_u(x)
+        self.set_u(x)
         with b.localForm() as b_local:
             b_local.set(0.0)
         dolfinx.fem.petsc.assemble_vector(b, self.forms.residual)
@@ -367,7 +368,7 @@ class Problem:
 
     def jacobian(self, snes: Any, x: PETSc.Vec, J: PETSc.Mat, P: PETSc.Mat) -> None:
         """SNES Jacobian: ``J = d2 Psi + w M`` with identity Dirichlet rows."""
-        self._update_u(x)
+        self.set_u(x)
         J.zeroEntries()
         dolfinx.fem.petsc.assemble_matrix(J, self.forms.jacobian, bcs=self.bcs)
         J.assemble()
@@ -378,7 +379,7 @@ class Problem:
 
     def elastic_energy(self, x: PETSc.Vec) -> float:
         """Return ``Psi(x) = int psi(F) dx``."""
-        self._update_u(x)
+        self.set_u(x)
         return _assemble_scalar(self.forms.energy, self.comm)
 
     def potential_energy(self, x: PETSc.Vec) -> float:

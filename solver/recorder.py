@@ -7,6 +7,7 @@ the state, and the probe values; the fields go to the model's field writer every
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Sequence
 from typing import Any, Protocol
 
@@ -14,7 +15,7 @@ from petsc4py import PETSc
 
 import numpy as np
 
-from solver.output import ProgressBar, StepLog
+from solver.output import ProgressBar, StepLog, probe_columns
 
 
 class FieldWriter(Protocol):
@@ -69,16 +70,13 @@ class Recorder:
     def record(self, row: dict[str, Any], u: PETSc.Vec, v: PETSc.Vec,
                energies: dict[str, float] | None = None) -> None:
         """Append the row of the state ``(u, v)`` (``energies``: already computed for it)."""
-        import time
-
         t0 = time.perf_counter()
         full: dict[str, Any] = {k: row[k] for k in ("step", "t", "dt", "newton_its", "ksp_its")}
         full.update(energies or self.model.energies(u, v))
         full["wall_s"] = row["wall_s"]
         self.probe_values = self.model.probe_values(u)
-        for name, val in zip(self.names, self.probe_values, strict=True):
-            for c, comp in enumerate("xyz"):
-                full[f"{name}_u{comp}"] = float(val[c])
+        full.update(zip(probe_columns(self.names), map(float, self.probe_values.ravel()),
+                        strict=True))
         full["cutbacks"] = row["cutbacks"]
         self.steps.append(full)
         step, t = int(row["step"]), float(row["t"])

@@ -743,10 +743,6 @@ def parse_scene(data: Mapping[str, Any], base: Path, path: Path | None = None) -
     return _build(values, path)
 
 
-_PARTS = {"mesh": ("mesh",), "dirichlet": ("dirichlet",), "traction": ("traction",),
-          "output": ("output",)}
-
-
 def scene_problems(data: Mapping[str, Any], base: Path) -> tuple[list[str], dict[str, Any]]:
     """Return every problem of a scene dictionary, and the parts that are valid.
 

@@ -32,6 +32,7 @@ from solver.output import (
     StepLog,
     iteration_stats,
     prepare_directory,
+    probe_columns,
     versions,
     write_summary,
 )
@@ -202,6 +203,9 @@ class _Run:
         self.stats = RunStats()
         self.checkpoints = Checkpoints(out, comm, self.model.diagnostics.X)
         self.status = "running"
+        self.interrupted_by: str | None = None
+        self.probe_values = np.zeros((len(scene.output.probes), 3))
+        self.files: dict[str, Any] | None = None
         self.run_id = uuid.uuid4().hex if comm.rank == 0 else None
         self.run_id = comm.bcast(self.run_id, root=0)
 
@@ -228,7 +232,7 @@ class _Run:
     def _recorder(self, prior: list[dict[str, float]]) -> Recorder:
         scene, out = self.scene, self.out
         names = list(scene.output.probes)
-        columns = [f"{n}_u{c}" for n in names for c in "xyz"]
+        columns = probe_columns(names)
         writer = self.model.field_writer(out / "displacement.xdmf", scene.discretization.degree,
                                          scene.output.xdmf, append=self.opts.restart is not None)
         bar = ProgressBar(scene.time.end, self.opts.progress and self.comm.rank == 0)
@@ -294,10 +298,10 @@ class _Run:
     def summary(self, status: str) -> dict[str, Any]:
         """The content of ``summary.json`` for the run so far."""
         scene, stats, model = self.scene, self.stats, self.model
-        probes = getattr(self, "probe_values", np.zeros((len(scene.output.probes), 3)))
+        probes = self.probe_values
         return {
             "run_id": self.run_id,
-            "interrupted_by": getattr(self, "interrupted_by", None),
+            "interrupted_by": self.interrupted_by,
             "scene": {"path": scene.path, **scene.to_dict()},
             "versions": {**versions(self.comm), "mpi_ranks": self.ranks},
             "status": status,
@@ -317,7 +321,7 @@ class _Run:
             "ksp_its": iteration_stats(stats.krylov),
             "probes": {name: [float(c) for c in probes[i]]
                        for i, name in enumerate(scene.output.probes)},
-            "files": getattr(self, "files", None),
+            "files": self.files,
         }
 
     def _wall(self) -> dict[str, float]:
