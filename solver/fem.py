@@ -20,7 +20,8 @@ import dolfinx
 import dolfinx.fem
 import numpy as np
 
-from solver import _compat, meshes
+from solver import _compat, contact, meshes
+from solver.damping import RayleighDamping
 from solver.diagnostics import Diagnostics, all_finite
 from solver.integrators import State
 from solver.materials import make_material
@@ -41,8 +42,12 @@ class FemModel:
     """
 
     def __init__(self, problem: Problem, solver: NonlinearSolver | None = None,
-                 probes: Probes | None = None, safeguard: bool = False):
+                 probes: Probes | None = None, safeguard: bool = False,
+                 contact: contact.FemContact | None = None,
+                 damping: RayleighDamping | None = None):
         self.problem, self.solver, self.probes, self.safeguard = problem, solver, probes, safeguard
+        self.contact, self.damping = contact, damping
+        self.contact_info: dict[str, Any] | None = None
         self.comm = problem.comm
         self.constrained_dofs = problem.constrained_dofs
         self.u_vec = _compat.petsc_vec(problem.u)
@@ -69,17 +74,34 @@ class FemModel:
         return vec
 
     def begin_step(self, t: float, h: float, load_factor: float, state: State,
-                   weight: float = 0.0, predictor: PETSc.Vec | None = None) -> None:
-        """:meth:`solver.problem.Problem.begin_step`."""
+                   weight: float = 0.0, predictor: PETSc.Vec | None = None,
+                   velocity: tuple[float, PETSc.Vec] | None = None) -> None:
+        """:meth:`solver.problem.Problem.begin_step`; contact and damping for the step."""
         self.problem.begin_step(t, load_factor, weight, predictor)
+        if self.contact is not None:
+            self.contact.begin_step(t, h, state.u)
+        if self.damping is not None and velocity is not None:
+            self.damping.begin_step(h, velocity)
 
     def apply_dirichlet(self, x: PETSc.Vec) -> None:
         """Overwrite the constrained entries of ``x`` with the prescribed values."""
         self.problem.apply_dirichlet(x)
 
     def finite_energy(self, x: PETSc.Vec) -> bool:
-        """False where ``g(x)`` is not finite (checked for ``ln J`` materials only)."""
-        return not self.safeguard or math.isfinite(self.problem.objective(None, x))
+        """False where ``g(x)`` is not finite (checked for ``ln J`` materials and contact)."""
+        if not self.safeguard and self.contact is None:
+            return True
+        return math.isfinite(self.problem.objective(None, x))
+
+    def move_out(self, x: PETSc.Vec) -> None:
+        """Move the contact points inside an obstacle out of it (:class:`FemContact`)."""
+        if self.contact is not None:
+            self.contact.move_out(x)
+            x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+
+    def contact_columns(self, u: PETSc.Vec) -> dict[str, float]:
+        """The ``steps.csv`` contact columns of ``u`` (none without obstacles)."""
+        return {} if self.contact is None else self.contact.columns(u)
 
     def solve(self, x: PETSc.Vec) -> SolveResult:
         """Minimise ``g`` from ``x`` with the SNES."""
@@ -177,11 +199,54 @@ def build(scene: Any, comm: MPI.Comm, implicit: bool, petsc_options: dict[str, s
         mesh_data, material, m.density, degree=d.degree, mass=d.mass,
         quadrature_degree=d.quadrature_degree, dirichlet=scene.dirichlet,
         loads=Loads(scene.gravity, tuple((t.group, t.value) for t in scene.traction))))
+    contact_term, info = _contact(scene, mesh_data, problem)
+    damping = None
+    if scene.damping is not None:
+        damping = RayleighDamping(problem, scene.damping.mass, scene.damping.stiffness)
+        problem.add_term(damping)
     solver = None
     if implicit:
         dofs = problem.V.dofmap.index_map.size_global * problem.V.dofmap.index_map_bs
         preset = resolve_preset(scene.solver.preset, dofs)
         solver = NonlinearSolver(problem, preset, {**scene.solver.options, **petsc_options},
                                  merit=merit, safeguard=material.requires_positive_j, timer=timer)
-    return FemModel(problem, solver, Probes(mesh_data.mesh, scene.output.probes),
-                    safeguard=material.requires_positive_j)
+    model = FemModel(problem, solver, Probes(mesh_data.mesh, scene.output.probes),
+                     safeguard=material.requires_positive_j, contact=contact_term,
+                     damping=damping)
+    model.contact_info = info
+    return model
+
+
+def bounding_box(mesh: Any) -> np.ndarray:
+    """The corners ``[lo, hi]`` of the mesh's bounding box (all ranks)."""
+    x = mesh.geometry.x
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    mesh.comm.Allreduce(x.min(axis=0) if len(x) else lo.copy(), lo, op=MPI.MIN)
+    mesh.comm.Allreduce(x.max(axis=0) if len(x) else hi.copy(), hi, op=MPI.MAX)
+    return np.array([lo, hi])
+
+
+def _contact(scene: Any, mesh_data: meshes.MeshData,
+             problem: Problem) -> tuple[contact.FemContact | None, dict[str, Any] | None]:
+    """The contact term of the scene's obstacles (added to ``problem``) and its summary."""
+    if not scene.obstacles:
+        return None, None
+    spec = scene.contact
+    box = bounding_box(mesh_data.mesh)
+    settings, rule = contact.settings_for(
+        {"distance": spec.distance, "stiffness": spec.stiffness,
+         "friction_velocity": spec.friction_velocity},
+        scene.material.youngs_modulus, float(np.linalg.norm(np.subtract(*box[::-1]))))
+    try:
+        weights = contact.surface_weights(problem.V, mesh_data, spec.groups)
+    except meshes.MeshError as err:
+        raise meshes.MeshError(f"contact.groups: {err}") from None
+    term = contact.FemContact(problem.V, weights, scene.obstacles, settings,
+                              problem.constrained_dofs)
+    term.points.check_outside(term.points.X)
+    problem.add_term(term)
+    info = {**settings.to_dict(rule), "groups": list(spec.groups) or "the whole boundary",
+            "points": term.points.points,
+            "obstacles": [contact.describe(ob) for ob in scene.obstacles],
+            "body_box": box.tolist()}
+    return term, info

@@ -70,9 +70,21 @@ class ImplicitScheme(Protocol):
         """Return ``s`` for the step that ends at ``t_new``."""
         ...
 
-    def velocity(self, state: State, h: float, u_new: PETSc.Vec, v_new: PETSc.Vec) -> None:
-        """Set ``v_{n+1}`` from the minimiser ``u_new``."""
+    def velocity_map(self, state: State, h: float, base: PETSc.Vec) -> float:
+        """Return ``c`` and set ``base`` so that ``v_{n+1} = c/h (u_{n+1} - base)``.
+
+        The velocity as an affine function of the unknown: :func:`update_velocity` applies
+        it, and a dissipation potential (Rayleigh damping) is written with it.
+        """
         ...
+
+
+def update_velocity(scheme: ImplicitScheme, state: State, h: float, u_new: PETSc.Vec,
+                    v_new: PETSc.Vec) -> None:
+    """Set ``v_{n+1} = c/h (u_{n+1} - base)`` from the scheme's :meth:`velocity_map`."""
+    c = scheme.velocity_map(state, h, v_new)
+    v_new.aypx(-1.0, u_new)
+    v_new.scale(c / h)
 
 
 Acceleration = Callable[[PETSc.Vec, PETSc.Vec], None]
@@ -113,10 +125,10 @@ class ImplicitEuler:
         """Return ``1/h^2``."""
         return 1.0 / (h * h)
 
-    def velocity(self, state: State, h: float, u_new: PETSc.Vec, v_new: PETSc.Vec) -> None:
-        """Set ``v_{n+1} = (u_{n+1} - u_n) / h``."""
-        v_new.waxpy(-1.0, state.u, u_new)
-        v_new.scale(1.0 / h)
+    def velocity_map(self, state: State, h: float, base: PETSc.Vec) -> float:
+        """``v_{n+1} = (u_{n+1} - u_n) / h``: ``c = 1``, ``base = u_n``."""
+        state.u.copy(base)
+        return 1.0
 
 
 class BDF2:
@@ -154,15 +166,17 @@ class BDF2:
             return self._first.inertia_weight(state, h)
         return 9.0 / (4.0 * h * h)
 
-    def velocity(self, state: State, h: float, u_new: PETSc.Vec, v_new: PETSc.Vec) -> None:
-        """Set ``v_{n+1} = (3 u_{n+1} - 4 u_n + u_{n-1}) / (2h)`` (BDF1 without history)."""
+    def velocity_map(self, state: State, h: float, base: PETSc.Vec) -> float:
+        """``v_{n+1} = (3 u_{n+1} - 4 u_n + u_{n-1}) / (2h)``.
+
+        That is ``c = 3/2`` and ``base = (4 u_n - u_{n-1}) / 3`` (BDF1 without history).
+        """
         if not self._has_history(state, h):
-            self._first.velocity(state, h, u_new, v_new)
-            return
-        v_new.set(0.0)
-        v_new.axpy(1.5 / h, u_new)
-        v_new.axpy(-2.0 / h, state.u)
-        v_new.axpy(0.5 / h, state.u_prev)
+            return self._first.velocity_map(state, h, base)
+        base.set(0.0)
+        base.axpy(4.0 / 3.0, state.u)
+        base.axpy(-1.0 / 3.0, state.u_prev)
+        return 1.5
 
 
 class QuasiStatic:
@@ -185,9 +199,10 @@ class QuasiStatic:
         """Return ``t_new / t_end``."""
         return min(1.0, t_new / t_end)
 
-    def velocity(self, state: State, h: float, u_new: PETSc.Vec, v_new: PETSc.Vec) -> None:
-        """Set ``v = 0``."""
-        v_new.set(0.0)
+    def velocity_map(self, state: State, h: float, base: PETSc.Vec) -> float:
+        """``v = 0``: ``c = 0`` (``base = u_n``)."""
+        state.u.copy(base)
+        return 0.0
 
 
 class ExplicitEuler:

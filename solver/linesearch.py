@@ -15,9 +15,10 @@ magnitude ``scale = sum_k |g_k(x)|`` of the energy terms ``g = sum_k g_k``:
 * **polish acceptance**: the polish converges when ``||dg|| <= target``, or when ``||dg||``
   stops decreasing (its own round-off floor) while the Newton correction is below
   ``POLISH_STEP ||x||``;
-* **step filter**: for energies undefined somewhere (``ln J`` at ``J <= 0``) the direction is
-  halved until ``g`` is finite at the full trial step (:func:`shorten`), before any Armijo test
-  sees a non-finite value.
+* **step filters**: a term defined only on part of the space (contact) scales the direction
+  by the largest fraction it allows (``Energy.max_step``); for energies undefined somewhere
+  (``ln J`` at ``J <= 0``) the direction is halved until ``g`` is finite at the full trial
+  step (:func:`shorten`), before any Armijo test sees a non-finite value.
 
 :func:`backtrack` is the Armijo rule ``g(x + a d) <= g(x) - c a delta``, and :func:`newton` a
 complete Newton minimiser over NumPy arrays (the mass-spring model's) built from these pieces;
@@ -186,6 +187,10 @@ class Energy(Protocol):
         """Return a copy of ``x`` with ``step`` added to its free dofs."""
         ...
 
+    def max_step(self, x: np.ndarray, step: np.ndarray) -> float:
+        """The largest fraction ``a <= 1`` of ``step`` every trial may take (step filter)."""
+        ...
+
 
 @dataclass
 class NewtonOutcome:
@@ -204,6 +209,7 @@ def _polish_newton(energy: Energy, x: np.ndarray, target: float) -> tuple[bool, 
     def newton_step() -> tuple[float, float]:
         grad = energy.gradient(x)
         du = energy.direction(x, grad)
+        du = du * energy.max_step(x, du)
         trial[:] = [energy.moved(x, du)]
         return float(np.linalg.norm(energy.gradient(trial[0]))), float(np.linalg.norm(du))
 
@@ -244,6 +250,8 @@ def newton(energy: Energy, x: np.ndarray, rtol: float = 1e-9, max_it: int = 100)
         decrement, flip = oriented(-float(grad @ du))
         if flip:
             du, reversals = -du, reversals + 1
+        fraction = energy.max_step(x, du)
+        du, decrement = fraction * du, fraction * decrement
         terms = energy.terms(x)
         g, scale = sum(terms.values()), sum(abs(v) for v in terms.values())
         stop = policy.examine(g, scale, decrement)

@@ -39,7 +39,7 @@ import numpy as np
 import scipy.sparse
 import scipy.sparse.linalg
 
-from solver import kinematics, linesearch
+from solver import contact, kinematics, linesearch
 from solver.diagnostics import Diagnostics
 from solver.integrators import State
 from solver.meshes import RawMesh
@@ -179,6 +179,15 @@ class SpringDamping:
             (blocks.ravel(), (self.energy._rows, self.energy._cols)), shape=(n3, n3)).tocsr()
 
 
+def boundary_triangles(tets: np.ndarray) -> np.ndarray:
+    """The faces of ``tets`` that belong to one tetrahedron only (the boundary)."""
+    faces = np.concatenate([tets[:, [0, 1, 2]], tets[:, [0, 1, 3]], tets[:, [0, 2, 3]],
+                            tets[:, [1, 2, 3]]])
+    key = np.sort(faces, axis=1)
+    _, index, counts = np.unique(key, axis=0, return_index=True, return_counts=True)
+    return np.asarray(faces[index[counts == 1]])
+
+
 def barycentric_cells(points: np.ndarray, tets: np.ndarray, probes: np.ndarray,
                       names: list[str]) -> list[tuple[np.ndarray, np.ndarray]]:
     """Return, per probe, the vertices of a containing tetrahedron and the weights."""
@@ -237,6 +246,9 @@ class MassSpringModel:
         self.rtol = 1e-9
         self._v = np.zeros(3 * n)
         self.probes: list[tuple[np.ndarray, np.ndarray]] = []
+        self.contact: contact.PointContact | None = None
+        self.contact_nodes = np.zeros(0, dtype=np.int64)
+        self.contact_info: dict[str, Any] | None = None
         self.cells, self.dofs, self.tets = 0, 3 * n, np.zeros((0, 4), dtype=np.int64)
         self.comm = MPI.COMM_SELF
         self._m3 = _vec(self.m3)
@@ -262,7 +274,49 @@ class MassSpringModel:
         points = np.array([scene.output.probes[k] for k in names]).reshape(-1, 3)
         model.probes = barycentric_cells(raw.points, raw.tets, points, names) if names else []
         model.cells, model.tets = len(raw.tets), raw.tets
+        if scene.obstacles:
+            model.set_contact(scene, raw)
         return model
+
+    def set_contact(self, scene: Any, raw: RawMesh) -> None:
+        """Put the scene's obstacles in contact with the boundary vertices.
+
+        A vertex's area weight is a third of each adjacent triangle of the contact groups (or
+        of the whole boundary).
+        """
+        spec = scene.contact
+        if spec.groups:
+            for group in spec.groups:
+                try:
+                    raw.facet_vertices(group)
+                except ValueError as err:
+                    raise ValueError(f"contact.groups: {err}") from None
+            tri = np.concatenate([raw.facets[g] for g in spec.groups])
+        else:
+            tri = boundary_triangles(raw.tets)
+        x = self.X[tri]
+        area = 0.5 * np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1)
+        weights = np.bincount(tri.ravel(), weights=np.repeat(area / 3, 3), minlength=self.n)
+        self.contact_nodes = np.flatnonzero(weights > 0)
+        diagonal = float(np.linalg.norm(self.X.max(axis=0) - self.X.min(axis=0)))
+        settings, rule = contact.settings_for(
+            {"distance": spec.distance, "stiffness": spec.stiffness,
+             "friction_velocity": spec.friction_velocity},
+            scene.material.youngs_modulus, diagonal)
+        self.contact = contact.PointContact(self.X[self.contact_nodes],
+                                            weights[self.contact_nodes], scene.obstacles,
+                                            settings)
+        self.contact.check_outside(self.contact.X)
+        self.contact_info = {**settings.to_dict(rule),
+                             "groups": list(spec.groups) or "the whole boundary",
+                             "points": self.contact.points,
+                             "obstacles": [contact.describe(ob) for ob in scene.obstacles],
+                             "body_box": [self.X.min(axis=0).tolist(),
+                                          self.X.max(axis=0).tolist()]}
+
+    def _points(self, u: np.ndarray) -> np.ndarray:
+        """The positions of the contact points for the displacement ``u`` (flat)."""
+        return self.X[self.contact_nodes] + u.reshape(-1, 3)[self.contact_nodes]
 
     def _loads_and_constraints(self, scene: Any, raw: RawMesh) -> None:
         n = self.n
@@ -309,6 +363,8 @@ class MassSpringModel:
             out["inertia"] = 0.5 * self.inertia_weight * float(w @ (self.m3 * w))
             if self.damping is not None:
                 out["damping"] = self.damping.value(self.X + u.reshape(-1, 3), self.h)
+        if self.contact is not None:
+            out.update(self.contact.terms(self._points(u)))
         return out
 
     def objective(self, u: np.ndarray) -> float:
@@ -323,6 +379,8 @@ class MassSpringModel:
             g += self.inertia_weight * self.m3 * (u - self.y)
             if self.damping is not None:
                 g += self.damping.gradient(self.X + u.reshape(-1, 3), self.h).ravel()
+        if self.contact is not None:
+            g.reshape(-1, 3)[self.contact_nodes] += self.contact.gradient(self._points(u))
         return g
 
     def gradient(self, u: np.ndarray) -> np.ndarray:
@@ -336,7 +394,27 @@ class MassSpringModel:
             H = H + scipy.sparse.diags(self.inertia_weight * self.m3)
             if self.damping is not None:
                 H = H + self.damping.hessian(self.h)
+        if self.contact is not None:
+            H = H + self._contact_hessian(u)
         return H
+
+    def _contact_hessian(self, u: np.ndarray) -> scipy.sparse.csr_matrix:
+        """The contact Hessian's 3x3 blocks at the contact nodes, as a ``3n x 3n`` matrix."""
+        assert self.contact is not None
+        blocks = self.contact.hessian(self._points(u))
+        dofs = 3 * self.contact_nodes[:, None] + np.arange(3)[None, :]
+        rows = np.repeat(dofs, 3, axis=1).ravel()
+        cols = np.tile(dofs, (1, 3)).ravel()
+        n3 = 3 * self.n
+        return scipy.sparse.coo_matrix((blocks.ravel(), (rows, cols)), shape=(n3, n3)).tocsr()
+
+    def max_step(self, u: np.ndarray, step: np.ndarray) -> float:
+        """The contact filter's largest fraction of ``step`` (free dofs); 1 without obstacles."""
+        if self.contact is None:
+            return 1.0
+        dx = np.zeros(3 * self.n)
+        dx[self.free] = step
+        return self.contact.max_fraction(self._points(u), dx.reshape(-1, 3)[self.contact_nodes])
 
     def direction(self, u: np.ndarray, grad: np.ndarray) -> np.ndarray:
         """The Newton direction on the free dofs.
@@ -365,11 +443,14 @@ class MassSpringModel:
         return _vec(np.zeros(3 * self.n))
 
     def begin_step(self, t: float, h: float, load_factor: float, state: State,
-                   weight: float = 0.0, predictor: PETSc.Vec | None = None) -> None:
+                   weight: float = 0.0, predictor: PETSc.Vec | None = None,
+                   velocity: tuple[float, PETSc.Vec] | None = None) -> None:
         """Set ``g`` (or the acceleration) for the step of size ``h`` that ends at ``t``.
 
-        The dashpots are frozen at ``u_n``.
+        The dashpots and the friction are frozen at ``u_n``.
         """
+        if self.contact is not None:
+            self.contact.begin_step(t, h, self._points(state.u.getArray(readonly=True)))
         self.t, self.h, self.load_factor, self.inertia_weight = t, h, load_factor, weight
         if predictor is not None:
             self.y[:] = predictor.getArray(readonly=True)
@@ -382,8 +463,24 @@ class MassSpringModel:
         self.prescribed(x.array, self.t, self.load_factor)
 
     def finite_energy(self, x: PETSc.Vec) -> bool:
-        """Springs are defined everywhere."""
-        return True
+        """Springs are defined everywhere; contact only outside the obstacles."""
+        return self.contact is None or bool(np.isfinite(self.objective(x.array)))
+
+    def move_out(self, x: PETSc.Vec) -> None:
+        """Move the free components of contact points inside an obstacle out of it."""
+        if self.contact is None:
+            return
+        u = x.array
+        old = self._points(u)
+        new, _ = self.contact.pushed_out(old)
+        free = (~self.fixed).reshape(-1, 3)[self.contact_nodes]
+        u.reshape(-1, 3)[self.contact_nodes] += (new - old) * free
+
+    def contact_columns(self, u: PETSc.Vec) -> dict[str, float]:
+        """The ``steps.csv`` contact columns of ``u`` (none without obstacles)."""
+        if self.contact is None:
+            return {}
+        return self.contact.columns(self._points(u.getArray(readonly=True)))
 
     def solve(self, x: PETSc.Vec) -> SolveResult:
         """Minimise ``g`` from ``x`` with :func:`solver.linesearch.newton`."""

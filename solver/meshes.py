@@ -495,7 +495,8 @@ def check_mesh(parts: dict[str, Any], comm: MPI.Comm = MPI.COMM_WORLD,
 
     Args:
         parts: the valid parts of a scene (:func:`solver.scene.scene_problems`): ``mesh``
-            and, where valid, ``dirichlet``, ``traction`` and ``output``.
+            and, where valid, ``dirichlet``, ``traction``, ``output``, ``obstacles`` and
+            ``contact``.
         comm: the communicator the mesh is built on.
         trust: skip the ``.geo`` check (``--trust-scene``).
         max_cells: the size limit (``--max-cells``).
@@ -521,6 +522,10 @@ def check_mesh(parts: dict[str, Any], comm: MPI.Comm = MPI.COMM_WORLD,
             locate_points(mesh_data.mesh, parts["output"].probes)
         except MeshError as err:
             problems.append(str(err))
+    if parts.get("obstacles"):
+        from solver.contact import contact_problems
+
+        problems += contact_problems(mesh_data, parts["obstacles"], parts["contact"].groups)
     mesh = mesh_data.mesh
     cells = mesh.topology.index_map(mesh.topology.dim).size_global
     vertices = mesh.topology.index_map(0).size_global

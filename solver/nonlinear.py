@@ -10,9 +10,11 @@ The decisions around PETSc's line search are :mod:`solver.linesearch`'s, applied
 line-search pre-check (trial points are ``x - a y``, so the decrement is ``F . y``): an ascent
 direction is reversed; a decrement at the round-off of ``g`` stops the solve as converged
 (:data:`CONVERGED_ROUNDOFF`); a stalled search near it, or ``bt`` failing there, switches to
-residual-decreasing Newton steps (the polish); for materials undefined at ``J <= 0`` the
-direction is halved until ``g`` is finite at the full step. Any other line-search failure is a
-failed step.
+residual-decreasing Newton steps (the polish); a term defined only on part of the space
+(contact: points must stay outside the obstacles) scales the direction by the largest fraction
+it allows (:meth:`solver.problem.Problem.max_step`, the step filter); for materials undefined at
+``J <= 0`` the direction is halved until ``g`` is finite at the full step. Any other
+line-search failure is a failed step.
 """
 
 from __future__ import annotations
@@ -92,7 +94,8 @@ class NonlinearSolver:
             raise ValueError(f"merit must be 'energy' or 'residual', got {merit!r}")
         self.problem, self.preset, self.prefix = problem, preset, prefix
         self.merit, self.safeguard = merit, safeguard
-        self.shortened = self.reversed = 0
+        self.shortened = self.reversed = self.filtered = 0
+        self.filter_s = 0.0
         self.evaluations = {"objective": 0, "gradient": 0, "hessian": 0}
         self.linear_solve_s = self.pc_setup_s = 0.0
         self._stop: str | None = None
@@ -101,7 +104,7 @@ class NonlinearSolver:
         self._cache_terms: dict[str, float] = {}
         timer = timer or (lambda phase, s: None)
         self.b, self.x = problem.new_vector(), problem.new_vector()  # ghosted
-        self._trial, self._du = self.x.duplicate(), self.x.duplicate()
+        self._trial, self._du, self._dx = (self.x.duplicate() for _ in range(3))
         self.snes = PETSc.SNES().create(problem.J.getComm())
         self.snes.setOptionsPrefix(prefix)
         if merit == "energy":
@@ -152,9 +155,24 @@ class NonlinearSolver:
         if stop is not None:
             self._stop = stop
             y.set(0.0)  # stay at x; the convergence test ends the solve, solve() reads _stop
-        elif self.safeguard:
+            return
+        self._filter(x, y, -1.0)
+        if self.safeguard:
             self.shortened += linesearch.shorten(lambda: self._finite_at(x, y),
                                                  lambda: y.scale(0.5))
+
+    def _filter(self, x: PETSc.Vec, y: PETSc.Vec, sign: float) -> None:
+        """Scale ``y`` by the step filter's fraction for the direction ``sign * y``."""
+        if not getattr(self.problem, "added", ()):
+            return
+        t0 = time.perf_counter()
+        self._dx.set(0.0)
+        self._dx.axpy(sign, y)
+        fraction = self.problem.max_step(x, self._dx)
+        if fraction < 1.0:
+            y.scale(fraction)
+            self.filtered += 1
+        self.filter_s += time.perf_counter() - t0
 
     def _finite_at(self, x: PETSc.Vec, y: PETSc.Vec) -> bool:
         self._trial.waxpy(-1.0, y, x)
@@ -186,6 +204,7 @@ class NonlinearSolver:
         def newton_step() -> tuple[float, float]:
             self._jacobian(None, self.x, J, J)
             ksp.solve(F, du)
+            self._filter(self.x, du, -1.0)
             trial.waxpy(-1.0, du, self.x)
             self._residual(None, trial, F)
             return F.norm(), du.norm()

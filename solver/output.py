@@ -52,7 +52,7 @@ class OutputError(OSError):
 
 
 RUN_FILES = ("summary.json", "steps.csv", "displacement.xdmf", "displacement.h5",
-             "displacement.bp", "checkpoint")
+             "displacement.bp", "checkpoint", "obstacles.pvd", "obstacles")
 """What a run writes into its folder (and what ``--overwrite`` removes)."""
 
 
@@ -663,3 +663,28 @@ def _quiet_after_a_failed_write(unraisable: Any) -> None:
         traceback.format_tb(getattr(unraisable, "exc_traceback", None)))
     if "h5py" not in where:
         sys.__unraisablehook__(unraisable)
+
+
+def write_obstacles(out: Path, surfaces: Sequence[tuple[float, int, np.ndarray, np.ndarray]]
+                    ) -> Path:
+    """Write obstacle surfaces and the ParaView collection ``obstacles.pvd`` of them.
+
+    The surfaces go to ``out/obstacles/<k>_<n>.vtu``; the collection places them in time.
+
+    Args:
+        out: the run's folder.
+        surfaces: ``(t, k, points, triangles)`` per obstacle ``k`` and output time ``t``.
+    """
+    import meshio
+
+    folder = out / "obstacles"
+    folder.mkdir(exist_ok=True)
+    entries = []
+    for n, (t, k, points, triangles) in enumerate(surfaces):
+        name = f"obstacles/{k}_{n:05d}.vtu"
+        meshio.write(out / name, meshio.Mesh(points, [("triangle", triangles)]))
+        entries.append(f'    <DataSet timestep="{t!r}" part="{k}" file="{name}"/>')
+    text = ('<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1">\n'
+            "  <Collection>\n" + "\n".join(entries) + "\n  </Collection>\n</VTKFile>\n")
+    replace_file(out / "obstacles.pvd", lambda tmp: tmp.write_text(text))
+    return out / "obstacles.pvd"

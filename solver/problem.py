@@ -2,21 +2,24 @@
 
 For the unknown displacement vector ``x`` (a PETSc Vec of the P1/P2 coefficients),
 
-    g(x) = w/2 (x - y)^T M (x - y) + Psi(x) - s f . x,
+    g(x) = w/2 (x - y)^T M (x - y) + Psi(x) - s f . x  (+ the added terms),
 
 where ``Psi(x) = int psi(F(u)) dx`` is the elastic energy (UFL), ``M`` the consistent or lumped
 mass matrix, ``w`` the integrator's inertia weight (``1/h^2`` for implicit Euler, 0 for a
 quasi-static solve), ``y`` the predictor, ``f`` the external load vector (gravity ``M g`` and
 tractions ``int t.v ds``, each present only if the scene declares it) and ``s`` a load factor.
 :class:`Problem` gives value, gradient and Hessian of ``g`` for the nonlinear solver; the
-Dirichlet rows are handled the dolfinx way (identity rows, residual ``x - x_D``).
+Dirichlet rows are handled the dolfinx way (identity rows, residual ``x - x_D``). Terms a
+scene declares beyond these (contact, friction, damping) are added with :meth:`Problem.add_term`
+as objects with value, gradient and Hessian (:class:`Term`); a term that limits the step
+(the contact filter) is also a :class:`StepFilter`.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 from mpi4py import MPI
 from petsc4py import PETSc
@@ -113,6 +116,34 @@ def _assembled_vector(form: Any) -> PETSc.Vec:
     return b
 
 
+class Term(Protocol):
+    """An energy term ``g_k`` of the step beyond inertia, elasticity and loads."""
+
+    def terms(self, x: PETSc.Vec) -> dict[str, float]:
+        """Return the term's values by name (e.g. ``{"contact": B, "friction": D}``)."""
+        ...
+
+    def add_gradient(self, x: PETSc.Vec, b: PETSc.Vec) -> None:
+        """Add ``dg_k/dx`` to the owned entries of ``b`` (Dirichlet rows are set after)."""
+        ...
+
+    def add_hessian(self, x: PETSc.Vec, J: PETSc.Mat) -> None:
+        """Add ``d2g_k/dx2`` to the assembled ``J`` (zero Dirichlet rows and columns)."""
+        ...
+
+
+@runtime_checkable
+class StepFilter(Protocol):
+    """A term defined only on part of the space: it limits the line search's steps."""
+
+    def max_step(self, x: PETSc.Vec, dx: PETSc.Vec) -> float:
+        """The largest fraction ``a <= 1`` of ``dx`` allowed to every trial point.
+
+        Every ``x + a' dx`` with ``a' <= a`` must lie where the term is defined.
+        """
+        ...
+
+
 @dataclass(frozen=True)
 class Loads:
     """The declared loads: gravity (an acceleration) and tractions ``(facet group, value)``."""
@@ -174,6 +205,17 @@ class Problem:
         self.inertia_weight, self.load_factor = 0.0, 1.0
         self._w, self._Mw = self.y.duplicate(), self.y.duplicate()
         self.nearnullspace = rigid_body_modes(self.V)
+        self.degree = degree
+        self.added: list[Term] = []
+
+    def add_term(self, term: Term) -> None:
+        """Add ``term`` to ``g`` (its values, gradient and Hessian join the others')."""
+        self.added.append(term)
+
+    def max_step(self, x: PETSc.Vec, dx: PETSc.Vec) -> float:
+        """The largest step fraction along ``dx`` the added terms allow (1: no limit)."""
+        return min((t.max_step(x, dx) for t in self.added if isinstance(t, StepFilter)),
+                   default=1.0)
 
     # -- set-up -------------------------------------------------------------------------------
 
@@ -331,6 +373,8 @@ class Problem:
             out["inertia"] = 0.5 * self.inertia_weight * self._w.dot(self._Mw)
         if self.load is not None:
             out["potential"] = -self.load_factor * self.load.dot(x)
+        for term in self.added:
+            out.update(term.terms(x))
         return out
 
     def objective(self, snes: Any, x: PETSc.Vec) -> float:
@@ -339,10 +383,11 @@ class Problem:
 
     def residual(self, snes: Any, x: PETSc.Vec, b: PETSc.Vec) -> None:
         """SNES function: ``b = dg/dx`` with Dirichlet rows ``x - x_D``."""
-        self._gradient(x, b, self.inertia_weight)
+        self._gradient(x, b, self.inertia_weight, self.added)
 
-    def _gradient(self, x: PETSc.Vec, b: PETSc.Vec, weight: float) -> None:
-        """``b = dPsi(x) + weight M (x - y) - s f`` with Dirichlet rows ``x - x_D``."""
+    def _gradient(self, x: PETSc.Vec, b: PETSc.Vec, weight: float,
+                  added: Sequence[Term] = ()) -> None:
+        """``b = dPsi(x) + weight M (x - y) - s f + sum d(added)``, Dirichlet rows ``x - x_D``."""
         self.set_u(x)
         with b.localForm() as b_local:
             b_local.set(0.0)
@@ -354,6 +399,8 @@ class Problem:
             b.axpy(weight, self._Mw)
         if self.load is not None:
             b.axpy(-self.load_factor, self.load)
+        for term in added:
+            term.add_gradient(x, b)
         dolfinx.fem.petsc.set_bc(b, self.bcs, x, -1.0)
 
     def acceleration(self, x: PETSc.Vec, a: PETSc.Vec) -> None:
@@ -367,13 +414,15 @@ class Problem:
         arr[self.constrained_dofs] = 0.0
 
     def jacobian(self, snes: Any, x: PETSc.Vec, J: PETSc.Mat, P: PETSc.Mat) -> None:
-        """SNES Jacobian: ``J = d2 Psi + w M`` with identity Dirichlet rows."""
+        """SNES Jacobian: ``J = d2 Psi + w M (+ the added terms)`` with identity Dirichlet rows."""
         self.set_u(x)
         J.zeroEntries()
         dolfinx.fem.petsc.assemble_matrix(J, self.forms.jacobian, bcs=self.bcs)
         J.assemble()
         if self.inertia_weight != 0.0:
             self.mass.add_to(J, self.inertia_weight)
+        for term in self.added:
+            term.add_hessian(x, J)
 
     # -- diagnostics ----------------------------------------------------------------------------
 

@@ -1,8 +1,9 @@
 """The recorder of a run: one :meth:`Recorder.record` per state, one :meth:`Recorder.close`.
 
 A row of ``steps.csv`` holds the step's counters, the energies, momentum and centre of mass of
-the state, and the probe values; the fields go to the model's field writer every
-``output.every`` steps and at the final time; the progress bar and the ``--log`` line follow.
+the state, the probe values and, with obstacles, the contact force and smallest gap; the
+fields go to the model's field writer every ``output.every`` steps and at the final time; the
+progress bar and the ``--log`` line follow.
 """
 
 from __future__ import annotations
@@ -41,6 +42,10 @@ class Observed(Protocol):
         """The displacement at the probes, shape ``(n_probes, 3)``, on every rank."""
         ...
 
+    def contact_columns(self, u: PETSc.Vec) -> dict[str, float]:
+        """The contact force and smallest gap of a state (empty without obstacles)."""
+        ...
+
 
 class Recorder:
     """Rows, fields, probes and progress of accepted states.
@@ -77,6 +82,7 @@ class Recorder:
         self.probe_values = self.model.probe_values(u)
         full.update(zip(probe_columns(self.names), map(float, self.probe_values.ravel()),
                         strict=True))
+        full.update(self.model.contact_columns(u))
         full["cutbacks"] = row["cutbacks"]
         self.steps.append(full)
         step, t = int(row["step"]), float(row["t"])

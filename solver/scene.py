@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from solver.contact import SHAPES, Obstacle, make_obstacle
 from solver.integrators import EXPLICIT_INTEGRATORS, INTEGRATORS
 from solver.materials import MATERIALS, lame_parameters
 from solver.presets import PRESET_NAMES, scene_option_problem
@@ -143,6 +144,28 @@ class SolverSpec:
 
 
 @dataclass(frozen=True)
+class ContactSpec:
+    """``[contact]``: ``d_hat``, the barrier stiffness, ``eps_v`` and the facet groups.
+
+    ``distance = None``: the default fraction of the bounding box; ``stiffness = 0``: the
+    automatic rule; ``groups = ()``: the whole boundary.
+    """
+
+    distance: float | None = None
+    stiffness: float = 0.0
+    friction_velocity: float = 1e-3
+    groups: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class DampingSpec:
+    """``[damping]``: Rayleigh ``alpha`` (1/s, mass) and ``beta`` (s, stiffness)."""
+
+    mass: float = 0.0
+    stiffness: float = 0.0
+
+
+@dataclass(frozen=True)
 class Scene:
     """A complete, validated scene (make changed copies with :func:`with_changes`)."""
 
@@ -160,6 +183,9 @@ class Scene:
     initial_reflection: Reflection | None = None
     output: OutputSpec = field(default_factory=OutputSpec)
     solver: SolverSpec = field(default_factory=SolverSpec)
+    obstacles: tuple[Obstacle, ...] = ()
+    contact: ContactSpec = field(default_factory=ContactSpec)
+    damping: DampingSpec | None = None
     values: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
     """The validated TOML-like form, defaults filled in (read it through :meth:`to_dict`)."""
 
@@ -233,6 +259,7 @@ def _positive(v: float) -> bool:
 
 POSITIVE = (_positive, "must be > 0")
 NON_NEGATIVE = (lambda v: v >= 0, "must be >= 0")
+NONZERO = (lambda v: math.hypot(*v) > 0, "must not be zero")
 AT_LEAST_ONE = (lambda v: v >= 1, "must be >= 1")
 
 
@@ -329,6 +356,33 @@ SCHEMA: tuple[Section, ...] = (
             help="a named PETSc option set"),
         Key("options", "options", {}, help="PETSc options without prefix, over the preset"),
     )),
+    Section("obstacle", (
+        Key("shape", "choice", REQUIRED, choices=lambda: SHAPES,
+            help='`"plane"` (`point`, `normal`) or `"sphere"` (`center`, `radius`)'),
+        Key("point", "vector", units="m", help="plane: a point on it"),
+        Key("normal", "vector", check=NONZERO,
+            help="plane: towards the side the body stays on (normalised)"),
+        Key("center", "vector", units="m", help="sphere: its centre"),
+        Key("radius", "number", check=POSITIVE, units="m", help="sphere: bodies stay outside"),
+        Key("velocity", "vector", [0.0, 0.0, 0.0], units="m/s",
+            help="rigid translation: position = start + velocity t"),
+        Key("friction", "number", 0.0, NON_NEGATIVE, help="Coulomb coefficient `mu`"),
+    ), array=True, help="rigid obstacles (absent: no contact term)"),
+    Section("contact", (
+        Key("distance", "number", check=POSITIVE, units="m",
+            help="`d_hat`: the barrier acts below this gap (default 1e-3 of the mesh's "
+            "bounding-box diagonal)"),
+        Key("stiffness", "number", 0.0, NON_NEGATIVE, units="Pa/m",
+            help="barrier stiffness `kappa` (0: `E / d_hat`)"),
+        Key("friction_velocity", "number", 1e-3, POSITIVE, units="m/s",
+            help="`eps_v`: slip speed below which friction is smoothed"),
+        Key("groups", "names", help="facet groups that may touch (default the whole boundary)"),
+    ), help="optional settings of the contact with `[[obstacle]]`"),
+    Section("damping", (
+        Key("mass", "number", 0.0, NON_NEGATIVE, units="1/s", help="Rayleigh `alpha`"),
+        Key("stiffness", "number", 0.0, NON_NEGATIVE, units="s",
+            help="Rayleigh `beta` (times the small-strain stiffness `K_0`)"),
+    ), help="Rayleigh damping, a dissipation potential of the step (absent: none)"),
 )
 """Every section and key of a scene file (the one declaration)."""
 
@@ -377,6 +431,13 @@ def _points(v: Any, where: str) -> dict[str, list[float]]:
     return out
 
 
+def _names(v: Any, where: str) -> list[str]:
+    if (not isinstance(v, list) or not v or not all(isinstance(x, str) and x for x in v)
+            or len(set(v)) != len(v)):
+        raise SceneError(f"{where} must be a list of distinct group names, got {v!r}")
+    return list(v)
+
+
 def _options(v: Any, where: str) -> dict[str, str]:
     if not isinstance(v, dict) or any(isinstance(x, dict | list) for x in v.values()):
         raise SceneError(f"{where} must be a table of PETSc option = value")
@@ -408,6 +469,17 @@ def _scalar(kind: str, v: Any, where: str) -> Any:
     raise AssertionError(kind)
 
 
+_LISTS: dict[str, Callable[[Any, str], Any]] = {
+    "vector": lambda v, where: _numbers(v, where, (3,)),
+    "numbers": lambda v, where: _numbers(v, where, (1, 2, 3)),
+    "components": _components,
+    "names": _names,
+    "points": _points,
+    "options": _options,
+}
+"""The converters of the kinds that are lists and tables of values."""
+
+
 def _convert(key: Key, v: Any, where: str) -> Any:
     """The value of ``key`` as the canonical TOML-like value; raises a :class:`SceneError`."""
     if key.kind == "choice":
@@ -416,16 +488,8 @@ def _convert(key: Key, v: Any, where: str) -> Any:
         if v not in choices:
             raise SceneError(f"{where} = {v!r} is not known; choose one of {', '.join(choices)}")
         out: Any = v
-    elif key.kind == "vector":
-        out = _numbers(v, where, (3,))
-    elif key.kind == "numbers":
-        out = _numbers(v, where, (1, 2, 3))
-    elif key.kind == "components":
-        out = _components(v, where)
-    elif key.kind == "points":
-        out = _points(v, where)
-    elif key.kind == "options":
-        out = _options(v, where)
+    elif key.kind in _LISTS:
+        out = _LISTS[key.kind](v, where)
     elif key.kind == "table":
         out = _table(key.keys, v, where)
     else:
@@ -575,6 +639,40 @@ def _small_dt(values: dict[str, Any]) -> list[str]:
     return []
 
 
+_SHAPE_KEYS = {"plane": ("point", "normal"), "sphere": ("center", "radius")}
+
+
+def _obstacle_keys(values: dict[str, Any]) -> list[str]:
+    problems = []
+    for i, ob in enumerate(values.get("obstacle", [])):
+        shape = ob.get("shape")
+        if shape not in _SHAPE_KEYS:
+            continue
+        for key in _SHAPE_KEYS[shape]:
+            if key not in ob:
+                problems.append(f'obstacle[{i}].{key} is missing (shape = "{shape}")')
+        for other, keys in _SHAPE_KEYS.items():
+            problems += [f'obstacle[{i}].{key} is for shape = "{other}", not "{shape}"'
+                         for key in keys if other != shape and key in ob]
+    return problems
+
+
+def _contact_use(values: dict[str, Any]) -> list[str]:
+    integrator = values.get("time", {}).get("integrator")
+    problems = []
+    for section in ("obstacle", "damping"):
+        if section in values and integrator in EXPLICIT_INTEGRATORS:
+            problems.append(f'[{"[obstacle]" if section == "obstacle" else section}] needs an '
+                            f'implicit integrator (its terms are minimised), got time.integrator '
+                            f'= "{integrator}"')
+    if "contact" in values and not values.get("obstacle"):
+        problems.append("[contact] has no effect without an [[obstacle]]: add one or remove it")
+    if "damping" in values and values.get("discretization", {}).get("method") == "mass-spring":
+        problems.append('[damping] is for the FEM; the "mass-spring" model has '
+                        "discretization.spring_damping")
+    return problems
+
+
 RULES: tuple[Rule, ...] = (
     Rule("time: 1/dt^2 is a number", _small_dt),
     _exactly_one("mesh", "file", "generator"),
@@ -587,6 +685,8 @@ RULES: tuple[Rule, ...] = (
     Rule("discretization: what the mass-spring model cannot use", _mass_spring),
     Rule("dirichlet: a displacement or a rotation", _dirichlet_values),
     Rule("material: finite Lame parameters", _lame_finite),
+    Rule("obstacle: the keys of its shape", _obstacle_keys),
+    Rule("obstacle, contact, damping: where they apply", _contact_use),
 )
 """The checks across keys, in the order they are reported."""
 
@@ -651,6 +751,10 @@ def _canonical(values: dict[str, Any]) -> dict[str, Any]:
     if disc is not None and disc.get("mass") is None:
         explicit = time.get("integrator") in EXPLICIT_INTEGRATORS
         disc["mass"] = "lumped" if explicit or disc.get("method") == "mass-spring" else "consistent"
+    for ob in values.get("obstacle", []):
+        if "normal" in ob and math.hypot(*ob["normal"]) > 0:
+            norm = math.hypot(*ob["normal"])
+            ob["normal"] = [c / norm for c in ob["normal"]]
     for d in values.get("dirichlet", []):
         if "rotation" not in d:
             comps = d.setdefault("components", list(_COMPONENTS))
@@ -704,6 +808,11 @@ def _initial(i: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def _contact_spec(c: dict[str, Any]) -> ContactSpec:
+    return ContactSpec(c.get("distance"), c.get("stiffness", 0.0),
+                       c.get("friction_velocity", 1e-3), tuple(c.get("groups", ())))
+
+
 def _build(values: dict[str, Any], path: Path | None) -> Scene:
     """The typed :class:`Scene` of canonical, valid ``values``."""
     t, out = values["time"], values["output"]
@@ -721,6 +830,9 @@ def _build(values: dict[str, Any], path: Path | None) -> Scene:
         output=OutputSpec(out["every"], out["xdmf"], {k: _vec(v) for k, v in
                                                       out["probes"].items()}),
         solver=SolverSpec(**values["solver"]) if "solver" in values else SolverSpec(),
+        obstacles=tuple(make_obstacle(ob) for ob in values.get("obstacle", [])),
+        contact=_contact_spec(values.get("contact", {})),
+        damping=DampingSpec(**values["damping"]) if "damping" in values else None,
         values=values,
     )
 
@@ -766,6 +878,9 @@ def scene_problems(data: Mapping[str, Any], base: Path) -> tuple[list[str], dict
     if not named("traction"):
         parts["traction"] = tuple(Traction(t["group"], _vec(t["value"]))
                                   for t in values.get("traction", []))
+    if values.get("obstacle") and not named("obstacle") and not named("contact"):
+        parts["obstacles"] = tuple(make_obstacle(ob) for ob in values["obstacle"])
+        parts["contact"] = _contact_spec(values.get("contact", {}))
     if "output" in values and not named("output"):
         parts["output"] = OutputSpec(probes={k: _vec(v) for k, v in
                                              values["output"]["probes"].items()})
@@ -883,7 +998,8 @@ def _kind(key: Key) -> str:
     if key.kind == "table":
         return "table of " + ", ".join(f"`{k.name}`" for k in key.keys)
     return {"vector": "`[x, y, z]`", "numbers": "1 to 3 numbers", "points": "table of vectors",
-            "options": "table", "components": "list of `x`, `y`, `z`"}.get(key.kind, key.kind)
+            "options": "table", "components": "list of `x`, `y`, `z`",
+            "names": "list of names"}.get(key.kind, key.kind)
 
 
 def _default(key: Key) -> str:

@@ -24,6 +24,7 @@ import numpy as np
 
 from solver import fem, interrupt, meshes
 from solver.checkpoint import Checkpoints, RestartError, comparable, restore_outputs
+from solver.contact import CONTACT_COLUMNS, surface
 from solver.integrators import ImplicitScheme, State, make_integrator
 from solver.mass_spring import MassSpringModel
 from solver.output import (
@@ -34,6 +35,7 @@ from solver.output import (
     prepare_directory,
     probe_columns,
     versions,
+    write_obstacles,
     write_summary,
 )
 from solver.parallel import on_rank0
@@ -206,6 +208,7 @@ class _Run:
         self.interrupted_by: str | None = None
         self.probe_values = np.zeros((len(scene.output.probes), 3))
         self.files: dict[str, Any] | None = None
+        self.recorder: Recorder | None = None
         self.run_id = uuid.uuid4().hex if comm.rank == 0 else None
         self.run_id = comm.bcast(self.run_id, root=0)
 
@@ -232,7 +235,7 @@ class _Run:
     def _recorder(self, prior: list[dict[str, float]]) -> Recorder:
         scene, out = self.scene, self.out
         names = list(scene.output.probes)
-        columns = probe_columns(names)
+        columns = probe_columns(names) + (list(CONTACT_COLUMNS) if scene.obstacles else [])
         writer = self.model.field_writer(out / "displacement.xdmf", scene.discretization.degree,
                                          scene.output.xdmf, append=self.opts.restart is not None)
         bar = ProgressBar(scene.time.end, self.opts.progress and self.comm.rank == 0)
@@ -266,7 +269,7 @@ class _Run:
 
     def execute(self) -> RunResult:
         """Run to the end (or the first failure); write ``summary.json`` in every case."""
-        recorder = self._recorder(self._start())
+        recorder = self.recorder = self._recorder(self._start())
         stepper = self.stepper
         if self.opts.handle_signals:
             interrupt.install()
@@ -285,6 +288,7 @@ class _Run:
             raise
         finally:
             recorder.close()
+            self._write_obstacles()
             self.probe_values = recorder.probe_values
             self.files = _files(self.scene, recorder.writer)
             summary = self.summary(self.status)
@@ -321,8 +325,42 @@ class _Run:
             "ksp_its": iteration_stats(stats.krylov),
             "probes": {name: [float(c) for c in probes[i]]
                        for i, name in enumerate(scene.output.probes)},
+            "contact": self._contact_summary(),
             "files": self.files,
         }
+
+    def _contact_summary(self) -> dict[str, Any] | None:
+        """The contact settings used and the smallest gap of the run (``None``: no obstacles)."""
+        info = getattr(self.model, "contact_info", None)
+        if info is None:
+            return None
+        gaps = [row["min_distance"] for row in self.rows() if "min_distance" in row]
+        nls = getattr(self.model, "solver", None)
+        term = getattr(self.model, "contact", None)
+        return {**info, "min_distance": min(gaps, default=None),
+                "filtered_directions": None if nls is None else nls.filtered,
+                "wall_s": {"assembly": getattr(term, "seconds", None),
+                           "filter": None if nls is None else nls.filter_s}}
+
+    def _write_obstacles(self) -> None:
+        """The obstacles at the XDMF output times, for ParaView (``obstacles.pvd``)."""
+        info = getattr(self.model, "contact_info", None)
+        if info is None:
+            return
+        lo, hi = (np.asarray(c) for c in info["body_box"])
+        every, end = self.scene.output.every, self.scene.time.end
+        times = [float(r["t"]) for r in self.rows()
+                 if int(r["step"]) % every == 0 or r["t"] >= end * (1 - 1e-12)]
+        surfaces = []
+        for k, ob in enumerate(self.scene.obstacles):
+            moving = any(ob.velocity)
+            surfaces += [(t, k, *surface(ob, t, lo, hi)) for t in (times if moving else [0.0])]
+        with self.timers.phase("output"):
+            on_rank0(self.comm, lambda: write_obstacles(self.out, surfaces))
+
+    def rows(self) -> list[dict[str, float]]:
+        """The rows recorded so far."""
+        return self.recorder.steps.rows if self.recorder is not None else []
 
     def _wall(self) -> dict[str, float]:
         wall = dict(self.timers.totals)

@@ -37,7 +37,7 @@ from petsc4py import PETSc
 
 import numpy as np
 
-from solver.integrators import ExplicitScheme, ImplicitScheme, Scheme, State
+from solver.integrators import ExplicitScheme, ImplicitScheme, Scheme, State, update_velocity
 
 BLOWUP_FACTOR = 1e3
 """Energy growth (in units of ``E_ref``) at which an explicit run counts as blown up."""
@@ -136,8 +136,12 @@ class Model(Protocol):
         ...
 
     def begin_step(self, t: float, h: float, load_factor: float, state: State,
-                   weight: float = 0.0, predictor: PETSc.Vec | None = None) -> None:
-        """Set up ``g`` (or the acceleration) for the step of size ``h`` that ends at ``t``."""
+                   weight: float = 0.0, predictor: PETSc.Vec | None = None,
+                   velocity: tuple[float, PETSc.Vec] | None = None) -> None:
+        """Set up ``g`` (or the acceleration) for the step of size ``h`` that ends at ``t``.
+
+        ``velocity = (c, base)``: the scheme's ``v_{n+1} = c/h (u_{n+1} - base)``.
+        """
         ...
 
     def apply_dirichlet(self, x: PETSc.Vec) -> None:
@@ -145,7 +149,11 @@ class Model(Protocol):
         ...
 
     def finite_energy(self, x: PETSc.Vec) -> bool:
-        """False where ``g(x)`` is undefined (inverted elements of ``ln J`` materials)."""
+        """False where ``g(x)`` is undefined (inverted elements, points inside obstacles)."""
+        ...
+
+    def move_out(self, x: PETSc.Vec) -> None:
+        """Move the contact points of ``x`` that lie inside an obstacle out of it."""
         ...
 
     def solve(self, x: PETSc.Vec) -> Solved:
@@ -200,7 +208,7 @@ class Stepper:
             *(model.new_vector() for _ in range(4)))
         self.t, self.n = t, n
         self.x, self.v_new = model.new_vector(), model.new_vector()
-        self._y, self._work = model.new_vector(), model.new_vector()
+        self._y, self._work, self._base = (model.new_vector() for _ in range(3))
         self.implicit = isinstance(scheme, ImplicitScheme)
         self.reasons: dict[str, int] = defaultdict(int)
         self._blowup: float | None = None
@@ -224,11 +232,16 @@ class Stepper:
         scheme, state, model, x = self.scheme, self.state, self.model, self.x
         assert isinstance(scheme, ImplicitScheme)
         scheme.predictor(state, h, self._y)
-        model.begin_step(t_new, h, s, state, scheme.inertia_weight(state, h), self._y)
+        rate = scheme.velocity_map(state, h, self._base)
+        model.begin_step(t_new, h, s, state, scheme.inertia_weight(state, h), self._y,
+                         (rate, self._base))
         self._y.copy(x)
         model.apply_dirichlet(x)
         if not model.finite_energy(x):
-            state.u.copy(x)  # the predictor inverts elements (ln J undefined): start from u_n
+            # the predictor inverts elements (ln J undefined) or enters an obstacle: start from
+            # u_n, moved out of the obstacles that moved into it
+            state.u.copy(x)
+            model.move_out(x)
             model.apply_dirichlet(x)
         result = model.solve(x)
         self.timer("solve", result.wall_s)
@@ -238,7 +251,7 @@ class Stepper:
             return Outcome(f"diverged:{result.reason_name}", its, kits)
         if not model.all_finite([x]):
             return Outcome("diverged:NON_FINITE", its, kits)
-        scheme.velocity(state, h, x, self.v_new)
+        update_velocity(scheme, state, h, x, self.v_new)
         return Outcome(None, its, kits)
 
     def _explicit(self, h: float, t_new: float, s: float) -> Outcome:

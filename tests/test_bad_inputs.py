@@ -38,6 +38,8 @@ def changed(**paths):
 
 
 DROP = object()
+PLANE = {"shape": "plane", "point": [0.0, 0.0, -1.0], "normal": [0.0, 0.0, 1.0]}
+SPHERE = {"shape": "sphere", "center": [0.0, 0.0, -2.0], "radius": 0.5}
 SCENE_CASES = {
     # types
     "E string": (changed(material__youngs_modulus="1e5"), "material.youngs_modulus must be a number"),
@@ -170,6 +172,42 @@ SCENE_CASES = {
                     "solver.options.snes_max_it must be an integer"),
     "rtol text": (changed(solver__options={"snes_rtol": "tight"}),
                   "solver.options.snes_rtol must be a number"),
+    # contact and damping
+    "zero normal": (changed(obstacle=[{**PLANE, "normal": [0.0, 0.0, 0.0]}]),
+                    "obstacle[0].normal must not be zero"),
+    "radius zero": (changed(obstacle=[{**SPHERE, "radius": 0.0}]),
+                    "obstacle[0].radius must be > 0"),
+    "radius negative": (changed(obstacle=[PLANE, {**SPHERE, "radius": -1.0}]),
+                        "obstacle[1].radius must be > 0"),
+    "friction negative": (changed(obstacle=[{**PLANE, "friction": -0.1}]),
+                          "obstacle[0].friction must be >= 0"),
+    "unknown shape": (changed(obstacle=[{**PLANE, "shape": "torus"}]),
+                      "obstacle[0].shape = 'torus' is not known"),
+    "plane without normal": (changed(obstacle=[{"shape": "plane", "point": [0, 0, -1.0]}]),
+                             "obstacle[0].normal is missing"),
+    "plane with radius": (changed(obstacle=[{**PLANE, "radius": 1.0}]),
+                          'obstacle[0].radius is for shape = "sphere"'),
+    "obstacle not array": (changed(obstacle=PLANE), "[obstacle] must be an array of tables"),
+    "distance zero": (changed(obstacle=[PLANE], contact={"distance": 0.0}),
+                      "contact.distance must be > 0"),
+    "distance negative": (changed(obstacle=[PLANE], contact={"distance": -1e-3}),
+                          "contact.distance must be > 0"),
+    "stiffness negative": (changed(obstacle=[PLANE], contact={"stiffness": -1.0}),
+                           "contact.stiffness must be >= 0"),
+    "groups string": (changed(obstacle=[PLANE], contact={"groups": "zmin"}),
+                      "contact.groups must be a list"),
+    "unknown group": (changed(obstacle=[PLANE], contact={"groups": ["floor"]}),
+                      "contact.groups: the mesh has no facet group 'floor'"),
+    "contact alone": (changed(contact={"distance": 1e-3}), "[contact] has no effect"),
+    "explicit with obstacle": (changed(obstacle=[PLANE], time__integrator="explicit-euler",
+                                       discretization={"mass": "lumped"}),
+                               "[[obstacle]] needs an implicit integrator"),
+    "explicit with damping": (changed(damping={"mass": 1.0}, time__integrator="symplectic-euler",
+                                      discretization={"mass": "lumped"}),
+                              "[damping] needs an implicit integrator"),
+    "damping negative": (changed(damping={"stiffness": -0.01}), "damping.stiffness must be >= 0"),
+    "starts inside": (changed(obstacle=[{**PLANE, "point": [0.0, 0.0, 0.05]}]),
+                      "obstacle[0] (plane): the body starts inside it"),
 }
 
 

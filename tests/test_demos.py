@@ -52,8 +52,21 @@ def manufactured(out, stdout):
     assert errors[1] / errors[2] > 20, "P2 is far more accurate on the same mesh"
 
 
+def contact(out, stdout):
+    ratio = float(re.search(r"resting force .* ratio (\S+)", stdout).group(1))
+    assert abs(ratio - 1.0) < 0.01, "the ground carries the weight"
+    assert float(re.search(r"smallest gap (\S+) m", stdout).group(1)) > 0, "no penetration"
+    assert float(re.search(r"bounce (\S+) cm", stdout).group(1)) > 0.5, "it bounces"
+    a, expected = map(float, re.search(r"acceleration (\S+) m/s\^2, g \(sin - mu cos\) = (\S+)",
+                                       stdout).groups())
+    assert a == pytest.approx(expected, rel=0.03)
+    summary = json.loads((out / "drop" / "summary.json").read_text())
+    assert summary["contact"]["stiffness_rule"] == "E / d_hat"
+    assert (out / "drop" / "obstacles.pvd").is_file()
+
+
 GOLDEN = {"cantilever.py": cantilever, "mass_spring.py": mass_spring,
-          "manufactured.py": manufactured}
+          "manufactured.py": manufactured, "contact.py": contact}
 
 
 @pytest.mark.serial

@@ -210,7 +210,7 @@ class Spring1D:
 
         return PETSc.Vec().createWithArray(np.zeros(1), comm=PETSc.COMM_SELF)
 
-    def begin_step(self, t, h, load_factor, state, weight=0.0, predictor=None):
+    def begin_step(self, t, h, load_factor, state, weight=0.0, predictor=None, velocity=None):
         self.s, self.w = load_factor, weight
         self.y = predictor.getArray(readonly=True)[0]
 
@@ -219,6 +219,9 @@ class Spring1D:
 
     def finite_energy(self, x):
         return True
+
+    def move_out(self, x):
+        pass
 
     def solve(self, x):
         from types import SimpleNamespace

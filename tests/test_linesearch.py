@@ -34,6 +34,9 @@ class Energy1D:
     def moved(self, x, step):
         return x + step
 
+    def max_step(self, x, step):
+        return 1.0
+
 
 def quartic(offset):
     """``offset + (x - 1)^2 + (x - 1)^4``: minimiser 1, round-off floor at ``~1e-16 offset``."""

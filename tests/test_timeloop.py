@@ -54,7 +54,7 @@ class FreeParticle:
     def new_vector(self):
         return PETSc.Vec().createWithArray(np.zeros(3), comm=PETSc.COMM_SELF)
 
-    def begin_step(self, t, h, load_factor, state, weight=0.0, predictor=None):
+    def begin_step(self, t, h, load_factor, state, weight=0.0, predictor=None, velocity=None):
         self.h, self.y = h, predictor
 
     def apply_dirichlet(self, x):
@@ -62,6 +62,9 @@ class FreeParticle:
 
     def finite_energy(self, x):
         return True
+
+    def move_out(self, x):
+        pass
 
     def solve(self, x):
         self.y.copy(x)
