@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.solver-installed
 NP ?= 2
 
-.PHONY: setup demo test lint keys output-cost stress compare solvers bench scaling studies time-convergence \
+.PHONY: setup demo test lint keys output-cost contact stress compare solvers bench scaling studies time-convergence \
 	space-convergence verification speed-vs-error pictures test-debian13 clean
 
 setup: $(STAMP)
@@ -30,6 +30,10 @@ lint: $(STAMP)
 ## make keys: the README's table of scene keys, from the schema (solver/scene.py)
 keys: $(STAMP)
 	$(PY) scripts/scene_keys.py
+
+## make contact: contact verification and hard cases (studies/contact.py): README "Contact"
+contact: $(STAMP)
+	mpirun -n $(NP) $(PY) studies/contact.py --out out/contact
 
 ## make stress: the stress suite table (studies/stress.py) in out/stress/stress.csv
 stress: $(STAMP)
