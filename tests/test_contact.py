@@ -14,7 +14,7 @@ from mpi4py import MPI
 
 import numpy as np
 import pytest
-from conftest import ROOT
+from conftest import ROOT, run_cli
 
 from solver import contact
 from solver.contact import Plane, PointContact, Sphere, barrier, mollifier
@@ -275,3 +275,23 @@ def test_a_sphere_pressed_into_a_slab_follows_hertz(tmp_path):
     exponent = np.polyfit(np.log(delta[1:]), np.log(force[1:]), 1)[0]
     assert abs(exponent - 1.5) < 0.1
     assert min(r["min_distance"] for r in rows) > 0
+
+
+@pytest.mark.serial
+def test_one_and_two_ranks_give_the_same_contact_history(tmp_path):
+    """Contact points on the partition boundary are counted once: the rows agree to round-off."""
+    from solver.output import parse_steps
+
+    columns = ("contact_force_z", "min_distance", "com_z", "newton_its")
+    rows = {}
+    for np_ in (1, 2):
+        out = tmp_path / f"np{np_}"
+        proc = run_cli("run", str(ROOT / "demos" / "scenes" / "drop.toml"), "--out", str(out),
+                       "--steps", "30", np=np_)
+        assert proc.returncode == 0, proc.stderr
+        rows[np_] = parse_steps(out / "steps.csv")
+    for a, b in zip(rows[1], rows[2], strict=True):
+        for c in columns:
+            scale = WEIGHT if c.startswith("contact") else 1.0
+            assert a[c] == pytest.approx(b[c], rel=1e-7, abs=1e-9 * scale), (a["step"], c)
+    assert max(r["contact_force_z"] for r in rows[2]) > WEIGHT
