@@ -78,6 +78,8 @@ class FemModel:
                    velocity: tuple[float, PETSc.Vec] | None = None) -> None:
         """:meth:`solver.problem.Problem.begin_step`; contact and damping for the step."""
         self.problem.begin_step(t, load_factor, weight, predictor)
+        if self.solver is not None:
+            self.solver.step_size(h)
         if self.contact is not None:
             self.contact.begin_step(t, h, state.u)
         if self.damping is not None and velocity is not None:

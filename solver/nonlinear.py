@@ -25,11 +25,13 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from mpi4py import MPI
 from petsc4py import PETSc
 
 from solver import linesearch
-from solver.presets import DEFAULT_PREFIX, PRESETS, apply_options
+from solver.presets import DEFAULT_PREFIX, PRESETS, REUSE, apply_options, set_lag
 from solver.profiling import LinearLog, timed
+from solver.reuse import RefreshRule
 
 CONVERGED_ROUNDOFF = 100
 """Reason code reported for a solve accepted at the round-off floor of ``g``."""
@@ -111,7 +113,9 @@ class NonlinearSolver:
             self.snes.setObjective(timed(timer, "objective", self._objective))
             self.snes.setLineSearchPreCheck(timed(timer, "objective", self._precheck))
         self._residual = timed(timer, "residual", self._counted("gradient", problem.residual))
-        self._jacobian = timed(timer, "jacobian", self._counted("hessian", problem.jacobian))
+        self.reuse = RefreshRule(**REUSE[preset]) if preset in REUSE else None  # type: ignore[arg-type]
+        self._mark = LinearLog.now()
+        self._jacobian = timed(timer, "jacobian", self._counted("hessian", self._hessian))
         self.snes.setFunction(self._residual, self.b)
         self.snes.setConvergenceTest(self._converged)
         self.snes.setJacobian(self._jacobian, problem.J)
@@ -121,7 +125,43 @@ class NonlinearSolver:
         # the residual switch finishes with Newton steps: for the methods that assemble the
         # Jacobian anyway (Newton, quasi-Newton); nonlinear CG is measured as it is
         can_polish = self.snes.getType() in ("newtonls", "qn") and merit == "energy"
+        self._keeps_jacobian = self.snes.getType() == "qn"
+        """Reuse keeps the whole Jacobian (L-BFGS's initial Hessian), judged per solve."""
         self.policy = linesearch.EnergyPolicy(can_switch=can_polish)
+
+    def _hessian(self, snes: Any, x: PETSc.Vec, J: PETSc.Mat, P: PETSc.Mat) -> None:
+        """The problem's Jacobian; with reuse, whether SNES rebuilds the preconditioner on it."""
+        self.problem.jacobian(snes, x, J, P)
+        if self.reuse is None or self._keeps_jacobian:
+            return
+        self._record_linear()
+        set_lag(self.snes, "Preconditioner", -2 if self.reuse.rebuild_now() else -1)
+
+    def _record_linear(self) -> None:
+        """Give the refresh rule the Krylov count of the last linear solve, once."""
+        now, mark = LinearLog.now(), self._mark
+        if self.reuse is None or self._keeps_jacobian or now.solves == mark.solves:
+            return
+        self._mark = now
+        # the rule decides collectively: every rank gets the slowest rank's times
+        rebuilt, solved = self._slowest(
+            now.pc_setup - mark.pc_setup,
+            (now.seconds - now.pc_setup) - (mark.seconds - mark.pc_setup))
+        if rebuilt > 0:
+            self.reuse.rebuild_s = rebuilt
+        ksp = self.snes.getKSP()
+        self.reuse.linear_solve(int(ksp.getIterationNumber()), ksp.getConvergedReason() > 0,
+                                solved)
+
+    def _slowest(self, *seconds: float) -> list[float]:
+        """The largest of every rank's ``seconds`` (so every rank's rule decides alike)."""
+        comm = self.snes.getComm().tompi4py()
+        return [float(comm.allreduce(s, op=MPI.MAX)) for s in seconds]
+
+    def step_size(self, h: float) -> None:
+        """A step of size ``h`` begins (a new size rebuilds a reused preconditioner)."""
+        if self.reuse is not None:
+            self.reuse.step_size(h)
 
     def _counted(self, kind: str, fn: Callable[..., Any]) -> Callable[..., Any]:
         def wrapper(*args: Any) -> Any:
@@ -227,7 +267,45 @@ class NonlinearSolver:
         return reason, 0
 
     def solve(self, x: PETSc.Vec) -> SolveResult:
-        """Minimise ``g`` from the initial guess ``x`` (overwritten with the solution)."""
+        """Minimise ``g`` from the initial guess ``x`` (overwritten with the solution).
+
+        With a reused preconditioner, a failed solve is tried once more from ``x`` with the
+        preconditioner rebuilt at every Newton iteration (before the caller cuts back).
+        """
+        if self.reuse is None:
+            return self._solve(x)
+        start, rebuilds = x.copy(), self.reuse.rebuilds
+        if self._keeps_jacobian:
+            set_lag(self.snes, "Jacobian", -2 if self.reuse.rebuild_now() else -1)
+        before = LinearLog.now()
+        result = self._solve(x)
+        if self._keeps_jacobian:
+            rebuilt, wall = self._slowest(LinearLog.now().pc_setup - before.pc_setup,
+                                          result.wall_s)
+            if self.reuse.rebuilds > rebuilds:
+                self.reuse.rebuild_s = rebuilt
+            self.reuse.linear_solve(result.newton_its, result.converged, max(0.0, wall - rebuilt))
+        if result.converged:
+            return result
+        built = self.reuse.rebuilds - rebuilds
+        reused = built == 0 if self._keeps_jacobian else built < result.newton_its
+        self.reuse.invalidate("failure")
+        if not reused:
+            return result
+        self.reuse.fallbacks += 1
+        set_lag(self.snes, "Jacobian" if self._keeps_jacobian else "Preconditioner",
+                -2 if self._keeps_jacobian else 1)
+        saved, self.reuse = self.reuse, None  # SNES rebuilds at every Jacobian
+        try:
+            start.copy(x)
+            again = self._solve(x)
+        finally:
+            self.reuse = saved
+            saved.invalidate("failure")
+        return SolveResult(again.reason, result.newton_its + again.newton_its,
+                           result.ksp_its + again.ksp_its, result.wall_s + again.wall_s)
+
+    def _solve(self, x: PETSc.Vec) -> SolveResult:
         t0 = time.perf_counter()
         x.copy(self.x)
         self._stop, self._solves = None, self._solves + 1
@@ -243,5 +321,6 @@ class NonlinearSolver:
         after = LinearLog.now()
         self.linear_solve_s += after.seconds - before.seconds
         self.pc_setup_s += after.pc_setup - before.pc_setup
+        self._record_linear()
         self.x.copy(x)
         return SolveResult(reason, its + extra, ksp_its + extra, time.perf_counter() - t0)

@@ -14,6 +14,8 @@ import re
 
 from petsc4py import PETSc
 
+import numpy as np
+
 DEFAULT_PREFIX = "elasto_"
 """The options prefix of the step solver."""
 
@@ -87,6 +89,38 @@ PRESETS: dict[str, dict[str, str]] = {
         "pc_type": "lu",
         "pc_factor_mat_solver_type": "mumps",
     },
+    "newton-lu-reuse": {
+        **_NEWTON,
+        **_TRUNCATED,
+        "ksp_type": "cg",
+        "ksp_rtol": "1e-6",
+        "ksp_max_it": "200",
+        "pc_type": "lu",
+        "pc_factor_mat_solver_type": "mumps",
+    },
+    "newton-cg-gamg-reuse": {
+        **_NEWTON,
+        **_TRUNCATED,
+        "ksp_type": "cg",
+        "ksp_rtol": "1e-6",
+        "ksp_max_it": "1000",
+        "pc_type": "gamg",
+        "pc_gamg_threshold": "0.01",
+        "mg_levels_ksp_type": "chebyshev",
+        "mg_levels_pc_type": "jacobi",
+    },
+    "lbfgs-reuse": {
+        **_LINE_SEARCH,
+        "snes_type": "qn",
+        "snes_qn_type": "lbfgs",
+        "snes_qn_m": "20",
+        "snes_qn_scale_type": "jacobian",
+        "snes_rtol": "1e-9",
+        "snes_max_it": "1000",
+        "ksp_type": "preonly",
+        "pc_type": "lu",
+        "pc_factor_mat_solver_type": "mumps",
+    },
     "ncg": {
         **_LINE_SEARCH,
         "snes_type": "ncg",
@@ -111,6 +145,12 @@ PRESETS: dict[str, dict[str, str]] = {
   Hessian is the Jacobian of the first iterate of each step (factorised by MUMPS once per step),
   later iterations only back-substitute. Like Newton, it finishes with the residual switch
   when the energy line search stalls at the round-off floor of ``g``.
+* ``newton-lu-reuse``: Newton with CG preconditioned by a MUMPS factorisation that is kept
+  across Newton iterations and steps and rebuilt by :class:`solver.reuse.RefreshRule` (a fresh
+  factorisation makes CG converge in one iteration; an aged one in a few).
+* ``newton-cg-gamg-reuse``: ``newton-cg-gamg`` with its multigrid hierarchy kept the same way.
+* ``lbfgs-reuse``: ``lbfgs`` whose initial Hessian (Jacobian and factorisation) is kept across
+  steps; the rule counts L-BFGS iterations per step instead of Krylov iterations.
 * ``ncg``: nonlinear conjugate gradients (Polak-Ribiere), unpreconditioned, with PETSc's ``cp``
   line search (a secant search for ``dg/da = -F(x - a y) . y = 0`` along the direction): no
   Jacobian, no linear solves, no residual switch.
@@ -120,6 +160,15 @@ iteration limit or by negative curvature (CG on an indefinite Hessian) still giv
 direction for the line search (``snes_max_linear_solve_fail``); only a zero direction fails
 the step (``DIVERGED_LINEAR_SOLVE``).
 """
+
+
+REUSE: dict[str, dict[str, float]] = {
+    "newton-lu-reuse": {"max_krylov": 60, "growth": 10.0, "floor": 30},
+    "newton-cg-gamg-reuse": {"max_krylov": 150, "growth": 3.0, "floor": 40},
+    "lbfgs-reuse": {"max_krylov": 50, "growth": 4.0, "floor": 16},
+}
+"""The presets whose preconditioner is kept across Newton iterations and steps, with the
+parameters of their :class:`solver.reuse.RefreshRule`."""
 
 
 AUTO = "auto"
@@ -201,7 +250,7 @@ def unread_options(prefix: str, names: list[str]) -> list[str]:
     read only when a factorisation is set up and are not judged. An empty list where the
     library cannot be asked.
     """
-    lib = _petsc_library()
+    lib = petsc_library()
     if lib is None:
         return []
     unread = []
@@ -215,7 +264,27 @@ def unread_options(prefix: str, names: list[str]) -> list[str]:
     return unread
 
 
-def _petsc_library() -> ctypes.CDLL | None:
+def set_lag(snes: PETSc.SNES, what: str, lag: int) -> None:
+    """Call ``SNESSetLag<what>``: ``what`` is ``Preconditioner`` or ``Jacobian``.
+
+    petsc4py wraps neither.
+
+    ``-2``: rebuild at the next occasion, then keep; ``-1``: keep; ``1``: rebuild every time.
+    """
+    method = getattr(snes, f"setLag{what}", None)
+    if method is not None:
+        method(lag)
+        return
+    lib = petsc_library()
+    if lib is None:
+        raise RuntimeError(f"PETSc's library cannot be found to set the {what} lag")
+    integer = ctypes.c_int64 if np.dtype(PETSc.IntType).itemsize == 8 else ctypes.c_int32
+    code = getattr(lib, f"SNESSetLag{what}")(ctypes.c_void_p(snes.handle), integer(lag))
+    if code != 0:
+        raise RuntimeError(f"SNESSetLag{what} failed with PETSc error {code}")
+
+
+def petsc_library() -> ctypes.CDLL | None:
     """The PETSc library petsc4py loaded (found in this process's memory map)."""
     try:
         with open("/proc/self/maps") as f:

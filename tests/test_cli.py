@@ -142,7 +142,8 @@ def test_preset_on_the_command_line(tmp_path):
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines() == [
         "error: --preset 'fastest' is not known; choose one of auto, newton-lu, newton-cg-gamg, "
-        "newton-cg-jacobi, newton-gmres-sor, lbfgs, ncg"]
+        "newton-cg-jacobi, newton-gmres-sor, lbfgs, newton-lu-reuse, newton-cg-gamg-reuse, "
+        "lbfgs-reuse, ncg"]
     out = tmp_path / "o"
     proc = run_cli("run", str(scene), "--out", str(out), "--steps", "2", "--preset", "lbfgs",
                    "-snes_qn_m", "5")
