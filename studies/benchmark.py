@@ -15,7 +15,10 @@ writes to ``benchmark.json``:
   Newton iteration, the share of the step spent outside PETSc assembly and solves;
 * the peak resident memory of every rank;
 * how often PETSc ran ``SNESSolve``, ``KSPSolve``, ``PCSetUp`` and the symbolic and numeric LU
-  factorisations (what is reused between Newton iterations shows there).
+  factorisations (what is reused between Newton iterations shows there);
+* the floor of a Newton iteration on the same matrix and ranks: one Jacobian and one residual
+  assembly plus one preconditioner application (or the Krylov count's matrix-vector
+  products), and how many floors a Newton iteration takes.
 
 Extra arguments are PETSc options for the step solver (``-ksp_type cg -pc_type hypre``).
 """
@@ -27,10 +30,11 @@ from pathlib import Path
 from mpi4py import MPI
 from petsc4py import PETSc
 
+from solver import fem
 from solver.cli import split_petsc_options
 from solver.simulation import run
 
-from study_tools import beam, benchmark_record
+from study_tools import beam, benchmark_record, newton_floor
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--out", default="out/bench", help="output folder")
@@ -53,6 +57,12 @@ record["petsc_event_counts"] = {
     name: int(PETSc.Log.Event(name).getPerfInfo()["count"])
     for name in ("SNESSolve", "KSPSolve", "PCSetUp", "MatLUFactorSym", "MatLUFactorNum")}
 
+# the floor: one Jacobian and residual assembly plus one preconditioner application (or the
+# Krylov count's matrix-vector products) on the same matrix and ranks
+floor_model = fem.build(scene, comm, implicit=True, petsc_options=solver_options)
+record["floor_s"] = newton_floor(floor_model, scene.time.dt, record["ksp_per_newton"])
+record["newton_over_floor"] = record["time_per_newton_s"] / record["floor_s"]["floor"]
+
 if comm.rank == 0:
     out = Path(args.out) / "benchmark.json"
     out.write_text(json.dumps(record, indent=2) + "\n")
@@ -71,6 +81,11 @@ if comm.rank == 0:
                 "pc_setup", "other", "output", "total"):
         note = "  (part of linear_solve)" if key == "pc_setup" else ""
         print(f"  {key:12s} {w[key]:9.4f}{note}")
+    f = record["floor_s"]
+    print(f"floor of a Newton iteration {f['floor']:.4f} s (Jacobian {f['jacobian']:.4f}, "
+          f"residual {f['residual']:.4f}, matvec {f['matvec']:.5f}, pc set-up "
+          f"{f['pc_setup']:.4f}, pc apply {f['pc_apply']:.5f}): a Newton iteration takes "
+          f"{record['newton_over_floor']:.2f} times the floor")
     print("PETSc event counts: " + ", ".join(
         f"{k} {v}" for k, v in record["petsc_event_counts"].items()))
     print("peak memory per rank (MiB): "

@@ -178,6 +178,45 @@ def benchmark_record(summary: dict[str, Any], rows: Sequence[dict[str, Any]],
     }
 
 
+def _slowest_median(comm: Any, work: Callable[[], object], repeat: int) -> float:
+    """The median over ``repeat`` runs of ``work()`` of the slowest rank's wall time."""
+    import time
+
+    from mpi4py import MPI
+
+    times = []
+    for _ in range(repeat):
+        comm.Barrier()
+        t0 = time.perf_counter()
+        work()
+        times.append(comm.allreduce(time.perf_counter() - t0, op=MPI.MAX))
+    return float(np.median(times))
+
+
+def newton_floor(model: Any, dt: float, ksp_per_newton: float, repeat: int = 5) -> dict[str, float]:
+    """What one Newton iteration cannot do without, on the same matrix and ranks.
+
+    Times (slowest rank, median of ``repeat``) of one Jacobian assembly, one residual
+    assembly, one matrix-vector product, the preconditioner's set-up and one application; the
+    floor is ``jacobian + residual + max(pc_apply, matvec * ksp_per_newton)``.
+    """
+    problem, solver = model.problem, model.solver
+    comm = problem.comm
+    x, b, y = (model.new_vector() for _ in range(3))
+    problem.begin_step(dt, 1.0, 1.0 / dt**2, x)
+    J = problem.J
+    out = {"jacobian": _slowest_median(comm, lambda: problem.jacobian(None, x, J, J), repeat),
+           "residual": _slowest_median(comm, lambda: problem.residual(None, x, b), repeat),
+           "matvec": _slowest_median(comm, lambda: J.mult(b, y), repeat)}
+    pc = solver.snes.getKSP().getPC()
+    pc.setOperators(J, J)
+    out["pc_setup"] = _slowest_median(comm, pc.setUp, 1)
+    out["pc_apply"] = _slowest_median(comm, lambda: pc.apply(b, y), repeat)
+    out["floor"] = out["jacobian"] + out["residual"] + max(out["pc_apply"],
+                                                           out["matvec"] * ksp_per_newton)
+    return out
+
+
 def observed_orders(sizes: Sequence[float], errors: Sequence[float]) -> list[float]:
     """Return the observed orders ``log(e_i / e_{i+1}) / log(h_i / h_{i+1})``.
 

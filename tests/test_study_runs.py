@@ -182,6 +182,9 @@ def test_benchmark_accounts_for_the_step_time(tmp_path, np_):
         "LU factorises once per Newton iteration (no reuse yet)"
     assert len(record["peak_memory_mb"]) == np_ and min(record["peak_memory_mb"]) > 10
     assert "time per step" in proc.stdout and "linear_solve" in proc.stdout
+    floor = record["floor_s"]  # measured on the same matrix and ranks, every part
+    assert {"jacobian", "residual", "matvec", "pc_setup", "pc_apply", "floor"} <= set(floor)
+    assert min(floor.values()) > 0 and "times the floor" in proc.stdout
 
 
 @pytest.mark.serial
