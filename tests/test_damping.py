@@ -37,7 +37,10 @@ def bar(damping):
 
 
 def _dense(mat):
-    return mat.convert("dense", PETSc.Mat()).getDenseArray().copy()  # a copy: not in place
+    dense = mat.convert("dense", PETSc.Mat())  # into a new matrix: not in place
+    values = dense.getDenseArray().copy()  # a view of ``dense``'s memory: copied while it lives
+    dense.destroy()
+    return values
 
 
 def first_mode(model):
