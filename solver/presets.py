@@ -42,6 +42,31 @@ _LINE_SEARCH = {
     "snes_stol": "0",
 }
 
+_CG_GAMG = {
+    **_NEWTON,
+    **_TRUNCATED,
+    "ksp_type": "cg",
+    "ksp_rtol": "1e-6",
+    "ksp_max_it": "1000",
+    "pc_type": "gamg",
+    "pc_gamg_threshold": "0.01",
+    "mg_levels_ksp_type": "chebyshev",
+    "mg_levels_pc_type": "jacobi",
+}
+
+_LBFGS = {
+    **_LINE_SEARCH,
+    "snes_type": "qn",
+    "snes_qn_type": "lbfgs",
+    "snes_qn_m": "20",
+    "snes_qn_scale_type": "jacobian",
+    "snes_rtol": "1e-9",
+    "snes_max_it": "1000",
+    "ksp_type": "preonly",
+    "pc_type": "lu",
+    "pc_factor_mat_solver_type": "mumps",
+}
+
 PRESETS: dict[str, dict[str, str]] = {
     "newton-lu": {
         **_NEWTON,
@@ -49,17 +74,7 @@ PRESETS: dict[str, dict[str, str]] = {
         "pc_type": "lu",
         "pc_factor_mat_solver_type": "mumps",
     },
-    "newton-cg-gamg": {
-        **_NEWTON,
-        **_TRUNCATED,
-        "ksp_type": "cg",
-        "ksp_rtol": "1e-6",
-        "ksp_max_it": "1000",
-        "pc_type": "gamg",
-        "pc_gamg_threshold": "0.01",
-        "mg_levels_ksp_type": "chebyshev",
-        "mg_levels_pc_type": "jacobi",
-    },
+    "newton-cg-gamg": _CG_GAMG,
     "newton-cg-jacobi": {
         **_NEWTON,
         **_TRUNCATED,
@@ -77,18 +92,7 @@ PRESETS: dict[str, dict[str, str]] = {
         "ksp_max_it": "20000",
         "pc_type": "sor",
     },
-    "lbfgs": {
-        **_LINE_SEARCH,
-        "snes_type": "qn",
-        "snes_qn_type": "lbfgs",
-        "snes_qn_m": "20",
-        "snes_qn_scale_type": "jacobian",
-        "snes_rtol": "1e-9",
-        "snes_max_it": "1000",
-        "ksp_type": "preonly",
-        "pc_type": "lu",
-        "pc_factor_mat_solver_type": "mumps",
-    },
+    "lbfgs": _LBFGS,
     "newton-lu-reuse": {
         **_NEWTON,
         **_TRUNCATED,
@@ -98,29 +102,8 @@ PRESETS: dict[str, dict[str, str]] = {
         "pc_type": "lu",
         "pc_factor_mat_solver_type": "mumps",
     },
-    "newton-cg-gamg-reuse": {
-        **_NEWTON,
-        **_TRUNCATED,
-        "ksp_type": "cg",
-        "ksp_rtol": "1e-6",
-        "ksp_max_it": "1000",
-        "pc_type": "gamg",
-        "pc_gamg_threshold": "0.01",
-        "mg_levels_ksp_type": "chebyshev",
-        "mg_levels_pc_type": "jacobi",
-    },
-    "lbfgs-reuse": {
-        **_LINE_SEARCH,
-        "snes_type": "qn",
-        "snes_qn_type": "lbfgs",
-        "snes_qn_m": "20",
-        "snes_qn_scale_type": "jacobian",
-        "snes_rtol": "1e-9",
-        "snes_max_it": "1000",
-        "ksp_type": "preonly",
-        "pc_type": "lu",
-        "pc_factor_mat_solver_type": "mumps",
-    },
+    "newton-cg-gamg-reuse": _CG_GAMG,  # the same options; solver.reuse keeps its hierarchy
+    "lbfgs-reuse": _LBFGS,  # the same options; solver.reuse keeps its initial Hessian
     "ncg": {
         **_LINE_SEARCH,
         "snes_type": "ncg",
