@@ -247,18 +247,22 @@ class ContactSettings:
                 "stiffness_rule": rule, "friction_velocity": self.friction_velocity}
 
 
-def settings_for(spec: dict[str, Any], youngs_modulus: float,
-                 bbox_diagonal: float) -> tuple[ContactSettings, str]:
-    """The contact settings of a validated ``[contact]`` table (``{}``: defaults).
+def settings_for(scene: Any, box: np.ndarray) -> tuple[ContactSettings, dict[str, Any]]:
+    """The contact settings of a scene's ``[contact]`` for a body in ``box`` (``[lo, hi]``).
 
-    Returns the settings and how the stiffness was chosen (``"scene"`` or ``"E / d_hat"``).
+    ``d_hat`` defaults to :data:`DEFAULT_DISTANCE_FRACTION` of the box's diagonal and the
+    stiffness to ``E / d_hat``. Returns the settings and their part of ``summary.json``
+    (without the number of contact points).
     """
-    d_hat = spec.get("distance") or DEFAULT_DISTANCE_FRACTION * bbox_diagonal
-    kappa = float(spec.get("stiffness") or 0.0)
-    rule = "scene" if kappa > 0 else "E / d_hat"
-    if kappa <= 0:
-        kappa = youngs_modulus / d_hat
-    return ContactSettings(float(d_hat), kappa, float(spec.get("friction_velocity", 1e-3))), rule
+    spec = scene.contact
+    d_hat = spec.distance or DEFAULT_DISTANCE_FRACTION * float(np.linalg.norm(box[1] - box[0]))
+    rule = "scene" if spec.stiffness > 0 else "E / d_hat"
+    kappa = spec.stiffness if spec.stiffness > 0 else scene.material.youngs_modulus / d_hat
+    settings = ContactSettings(float(d_hat), float(kappa), float(spec.friction_velocity))
+    info = {**settings.to_dict(rule), "groups": list(spec.groups) or "the whole boundary",
+            "obstacles": [describe(ob) for ob in scene.obstacles],
+            "body_box": np.asarray(box).tolist()}
+    return settings, info
 
 
 class StartsInside(ValueError):

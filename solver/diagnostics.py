@@ -63,16 +63,21 @@ class Diagnostics:
 
     def diameter(self) -> float:
         """The diagonal of the bounding box of ``X``."""
-        X = self.X.getArray(readonly=True).reshape(-1, 3)
-        lo, hi = np.empty(3), np.empty(3)
-        self.comm.Allreduce(X.min(axis=0) if len(X) else np.full(3, np.inf), lo, op=MPI.MIN)
-        self.comm.Allreduce(X.max(axis=0) if len(X) else np.full(3, -np.inf), hi, op=MPI.MAX)
+        lo, hi = bounding_box(self.X.getArray(readonly=True).reshape(-1, 3), self.comm)
         return float(np.linalg.norm(hi - lo))
 
     def reference_energy(self, first: dict[str, float]) -> float:
         """``E_ref = K_0 + |Psi_0| + ||f||_1 * diameter``, the scale of bounded motions."""
         return max(first["kinetic"] + abs(first["elastic"]) + self.load_norm1 * self.diameter(),
                    1e-300)
+
+
+def bounding_box(points: np.ndarray, comm: MPI.Comm) -> np.ndarray:
+    """The corners ``[lo, hi]`` of the box around the points of every rank."""
+    lo, hi = np.empty(3), np.empty(3)
+    comm.Allreduce(points.min(axis=0) if len(points) else np.full(3, np.inf), lo, op=MPI.MIN)
+    comm.Allreduce(points.max(axis=0) if len(points) else np.full(3, -np.inf), hi, op=MPI.MAX)
+    return np.array([lo, hi])
 
 
 def all_finite(vecs: list[PETSc.Vec], comm: MPI.Comm) -> bool:

@@ -22,7 +22,7 @@ import numpy as np
 
 from solver import _compat, contact, meshes
 from solver.damping import RayleighDamping
-from solver.diagnostics import Diagnostics, all_finite
+from solver.diagnostics import Diagnostics, all_finite, bounding_box
 from solver.integrators import State
 from solver.materials import make_material
 from solver.nonlinear import NonlinearSolver, SolveResult
@@ -219,36 +219,19 @@ def build(scene: Any, comm: MPI.Comm, implicit: bool, petsc_options: dict[str, s
     return model
 
 
-def bounding_box(mesh: Any) -> np.ndarray:
-    """The corners ``[lo, hi]`` of the mesh's bounding box (all ranks)."""
-    x = mesh.geometry.x
-    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
-    mesh.comm.Allreduce(x.min(axis=0) if len(x) else lo.copy(), lo, op=MPI.MIN)
-    mesh.comm.Allreduce(x.max(axis=0) if len(x) else hi.copy(), hi, op=MPI.MAX)
-    return np.array([lo, hi])
-
-
 def _contact(scene: Any, mesh_data: meshes.MeshData,
              problem: Problem) -> tuple[contact.FemContact | None, dict[str, Any] | None]:
     """The contact term of the scene's obstacles (added to ``problem``) and its summary."""
     if not scene.obstacles:
         return None, None
-    spec = scene.contact
-    box = bounding_box(mesh_data.mesh)
-    settings, rule = contact.settings_for(
-        {"distance": spec.distance, "stiffness": spec.stiffness,
-         "friction_velocity": spec.friction_velocity},
-        scene.material.youngs_modulus, float(np.linalg.norm(np.subtract(*box[::-1]))))
+    mesh = mesh_data.mesh
+    settings, info = contact.settings_for(scene, bounding_box(mesh.geometry.x, mesh.comm))
     try:
-        weights = contact.surface_weights(problem.V, mesh_data, spec.groups)
+        weights = contact.surface_weights(problem.V, mesh_data, scene.contact.groups)
     except meshes.MeshError as err:
         raise meshes.MeshError(f"contact.groups: {err}") from None
     term = contact.FemContact(problem.V, weights, scene.obstacles, settings,
                               problem.constrained_dofs)
     term.points.check_outside(term.points.X)
     problem.add_term(term)
-    info = {**settings.to_dict(rule), "groups": list(spec.groups) or "the whole boundary",
-            "points": term.points.points,
-            "obstacles": [contact.describe(ob) for ob in scene.obstacles],
-            "body_box": box.tolist()}
-    return term, info
+    return term, {**info, "points": term.points.points}

@@ -40,7 +40,7 @@ import scipy.sparse
 import scipy.sparse.linalg
 
 from solver import contact, kinematics, linesearch
-from solver.diagnostics import Diagnostics
+from solver.diagnostics import Diagnostics, bounding_box
 from solver.integrators import State
 from solver.meshes import RawMesh
 from solver.nonlinear import CONVERGED_ROUNDOFF, SolveResult
@@ -298,21 +298,12 @@ class MassSpringModel:
         area = 0.5 * np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1)
         weights = np.bincount(tri.ravel(), weights=np.repeat(area / 3, 3), minlength=self.n)
         self.contact_nodes = np.flatnonzero(weights > 0)
-        diagonal = float(np.linalg.norm(self.X.max(axis=0) - self.X.min(axis=0)))
-        settings, rule = contact.settings_for(
-            {"distance": spec.distance, "stiffness": spec.stiffness,
-             "friction_velocity": spec.friction_velocity},
-            scene.material.youngs_modulus, diagonal)
+        settings, info = contact.settings_for(scene, bounding_box(self.X, MPI.COMM_SELF))
         self.contact = contact.PointContact(self.X[self.contact_nodes],
                                             weights[self.contact_nodes], scene.obstacles,
                                             settings)
         self.contact.check_outside(self.contact.X)
-        self.contact_info = {**settings.to_dict(rule),
-                             "groups": list(spec.groups) or "the whole boundary",
-                             "points": self.contact.points,
-                             "obstacles": [contact.describe(ob) for ob in scene.obstacles],
-                             "body_box": [self.X.min(axis=0).tolist(),
-                                          self.X.max(axis=0).tolist()]}
+        self.contact_info = {**info, "points": self.contact.points}
 
     def _points(self, u: np.ndarray) -> np.ndarray:
         """The positions of the contact points for the displacement ``u`` (flat)."""

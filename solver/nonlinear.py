@@ -30,6 +30,7 @@ from petsc4py import PETSc
 
 from solver import linesearch
 from solver.presets import DEFAULT_PREFIX, PRESETS, REUSE, apply_options, set_lag
+from solver.problem import StepFilter
 from solver.profiling import LinearLog, timed
 from solver.reuse import RefreshRule
 
@@ -115,6 +116,8 @@ class NonlinearSolver:
         self._residual = timed(timer, "residual", self._counted("gradient", problem.residual))
         self.reuse = RefreshRule(**REUSE[preset]) if preset in REUSE else None  # type: ignore[arg-type]
         self._mark = LinearLog.now()
+        self._filters = any(isinstance(t, StepFilter) for t in getattr(problem, "added", ()))
+        """Some term of ``g`` limits the steps (the contact filter)."""
         self._jacobian = timed(timer, "jacobian", self._counted("hessian", self._hessian))
         self.snes.setFunction(self._residual, self.b)
         self.snes.setConvergenceTest(self._converged)
@@ -203,7 +206,7 @@ class NonlinearSolver:
 
     def _filter(self, x: PETSc.Vec, y: PETSc.Vec, sign: float) -> None:
         """Scale ``y`` by the step filter's fraction for the direction ``sign * y``."""
-        if not getattr(self.problem, "added", ()):
+        if not self._filters:
             return
         t0 = time.perf_counter()
         self._dx.set(0.0)

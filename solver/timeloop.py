@@ -4,7 +4,8 @@ Per step ``n -> n+1`` of size ``h`` (:class:`Stepper`, no I/O):
 
 1. the scheme's load factor ``s``; for an implicit scheme its inertia weight ``w`` and
    predictor ``y`` define ``g(x) = w/2 ||x - y||_M^2 + Pi_s(x)`` (prescribed values at
-   ``t + h``), minimised from ``x = y`` (from ``u_n`` where ``g(y)`` is not finite), then the
+   ``t + h``), minimised from ``x = y`` (from ``u_n``, its points inside obstacles moved out,
+   where ``g(y)`` is not finite), then the
    velocity update; an explicit scheme advances ``(u, v)`` from the acceleration, and the
    constrained dofs move with their prescribed values (``v = (x - u_n)/h`` there);
 2. time is counted in steps of ``dt`` as an exact fraction: the state after ``n`` steps is at
