@@ -27,7 +27,7 @@ from solver.integrators import State
 from solver.materials import make_material
 from solver.nonlinear import NonlinearSolver, SolveResult
 from solver.output import FieldWriter, Probes
-from solver.presets import resolve_preset
+from solver.presets import resolve_plan
 from solver.problem import Loads, Problem
 
 
@@ -209,9 +209,10 @@ def build(scene: Any, comm: MPI.Comm, implicit: bool, petsc_options: dict[str, s
     solver = None
     if implicit:
         dofs = problem.V.dofmap.index_map.size_global * problem.V.dofmap.index_map_bs
-        preset = resolve_preset(scene.solver.preset, dofs)
+        preset, switch_to = resolve_plan(scene.solver.preset, dofs)
         solver = NonlinearSolver(problem, preset, {**scene.solver.options, **petsc_options},
-                                 merit=merit, safeguard=material.requires_positive_j, timer=timer)
+                                 merit=merit, safeguard=material.requires_positive_j, timer=timer,
+                                 switch_to=switch_to)
     model = FemModel(problem, solver, Probes(mesh_data.mesh, scene.output.probes),
                      safeguard=material.requires_positive_j, contact=contact_term,
                      damping=damping)

@@ -7,7 +7,9 @@ magnitude ``scale = sum_k |g_k(x)|`` of the energy terms ``g = sum_k g_k``:
 * **reversal**: ``delta < 0`` (negative curvature made ``d`` an ascent direction): search
   along ``-d`` instead (:func:`oriented`);
 * **round-off stop**: ``delta <= ROUNDOFF_DECREMENT * scale``: no trial point can show an Armijo
-  decrease above the round-off of ``g``; the iterate is converged (``"roundoff"``);
+  decrease above the round-off of ``g``; the iterate is converged (``"roundoff"``), after the
+  direction offered there is taken in full if it lowers ``||dg||`` (:func:`accept_last_step`:
+  after Newton's quadratic convergence that step removes the error ``g`` could not see);
 * **residual switch**: ``delta <= GRADIENT_SWITCH * scale`` and the previous line search
   stalled (gained less than ``STALL`` of the decrement it was offered), or a backtracking
   search failed at such a decrement: finish with full Newton steps accepted while ``||dg||``
@@ -106,6 +108,14 @@ class EnergyPolicy:
     def switch_after_failure(self) -> bool:
         """True when a failed line search was offered a decrement at the switch level."""
         return self.can_switch and self.relative_decrement <= GRADIENT_SWITCH
+
+
+def accept_last_step(norm: float, trial_norm: float) -> bool:
+    """At the round-off stop: take the offered step if ``||dg||`` falls from ``norm``.
+
+    ``trial_norm`` is ``||dg||`` at the full step; a non-finite one is refused.
+    """
+    return trial_norm < norm
 
 
 def shorten(finite_at_full_step: Callable[[], bool], halve: Callable[[], None]) -> int:
@@ -256,6 +266,9 @@ def newton(energy: Energy, x: np.ndarray, rtol: float = 1e-9, max_it: int = 100)
         g, scale = sum(terms.values()), sum(abs(v) for v in terms.values())
         stop = policy.examine(g, scale, decrement)
         if stop == "roundoff":
+            trial = energy.moved(x, du)
+            if accept_last_step(norm, float(np.linalg.norm(energy.gradient(trial)))):
+                x[:] = trial
             return NewtonOutcome(True, it, "roundoff", reversals)
         alpha = None if stop == "switch" else backtrack(g, decrement, _along(energy, x, du))
         if alpha is None:

@@ -28,7 +28,7 @@ from typing import Any
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from solver import linesearch
+from solver import linesearch, presets
 from solver.presets import DEFAULT_PREFIX, PRESETS, REUSE, apply_options, set_lag
 from solver.problem import StepFilter
 from solver.profiling import LinearLog, timed
@@ -84,18 +84,22 @@ class NonlinearSolver:
         safeguard: shorten directions until ``g`` is finite at the trial point.
         timer: ``timer(phase, seconds)`` for the evaluations of ``g`` (``objective``, pre-check
             included), its gradient (``residual``) and Hessian (``jacobian``).
+        switch_to: the preset to continue with, for the rest of the run, once a solve fails or
+            takes more than :data:`solver.presets.AUTO_SWITCH_ITS` iterations (a failed solve
+            is retried with it): ``auto``'s rule, :func:`solver.presets.auto_plan`.
     """
 
     def __init__(self, problem: Any, preset: str = "newton-lu",
                  options: dict[str, str] | None = None, prefix: str = DEFAULT_PREFIX,
                  merit: str = "energy", safeguard: bool = False,
-                 timer: Callable[[str, float], None] | None = None):
+                 timer: Callable[[str, float], None] | None = None,
+                 switch_to: str | None = None):
         if preset not in PRESETS:
             raise ValueError(f"unknown solver preset {preset!r}; known presets: "
                              f"{', '.join(PRESETS)}")
         if merit not in ("energy", "residual"):
             raise ValueError(f"merit must be 'energy' or 'residual', got {merit!r}")
-        self.problem, self.preset, self.prefix = problem, preset, prefix
+        self.problem, self.prefix = problem, prefix
         self.merit, self.safeguard = merit, safeguard
         self.shortened = self.reversed = self.filtered = 0
         self.filter_s = 0.0
@@ -107,27 +111,43 @@ class NonlinearSolver:
         self._cache_terms: dict[str, float] = {}
         timer = timer or (lambda phase, s: None)
         self.b, self.x = problem.new_vector(), problem.new_vector()  # ghosted
-        self._trial, self._du, self._dx = (self.x.duplicate() for _ in range(3))
-        self.snes = PETSc.SNES().create(problem.J.getComm())
-        self.snes.setOptionsPrefix(prefix)
-        if merit == "energy":
-            self.snes.setObjective(timed(timer, "objective", self._objective))
-            self.snes.setLineSearchPreCheck(timed(timer, "objective", self._precheck))
+        self._trial, self._du, self._dx, self._y = (self.x.duplicate() for _ in range(4))
         self._residual = timed(timer, "residual", self._counted("gradient", problem.residual))
-        self.reuse = RefreshRule(**REUSE[preset]) if preset in REUSE else None  # type: ignore[arg-type]
-        self._mark = LinearLog.now()
         self._filters = any(isinstance(t, StepFilter) for t in getattr(problem, "added", ()))
         """Some term of ``g`` limits the steps (the contact filter)."""
         self._jacobian = timed(timer, "jacobian", self._counted("hessian", self._hessian))
+        self._objective_t = timed(timer, "objective", self._objective)
+        self._precheck_t = timed(timer, "objective", self._precheck)
+        problem.J.setNearNullSpace(problem.nearnullspace)
+        self._user = options or {}
+        self._h: float | None = None
+        self.switch_to = switch_to
+        self.switched: dict[str, Any] | None = None
+        """The preset taken when this one fails or needs more than ``AUTO_SWITCH_ITS``
+        iterations in a step (``auto``), and ``{"from", "to", "reason", "solve"}`` once done."""
+        self.snes: PETSc.SNES = None
+        self._configure(preset)
+
+    def _configure(self, preset: str) -> None:
+        """(Re)build the SNES for ``preset``: options, callbacks, reuse rule, line-search policy."""
+        if self.snes is not None:
+            self.snes.destroy()
+        self.preset = preset
+        self.snes = PETSc.SNES().create(self.problem.J.getComm())
+        self.snes.setOptionsPrefix(self.prefix)
+        if self.merit == "energy":
+            self.snes.setObjective(self._objective_t)
+            self.snes.setLineSearchPreCheck(self._precheck_t)
+        self.reuse = RefreshRule(**REUSE[preset]) if preset in REUSE else None  # type: ignore[arg-type]
+        self._mark = LinearLog.now()
         self.snes.setFunction(self._residual, self.b)
         self.snes.setConvergenceTest(self._converged)
-        self.snes.setJacobian(self._jacobian, problem.J)
-        problem.J.setNearNullSpace(problem.nearnullspace)
-        self.options, self.unread_options = apply_options(self.snes, prefix, preset,
-                                                          options or {})
+        self.snes.setJacobian(self._jacobian, self.problem.J)
+        self.options, self.unread_options = apply_options(self.snes, self.prefix, preset,
+                                                          self._user)
         # the residual switch finishes with Newton steps: for the methods that assemble the
         # Jacobian anyway (Newton, quasi-Newton); nonlinear CG is measured as it is
-        can_polish = self.snes.getType() in ("newtonls", "qn") and merit == "energy"
+        can_polish = self.snes.getType() in ("newtonls", "qn") and self.merit == "energy"
         self._keeps_jacobian = self.snes.getType() == "qn"
         """Reuse keeps the whole Jacobian (L-BFGS's initial Hessian), judged per solve."""
         self.policy = linesearch.EnergyPolicy(can_switch=can_polish)
@@ -163,6 +183,7 @@ class NonlinearSolver:
 
     def step_size(self, h: float) -> None:
         """A step of size ``h`` begins (a new size rebuilds a reused preconditioner)."""
+        self._h = h
         if self.reuse is not None:
             self.reuse.step_size(h)
 
@@ -197,6 +218,7 @@ class NonlinearSolver:
             stop = "linear"  # a truncated Krylov solve that stopped at once: not converged
         if stop is not None:
             self._stop = stop
+            y.copy(self._y)  # the round-off stop still takes it, if it lowers ||F||
             y.set(0.0)  # stay at x; the convergence test ends the solve, solve() reads _stop
             return
         self._filter(x, y, -1.0)
@@ -238,14 +260,20 @@ class NonlinearSolver:
         )
         return int(next((r for hit, r in checks if hit), reasons.CONVERGED_ITERATING))
 
-    def _polish(self) -> tuple[bool, int]:
-        """:func:`solver.linesearch.polish` with SNES's Jacobian and KSP."""
+    def _polish(self, chord: bool = False) -> tuple[bool, int]:
+        """:func:`solver.linesearch.polish` with SNES's Jacobian and KSP.
+
+        ``chord``: the steps solve with the kept Jacobian and factorisation (no assembly, no
+        factorisation: a residual and a back-substitution each).
+        """
         rtol, atol, _, _ = self.snes.getTolerances()
         F, du, trial, J, ksp = self.b, self._du, self._trial, self.problem.J, self.snes.getKSP()
-        ksp.setOperators(J)  # SNES qn without Jacobian scaling never sets them
+        if not chord:
+            ksp.setOperators(J)  # SNES qn without Jacobian scaling never sets them
 
         def newton_step() -> tuple[float, float]:
-            self._jacobian(None, self.x, J, J)
+            if not chord:
+                self._jacobian(None, self.x, J, J)
             ksp.solve(F, du)
             self._filter(self.x, du, -1.0)
             trial.waxpy(-1.0, du, self.x)
@@ -256,11 +284,48 @@ class NonlinearSolver:
         return linesearch.polish(F.norm(), max(atol, rtol * self._f0), newton_step,
                                  lambda: trial.copy(self.x), self.x.norm)
 
+    def _last_step(self) -> None:
+        """At the round-off stop: the direction offered there, in full if it lowers ``||F||``.
+
+        Its Jacobian and linear solve were paid for (and counted) already; taking it costs a
+        residual, and after Newton's quadratic convergence it removes the error the energy
+        could no longer see.
+        """
+        F, y, trial = self.b, self._y, self._trial
+        self._residual(None, self.x, F)
+        norm = F.norm()
+        self._filter(self.x, y, -1.0)
+        trial.waxpy(-1.0, y, self.x)
+        self._residual(None, trial, F)
+        if linesearch.accept_last_step(norm, F.norm()):
+            trial.copy(self.x)
+        else:
+            self._residual(None, self.x, F)
+
+    def _finish_kept(self) -> int:
+        """Residual steps after L-BFGS's round-off stop, to the SNES tolerance as Newton gets.
+
+        L-BFGS converges slowly where ``g`` cannot judge a step any more. First chord steps on
+        the kept Jacobian and factorisation; where they stall above the tolerance (an aged
+        factorisation after large steps), Newton steps, which rebuild it (counted as a
+        ``polish`` rebuild with reuse). Returns the steps taken.
+        """
+        _, steps = self._polish(chord=True)
+        rtol, atol, _, _ = self.snes.getTolerances()
+        self._residual(None, self.x, self.b)
+        if self.b.norm() <= max(atol, rtol * self._f0):
+            return steps
+        if self.reuse is not None:
+            self.reuse.invalidate("polish")
+            self.reuse.rebuild_now()
+        return steps + self._polish()[1]
+
     def _reason(self, reason: int) -> tuple[int, int]:
         """The reported reason after the pre-check's stop or a polish, and the extra steps."""
         failed_search = reason == PETSc.SNES.ConvergedReason.DIVERGED_LINE_SEARCH
         if self._stop == "roundoff":
-            return CONVERGED_ROUNDOFF, 0
+            self._last_step()
+            return CONVERGED_ROUNDOFF, self._finish_kept() if self._keeps_jacobian else 0
         if self._stop == "linear":
             return int(PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE), 0
         if self._stop == "switch" or (failed_search and self.policy.switch_after_failure()):
@@ -273,8 +338,37 @@ class NonlinearSolver:
         """Minimise ``g`` from the initial guess ``x`` (overwritten with the solution).
 
         With a reused preconditioner, a failed solve is tried once more from ``x`` with the
-        preconditioner rebuilt at every Newton iteration (before the caller cuts back).
+        preconditioner rebuilt at every Newton iteration (before the caller cuts back). With
+        ``switch_to``, a solve that still fails is tried again from ``x`` with that preset,
+        which a solve of more than ``AUTO_SWITCH_ITS`` iterations also switches to.
         """
+        if self.switch_to is None:
+            return self._solve_reused(x)
+        start = x.copy()
+        result = self._solve_reused(x)
+        if result.converged and result.newton_its <= presets.AUTO_SWITCH_ITS:
+            return result
+        self._switch("failure" if not result.converged else "iterations")
+        if result.converged:
+            return result
+        start.copy(x)
+        again = self._solve_reused(x)
+        return SolveResult(again.reason, result.newton_its + again.newton_its,
+                           result.ksp_its + again.ksp_its, result.wall_s + again.wall_s)
+
+    def _switch(self, reason: str) -> None:
+        """Continue with ``switch_to`` (for the rest of the run)."""
+        assert self.switch_to is not None
+        self.switched = {"from": self.preset, "to": self.switch_to, "reason": reason,
+                         "solve": self._solves,
+                         "reuse_before": None if self.reuse is None else self.reuse.to_dict()}
+        self._configure(self.switch_to)
+        self.switch_to = None
+        if self._h is not None:
+            self.step_size(self._h)
+
+    def _solve_reused(self, x: PETSc.Vec) -> SolveResult:
+        """:meth:`solve` without the preset switch."""
         if self.reuse is None:
             return self._solve(x)
         start, rebuilds = x.copy(), self.reuse.rebuilds

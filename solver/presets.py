@@ -42,16 +42,20 @@ _LINE_SEARCH = {
     "snes_stol": "0",
 }
 
+_GAMG = {
+    "pc_type": "gamg",
+    "pc_gamg_threshold": "0.01",
+    "mg_levels_ksp_type": "chebyshev",
+    "mg_levels_pc_type": "jacobi",
+}
+
 _CG_GAMG = {
     **_NEWTON,
     **_TRUNCATED,
     "ksp_type": "cg",
     "ksp_rtol": "1e-6",
     "ksp_max_it": "1000",
-    "pc_type": "gamg",
-    "pc_gamg_threshold": "0.01",
-    "mg_levels_ksp_type": "chebyshev",
-    "mg_levels_pc_type": "jacobi",
+    **_GAMG,
 }
 
 _LBFGS = {
@@ -104,6 +108,13 @@ PRESETS: dict[str, dict[str, str]] = {
     },
     "newton-cg-gamg-reuse": _CG_GAMG,  # the same options; solver.reuse keeps its hierarchy
     "lbfgs-reuse": _LBFGS,  # the same options; solver.reuse keeps its initial Hessian
+    "lbfgs-gamg-reuse": {
+        **{k: v for k, v in _LBFGS.items() if not k.startswith("pc_")},
+        "ksp_type": "cg",
+        "ksp_rtol": "1e-1",
+        "ksp_max_it": "50",
+        **_GAMG,
+    },
     "ncg": {
         **_LINE_SEARCH,
         "snes_type": "ncg",
@@ -134,6 +145,9 @@ PRESETS: dict[str, dict[str, str]] = {
 * ``newton-cg-gamg-reuse``: ``newton-cg-gamg`` with its multigrid hierarchy kept the same way.
 * ``lbfgs-reuse``: ``lbfgs`` whose initial Hessian (Jacobian and factorisation) is kept across
   steps; the rule counts L-BFGS iterations per step instead of Krylov iterations.
+* ``lbfgs-gamg-reuse``: ``lbfgs-reuse`` whose initial inverse Hessian is CG + GAMG on the kept
+  Jacobian, solved to ``ksp_rtol = 0.1`` (memory about linear in the mesh, where a factorisation
+  is not).
 * ``ncg``: nonlinear conjugate gradients (Polak-Ribiere), unpreconditioned, with PETSc's ``cp``
   line search (a secant search for ``dg/da = -F(x - a y) . y = 0`` along the direction): no
   Jacobian, no linear solves, no residual switch.
@@ -149,33 +163,73 @@ REUSE: dict[str, dict[str, float]] = {
     "newton-lu-reuse": {"max_krylov": 60, "growth": 10.0, "floor": 30},
     "newton-cg-gamg-reuse": {"max_krylov": 150, "growth": 3.0, "floor": 40},
     "lbfgs-reuse": {"max_krylov": 50, "growth": 4.0, "floor": 16},
+    "lbfgs-gamg-reuse": {"max_krylov": 50, "growth": 4.0, "floor": 16},
 }
 """The presets whose preconditioner is kept across Newton iterations and steps, with the
 parameters of their :class:`solver.reuse.RefreshRule`."""
 
 
 AUTO = "auto"
-"""The default preset name: :func:`auto_preset` picks a preset by the size of the problem."""
+"""The default preset name: :func:`auto_plan` picks presets by the size of the problem."""
+
+AUTO_NEWTON_MAX_DOFS = 2_000
+"""Up to this size (global dofs) ``auto`` is plain ``newton-lu``: every preset's step takes a
+few milliseconds there (the solver study's 576-dof rows are within the machine's noise) and
+Newton with a fresh factorisation is the most robust."""
 
 AUTO_LU_MAX_DOFS = 20_000
-"""Largest problem (global dofs) for which ``auto`` picks MUMPS LU over CG + GAMG.
+"""Largest problem (global dofs) for which ``auto`` factorises (MUMPS) rather than using GAMG.
 
-Measured by ``demos/study_scaling.py`` on the cantilever (see the README's Performance
-section): below this size LU's factorisation per Newton iteration is cheaper than GAMG's set-up
+Measured by ``studies/scaling.py`` and ``studies/benchmark.py`` on the cantilever (see the
+README's Performance section): below this size a factorisation is cheaper than GAMG's set-up
 plus its CG iterations; above it LU's superlinear time and memory lose.
 """
 
+AUTO_SWITCH_ITS = 30
+"""L-BFGS iterations in one step above which ``auto`` switches to its Newton preset.
+
+The solver study: L-BFGS lost to Newton where it needed 44 and 74 iterations per step
+(dt = 0.2 s), and won at up to 32."""
+
+
+def auto_plan(dofs: int) -> tuple[str, str | None]:
+    """The presets ``auto`` stands for at ``dofs`` global dofs: the first, and its Newton preset.
+
+    A run switches to the second (``None``: none) when the first fails a step or needs more
+    than :data:`AUTO_SWITCH_ITS` iterations in one.
+
+    * up to :data:`AUTO_NEWTON_MAX_DOFS`: ``newton-lu``;
+    * up to :data:`AUTO_LU_MAX_DOFS`: ``lbfgs-reuse``, then ``newton-lu-reuse``;
+    * above: ``lbfgs-gamg-reuse``, then ``newton-cg-gamg-reuse``.
+    """
+    if dofs <= AUTO_NEWTON_MAX_DOFS:
+        return "newton-lu", None
+    if dofs <= AUTO_LU_MAX_DOFS:
+        return "lbfgs-reuse", "newton-lu-reuse"
+    return "lbfgs-gamg-reuse", "newton-cg-gamg-reuse"
+
 
 def auto_preset(dofs: int) -> str:
-    """Return the preset ``auto`` stands for: ``newton-lu`` up to ``AUTO_LU_MAX_DOFS`` dofs.
-
-    Above :data:`AUTO_LU_MAX_DOFS` global dofs it is ``newton-cg-gamg``.
-    """
-    return "newton-lu" if dofs <= AUTO_LU_MAX_DOFS else "newton-cg-gamg"
+    """Return the preset ``auto`` starts with at ``dofs`` global dofs (:func:`auto_plan`)."""
+    return auto_plan(dofs)[0]
 
 
 PRESET_NAMES: tuple[str, ...] = (AUTO, *PRESETS)
 """Every name ``[solver] preset`` and ``--preset`` accept (the one list)."""
+
+
+def resolve_plan(preset: str, dofs: int) -> tuple[str, str | None]:
+    """Return the concrete preset ``preset`` names at ``dofs`` global dofs, and its switch.
+
+    Only ``auto`` switches (:func:`auto_plan`); a named preset is kept (``None``).
+
+    Raises:
+        ValueError: for an unknown name (the message lists the known ones).
+    """
+    if preset not in PRESET_NAMES:
+        raise ValueError(f"unknown solver preset {preset!r}; known presets: "
+                         f"{', '.join(PRESET_NAMES)}")
+    return auto_plan(dofs) if preset == AUTO else (preset, None)
 
 
 def resolve_preset(preset: str, dofs: int) -> str:
@@ -184,10 +238,7 @@ def resolve_preset(preset: str, dofs: int) -> str:
     Raises:
         ValueError: for an unknown name (the message lists the known ones).
     """
-    if preset not in PRESET_NAMES:
-        raise ValueError(f"unknown solver preset {preset!r}; known presets: "
-                         f"{', '.join(PRESET_NAMES)}")
-    return auto_preset(dofs) if preset == AUTO else preset
+    return resolve_plan(preset, dofs)[0]
 
 
 def apply_options(snes: PETSc.SNES, prefix: str, preset: str,

@@ -391,7 +391,8 @@ def _model_summary(model: Any, scene: Scene, stats: RunStats) -> dict[str, Any]:
             "reasons": dict(stats.reasons),
             "failed_attempt_its": stats.failed_its, "shortened_directions": nls.shortened,
             "reversed_directions": nls.reversed, "evaluations": dict(nls.evaluations),
-            "reuse": None if nls.reuse is None else nls.reuse.to_dict()},
+            "reuse": None if nls.reuse is None else nls.reuse.to_dict(),
+            "switched": nls.switched},
     }
 
 

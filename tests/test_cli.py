@@ -143,7 +143,7 @@ def test_preset_on_the_command_line(tmp_path):
     assert proc.stderr.strip().splitlines() == [
         "error: --preset 'fastest' is not known; choose one of auto, newton-lu, newton-cg-gamg, "
         "newton-cg-jacobi, newton-gmres-sor, lbfgs, newton-lu-reuse, newton-cg-gamg-reuse, "
-        "lbfgs-reuse, ncg"]
+        "lbfgs-reuse, lbfgs-gamg-reuse, ncg"]
     out = tmp_path / "o"
     proc = run_cli("run", str(scene), "--out", str(out), "--steps", "2", "--preset", "lbfgs",
                    "-snes_qn_m", "5")

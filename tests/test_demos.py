@@ -21,10 +21,12 @@ def cantilever(out, stdout):
     assert summary["status"] == "ok" and summary["steps"] == 30
     # the tip at t = 0.5 s (the same scene agrees with NGSolve, scikit-fem and MFEM on the
     # reference mesh, tests/test_reference.py). On gmsh 4.8's mesh (Debian 12, 455 cells) it
-    # is the same to 1e-8 from the first release on; other gmsh versions mesh the box
-    # otherwise, and the tip agrees to the discretisation error
+    # is the same to 1e-8 (serially and on 2 ranks); other gmsh versions mesh the box
+    # otherwise, and the tip agrees to the discretisation error. Until the round-off stop took
+    # its last Newton step (residual 1e-5 -> 1e-12 at the end of each step) the tip was
+    # [-0.7444953203, 8.5498086e-05, -0.9241244438]: u_y moved by 3.5e-9 m
     tip = np.array(summary["probes"]["tip"])
-    golden = [-0.7444953203, 8.5498086e-05, -0.9241244438]
+    golden = [-0.7444953177, 8.5494619e-05, -0.9241244385]
     if summary["cells"] == 455:
         assert np.allclose(tip, golden, rtol=1e-8, atol=1e-11), tip
     assert np.allclose(tip, golden, rtol=0, atol=0.02), tip

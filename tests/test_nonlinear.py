@@ -9,12 +9,15 @@ from conftest import make_problem, make_scene
 from solver import presets
 from solver.nonlinear import CONVERGED_ROUNDOFF, NonlinearSolver, reason_name
 from solver.presets import PRESET_NAMES, PRESETS, resolve_preset
-from solver.scene import SceneError, with_overrides
+from solver.scene import SceneError, with_changes, with_overrides
 from solver.simulation import run
 
-AGREEMENT = 1e-6
-"""Relative agreement of converged presets: each solve stops at ``||F|| <= 1e-9 ||F_0||`` or
-at the round-off floor of ``g``, which leaves about 1e-8 relative in ``u``; 4 steps add up."""
+AGREEMENT = 1e-7
+"""Relative agreement of converged presets after 4 steps: each solve stops at
+``||F|| <= 1e-9 ||F_0||`` or at the round-off floor of ``g`` (after the step offered there, if
+it lowers ``||F||``). Newton and L-BFGS with a kept factorisation agree to 1e-9 on this beam;
+plain L-BFGS too (both finish with residual steps) and nonlinear CG, whose last direction is no
+Newton step, to 1e-8."""
 
 
 @pytest.fixture(scope="module")
@@ -101,19 +104,52 @@ def test_unknown_preset_lists_the_valid_names():
     assert with_overrides(make_scene(), preset="lbfgs").solver.preset == "lbfgs"
 
 
-def test_auto_picks_lu_for_small_and_amg_for_large_problems(monkeypatch, shared_tmp):
-    assert presets.auto_preset(presets.AUTO_LU_MAX_DOFS) == "newton-lu"
-    assert presets.auto_preset(presets.AUTO_LU_MAX_DOFS + 1) == "newton-cg-gamg"
+def test_auto_plans_newton_for_tiny_lbfgs_with_a_kept_factorisation_then_amg(monkeypatch,
+                                                                             shared_tmp):
+    assert presets.auto_plan(presets.AUTO_NEWTON_MAX_DOFS) == ("newton-lu", None)
+    assert presets.auto_plan(presets.AUTO_LU_MAX_DOFS) == ("lbfgs-reuse", "newton-lu-reuse")
+    assert presets.auto_plan(presets.AUTO_LU_MAX_DOFS + 1) == ("lbfgs-gamg-reuse",
+                                                               "newton-cg-gamg-reuse")
     assert resolve_preset("lbfgs", 10**9) == "lbfgs", "a named preset is kept at any size"
+    assert presets.resolve_plan("newton-lu", 10**9) == ("newton-lu", None), "and never switched"
     scene = make_scene(time={"integrator": "implicit-euler", "dt": 1 / 60, "steps": 1})
     assert scene.solver.preset == "auto", "auto is the default"
     small = run(scene, shared_tmp / "small").summary["solver"]
     assert small["resolved_preset"] == "newton-lu" and small["options"]["pc_type"] == "lu"
+    monkeypatch.setattr(presets, "AUTO_NEWTON_MAX_DOFS", 5)
     monkeypatch.setattr(presets, "AUTO_LU_MAX_DOFS", 10)
     large = run(scene, shared_tmp / "large").summary["solver"]
-    assert large["resolved_preset"] == "newton-cg-gamg" and large["options"]["pc_type"] == "gamg"
+    assert large["resolved_preset"] == "lbfgs-gamg-reuse" and large["options"]["pc_type"] == "gamg"
+    assert large["switched"] is None
     overridden = run(scene, shared_tmp / "o", petsc_options={"pc_type": "jacobi"}).summary
     assert overridden["solver"]["options"]["pc_type"] == "jacobi", "PETSc options override it"
+
+
+def test_auto_switches_to_newton_after_a_long_lbfgs_step_and_agrees_with_newton_lu(
+        monkeypatch, shared_tmp):
+    scene = make_scene(time={"integrator": "implicit-euler", "dt": 1 / 60, "steps": 6})
+    reference = run(with_changes(scene, {"solver.preset": "newton-lu"}), shared_tmp / "lu")
+    monkeypatch.setattr(presets, "AUTO_NEWTON_MAX_DOFS", 5)
+    monkeypatch.setattr(presets, "AUTO_SWITCH_ITS", 3)  # L-BFGS takes 4 or more here
+    result = run(scene, shared_tmp / "auto")
+    switched = result.summary["solver"]["switched"]
+    assert switched["from"] == "lbfgs-reuse" and switched["to"] == "newton-lu-reuse"
+    assert switched["reason"] == "iterations" and switched["solve"] == 1
+    assert result.summary["solver"]["resolved_preset"] == "newton-lu-reuse"
+    tip, ref = (np.array(r.summary["probes"]["tip"]) for r in (result, reference))
+    assert np.abs(tip - ref).max() < 1e-8 * np.abs(ref).max()
+
+
+def test_auto_retries_a_failed_lbfgs_step_with_newton_before_a_cutback(monkeypatch, shared_tmp):
+    monkeypatch.setattr(presets, "AUTO_NEWTON_MAX_DOFS", 5)
+    monkeypatch.setitem(presets.PRESETS, "lbfgs-reuse",
+                        {**presets.PRESETS["lbfgs-reuse"], "snes_max_it": "1"})
+    scene = make_scene(time={"integrator": "implicit-euler", "dt": 1 / 60, "steps": 2})
+    result = run(scene, shared_tmp / "retry")
+    s = result.summary
+    assert result.status == "ok" and s["cutbacks"] == 0
+    assert s["solver"]["switched"]["reason"] == "failure"
+    assert s["solver"]["switched"]["reuse_before"]["fallbacks"] == 0, "nothing reused yet"
 
 
 def test_reason_names():

@@ -49,7 +49,8 @@ def test_the_rule_rebuilds_once_the_aged_preconditioner_has_cost_a_rebuild():
     assert rule.rebuild_now() and rule.reasons["cost"] == 1
 
 
-@pytest.mark.parametrize("preset", ["newton-lu-reuse", "newton-cg-gamg-reuse", "lbfgs-reuse"])
+@pytest.mark.parametrize("preset", ["newton-lu-reuse", "newton-cg-gamg-reuse", "lbfgs-reuse",
+                                    "lbfgs-gamg-reuse"])
 def test_reuse_converges_to_the_same_state_as_newton_lu(preset, tmp_path):
     base = with_changes(make_scene(), {"time.steps": 10})
     reference = run(with_changes(base, {"solver.preset": "newton-lu"}), tmp_path / "lu",
@@ -57,9 +58,9 @@ def test_reuse_converges_to_the_same_state_as_newton_lu(preset, tmp_path):
     reused = run(with_changes(base, {"solver.preset": preset}), tmp_path / "reuse",
                  MPI.COMM_WORLD)
     tip = np.array(reference.summary["probes"]["tip"])
-    # the same state to the SNES tolerance (L-BFGS converges to it along another path)
-    close = 1e-8 if preset.startswith("newton") else 1e-7
-    assert np.abs(np.array(reused.summary["probes"]["tip"]) - tip).max() < close * abs(tip).max()
+    # the same state to the SNES tolerance (L-BFGS converges to it along another path, and
+    # finishes with residual steps on its kept factorisation)
+    assert np.abs(np.array(reused.summary["probes"]["tip"]) - tip).max() < 1e-8 * abs(tip).max()
     counts = reused.summary["solver"]["reuse"]
     if preset.startswith("newton"):  # Newton's iterations are unchanged, its factorisations not
         assert reused.summary["newton_its"]["total"] == reference.summary["newton_its"]["total"]
@@ -84,3 +85,20 @@ def test_reuse_survives_a_one_second_step(tmp_path):
     assert np.allclose(result.summary["probes"]["tip"], reference.summary["probes"]["tip"],
                        rtol=1e-5, atol=1e-7)
     assert result.summary["cutbacks"] == reference.summary["cutbacks"] == 0
+
+
+def test_a_step_the_kept_factorisation_fails_is_retried_fresh_before_any_cutback(tmp_path):
+    """A starved solve with an aged factorisation fails; fresh factorisations rescue it.
+
+    One CG iteration on an aged factorisation is not a Newton step: three iterations do not
+    converge, so each step falls back to fresh factorisations (which converge in two).
+    """
+    scene = with_changes(make_scene(), {"time.steps": 6, "solver.preset": "newton-lu-reuse"})
+    starved = {"ksp_max_it": "1", "snes_max_it": "3"}
+    result = run(scene, tmp_path / "reuse", MPI.COMM_WORLD, petsc_options=starved)
+    reference = run(with_changes(scene, {"solver.preset": "newton-lu"}), tmp_path / "lu",
+                    MPI.COMM_WORLD)
+    assert result.status == "ok" and result.summary["cutbacks"] == 0
+    assert result.summary["solver"]["reuse"]["fallbacks"] >= 3
+    tip, ref = (np.array(r.summary["probes"]["tip"]) for r in (result, reference))
+    assert np.abs(tip - ref).max() < 1e-8 * np.abs(ref).max()
