@@ -44,20 +44,22 @@ compare: $(STAMP)
 	mpirun -n $(NP) $(PY) studies/mass_spring_vs_fem.py --out out/compare
 	cp out/compare/mass_spring_vs_fem.png docs/
 
-## make solvers: every solver preset on the same steps (table, CSV, PNG in out/solvers/)
+## make solvers: every solver preset on the same steps (README table, CSV, PNG in out/solvers/)
 solvers: $(STAMP)
 	mpirun -n $(NP) $(PY) studies/solvers.py --out out/solvers
 	cp out/solvers/solvers.png docs/
 
-## make bench: where the time of a step goes (studies/benchmark.py, out/bench/benchmark.json)
+## make bench: where the time of a step goes (studies/benchmark.py, out/bench/benchmark.json),
+## then every preset with and without reuse side by side (studies/reuse.py: README "bench")
 bench: $(STAMP)
 	mpirun -n $(NP) $(PY) studies/benchmark.py --out out/bench
+	$(PY) studies/reuse.py --out out/bench
 
 ## make output-cost: output time per step for runs of 100, 1000 and 10000 steps (out/output/)
 output-cost: $(STAMP)
 	$(PY) studies/output_cost.py --out out/output
 
-## make scaling: time per step against dofs, LU and AMG, 1 and 2 ranks (out/scaling/)
+## make scaling: time per step against dofs, P1 and P2, LU and AMG, reuse off and on (README)
 scaling: $(STAMP)
 	$(PY) studies/scaling.py --out out/scaling
 	cp out/scaling/scaling.png docs/

@@ -22,11 +22,10 @@ import numpy as np
 from solver.scene import load_scene, with_changes
 from solver.simulation import run
 
-from study_tools import markdown_table, write_csv
+from study_tools import markdown_table, replace_readme_section, write_csv
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENES = ROOT / "demos" / "scenes"
-START, END = "<!-- contact:start -->\n", "<!-- contact:end -->\n"
 THETA = math.radians(30.0)
 G = 9.81
 
@@ -182,10 +181,7 @@ def main() -> None:
     for i, rows in enumerate(tables.values()):
         write_csv(rows, out / f"contact_{i}.csv")
     if not args.no_readme:
-        readme = ROOT / "README.md"
-        head, rest = readme.read_text().split(START, 1)
-        _, tail = rest.split(END, 1)
-        readme.write_text(head + START + text + END + tail)
+        replace_readme_section("contact", text)
 
 
 if __name__ == "__main__":

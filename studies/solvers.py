@@ -31,7 +31,15 @@ import numpy as np
 from solver.nonlinear import PRESETS
 from solver.simulation import run
 
-from study_tools import beam, markdown_table, nodal_values, save_figure, subplots, write_csv
+from study_tools import (
+    beam,
+    markdown_table,
+    nodal_values,
+    replace_readme_section,
+    save_figure,
+    subplots,
+    write_csv,
+)
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--out", default="out/solvers", help="output folder")
@@ -43,6 +51,7 @@ parser.add_argument("--steps", type=int, nargs=2, default=[10, 5], metavar=("SMA
 parser.add_argument("--presets", nargs="+", default=list(PRESETS), choices=list(PRESETS))
 parser.add_argument("--cases", nargs="+", default=None,
                     help="a subset of: cantilever, near-incompressible, stiff, fine-mesh")
+parser.add_argument("--no-readme", action="store_true", help="leave README.md alone")
 args = parser.parse_args()
 OUT = Path(args.out)
 comm = MPI.COMM_WORLD
@@ -113,8 +122,7 @@ for case in cases:
 
 if comm.rank == 0:
     write_csv(rows, OUT / "solvers.csv")
-    print(f"\n{comm.size} rank(s), P1, mesh size {H} m (fine mesh {H / 2} m)\n")
-    print(markdown_table(rows, [
+    table = markdown_table(rows, [
         ("case", "case", str), ("dofs", "dofs", str), ("dt", "dt (s)", "{:.3g}".format),
         ("preset", "preset", str), ("result", "result", str), ("steps", "steps", str),
         ("nonlinear_per_step", "nonlinear its/step", "{:.1f}".format),
@@ -123,7 +131,12 @@ if comm.rank == 0:
         ("gradients", "F evals", str),
         ("wall_per_step_s", "wall/step (s)", "{:.3f}".format),
         ("diff_vs_lu", "diff vs newton-lu", lambda d: "-" if math.isnan(d) else f"{d:.1e}"),
-    ]))
+    ])
+    text = (f"{comm.size} rank(s), P1, mesh size {H} m (fine mesh {H / 2} m), "
+            f"`make solvers`:\n\n{table}\n")
+    print("\n" + text)
+    if not args.no_readme:
+        replace_readme_section("solvers", text)
 
     fig, axes = subplots(1, len(cases), figsize=(3.2 * len(cases), 3.6), sharey=True,
                              squeeze=False)

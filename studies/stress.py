@@ -34,6 +34,7 @@ from study_tools import beam, markdown_table, write_csv
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--out", default="out/stress", help="output folder")
 parser.add_argument("--resolution", type=float, default=0.05, help="mesh size of the beam (m)")
+parser.add_argument("--preset", default="auto", help="solver preset of every implicit case")
 args = parser.parse_args()
 OUT = Path(args.out)
 comm = MPI.COMM_WORLD
@@ -46,6 +47,7 @@ def scene(resolution=None, **sections):
     Keyword arguments replace (``None``: remove) whole sections.
     """
     defaults = {"time": {"integrator": "implicit-euler", "dt": 1 / 60, "steps": 10},
+                "solver": {"preset": args.preset},
                 "output": {"xdmf": False, "probes": {"tip": [1.0, 0.05, 0.05]}}}
     return beam({"mesh.resolution": resolution or H}, **{**defaults, **sections})
 

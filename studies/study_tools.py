@@ -18,7 +18,9 @@ import numpy as np
 
 from solver.scene import Scene, parse_scene, with_changes
 
-SCENES = Path(__file__).resolve().parents[1] / "demos" / "scenes"
+ROOT = Path(__file__).resolve().parents[1]
+"""The checkout."""
+SCENES = ROOT / "demos" / "scenes"
 """The one folder of scene files."""
 
 
@@ -174,6 +176,8 @@ def benchmark_record(summary: dict[str, Any], rows: Sequence[dict[str, Any]],
         "ksp_per_step": summary["ksp_its"]["per_step"],
         "outside_petsc": other / steps_total if steps_total else 0.0,
         "peak_memory_mb": memory,
+        "reuse": (summary.get("solver") or {}).get("reuse"),
+        "switched": (summary.get("solver") or {}).get("switched"),
         "versions": summary["versions"],
     }
 
@@ -215,6 +219,49 @@ def newton_floor(model: Any, dt: float, ksp_per_newton: float, repeat: int = 5) 
     out["floor"] = out["jacobian"] + out["residual"] + max(out["pc_apply"],
                                                            out["matvec"] * ksp_per_newton)
     return out
+
+
+def beam_dofs(h: float, degree: int = 1) -> float:
+    """About the dofs of the 1 x 0.1 x 0.1 m beam at mesh size ``h``.
+
+    gmsh puts about ``1/h`` nodes per metre; P2 adds the edge midpoints, as if at ``h / 2``.
+    """
+    n = degree / h
+    return 3 * (n + 1) * (0.1 * n + 1) ** 2
+
+
+def run_benchmark(out: Path, resolution: float, preset: str, ranks: int = 2, steps: int = 10,
+                  degree: int = 1, extra: Sequence[str] = ()) -> dict[str, Any]:
+    """Run ``studies/benchmark.py`` in a new process (``mpirun -n ranks``); its record.
+
+    Raises:
+        SystemExit: when the benchmark fails (with the end of its standard error).
+    """
+    import json
+    import os
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, str(ROOT / "studies" / "benchmark.py"), "--out", str(out),
+           "--resolution", str(resolution), "--steps", str(steps), "--preset", preset,
+           "--degree", str(degree), *extra]
+    if ranks > 1:
+        cmd = ["mpirun", "-n", str(ranks), *cmd]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
+    if proc.returncode != 0:
+        raise SystemExit(f"benchmark failed ({' '.join(cmd)}):\n{proc.stderr[-2000:]}")
+    record: dict[str, Any] = json.loads((Path(out) / "benchmark.json").read_text())
+    return record
+
+
+def replace_readme_section(name: str, text: str, readme: Path | None = None) -> None:
+    """Replace the README's text between ``<!-- name:start -->`` and ``<!-- name:end -->``."""
+    readme = readme or ROOT / "README.md"
+    start, end = f"<!-- {name}:start -->", f"<!-- {name}:end -->"
+    head, rest = readme.read_text().split(start, 1)
+    _, tail = rest.split(end, 1)
+    readme.write_text(head + start + "\n" + text.strip("\n") + "\n" + end + tail)
 
 
 def observed_orders(sizes: Sequence[float], errors: Sequence[float]) -> list[float]:

@@ -144,16 +144,17 @@ def test_mass_spring_vs_fem_comparison(tmp_path, np_):
 def test_solver_study_table(tmp_path, np_):
     proc = run_study("solvers.py", tmp_path, np_, "--resolution", "0.1", "--cases",
                     "cantilever", "stiff", "--steps", "3", "2", "--presets", "newton-lu",
-                    "newton-cg-gamg", "lbfgs")
+                    "newton-cg-gamg", "lbfgs", "lbfgs-reuse", "--no-readme")
     assert proc.returncode == 0, proc.stderr[-3000:]
     with open(tmp_path / "solvers.csv") as f:
         rows = list(csv.DictReader(f))
+    presets = ("newton-lu", "newton-cg-gamg", "lbfgs", "lbfgs-reuse")
     assert {(r["case"], r["preset"]) for r in rows} == {
-        (c, p) for c in ("cantilever", "stiff") for p in ("newton-lu", "newton-cg-gamg", "lbfgs")}
-    assert len(rows) == 12, "two time steps per case"
+        (c, p) for c in ("cantilever", "stiff") for p in presets}
+    assert len(rows) == 16, "two time steps per case"
     for r in rows:
         assert r["result"] == "ok" and r["steps"] in ("3/3", "2/2"), r
-        assert float(r["diff_vs_lu"]) < 1e-6, r
+        assert float(r["diff_vs_lu"]) < 1e-8, r
         if r["preset"] == "newton-lu":
             assert float(r["diff_vs_lu"]) == 0.0
     by = {(r["case"], r["dt"], r["preset"]): r for r in rows}
@@ -179,7 +180,7 @@ def test_benchmark_accounts_for_the_step_time(tmp_path, np_):
     inside = w["objective"] + w["residual"] + w["jacobian"] + w["linear_solve"]
     assert 0 < inside <= 1.02 * w["steps"], f"phases {inside} exceed the step time {w['steps']}"
     assert record["petsc_event_counts"]["MatLUFactorNum"] >= sum(record["newton_per_step"]), \
-        "LU factorises once per Newton iteration (no reuse yet)"
+        "newton-lu factorises once per Newton iteration"
     assert len(record["peak_memory_mb"]) == np_ and min(record["peak_memory_mb"]) > 10
     assert "time per step" in proc.stdout and "linear_solve" in proc.stdout
     floor = record["floor_s"]  # measured on the same matrix and ranks, every part
@@ -190,23 +191,46 @@ def test_benchmark_accounts_for_the_step_time(tmp_path, np_):
 @pytest.mark.serial
 def test_scaling_study_fits_an_exponent(tmp_path):
     proc = run_study("scaling.py", tmp_path, 1, "--resolutions", "0.1", "0.05", "--steps", "2",
-                     "--fit-from", "0")
+                     "--p2-resolutions", "0.1", "--p2-ranks", "1", "--fit-from", "0",
+                     "--no-readme")
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads((tmp_path / "scaling.json").read_text())
     rows, findings = result["rows"], result["findings"]
-    assert {(r["preset"], r["ranks"]) for r in rows} == {
-        (p, k) for p in ("newton-lu", "newton-cg-gamg") for k in (1, 2)}
-    assert len({r["dofs"] for r in rows}) == 2
+    presets = ("newton-lu", "newton-cg-gamg", "newton-lu-reuse", "newton-cg-gamg-reuse")
+    assert {(r["preset"], r["ranks"]) for r in rows if r["degree"] == 1} == {
+        (p, k) for p in presets for k in (1, 2)}
+    assert {r["preset"] for r in rows if r["degree"] == 2} == set(presets)
+    assert len({r["dofs"] for r in rows if r["degree"] == 1}) == 2
     for r in rows:
         assert r["status"] == "ok", r
         if r["preset"] == "newton-lu":
             assert 1 <= r["ksp_per_newton"] < 2, "LU: one solve per Newton iteration"
+            reused = next(q for q in rows if q["preset"] == "newton-lu-reuse"
+                          and (q["dofs"], q["ranks"]) == (r["dofs"], r["ranks"]))
+            assert reused["pc_built"] < r["pc_built"], "reuse factorises less often"
     # the exponent is fitted to what the clock measured (any sign on a loaded machine): the
     # test checks that it is the fit of the rows, study_tools' fit is tested on a known law
     from study_tools import power_law_exponent
 
     amg = [(r["dofs"], r["time_per_step_s"]) for r in rows
-           if r["preset"] == "newton-cg-gamg" and r["ranks"] == 1]
-    assert findings["amg_exponent_np1"] == pytest.approx(power_law_exponent(amg))
+           if r["preset"] == "newton-cg-gamg" and r["ranks"] == 1 and r["degree"] == 1]
+    assert findings["amg_exponent_p1_np1"] == pytest.approx(power_law_exponent(amg))
     assert "speedup_2_over_1_newton-cg-gamg" in findings
+    assert findings["p2_over_p1_per_newton_and_dof"]["ratio"] > 0
     assert (tmp_path / "scaling.png").stat().st_size > 1000
+
+
+@pytest.mark.serial
+def test_reuse_study_sets_reuse_beside_the_default_before_it(tmp_path):
+    proc = run_study("reuse.py", tmp_path, 1, "--resolutions", "0.1", "--steps", "3",
+                     "--ranks", "1", "--presets", "newton-lu", "newton-lu-reuse", "auto",
+                     "--no-readme")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = {r["preset"]: r for r in json.loads((tmp_path / "reuse.json").read_text())}
+    assert set(rows) == {"newton-lu", "newton-lu-reuse", "auto (newton-lu)"}, rows
+    assert rows["newton-lu"]["ratio"] == 1.0, "the default before reuse is the reference"
+    for r in rows.values():
+        assert r["status"] == "ok" and r["newton_median"] <= 3, r
+    # newton-lu factorises at every Newton iteration; reuse keeps its factorisation
+    assert rows["newton-lu-reuse"]["built"] < rows["newton-lu"]["built"]
+    assert "| against before |" in proc.stdout
