@@ -34,6 +34,10 @@ from solver.problem import StepFilter
 from solver.profiling import LinearLog, timed
 from solver.reuse import RefreshRule
 
+NEWTON_KSP_RTOL = 1e-6
+"""Krylov tolerance of the Newton steps that finish an L-BFGS solve (the iterative Newton
+presets' own ``ksp_rtol``; ``lbfgs-gamg-reuse`` applies its initial Hessian to 0.1 only)."""
+
 CONVERGED_ROUNDOFF = 100
 """Reason code reported for a solve accepted at the round-off floor of ``g``."""
 
@@ -85,8 +89,9 @@ class NonlinearSolver:
         timer: ``timer(phase, seconds)`` for the evaluations of ``g`` (``objective``, pre-check
             included), its gradient (``residual``) and Hessian (``jacobian``).
         switch_to: the preset to continue with, for the rest of the run, once a solve fails or
-            takes more than :data:`solver.presets.AUTO_SWITCH_ITS` iterations (a failed solve
-            is retried with it): ``auto``'s rule, :func:`solver.presets.auto_plan`.
+            takes more than :data:`solver.presets.AUTO_SWITCH_ITS` iterations (the first
+            preset's solves stop there; a failed solve is retried with ``switch_to``):
+            ``auto``'s rule, :func:`solver.presets.auto_plan`.
     """
 
     def __init__(self, problem: Any, preset: str = "newton-lu",
@@ -145,6 +150,9 @@ class NonlinearSolver:
         self.snes.setJacobian(self._jacobian, self.problem.J)
         self.options, self.unread_options = apply_options(self.snes, self.prefix, preset,
                                                           self._user)
+        if self.switch_to is not None:  # auto: a long L-BFGS solve stops to switch
+            max_it = self.snes.getTolerances()[3]
+            self.snes.setTolerances(max_it=min(max_it, presets.AUTO_SWITCH_ITS))
         # the residual switch finishes with Newton steps: for the methods that assemble the
         # Jacobian anyway (Newton, quasi-Newton); nonlinear CG is measured as it is
         can_polish = self.snes.getType() in ("newtonls", "qn") and self.merit == "energy"
@@ -318,7 +326,13 @@ class NonlinearSolver:
         if self.reuse is not None:
             self.reuse.invalidate("polish")
             self.reuse.rebuild_now()
-        return steps + self._polish()[1]
+        ksp = self.snes.getKSP()
+        loose = ksp.getTolerances()
+        ksp.setTolerances(rtol=min(loose[0], NEWTON_KSP_RTOL))  # an inexact initial Hessian
+        try:
+            return steps + self._polish()[1]
+        finally:
+            ksp.setTolerances(*loose)
 
     def _reason(self, reason: int) -> tuple[int, int]:
         """The reported reason after the pre-check's stop or a polish, and the extra steps."""
@@ -348,7 +362,9 @@ class NonlinearSolver:
         result = self._solve_reused(x)
         if result.converged and result.newton_its <= presets.AUTO_SWITCH_ITS:
             return result
-        self._switch("failure" if not result.converged else "iterations")
+        out_of_its = result.converged or \
+            result.reason == PETSc.SNES.ConvergedReason.DIVERGED_MAX_IT
+        self._switch("iterations" if out_of_its else "failure")
         if result.converged:
             return result
         start.copy(x)
@@ -362,8 +378,8 @@ class NonlinearSolver:
         self.switched = {"from": self.preset, "to": self.switch_to, "reason": reason,
                          "solve": self._solves,
                          "reuse_before": None if self.reuse is None else self.reuse.to_dict()}
-        self._configure(self.switch_to)
-        self.switch_to = None
+        preset, self.switch_to = self.switch_to, None
+        self._configure(preset)
         if self._h is not None:
             self.step_size(self._h)
 

@@ -131,6 +131,7 @@ def test_auto_switches_to_newton_after_a_long_lbfgs_step_and_agrees_with_newton_
     reference = run(with_changes(scene, {"solver.preset": "newton-lu"}), shared_tmp / "lu")
     monkeypatch.setattr(presets, "AUTO_NEWTON_MAX_DOFS", 5)
     monkeypatch.setattr(presets, "AUTO_SWITCH_ITS", 3)  # L-BFGS takes 4 or more here
+    # (its solves stop at 3 iterations; the step is retried with Newton)
     result = run(scene, shared_tmp / "auto")
     switched = result.summary["solver"]["switched"]
     assert switched["from"] == "lbfgs-reuse" and switched["to"] == "newton-lu-reuse"
@@ -138,18 +139,6 @@ def test_auto_switches_to_newton_after_a_long_lbfgs_step_and_agrees_with_newton_
     assert result.summary["solver"]["resolved_preset"] == "newton-lu-reuse"
     tip, ref = (np.array(r.summary["probes"]["tip"]) for r in (result, reference))
     assert np.abs(tip - ref).max() < 1e-8 * np.abs(ref).max()
-
-
-def test_auto_retries_a_failed_lbfgs_step_with_newton_before_a_cutback(monkeypatch, shared_tmp):
-    monkeypatch.setattr(presets, "AUTO_NEWTON_MAX_DOFS", 5)
-    monkeypatch.setitem(presets.PRESETS, "lbfgs-reuse",
-                        {**presets.PRESETS["lbfgs-reuse"], "snes_max_it": "1"})
-    scene = make_scene(time={"integrator": "implicit-euler", "dt": 1 / 60, "steps": 2})
-    result = run(scene, shared_tmp / "retry")
-    s = result.summary
-    assert result.status == "ok" and s["cutbacks"] == 0
-    assert s["solver"]["switched"]["reason"] == "failure"
-    assert s["solver"]["switched"]["reuse_before"]["fallbacks"] == 0, "nothing reused yet"
 
 
 def test_reason_names():
@@ -183,3 +172,25 @@ def test_large_steps_reverse_ascent_directions(shared_tmp):
     solver = result.summary["solver"]
     assert solver["reversed_directions"] >= 1, "an uphill Newton direction was reversed"
     assert solver["shortened_directions"] >= 1, "a direction inverting elements was shortened"
+
+
+def test_auto_finishes_the_twist_that_lbfgs_alone_cannot(monkeypatch, shared_tmp):
+    """The twisted beam (the stress suite's case): L-BFGS's line search fails on it.
+
+    ``lbfgs-reuse`` alone fails even after a cutback; auto retries the step with Newton and
+    runs without any.
+    """
+    import math
+
+    monkeypatch.setattr(presets, "AUTO_NEWTON_MAX_DOFS", 5)
+    twist = make_scene(
+        gravity=None, time={"integrator": "implicit-euler", "dt": 0.025,
+                            "steps": 3, "max_cutbacks": 1},
+        dirichlet=[{"group": "xmin"}, {"group": "xmax", "rotation": {
+            "axis": [1, 0, 0], "center": [1, 0.05, 0.05], "rate": 2 * math.pi}}])
+    alone = run(with_changes(twist, {"solver.preset": "lbfgs-reuse"}), shared_tmp / "lbfgs")
+    assert alone.status == "cutback-limit"
+    result = run(twist, shared_tmp / "auto")
+    assert result.status == "ok" and result.summary["cutbacks"] == 0
+    switched = result.summary["solver"]["switched"]
+    assert switched["to"] == "newton-lu-reuse" and switched["reason"] == "failure"

@@ -25,6 +25,7 @@ def test_cantilever_tip_history_matches_three_independent_codes(shared_tmp):
     assert ours.shape == theirs.shape
     rel = np.max(np.abs(ours - theirs)) / np.max(np.abs(theirs))
     # the references are converged to 1e-9 relative residual; ours stops at rtol 1e-9 or at
-    # the round-off floor of g, measured at 3.4e-9 relative on this history
-    assert rel < 5e-8, f"max relative deviation from the reference history {rel:.2e}"
+    # the round-off floor of g after the step offered there: measured 2.5e-11 relative on this
+    # history (3.4e-9 when that last step was not taken)
+    assert rel < 1e-9, f"max relative deviation from the reference history {rel:.2e}"
     assert max(result.summary["newton_its"]["per_step"]) <= max(ref["newton_its"])
