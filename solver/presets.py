@@ -138,7 +138,9 @@ PRESETS: dict[str, dict[str, str]] = {
 * ``lbfgs``: L-BFGS (SNES ``qn``) with the ``bt`` line search on ``g``; the initial inverse
   Hessian is the Jacobian of the first iterate of each step (factorised by MUMPS once per step),
   later iterations only back-substitute. Like Newton, it finishes with the residual switch
-  when the energy line search stalls at the round-off floor of ``g``.
+  when the energy line search stalls at the round-off floor of ``g``; at the round-off stop it
+  takes residual steps on its factorisation (then Newton steps if those stall) to the SNES
+  tolerance, so that it ends where Newton does.
 * ``newton-lu-reuse``: Newton with CG preconditioned by a MUMPS factorisation that is kept
   across Newton iterations and steps and rebuilt by :class:`solver.reuse.RefreshRule` (a fresh
   factorisation makes CG converge in one iteration; an aged one in a few).

@@ -60,7 +60,7 @@ def skipped(preset, h):
 def built(record):
     """How often the preconditioner was built: the rules' rebuilds, else every Jacobian."""
     if record["reuse"] is None:
-        return sum(record["newton_per_step"])
+        return record["hessians"]
     earlier = (record["switched"] or {}).get("reuse_before") or {}
     return record["reuse"]["rebuilds"] + earlier.get("rebuilds", 0)
 

@@ -51,7 +51,7 @@ parser.add_argument("--p2-ranks", type=int, nargs="+", default=[2], help="ranks 
 parser.add_argument("--presets", nargs="+", default=list(PRESETS))
 parser.add_argument("--no-readme", action="store_true", help="leave README.md alone")
 parser.add_argument("--steps", type=int, default=3)
-parser.add_argument("--lu-max-dofs", type=float, default=1.3e5,
+parser.add_argument("--lu-max-dofs", type=float, default=1e5,
                     help="skip LU above this many dofs")
 parser.add_argument("--fit-from", type=float, default=1e4,
                     help="fit the growth exponent over sizes with at least this many dofs")
@@ -70,7 +70,7 @@ def record(h, degree, ranks, preset):
         "preset": preset, "status": r["status"], "time_per_step_s": r["time_per_step_s"],
         "time_per_newton_s": r["time_per_newton_s"], "newton_median": r["newton_median"],
         "ksp_per_newton": r["ksp_per_newton"],
-        "pc_built": sum(r["newton_per_step"]) if r["reuse"] is None else r["reuse"]["rebuilds"],
+        "pc_built": r["hessians"] if r["reuse"] is None else r["reuse"]["rebuilds"],
         "linear_share": w["linear_solve"] / w["steps"],
         "assembly_share": (w["objective"] + w["residual"] + w["jacobian"]) / w["steps"],
         "outside_petsc": r["outside_petsc"], "peak_memory_mb": max(r["peak_memory_mb"]),
@@ -136,7 +136,16 @@ table = markdown_table(rows, [
     ("outside_petsc", "outside PETSc", lambda v: f"{100 * v:.1f}%"),
     ("peak_memory_mb", "peak MiB/rank", "{:.0f}".format),
 ])
-notes = "\n".join(f"- `{key}`: {json.dumps(value)}" for key, value in findings.items())
+def rounded(value):
+    """``value`` with its floats to 3 significant digits (for the README)."""
+    if isinstance(value, float):
+        return float(f"{value:.3g}")
+    if isinstance(value, dict):
+        return {k: rounded(v) for k, v in value.items()}
+    return [rounded(v) for v in value] if isinstance(value, list) else value
+
+
+notes = "\n".join(f"- `{key}`: {json.dumps(rounded(value))}" for key, value in findings.items())
 text = (f"Cantilever, dt = 1/60 s, {args.steps} steps (`make scaling`); \"PC built\" counts "
         f"factorisations or AMG set-ups.\n\n{table}\n\nFindings (`scaling.json`):\n\n{notes}\n")
 print()
