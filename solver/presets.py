@@ -190,8 +190,9 @@ plus its CG iterations; above it LU's superlinear time and memory lose.
 AUTO_SWITCH_ITS = 30
 """L-BFGS iterations in one step above which ``auto`` switches to its Newton preset.
 
-The solver study: L-BFGS lost to Newton where it needed 44 and 74 iterations per step
-(dt = 0.2 s), and won at up to 32."""
+The solver study: plain L-BFGS lost to Newton where it needed 50 and 78 iterations per step
+(dt = 0.2 s) and won at up to 39; with a kept factorisation it failed at 141 to 280. The first
+preset's solves stop here."""
 
 
 def auto_plan(dofs: int) -> tuple[str, str | None]:
