@@ -80,7 +80,7 @@ class NonlinearSolver:
             ``jacobian(snes, x, J, P)``, ``terms(x)``, ``new_vector()``, a matrix ``J`` and
             ``nearnullspace``.
         preset: a key of :data:`solver.presets.PRESETS` (``auto`` is resolved by the caller,
-            :func:`solver.presets.resolve_preset`).
+            :func:`solver.presets.resolve_plan`).
         options: PETSc options (name without prefix -> value) that override the preset.
         prefix: the options prefix.
         merit: ``"energy"`` (``g`` is the SNES objective) or ``"residual"`` (no objective:

@@ -1,7 +1,7 @@
 """Named PETSc option sets for the step solver, the ``auto`` rule, and option handling.
 
 Every preset is a set of options without prefix; raw options given by the user (scene
-``[solver] options`` or the command line) override them. :func:`resolve_preset` is where
+``[solver] options`` or the command line) override them. :func:`resolve_plan` is where
 ``auto`` becomes a concrete preset, by the size of the problem: whoever builds the solver calls
 it; the solver itself only takes a concrete name.
 """
@@ -212,11 +212,6 @@ def auto_plan(dofs: int) -> tuple[str, str | None]:
     return "lbfgs-gamg-reuse", "newton-cg-gamg-reuse"
 
 
-def auto_preset(dofs: int) -> str:
-    """Return the preset ``auto`` starts with at ``dofs`` global dofs (:func:`auto_plan`)."""
-    return auto_plan(dofs)[0]
-
-
 PRESET_NAMES: tuple[str, ...] = (AUTO, *PRESETS)
 """Every name ``[solver] preset`` and ``--preset`` accept (the one list)."""
 
@@ -233,15 +228,6 @@ def resolve_plan(preset: str, dofs: int) -> tuple[str, str | None]:
         raise ValueError(f"unknown solver preset {preset!r}; known presets: "
                          f"{', '.join(PRESET_NAMES)}")
     return auto_plan(dofs) if preset == AUTO else (preset, None)
-
-
-def resolve_preset(preset: str, dofs: int) -> str:
-    """Return the concrete preset that ``preset`` names for a problem of ``dofs`` global dofs.
-
-    Raises:
-        ValueError: for an unknown name (the message lists the known ones).
-    """
-    return resolve_plan(preset, dofs)[0]
 
 
 def apply_options(snes: PETSc.SNES, prefix: str, preset: str,

@@ -8,7 +8,7 @@ from conftest import make_problem, make_scene
 
 from solver import presets
 from solver.nonlinear import CONVERGED_ROUNDOFF, NonlinearSolver, reason_name
-from solver.presets import PRESET_NAMES, PRESETS, resolve_preset
+from solver.presets import PRESET_NAMES, PRESETS, resolve_plan
 from solver.scene import SceneError, with_changes, with_overrides
 from solver.simulation import run
 
@@ -95,7 +95,7 @@ def test_unknown_preset_lists_the_valid_names():
     with pytest.raises(ValueError, match=f"known presets: {', '.join(PRESETS)}$"):
         NonlinearSolver(p, preset="auto")  # the builder resolves auto, not the solver
     with pytest.raises(ValueError, match=f"known presets: {names}$"):
-        resolve_preset("fastest", 100)
+        resolve_plan("fastest", 100)
     assert ("auto", *PRESETS) == PRESET_NAMES
     with pytest.raises(SceneError, match=f"choose one of {names}$"):
         make_scene(solver={"preset": "fastest"})
@@ -110,8 +110,7 @@ def test_auto_plans_newton_for_tiny_lbfgs_with_a_kept_factorisation_then_amg(mon
     assert presets.auto_plan(presets.AUTO_LU_MAX_DOFS) == ("lbfgs-reuse", "newton-lu-reuse")
     assert presets.auto_plan(presets.AUTO_LU_MAX_DOFS + 1) == ("lbfgs-gamg-reuse",
                                                                "newton-cg-gamg-reuse")
-    assert resolve_preset("lbfgs", 10**9) == "lbfgs", "a named preset is kept at any size"
-    assert presets.resolve_plan("newton-lu", 10**9) == ("newton-lu", None), "and never switched"
+    assert resolve_plan("lbfgs", 10**9) == ("lbfgs", None), "a named preset is kept, unswitched"
     scene = make_scene(time={"integrator": "implicit-euler", "dt": 1 / 60, "steps": 1})
     assert scene.solver.preset == "auto", "auto is the default"
     small = run(scene, shared_tmp / "small").summary["solver"]
