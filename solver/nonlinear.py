@@ -71,6 +71,11 @@ class SolveResult:
         """PETSc's name of the reason."""
         return reason_name(self.reason)
 
+    def then(self, again: SolveResult) -> SolveResult:
+        """This failed attempt followed by ``again``: its reason, both attempts' counts."""
+        return SolveResult(again.reason, self.newton_its + again.newton_its,
+                           self.ksp_its + again.ksp_its, self.wall_s + again.wall_s)
+
 
 class NonlinearSolver:
     """A SNES for the minimisation of ``g`` given by ``problem``.
@@ -128,8 +133,8 @@ class NonlinearSolver:
         self._h: float | None = None
         self.switch_to = switch_to
         self.switched: dict[str, Any] | None = None
-        """The preset taken when this one fails or needs more than ``AUTO_SWITCH_ITS``
-        iterations in a step (``auto``), and ``{"from", "to", "reason", "solve"}`` once done."""
+        """Once ``switch_to`` was taken: ``from``, ``to``, ``reason`` (``iterations`` or
+        ``failure``), ``solve`` (its number) and ``reuse_before`` (the first rule's counts)."""
         self.snes: PETSc.SNES = None
         self._configure(preset)
 
@@ -368,9 +373,7 @@ class NonlinearSolver:
         if result.converged:
             return result
         start.copy(x)
-        again = self._solve_reused(x)
-        return SolveResult(again.reason, result.newton_its + again.newton_its,
-                           result.ksp_its + again.ksp_its, result.wall_s + again.wall_s)
+        return result.then(self._solve_reused(x))
 
     def _switch(self, reason: str) -> None:
         """Continue with ``switch_to`` (for the rest of the run)."""
@@ -415,8 +418,7 @@ class NonlinearSolver:
         finally:
             self.reuse = saved
             saved.invalidate("failure")
-        return SolveResult(again.reason, result.newton_its + again.newton_its,
-                           result.ksp_its + again.ksp_its, result.wall_s + again.wall_s)
+        return result.then(again)
 
     def _solve(self, x: PETSc.Vec) -> SolveResult:
         t0 = time.perf_counter()

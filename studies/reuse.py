@@ -19,6 +19,8 @@ import argparse
 import json
 from pathlib import Path
 
+from solver.presets import AUTO_LU_MAX_DOFS
+
 from study_tools import (
     beam_dofs,
     markdown_table,
@@ -47,8 +49,8 @@ OUT = Path(args.out)
 
 
 def before(dofs):
-    """The preset ``auto`` stood for before preconditioner reuse."""
-    return "newton-lu" if dofs <= 20_000 else "newton-cg-gamg"
+    """The preset ``auto`` stood for before preconditioner reuse (the same size boundary)."""
+    return "newton-lu" if dofs <= AUTO_LU_MAX_DOFS else "newton-cg-gamg"
 
 
 def skipped(preset, h):
