@@ -14,12 +14,15 @@ Differences handled (0.5.2 -> 0.9):
 * ``gmshio.model_to_mesh``: a ``(mesh, cell_tags, facet_tags)`` triple in both, a ``MeshData``
   record from 0.10 on;
 * the dofs of the cells: an ``AdjacencyList`` -> a 2D array;
+* PETSc calls petsc4py does not wrap (``SNESSetLag*`` before 3.20, ``PetscOptionsUsed``) go
+  through ``ctypes`` on the library petsc4py loaded: :func:`set_lag`, :func:`option_used`;
 * ``gmshio.read_from_msh`` is broken in 0.5.2 and finalises gmsh itself in 0.9, so a ``.msh``
   file is always merged into a gmsh model here and converted with ``model_to_mesh``.
 """
 
 from __future__ import annotations
 
+import ctypes
 from typing import Any
 
 from mpi4py import MPI
@@ -128,3 +131,47 @@ def vtx_writer(comm: Any, path: str, functions: list[Any]) -> Any:
     import dolfinx.io
 
     return dolfinx.io.VTXWriter(comm, path, functions, engine="BP4")
+
+
+def set_lag(snes: PETSc.SNES, what: str, lag: int) -> None:
+    """Call ``SNESSetLag<what>``: ``what`` is ``Preconditioner`` or ``Jacobian``.
+
+    petsc4py wraps neither.
+
+    ``-2``: rebuild at the next occasion, then keep; ``-1``: keep; ``1``: rebuild every time.
+    """
+    method = getattr(snes, f"setLag{what}", None)
+    if method is not None:
+        method(lag)
+        return
+    lib = _petsc_library()
+    if lib is None:
+        raise RuntimeError(f"PETSc's library cannot be found to set the {what} lag")
+    integer = ctypes.c_int64 if np.dtype(PETSc.IntType).itemsize == 8 else ctypes.c_int32
+    code = getattr(lib, f"SNESSetLag{what}")(ctypes.c_void_p(snes.handle), integer(lag))
+    if code != 0:
+        raise RuntimeError(f"SNESSetLag{what} failed with PETSc error {code}")
+
+
+def _petsc_library() -> ctypes.CDLL | None:
+    """The PETSc library petsc4py loaded (found in this process's memory map)."""
+    try:
+        with open("/proc/self/maps") as f:
+            paths = {line.split()[-1] for line in f if "/libpetsc" in line}
+        return ctypes.CDLL(sorted(paths)[0]) if paths else None
+    except (OSError, IndexError):
+        return None
+
+
+def option_used(name: str) -> bool | None:
+    """Whether PETSc's database option ``name`` (full name) was read (``PetscOptionsUsed``).
+
+    petsc4py does not wrap it; ``None`` where the library cannot be asked.
+    """
+    lib = _petsc_library()
+    if lib is None:
+        return None
+    used = ctypes.c_int(1)
+    if lib.PetscOptionsUsed(None, name.encode(), ctypes.byref(used)) != 0:
+        return None
+    return bool(used.value)

@@ -19,8 +19,9 @@ import numpy as np
 
 from solver.integrators import State
 from solver.meshes import node_grid
-from solver.output import parse_steps, replace_file, trim_xdmf
+from solver.output import parse_steps, replace_file
 from solver.parallel import on_rank0
+from solver.xdmf import trim_xdmf
 
 
 class RestartError(ValueError):

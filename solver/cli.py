@@ -114,8 +114,9 @@ def _max_cells(ns: argparse.Namespace) -> int:
 
 
 def _run(ns: argparse.Namespace, extra: list[str], comm: MPI.Comm) -> int:
+    from solver.console import format_summary
     from solver.meshes import MeshError
-    from solver.output import OutputError, format_summary
+    from solver.output import OutputError
     from solver.scene import SceneError, load_scene, with_overrides
     from solver.simulation import RestartError, run
 
@@ -227,7 +228,7 @@ def _validate(ns: argparse.Namespace, comm: MPI.Comm) -> int:
 def _plot(ns: argparse.Namespace, comm: MPI.Comm) -> int:
     from pathlib import Path
 
-    from solver.output import plot_steps
+    from solver.plot import plot_steps
 
     steps = Path(ns.dir) / "steps.csv"
     if not steps.is_file():

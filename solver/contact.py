@@ -1,4 +1,4 @@
-"""Contact with rigid analytic obstacles: the IPC barrier, lagged friction and the step filter.
+"""Contact with rigid obstacles (:mod:`solver.obstacles`): IPC barrier, lagged friction, filter.
 
 A body touches an obstacle at its *contact points* ``x_i = X_i + u_i`` (the boundary dof nodes
 of the contact groups: the vertices for P1, vertices and edge midpoints for P2; the boundary
@@ -33,7 +33,7 @@ every point and obstacle (linear in the step for a plane, a quadratic for a sphe
 iterate is strictly outside every obstacle and ``B`` is finite wherever the search looks.
 
 Obstacles move rigidly, ``position = start + velocity t``; within a step's minimisation they
-stand at the step's end time.
+stand at the step's end time. :class:`FemContact` is the FEM's :class:`solver.terms.Term`.
 """
 
 from __future__ import annotations
@@ -47,6 +47,9 @@ from typing import Any
 from mpi4py import MPI
 
 import numpy as np
+
+from solver.obstacles import Obstacle, describe
+from solver.terms import EnergyTerm, Step
 
 FILTER_KEEP = 0.1
 """The fraction of a contact point's gap that every trial step keeps."""
@@ -97,140 +100,6 @@ def mollifier(y: np.ndarray, eps: float) -> tuple[np.ndarray, np.ndarray, np.nda
     f1_over_y = np.where(small, 2.0 / eps - y / eps**2, 1.0 / safe)
     f2 = np.where(small, -1.0 / (eps**2 * safe), -1.0 / safe**3)
     return f0, f1_over_y, np.where(y > 0, f2, 0.0)
-
-
-# -- obstacles --------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Plane:
-    """The half-space ``(x - p(t)) . n >= 0`` with ``p(t) = point + velocity t``."""
-
-    point: tuple[float, float, float]
-    normal: tuple[float, float, float]
-    velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    friction: float = 0.0
-    shape = "plane"
-
-    def origin(self, t: float) -> np.ndarray:
-        """The point of the plane at time ``t``."""
-        return np.asarray(self.point) + t * np.asarray(self.velocity)
-
-    def distance(self, x: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Return ``d``, its gradient ``n`` (rows) and curvature ``0`` at the points ``x``."""
-        n = np.asarray(self.normal)
-        d = (x - self.origin(t)) @ n
-        return d, np.broadcast_to(n, x.shape), np.zeros(len(x))
-
-    def fraction(self, x: np.ndarray, dx: np.ndarray, t: float, keep: float) -> np.ndarray:
-        """The largest ``a <= 1`` per point with ``d(x + a dx) >= keep d(x)``."""
-        d, _, _ = self.distance(x, t)
-        rate = dx @ np.asarray(self.normal)
-        out = np.ones(len(x))
-        closing = rate < 0
-        out[closing] = np.minimum(1.0, (1.0 - keep) * d[closing] / -rate[closing])
-        return out
-
-
-@dataclass(frozen=True)
-class Sphere:
-    """The outside of the ball ``|x - c(t)| >= radius`` with ``c(t) = center + velocity t``."""
-
-    center: tuple[float, float, float]
-    radius: float
-    velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    friction: float = 0.0
-    shape = "sphere"
-
-    def origin(self, t: float) -> np.ndarray:
-        """The centre at time ``t``."""
-        return np.asarray(self.center) + t * np.asarray(self.velocity)
-
-    def distance(self, x: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Return ``d = |x - c| - r``, its gradient ``(x - c)/|x - c|`` and curvature ``1/|x - c|``.
-
-        The Hessian of ``d`` is ``(I - n n^T) / |x - c|``.
-        """
-        p = x - self.origin(t)
-        rho = np.linalg.norm(p, axis=1)
-        safe = np.where(rho > 0, rho, 1.0)
-        return rho - self.radius, p / safe[:, None], 1.0 / safe
-
-    def fraction(self, x: np.ndarray, dx: np.ndarray, t: float, keep: float) -> np.ndarray:
-        """The largest ``a <= 1`` per point with ``d(x + a dx) >= keep d(x)``.
-
-        The first root of ``|p + a dx|^2 = (r + keep d)^2`` (``p = x - c``), a quadratic.
-        """
-        p = x - self.origin(t)
-        d = np.linalg.norm(p, axis=1) - self.radius
-        target = self.radius + keep * d
-        a = np.einsum("ij,ij->i", dx, dx)
-        b = 2.0 * np.einsum("ij,ij->i", p, dx)
-        c = np.einsum("ij,ij->i", p, p) - target**2  # > 0 outside
-        disc = b * b - 4.0 * a * c
-        hits = (b < 0) & (disc >= 0) & (a > 0)
-        out = np.ones(len(x))
-        root = 2.0 * c[hits] / (-b[hits] + np.sqrt(disc[hits]))  # the smaller root, stably
-        out[hits] = np.minimum(1.0, root)
-        return out
-
-
-Obstacle = Plane | Sphere
-
-SHAPES = ("plane", "sphere")
-"""The obstacle shapes of ``[[obstacle]] shape`` (the one list)."""
-
-
-def make_obstacle(spec: dict[str, Any]) -> Obstacle:
-    """The obstacle of a validated ``[[obstacle]]`` table (normal already unit)."""
-    velocity = tuple(spec.get("velocity", (0.0, 0.0, 0.0)))
-    mu = float(spec.get("friction", 0.0))
-    if spec["shape"] == "plane":
-        return Plane(tuple(spec["point"]), tuple(spec["normal"]), velocity, mu)  # type: ignore[arg-type]
-    return Sphere(tuple(spec["center"]), float(spec["radius"]), velocity, mu)  # type: ignore[arg-type]
-
-
-def describe(obstacle: Obstacle) -> dict[str, Any]:
-    """A JSON-able description of an obstacle (``summary.json``)."""
-    out: dict[str, Any] = {"shape": obstacle.shape}
-    if isinstance(obstacle, Plane):
-        out.update(point=list(obstacle.point), normal=list(obstacle.normal))
-    else:
-        out.update(center=list(obstacle.center), radius=obstacle.radius)
-    out.update(velocity=list(obstacle.velocity), friction=obstacle.friction)
-    return out
-
-
-def surface(obstacle: Obstacle, t: float, lo: np.ndarray,
-            hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Points and triangles of the obstacle at time ``t`` for drawing (ParaView).
-
-    A plane is drawn as a square patch of twice the body's bounding-box diagonal around the
-    projection of the box centre ``(lo + hi)/2``; a sphere as a 32 x 16 latitude-longitude
-    mesh.
-    """
-    if isinstance(obstacle, Plane):
-        n = np.asarray(obstacle.normal)
-        p = obstacle.origin(t)
-        c = (lo + hi) / 2
-        c = c - ((c - p) @ n) * n
-        a = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
-        a /= np.linalg.norm(a)
-        b = np.cross(n, a)
-        r = float(np.linalg.norm(hi - lo)) or 1.0
-        points = np.array([c + r * (s * a + q * b) for s, q in ((-1, -1), (1, -1), (1, 1),
-                                                                  (-1, 1))])
-        return points, np.array([[0, 1, 2], [0, 2, 3]])
-    theta, phi = np.meshgrid(np.linspace(0, np.pi, 17), np.linspace(0, 2 * np.pi, 33),
-                             indexing="ij")
-    unit = np.stack([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)],
-                    axis=-1).reshape(-1, 3)
-    points = obstacle.origin(t) + obstacle.radius * unit
-    i, j = np.meshgrid(np.arange(16), np.arange(32), indexing="ij")
-    k = (i * 33 + j).ravel()
-    triangles = np.concatenate([np.stack([k, k + 33, k + 34], axis=1),
-                                np.stack([k, k + 34, k + 1], axis=1)])
-    return points, triangles
 
 
 @dataclass(frozen=True)
@@ -484,11 +353,12 @@ def contact_problems(mesh_data: Any, obstacles: Sequence[Obstacle],
     return []
 
 
-class FemContact:
+class FemContact(EnergyTerm):
     """The contact term of a FEM problem: :class:`PointContact` on the owned surface nodes.
 
-    Implements :class:`solver.problem.Term` and :class:`solver.problem.StepFilter` on the
-    problem's PETSc vectors; the constrained components of a contact point take no contact
+    A :class:`solver.terms.Term` on the problem's PETSc vectors: undefined inside the
+    obstacles (``repair`` pushes a first iterate out), a step filter, and the ``steps.csv``
+    columns :data:`CONTACT_COLUMNS`; the constrained components of a contact point take no contact
     force (their rows stay Dirichlet rows).
 
     Args:
@@ -515,9 +385,13 @@ class FemContact:
         """The current positions ``X + u`` of the contact points of the displacement ``x``."""
         return self.points.X + x.getArray(readonly=True).reshape(-1, 3)[self.nodes]
 
-    def begin_step(self, t: float, h: float, u_start: Any) -> None:
-        """:meth:`PointContact.begin_step` at the displacement ``u_start``."""
-        self.points.begin_step(t, h, self.positions(u_start))
+    can_be_infinite = True
+    limits_steps = True
+
+    def begin_step(self, step: Step) -> None:
+        """:meth:`PointContact.begin_step` at the step's start displacement."""
+        if step.u_start is not None:
+            self.points.begin_step(step.t, step.h, self.positions(step.u_start))
 
     def terms(self, x: Any) -> dict[str, float]:
         """``{"contact": B, "friction": D}``."""
@@ -552,16 +426,23 @@ class FemContact:
         step = dx.getArray(readonly=True).reshape(-1, 3)[self.nodes]
         return self.points.max_fraction(self.positions(x), step)
 
-    def move_out(self, x: Any) -> int:
+    def repair(self, x: Any) -> int:
         """Move the free components of points inside an obstacle out; return how many moved."""
+        from petsc4py import PETSc
+
         old = self.positions(x)
         new, moved = self.points.pushed_out(old)
         if moved:
             arr = x.getArray(readonly=True).copy()
             arr.reshape(-1, 3)[self.nodes] += (new - old) * self.free
             x.setArray(arr)
+        x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
         return moved
 
     def columns(self, x: Any) -> dict[str, float]:
         """The ``steps.csv`` contact columns of the displacement ``x``."""
         return self.points.columns(self.positions(x))
+
+    def column_names(self) -> list[str]:
+        """:data:`CONTACT_COLUMNS`."""
+        return list(CONTACT_COLUMNS)

@@ -25,9 +25,10 @@ import ufl
 
 from solver.materials import Linear
 from solver.problem import LumpedMass, Problem
+from solver.terms import EnergyTerm, Step
 
 
-class RayleighDamping:
+class RayleighDamping(EnergyTerm):
     """The term ``R`` of :class:`solver.problem.Problem` (``alpha`` in 1/s, ``beta`` in s)."""
 
     def __init__(self, problem: Problem, alpha: float, beta: float):
@@ -65,10 +66,12 @@ class RayleighDamping:
             mats.append(C)
         return mats[0], mats[1]
 
-    def begin_step(self, h: float, velocity: tuple[float, PETSc.Vec]) -> None:
-        """Fix ``c/h`` and ``base`` of the step."""
-        c, base = velocity
-        self.scale = c / h
+    def begin_step(self, step: Step) -> None:
+        """Fix ``c/h`` and ``base`` of the step (an explicit step has no velocity map)."""
+        if step.velocity is None:
+            return
+        c, base = step.velocity
+        self.scale = c / step.h
         base.copy(self.base)
 
     def _force(self, x: PETSc.Vec) -> PETSc.Vec:

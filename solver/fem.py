@@ -21,14 +21,14 @@ import dolfinx.fem
 import numpy as np
 
 from solver import _compat, contact, meshes
+from solver.auto import StepSolver, make_solver
 from solver.damping import RayleighDamping
 from solver.diagnostics import Diagnostics, all_finite, bounding_box
+from solver.fields import FieldWriter, Probes
 from solver.integrators import State
 from solver.materials import make_material
-from solver.nonlinear import NonlinearSolver, SolveResult
-from solver.output import FieldWriter, Probes
-from solver.presets import resolve_plan
 from solver.problem import Loads, Problem
+from solver.solve_result import SolveResult
 
 
 class FemModel:
@@ -38,15 +38,13 @@ class FemModel:
         problem: the incremental potential.
         solver: its nonlinear solver (``None`` for explicit schemes).
         probes: the probe points (``None``: none).
-        safeguard: the material is undefined at ``J <= 0`` (initial guesses are checked).
+        contact: the contact term (for its summary and time), if the scene has obstacles.
     """
 
-    def __init__(self, problem: Problem, solver: NonlinearSolver | None = None,
-                 probes: Probes | None = None, safeguard: bool = False,
-                 contact: contact.FemContact | None = None,
-                 damping: RayleighDamping | None = None):
-        self.problem, self.solver, self.probes, self.safeguard = problem, solver, probes, safeguard
-        self.contact, self.damping = contact, damping
+    def __init__(self, problem: Problem, solver: StepSolver | None = None,
+                 probes: Probes | None = None, contact: contact.FemContact | None = None):
+        self.problem, self.solver, self.probes = problem, solver, probes
+        self.contact = contact
         self.contact_info: dict[str, Any] | None = None
         self.comm = problem.comm
         self.constrained_dofs = problem.constrained_dofs
@@ -76,34 +74,32 @@ class FemModel:
     def begin_step(self, t: float, h: float, load_factor: float, state: State,
                    weight: float = 0.0, predictor: PETSc.Vec | None = None,
                    velocity: tuple[float, PETSc.Vec] | None = None) -> None:
-        """:meth:`solver.problem.Problem.begin_step`; contact and damping for the step."""
-        self.problem.begin_step(t, load_factor, weight, predictor)
+        """:meth:`solver.problem.Problem.begin_step` (every term's hook) for the step."""
+        self.problem.begin_step(t, load_factor, weight, predictor, h, state.u, velocity)
         if self.solver is not None:
             self.solver.step_size(h)
-        if self.contact is not None:
-            self.contact.begin_step(t, h, state.u)
-        if self.damping is not None and velocity is not None:
-            self.damping.begin_step(h, velocity)
 
     def apply_dirichlet(self, x: PETSc.Vec) -> None:
         """Overwrite the constrained entries of ``x`` with the prescribed values."""
         self.problem.apply_dirichlet(x)
 
     def finite_energy(self, x: PETSc.Vec) -> bool:
-        """False where ``g(x)`` is not finite (checked for ``ln J`` materials and contact)."""
-        if not self.safeguard and self.contact is None:
+        """False where ``g(x)`` is not finite (checked where some term can be infinite)."""
+        if not self.problem.parts.can_be_infinite:
             return True
         return math.isfinite(self.problem.objective(None, x))
 
-    def move_out(self, x: PETSc.Vec) -> None:
-        """Move the contact points inside an obstacle out of it (:class:`FemContact`)."""
-        if self.contact is not None:
-            self.contact.move_out(x)
-            x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+    def repair(self, x: PETSc.Vec) -> None:
+        """Move ``x`` to where every term is defined (contact points out of obstacles)."""
+        self.problem.parts.repair(x)
 
-    def contact_columns(self, u: PETSc.Vec) -> dict[str, float]:
-        """The ``steps.csv`` contact columns of ``u`` (none without obstacles)."""
-        return {} if self.contact is None else self.contact.columns(u)
+    def term_columns(self, u: PETSc.Vec) -> dict[str, float]:
+        """The terms' ``steps.csv`` columns of ``u``."""
+        return self.problem.parts.columns(u)
+
+    def column_names(self) -> list[str]:
+        """The terms' ``steps.csv`` column names."""
+        return self.problem.parts.column_names()
 
     def solve(self, x: PETSc.Vec) -> SolveResult:
         """Minimise ``g`` from ``x`` with the SNES."""
@@ -202,20 +198,16 @@ def build(scene: Any, comm: MPI.Comm, implicit: bool, petsc_options: dict[str, s
         quadrature_degree=d.quadrature_degree, dirichlet=scene.dirichlet,
         loads=Loads(scene.gravity, tuple((t.group, t.value) for t in scene.traction))))
     contact_term, info = _contact(scene, mesh_data, problem)
-    damping = None
     if scene.damping is not None:
-        damping = RayleighDamping(problem, scene.damping.mass, scene.damping.stiffness)
-        problem.add_term(damping)
+        problem.add_term(RayleighDamping(problem, scene.damping.mass, scene.damping.stiffness))
     solver = None
     if implicit:
         dofs = problem.V.dofmap.index_map.size_global * problem.V.dofmap.index_map_bs
-        preset, switch_to = resolve_plan(scene.solver.preset, dofs)
-        solver = NonlinearSolver(problem, preset, {**scene.solver.options, **petsc_options},
-                                 merit=merit, safeguard=material.requires_positive_j, timer=timer,
-                                 switch_to=switch_to)
+        solver = make_solver(problem, scene.solver.preset, dofs,
+                             {**scene.solver.options, **petsc_options}, merit=merit,
+                             safeguard=material.requires_positive_j, timer=timer)
     model = FemModel(problem, solver, Probes(mesh_data.mesh, scene.output.probes),
-                     safeguard=material.requires_positive_j, contact=contact_term,
-                     damping=damping)
+                     contact=contact_term)
     model.contact_info = info
     return model
 

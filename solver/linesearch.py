@@ -118,6 +118,54 @@ def accept_last_step(norm: float, trial_norm: float) -> bool:
     return trial_norm < norm
 
 
+def linear_stop(stop: str | None, linear_converged: bool) -> str | None:
+    """The pre-check's stop once the linear solve is known.
+
+    A round-off stop on a direction from a Krylov solve that failed is no convergence
+    (``"linear"``: a failed linear solve).
+    """
+    return "linear" if stop == "roundoff" and not linear_converged else stop
+
+
+def ending(stop: str | None, failed_search: bool, switch_after_failure: bool) -> str:
+    """How a solve ends once PETSc's SNES has returned.
+
+    Args:
+        stop: the pre-check's stop (``"roundoff"``, ``"switch"``, ``"linear"`` or ``None``).
+        failed_search: SNES returned ``DIVERGED_LINE_SEARCH``.
+        switch_after_failure: :meth:`EnergyPolicy.switch_after_failure`.
+
+    Returns:
+        ``"last-step"``: converged at the round-off of ``g``; the direction offered there is
+        taken if it lowers ``||dg||`` (:func:`accept_last_step`), and a quasi-Newton solve is
+        finished to the tolerance (:func:`finish_kept`); ``"linear"``: a failed linear solve;
+        ``"polish"``: residual-decreasing Newton steps decide (:func:`polish`); ``"as-is"``:
+        SNES's own reason stands.
+    """
+    if stop == "roundoff":
+        return "last-step"
+    if stop == "linear":
+        return "linear"
+    if stop == "switch" or (failed_search and switch_after_failure):
+        return "polish"
+    return "as-is"
+
+
+def finish_kept(chord: Callable[[], int], residual_norm: Callable[[], float], target: float,
+                newton: Callable[[], int]) -> int:
+    """Finish a quasi-Newton solve stopped at the round-off of ``g``, to the SNES tolerance.
+
+    L-BFGS converges slowly where ``g`` can no longer judge a step: first chord steps on the
+    kept Jacobian and factorisation (``chord``, each a residual and a back-substitution); where
+    they stall above ``target`` (an aged factorisation after large steps), Newton steps on a
+    fresh Jacobian (``newton``). Each returns the steps it took; so does this function.
+    """
+    steps = chord()
+    if residual_norm() <= target:
+        return steps
+    return steps + newton()
+
+
 def shorten(finite_at_full_step: Callable[[], bool], halve: Callable[[], None]) -> int:
     """Halve the direction until the energy is finite at the full trial step.
 

@@ -28,7 +28,6 @@ over springs or vertices); the model is serial (under ``mpirun`` rank 0 computes
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -41,10 +40,21 @@ import scipy.sparse.linalg
 
 from solver import contact, kinematics, linesearch
 from solver.diagnostics import Diagnostics, bounding_box
+from solver.gmsh_sources import RawMesh
 from solver.integrators import State
-from solver.meshes import RawMesh
-from solver.nonlinear import CONVERGED_ROUNDOFF, SolveResult
-from solver.output import VertexFieldWriter
+from solver.solve_result import CONVERGED_ROUNDOFF, SolveResult
+from solver.spring_terms import (
+    DashpotTerm,
+    NodalContact,
+    NodalInertia,
+    NodalLoad,
+    SpringDamping,
+    SpringEnergy,
+    Springs,
+    SpringTerm,
+)
+from solver.terms import Step, Terms
+from solver.xdmf import VertexFieldWriter
 
 _EDGES = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]])
 
@@ -53,16 +63,6 @@ def tet_volumes(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
     """Return ``|det(x1 - x0, x2 - x0, x3 - x0)| / 6`` per tetrahedron."""
     x = points[tets]
     return np.abs(np.linalg.det(x[:, 1:] - x[:, :1])) / 6.0
-
-
-@dataclass
-class Springs:
-    """Spring ``s`` joins vertices ``i[s]`` and ``j[s]`` with rest length and stiffness."""
-
-    i: np.ndarray
-    j: np.ndarray
-    rest: np.ndarray
-    k: np.ndarray
 
 
 def spring_network(points: np.ndarray, tets: np.ndarray, youngs_modulus: float) -> Springs:
@@ -79,104 +79,6 @@ def lumped_masses(points: np.ndarray, tets: np.ndarray, density: float) -> np.nd
     """Return ``m_i = rho sum_{e ∋ i} V_e / 4``."""
     return np.bincount(tets.ravel(), weights=np.repeat(density * tet_volumes(points, tets) / 4, 4),
                        minlength=len(points))
-
-
-class SpringEnergy:
-    """Value, gradient and (clamped) Hessian of ``sum_s k_s/2 (|x_j - x_i| - l0_s)^2``."""
-
-    def __init__(self, springs: Springs, n: int):
-        self.s, self.n = springs, n
-        i, j = springs.i, springs.j
-        rows = np.stack([3 * i, 3 * i, 3 * j, 3 * j], axis=1)  # block (a, b) pattern
-        cols = np.stack([3 * i, 3 * j, 3 * i, 3 * j], axis=1)
-        r = (rows[:, :, None, None] + np.arange(3)[None, None, :, None]).repeat(3, axis=3)
-        c = (cols[:, :, None, None] + np.arange(3)[None, None, None, :]).repeat(3, axis=2)
-        self._rows, self._cols = r.ravel(), c.ravel()
-
-    def _geometry(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        d = x[self.s.j] - x[self.s.i]
-        return d, np.linalg.norm(d, axis=1)
-
-    def value(self, x: np.ndarray) -> float:
-        """Return the spring energy at positions ``x`` (shape ``(n, 3)``)."""
-        _, length = self._geometry(x)
-        return float(0.5 * np.sum(self.s.k * (length - self.s.rest) ** 2))
-
-    def gradient(self, x: np.ndarray) -> np.ndarray:
-        """Return ``dE/dx``, shape ``(n, 3)``."""
-        d, length = self._geometry(x)
-        f = (self.s.k * (length - self.s.rest) / length)[:, None] * d
-        g = np.zeros((self.n, 3))
-        np.add.at(g, self.s.j, f)
-        np.add.at(g, self.s.i, -f)
-        return g
-
-    def hessian(self, x: np.ndarray, clamp: bool = True) -> scipy.sparse.csr_matrix:
-        """Return ``d2E/dx2`` (``3n x 3n``); ``clamp`` drops the negative compressive part."""
-        d, length = self._geometry(x)
-        nn = d[:, :, None] * d[:, None, :] / (length**2)[:, None, None]
-        t = 1.0 - self.s.rest / length
-        if clamp:
-            t = np.maximum(t, 0.0)
-        B = self.s.k[:, None, None] * (t[:, None, None] * (np.eye(3) - nn) + nn)
-        blocks = np.stack([B, -B, -B, B], axis=1)
-        n3 = 3 * self.n
-        return scipy.sparse.coo_matrix((blocks.ravel(), (self._rows, self._cols)),
-                                       shape=(n3, n3)).tocsr()
-
-
-class SpringDamping:
-    """Dashpots along the springs: the force ``-c (n . dv) n`` on the relative velocity.
-
-    In an implicit step of size ``h`` from the positions ``x_n`` it is the Rayleigh
-    dissipation potential ``D(x) = c/(2h) sum_s (n_s . (d_s(x) - d_s(x_n)))^2`` with the spring
-    vector ``d_s = x_j - x_i`` and its direction ``n_s`` at ``x_n`` (added to ``g``; convex).
-    """
-
-    def __init__(self, energy: SpringEnergy, c: float):
-        self.energy, self.c = energy, c
-        self.d0 = np.zeros((len(energy.s.k), 3))
-        self.n0 = np.zeros_like(self.d0)
-
-    def begin(self, x: np.ndarray) -> None:
-        """Freeze the spring vectors and directions of the step's start ``x``."""
-        self.d0, _ = self.energy._geometry(x)
-        self.n0 = self.d0 / np.linalg.norm(self.d0, axis=1)[:, None]
-
-    def _rate(self, x: np.ndarray) -> np.ndarray:
-        d, _ = self.energy._geometry(x)
-        return np.einsum("si,si->s", self.n0, d - self.d0)
-
-    def value(self, x: np.ndarray, h: float) -> float:
-        """Return ``D(x)``."""
-        return float(0.5 * self.c / h * np.sum(self._rate(x) ** 2))
-
-    def gradient(self, x: np.ndarray, h: float) -> np.ndarray:
-        """Return ``dD/dx``, shape ``(n, 3)``."""
-        f = (self.c / h * self._rate(x))[:, None] * self.n0
-        g = np.zeros((self.energy.n, 3))
-        np.add.at(g, self.energy.s.j, f)
-        np.add.at(g, self.energy.s.i, -f)
-        return g
-
-    def force(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """Return the dashpot forces ``-c (n . (v_j - v_i)) n`` at ``x`` (explicit use)."""
-        d, length = self.energy._geometry(x)
-        n = d / length[:, None]
-        s = self.energy.s
-        r = self.c * np.einsum("si,si->s", n, v[s.j] - v[s.i])
-        f = np.zeros((self.energy.n, 3))
-        np.add.at(f, s.j, -r[:, None] * n)
-        np.add.at(f, s.i, r[:, None] * n)
-        return f
-
-    def hessian(self, h: float) -> scipy.sparse.csr_matrix:
-        """Return ``d2D/dx2`` (constant within a step)."""
-        B = self.c / h * self.n0[:, :, None] * self.n0[:, None, :]
-        blocks = np.stack([B, -B, -B, B], axis=1)
-        n3 = 3 * self.energy.n
-        return scipy.sparse.coo_matrix(
-            (blocks.ravel(), (self.energy._rows, self.energy._cols)), shape=(n3, n3)).tocsr()
 
 
 def boundary_triangles(tets: np.ndarray) -> np.ndarray:
@@ -238,29 +140,42 @@ class MassSpringModel:
         self.fixed = np.zeros(3 * n, dtype=bool)
         self.free = np.arange(3 * n)
         self.constrained_dofs = np.zeros(0, dtype=np.int32)
-        self.y = np.zeros(3 * n)
-        self.inertia_weight = 0.0
-        self.load_factor = 1.0
         self.damping: SpringDamping | None = None
         self.h = self.t = 0.0
         self.rtol = 1e-9
         self._v = np.zeros(3 * n)
         self.probes: list[tuple[np.ndarray, np.ndarray]] = []
         self.contact: contact.PointContact | None = None
-        self.contact_nodes = np.zeros(0, dtype=np.int64)
         self.contact_info: dict[str, Any] | None = None
         self.cells, self.dofs, self.tets = 0, 3 * n, np.zeros((0, 4), dtype=np.int64)
         self.comm = MPI.COMM_SELF
         self._m3 = _vec(self.m3)
+        self.springs_term = SpringTerm(self.energy, points)
+        self.load = NodalLoad(self.force)
+        self.inertia = NodalInertia(self.m3)
+        self.parts = Terms([self.springs_term, self.load, self.inertia])
+        """The terms of ``g``: springs, loads, inertia, then dashpots and contact if any."""
         self.diagnostics = Diagnostics(
             self.comm, _vec(points.ravel().copy()), lambda x, y: y.pointwiseMult(self._m3, x),
             lambda u: self.energy.value(self.X + u.getArray(readonly=True).reshape(-1, 3)),
-            lambda u: -self.load_factor * float(self.force.ravel() @ u.getArray(readonly=True)),
+            lambda u: -self.load.factor * float(self.force.ravel() @ u.getArray(readonly=True)),
             0.0)
+
+    @property
+    def load_factor(self) -> float:
+        """The step's load factor ``s``."""
+        return self.load.factor
+
+    @property
+    def inertia_weight(self) -> float:
+        """The step's inertia weight ``w``."""
+        return self.inertia.weight
 
     def set_damping(self, c: float) -> None:
         """Add dashpots of coefficient ``c`` (N s/m) along every spring (0: none)."""
-        self.damping = SpringDamping(self.energy, c) if c > 0.0 else None
+        if c > 0.0:
+            self.damping = SpringDamping(self.energy, c)
+            self.parts.add(DashpotTerm(self.damping, self.X))
 
     @classmethod
     def from_scene(cls, scene: Any, raw: RawMesh) -> MassSpringModel:
@@ -297,17 +212,14 @@ class MassSpringModel:
         x = self.X[tri]
         area = 0.5 * np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1)
         weights = np.bincount(tri.ravel(), weights=np.repeat(area / 3, 3), minlength=self.n)
-        self.contact_nodes = np.flatnonzero(weights > 0)
         settings, info = contact.settings_for(scene, bounding_box(self.X, MPI.COMM_SELF))
-        self.contact = contact.PointContact(self.X[self.contact_nodes],
-                                            weights[self.contact_nodes], scene.obstacles,
+        nodes = np.flatnonzero(weights > 0)
+        self.contact = contact.PointContact(self.X[nodes], weights[nodes], scene.obstacles,
                                             settings)
         self.contact.check_outside(self.contact.X)
         self.contact_info = {**info, "points": self.contact.points}
-
-    def _points(self, u: np.ndarray) -> np.ndarray:
-        """The positions of the contact points for the displacement ``u`` (flat)."""
-        return self.X[self.contact_nodes] + u.reshape(-1, 3)[self.contact_nodes]
+        free = (~self.fixed).reshape(-1, 3)[nodes]
+        self.parts.add(NodalContact(self.contact, self.X, nodes, free))
 
     def _loads_and_constraints(self, scene: Any, raw: RawMesh) -> None:
         n = self.n
@@ -346,17 +258,8 @@ class MassSpringModel:
     # -- the energy (solver.linesearch.Energy) ----------------------------------------------
 
     def terms(self, u: np.ndarray) -> dict[str, float]:
-        """The terms of ``g(u)``: inertia, elastic (springs), damping and potential."""
-        out = {"elastic": self.energy.value(self.X + u.reshape(-1, 3)),
-               "potential": -self.load_factor * float(self.force.ravel() @ u)}
-        if self.inertia_weight:
-            w = u - self.y
-            out["inertia"] = 0.5 * self.inertia_weight * float(w @ (self.m3 * w))
-            if self.damping is not None:
-                out["damping"] = self.damping.value(self.X + u.reshape(-1, 3), self.h)
-        if self.contact is not None:
-            out.update(self.contact.terms(self._points(u)))
-        return out
+        """The terms of ``g(u)`` by name (:meth:`solver.terms.Terms.values`)."""
+        return self.parts.values(u)
 
     def objective(self, u: np.ndarray) -> float:
         """Return ``g(u)``."""
@@ -364,14 +267,8 @@ class MassSpringModel:
 
     def full_gradient(self, u: np.ndarray) -> np.ndarray:
         """Return ``dg/du`` (flat, every dof)."""
-        g = self.energy.gradient(self.X + u.reshape(-1, 3)).ravel() - self.load_factor * (
-            self.force.ravel())
-        if self.inertia_weight:
-            g += self.inertia_weight * self.m3 * (u - self.y)
-            if self.damping is not None:
-                g += self.damping.gradient(self.X + u.reshape(-1, 3), self.h).ravel()
-        if self.contact is not None:
-            g.reshape(-1, 3)[self.contact_nodes] += self.contact.gradient(self._points(u))
+        g = np.zeros(3 * self.n)
+        self.parts.add_gradient(u, g)
         return g
 
     def gradient(self, u: np.ndarray) -> np.ndarray:
@@ -380,32 +277,21 @@ class MassSpringModel:
 
     def hessian(self, u: np.ndarray, clamp: bool = True) -> scipy.sparse.csr_matrix:
         """Return ``d2g/du2``; ``clamp``: the springs' compressive part dropped (PSD)."""
-        H = self.energy.hessian(self.X + u.reshape(-1, 3), clamp=clamp)
-        if self.inertia_weight:
-            H = H + scipy.sparse.diags(self.inertia_weight * self.m3)
-            if self.damping is not None:
-                H = H + self.damping.hessian(self.h)
-        if self.contact is not None:
-            H = H + self._contact_hessian(u)
+        self.springs_term.clamp = clamp
+        mats: list[Any] = []
+        self.parts.add_hessian(u, mats)
+        H = mats[0]
+        for M in mats[1:]:
+            H = H + M
         return H
 
-    def _contact_hessian(self, u: np.ndarray) -> scipy.sparse.csr_matrix:
-        """The contact Hessian's 3x3 blocks at the contact nodes, as a ``3n x 3n`` matrix."""
-        assert self.contact is not None
-        blocks = self.contact.hessian(self._points(u))
-        dofs = 3 * self.contact_nodes[:, None] + np.arange(3)[None, :]
-        rows = np.repeat(dofs, 3, axis=1).ravel()
-        cols = np.tile(dofs, (1, 3)).ravel()
-        n3 = 3 * self.n
-        return scipy.sparse.coo_matrix((blocks.ravel(), (rows, cols)), shape=(n3, n3)).tocsr()
-
     def max_step(self, u: np.ndarray, step: np.ndarray) -> float:
-        """The contact filter's largest fraction of ``step`` (free dofs); 1 without obstacles."""
-        if self.contact is None:
+        """The terms' largest fraction of ``step`` (free dofs); 1 without a step filter."""
+        if not self.parts.limits_steps:
             return 1.0
         dx = np.zeros(3 * self.n)
         dx[self.free] = step
-        return self.contact.max_fraction(self._points(u), dx.reshape(-1, 3)[self.contact_nodes])
+        return self.parts.max_step(u, dx)
 
     def direction(self, u: np.ndarray, grad: np.ndarray) -> np.ndarray:
         """The Newton direction on the free dofs.
@@ -438,40 +324,31 @@ class MassSpringModel:
                    velocity: tuple[float, PETSc.Vec] | None = None) -> None:
         """Set ``g`` (or the acceleration) for the step of size ``h`` that ends at ``t``.
 
-        The dashpots and the friction are frozen at ``u_n``.
+        The dashpots and the friction are frozen at ``u_n`` (every term's hook).
         """
-        if self.contact is not None:
-            self.contact.begin_step(t, h, self._points(state.u.getArray(readonly=True)))
-        self.t, self.h, self.load_factor, self.inertia_weight = t, h, load_factor, weight
-        if predictor is not None:
-            self.y[:] = predictor.getArray(readonly=True)
+        self.t, self.h = t, h
+        self.parts.begin_step(Step(t, h, load_factor, weight, state.u, predictor, velocity))
         self._v = state.v.array
-        if self.damping is not None:
-            self.damping.begin(self.X + state.u.getArray(readonly=True).reshape(-1, 3))
 
     def apply_dirichlet(self, x: PETSc.Vec) -> None:
         """Write the step's prescribed values into ``x``."""
         self.prescribed(x.array, self.t, self.load_factor)
 
     def finite_energy(self, x: PETSc.Vec) -> bool:
-        """Springs are defined everywhere; contact only outside the obstacles."""
-        return self.contact is None or bool(np.isfinite(self.objective(x.array)))
+        """Springs are defined everywhere; a term (contact) may not be."""
+        return not self.parts.can_be_infinite or bool(np.isfinite(self.objective(x.array)))
 
-    def move_out(self, x: PETSc.Vec) -> None:
-        """Move the free components of contact points inside an obstacle out of it."""
-        if self.contact is None:
-            return
-        u = x.array
-        old = self._points(u)
-        new, _ = self.contact.pushed_out(old)
-        free = (~self.fixed).reshape(-1, 3)[self.contact_nodes]
-        u.reshape(-1, 3)[self.contact_nodes] += (new - old) * free
+    def repair(self, x: PETSc.Vec) -> None:
+        """Move ``x`` to where every term is defined (contact points out of obstacles)."""
+        self.parts.repair(x.array)
 
-    def contact_columns(self, u: PETSc.Vec) -> dict[str, float]:
-        """The ``steps.csv`` contact columns of ``u`` (none without obstacles)."""
-        if self.contact is None:
-            return {}
-        return self.contact.columns(self._points(u.getArray(readonly=True)))
+    def term_columns(self, u: PETSc.Vec) -> dict[str, float]:
+        """The terms' ``steps.csv`` columns of ``u``."""
+        return self.parts.columns(u.getArray(readonly=True))
+
+    def column_names(self) -> list[str]:
+        """The terms' ``steps.csv`` column names."""
+        return self.parts.column_names()
 
     def solve(self, x: PETSc.Vec) -> SolveResult:
         """Minimise ``g`` from ``x`` with :func:`solver.linesearch.newton`."""
@@ -484,7 +361,7 @@ class MassSpringModel:
     def acceleration(self, u: PETSc.Vec, a: PETSc.Vec) -> None:
         """``a = M^{-1} (s f - dE + dashpot forces)``, zero on constrained dofs."""
         x = self.X + u.getArray(readonly=True).reshape(-1, 3)
-        f = self.load_factor * self.force.ravel() - self.energy.gradient(x).ravel()
+        f = self.load.factor * self.force.ravel() - self.energy.gradient(x).ravel()
         if self.damping is not None:
             f += self.damping.force(x, self._v.reshape(-1, 3)).ravel()
         acc = f / self.m3

@@ -1,4 +1,4 @@
-"""Named PETSc option sets for the step solver, the ``auto`` rule, and option handling.
+"""Named PETSc option sets for the step solver and the ``auto`` rule (data only, no PETSc).
 
 Every preset is a set of options without prefix; raw options given by the user (scene
 ``[solver] options`` or the command line) override them. :func:`resolve_plan` is where
@@ -7,14 +7,6 @@ it; the solver itself only takes a concrete name.
 """
 
 from __future__ import annotations
-
-import ctypes
-import math
-import re
-
-from petsc4py import PETSc
-
-import numpy as np
 
 DEFAULT_PREFIX = "elasto_"
 """The options prefix of the step solver."""
@@ -230,98 +222,6 @@ def resolve_plan(preset: str, dofs: int) -> tuple[str, str | None]:
     return auto_plan(dofs) if preset == AUTO else (preset, None)
 
 
-def apply_options(snes: PETSc.SNES, prefix: str, preset: str,
-                  user: dict[str, str]) -> tuple[dict[str, str], list[str]]:
-    """Set the preset's and the user's options under ``prefix``, read them into ``snes``.
-
-    Options already in PETSc's database under the prefix (e.g. given to the process directly)
-    win over both; the options added here are removed again after reading.
-
-    Returns:
-        The options in effect (name without prefix -> value), and the user's options PETSc
-        did not read (misspelt, or meant for another solver type).
-    """
-    opts = PETSc.Options()
-    merged = {**PRESETS[preset], **{unprefixed(k, prefix): v for k, v in user.items()}}
-    added = []
-    for key, value in merged.items():
-        full = prefix + key
-        if not opts.hasName(full):
-            opts.setValue(full, value)
-            added.append(full)
-    try:
-        snes.setFromOptions()
-        snes.getKSP().setFromOptions()
-    except PETSc.Error as err:
-        named = user or PRESETS[preset]
-        given = " ".join(f"-{prefix}{unprefixed(k, prefix)} {v}".rstrip()
-                         for k, v in named.items())
-        why = _PETSC_ERRORS.get(err.ierr, f"PETSc error {err.ierr}")
-        raise ValueError(f"PETSc refused the solver options ({why}): {given}") from None
-    finally:
-        unread = unread_options(prefix, [unprefixed(k, prefix) for k in user])
-        effective = {k: opts.getString(prefix + k, "") for k in merged if k not in unread}
-        for full in added:
-            opts.delValue(full)
-    return effective, unread
-
-
-def unread_options(prefix: str, names: list[str]) -> list[str]:
-    """The options ``prefix + name`` that PETSc's database holds but nothing has read.
-
-    Asked through ``PetscOptionsUsed`` (petsc4py does not wrap it); ``mat_*`` options are
-    read only when a factorisation is set up and are not judged. An empty list where the
-    library cannot be asked.
-    """
-    lib = petsc_library()
-    if lib is None:
-        return []
-    unread = []
-    for name in names:
-        if name.startswith("mat_"):
-            continue
-        used = ctypes.c_int(1)
-        if lib.PetscOptionsUsed(None, (prefix + name).encode(), ctypes.byref(used)) == 0 \
-                and not used.value:
-            unread.append(name)
-    return unread
-
-
-def set_lag(snes: PETSc.SNES, what: str, lag: int) -> None:
-    """Call ``SNESSetLag<what>``: ``what`` is ``Preconditioner`` or ``Jacobian``.
-
-    petsc4py wraps neither.
-
-    ``-2``: rebuild at the next occasion, then keep; ``-1``: keep; ``1``: rebuild every time.
-    """
-    method = getattr(snes, f"setLag{what}", None)
-    if method is not None:
-        method(lag)
-        return
-    lib = petsc_library()
-    if lib is None:
-        raise RuntimeError(f"PETSc's library cannot be found to set the {what} lag")
-    integer = ctypes.c_int64 if np.dtype(PETSc.IntType).itemsize == 8 else ctypes.c_int32
-    code = getattr(lib, f"SNESSetLag{what}")(ctypes.c_void_p(snes.handle), integer(lag))
-    if code != 0:
-        raise RuntimeError(f"SNESSetLag{what} failed with PETSc error {code}")
-
-
-def petsc_library() -> ctypes.CDLL | None:
-    """The PETSc library petsc4py loaded (found in this process's memory map)."""
-    try:
-        with open("/proc/self/maps") as f:
-            paths = {line.split()[-1] for line in f if "/libpetsc" in line}
-        return ctypes.CDLL(sorted(paths)[0]) if paths else None
-    except (OSError, IndexError):
-        return None
-
-
-_PETSC_ERRORS = {56: "not supported", 62: "an invalid argument", 63: "a value out of range",
-                 86: "an unknown type"}
-"""The PETSc error codes a bad option value gives, as words."""
-
-
 def unprefixed(key: str, prefix: str) -> str:
     """Return the option name ``key`` without leading dashes and without ``prefix``."""
     key = key.lstrip("-")
@@ -360,74 +260,3 @@ def parse_petsc_args(args: list[str]) -> dict[str, str]:
         out[tok.lstrip("-")] = value
         i += 1
     return out
-
-
-
-
-_KSP_TYPES = ("preonly", "cg", "gmres", "fgmres", "lgmres", "minres", "bcgs", "bicg", "cr",
-              "gcr", "tfqmr", "richardson", "chebyshev")
-_PC_TYPES = ("none", "lu", "cholesky", "ilu", "icc", "jacobi", "pbjacobi", "bjacobi", "sor",
-             "asm", "gamg", "mg", "hypre")
-_CHOICES: dict[str, tuple[str, ...]] = {
-    "snes_type": ("newtonls", "newtontr", "qn", "ncg", "ngmres", "nrichardson", "anderson"),
-    "snes_linesearch_type": ("bt", "basic", "l2", "cp", "nleqerr"),
-    "snes_qn_type": ("lbfgs", "broyden", "badbroyden"),
-    "snes_qn_scale_type": ("none", "scalar", "diagonal", "jacobian"),
-    "snes_qn_restart_type": ("none", "powell", "periodic"),
-    "snes_ncg_type": ("fr", "prp", "hs", "dy", "cd"),
-    "ksp_type": _KSP_TYPES, "mg_levels_ksp_type": _KSP_TYPES, "mg_coarse_ksp_type": _KSP_TYPES,
-    "pc_type": _PC_TYPES, "mg_levels_pc_type": _PC_TYPES, "mg_coarse_pc_type": _PC_TYPES,
-    "ksp_norm_type": ("none", "preconditioned", "unpreconditioned", "natural"),
-    "pc_factor_mat_solver_type": ("mumps", "superlu_dist", "petsc"),
-    "pc_gamg_type": ("agg", "classical", "geo"),
-    "pc_hypre_type": ("boomeramg", "pilut", "euclid"),
-    "pc_jacobi_type": ("diagonal", "rowmax", "rowsum"),
-}
-_REALS = ("snes_rtol", "snes_atol", "snes_stol", "snes_divergence_tolerance",
-          "snes_linesearch_damping", "snes_linesearch_minlambda", "snes_linesearch_maxstep",
-          "ksp_rtol", "ksp_atol", "ksp_divtol", "pc_gamg_threshold", "pc_sor_omega",
-          "pc_hypre_boomeramg_strong_threshold", "mg_levels_ksp_chebyshev_esteig")
-_INTEGERS = ("snes_max_it", "snes_max_funcs", "snes_max_fail", "snes_max_linear_solve_fail",
-             "snes_linesearch_max_it", "snes_linesearch_order", "snes_qn_m", "snes_lag_jacobian",
-             "snes_lag_preconditioner", "ksp_max_it", "ksp_gmres_restart", "pc_factor_levels",
-             "pc_gamg_agg_nsmooths", "pc_gamg_square_graph", "pc_gamg_coarse_eq_limit",
-             "pc_asm_overlap", "pc_bjacobi_blocks", "mg_levels_ksp_max_it")
-_FLAGS = ("snes_lag_jacobian_persists", "snes_lag_preconditioner_persists",
-          "ksp_initial_guess_nonzero", "pc_gamg_reuse_interpolation")
-_MUMPS = re.compile(r"mat_mumps_(icntl|cntl)_\d{1,2}")
-
-
-def scene_option_problem(name: str, value: str) -> str | None:
-    """Why a scene may not set the PETSc option ``name = value``, or ``None`` if it may.
-
-    A scene file may come from someone else, so its ``[solver] options`` are an allow-list:
-    tolerances, iteration limits, the built-in SNES/KSP/PC types and MUMPS/GAMG parameters.
-    Monitors and viewers (they write files), Python types and option files (they run code) are
-    not on it; the command line, the user's own, may pass any option.
-    """
-    key = unprefixed(name, DEFAULT_PREFIX)
-    if key in _CHOICES:
-        if value not in _CHOICES[key]:
-            return f"= {value!r} is not known; choose one of {', '.join(_CHOICES[key])}"
-        return None
-    if key in _REALS or (_MUMPS.fullmatch(key) and key.startswith("mat_mumps_cntl")):
-        return None if _is_real(value) else f"must be a number, got {value!r}"
-    if key in _INTEGERS or _MUMPS.fullmatch(key):
-        return None if _is_integer(value) else f"must be an integer, got {value!r}"
-    if key in _FLAGS:
-        return None if value in ("", "true", "false", "1", "0") else \
-            f"must be true or false, got {value!r}"
-    return ("is not allowed in a scene file (monitors, viewers, Python types and option "
-            "files can write files or run code; tolerances, limits and built-in types are "
-            "allowed); pass it on the command line instead")
-
-
-def _is_real(value: str) -> bool:
-    try:
-        return math.isfinite(float(value))
-    except ValueError:
-        return False
-
-
-def _is_integer(value: str) -> bool:
-    return re.fullmatch(r"[+-]?\d{1,9}", value.strip()) is not None

@@ -11,17 +11,16 @@ tractions ``int t.v ds``, each present only if the scene declares it) and ``s`` 
 :class:`Problem` gives value, gradient and Hessian of ``g`` for the nonlinear solver; the
 Dirichlet rows are handled the dolfinx way (identity rows, residual ``x - x_D``). Terms a
 scene declares beyond these (contact, friction, damping) are added with :meth:`Problem.add_term`
-as objects with value, gradient and Hessian (:class:`Term`); a term that limits the step
-(the contact filter) is also a :class:`StepFilter`.
+as :class:`solver.terms.Term` parts; inertia, elasticity and loads are terms too
+(:mod:`solver.fem_terms`), and :class:`solver.terms.Terms` is their one sum.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol, runtime_checkable
+from typing import Any
 
-from mpi4py import MPI
 from petsc4py import PETSc
 
 import dolfinx
@@ -31,117 +30,21 @@ import numpy as np
 import ufl
 
 from solver import _compat, kinematics
+from solver.fem_terms import (
+    ConsistentMass,
+    ElasticTerm,
+    InertiaTerm,
+    LoadTerm,
+    LumpedMass,
+    assemble_scalar,
+    assembled_vector,
+    elastic_forms,
+)
 from solver.materials import Material, default_quadrature_degree, with_parameters
 from solver.meshes import MeshData
+from solver.terms import Step, Term, Terms
 
-
-class ConsistentMass:
-    """The consistent mass ``M_ij = int rho phi_i . phi_j dx`` as an assembled matrix."""
-
-    kind = "consistent"
-
-    def __init__(self, M: PETSc.Mat, M_bc: PETSc.Mat):
-        self.M, self.M_bc = M, M_bc
-
-    def mult(self, x: PETSc.Vec, y: PETSc.Vec) -> None:
-        """Set ``y = M x``."""
-        self.M.mult(x, y)
-
-    def add_to(self, J: PETSc.Mat, scale: float) -> None:
-        """Add ``scale M`` to ``J`` outside the Dirichlet rows and columns."""
-        J.axpy(scale, self.M_bc, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
-
-    def diagonal(self) -> PETSc.Vec:
-        """Return the diagonal of ``M``."""
-        return self.M.getDiagonal()
-
-
-class LumpedMass:
-    """A diagonal mass ``m`` (HRZ lumping; equal to vertex quadrature / row sums for P1)."""
-
-    kind = "lumped"
-
-    def __init__(self, m: PETSc.Vec, m_bc: PETSc.Vec):
-        self.m, self.m_bc = m, m_bc
-        self._work = m.duplicate()
-
-    def mult(self, x: PETSc.Vec, y: PETSc.Vec) -> None:
-        """Set ``y = diag(m) x``."""
-        y.pointwiseMult(self.m, x)
-
-    def add_to(self, J: PETSc.Mat, scale: float) -> None:
-        """Add ``scale diag(m)`` to ``J`` outside the Dirichlet rows."""
-        self._work.axpby(scale, 0.0, self.m_bc)
-        J.setDiagonal(self._work, addv=PETSc.InsertMode.ADD_VALUES)
-
-    def diagonal(self) -> PETSc.Vec:
-        """Return ``m``."""
-        return self.m.copy()
-
-
-@dataclass
-class Forms:
-    """The compiled elastic forms: energy ``Psi``, residual ``dPsi/du``, Jacobian ``d2Psi``."""
-
-    energy: Any
-    residual: Any
-    jacobian: Any
-    quadrature_degree: int
-
-
-def elastic_forms(u: Any, material: Material, quadrature_degree: int) -> Forms:
-    """Compile ``Psi = int psi(F) dx`` and its first and second derivatives in ``u``."""
-    V = u.function_space
-    dx = ufl.Measure(
-        "dx", domain=V.mesh, metadata={"quadrature_degree": int(quadrature_degree)}
-    )
-    energy = material.psi(kinematics.deformation_gradient(u)) * dx
-    residual = ufl.derivative(energy, u, ufl.TestFunction(V))
-    jacobian = ufl.derivative(residual, u, ufl.TrialFunction(V))
-    return Forms(
-        dolfinx.fem.form(energy),
-        dolfinx.fem.form(residual),
-        dolfinx.fem.form(jacobian),
-        int(quadrature_degree),
-    )
-
-
-def _assemble_scalar(form: Any, comm: MPI.Comm) -> float:
-    return float(comm.allreduce(dolfinx.fem.assemble_scalar(form), op=MPI.SUM))
-
-
-def _assembled_vector(form: Any) -> PETSc.Vec:
-    b = dolfinx.fem.petsc.assemble_vector(form)
-    b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-    return b
-
-
-class Term(Protocol):
-    """An energy term ``g_k`` of the step beyond inertia, elasticity and loads."""
-
-    def terms(self, x: PETSc.Vec) -> dict[str, float]:
-        """Return the term's values by name (e.g. ``{"contact": B, "friction": D}``)."""
-        ...
-
-    def add_gradient(self, x: PETSc.Vec, b: PETSc.Vec) -> None:
-        """Add ``dg_k/dx`` to the owned entries of ``b`` (Dirichlet rows are set after)."""
-        ...
-
-    def add_hessian(self, x: PETSc.Vec, J: PETSc.Mat) -> None:
-        """Add ``d2g_k/dx2`` to the assembled ``J`` (zero Dirichlet rows and columns)."""
-        ...
-
-
-@runtime_checkable
-class StepFilter(Protocol):
-    """A term defined only on part of the space: it limits the line search's steps."""
-
-    def max_step(self, x: PETSc.Vec, dx: PETSc.Vec) -> float:
-        """The largest fraction ``a <= 1`` of ``dx`` allowed to every trial point.
-
-        Every ``x + a' dx`` with ``a' <= a`` must lie where the term is defined.
-        """
-        ...
+__all__ = ["ConsistentMass", "Loads", "LumpedMass", "Problem", "rigid_body_modes"]
 
 
 @dataclass(frozen=True)
@@ -197,25 +100,50 @@ class Problem:
         self.constrained_dofs = self._owned_bc_dofs()
         self.J = dolfinx.fem.petsc.create_matrix(self.forms.jacobian)
         self.mass = self._mass(degree, mass)
-        self.load = self._load(mesh_data, loads)
-        self._declared_load = self.load
+        self._declared_load = self._load(mesh_data, loads)
         self._extra_loads: list[Any] = []
         self._extra_vector: PETSc.Vec | None = None
-        self.y = _compat.petsc_vec(self.u).duplicate()
-        self.inertia_weight, self.load_factor = 0.0, 1.0
-        self._w, self._Mw = self.y.duplicate(), self.y.duplicate()
         self.nearnullspace = rigid_body_modes(self.V)
         self.degree = degree
-        self.added: list[Term] = []
+        self.elastic = ElasticTerm(self.forms, self.set_u, self.bcs, self.comm,
+                                   material.requires_positive_j)
+        self.inertia = InertiaTerm(self.mass, _compat.petsc_vec(self.u))
+        self.loads = LoadTerm(self._declared_load)
+        self.parts = Terms([self.elastic, self.inertia, self.loads])
+        """The terms of ``g``: elastic, inertia, loads, then those of :meth:`add_term`."""
+
+    @property
+    def load(self) -> PETSc.Vec | None:
+        """The external load vector ``f`` (``None`` if nothing is declared)."""
+        return self.loads.f
+
+    @property
+    def load_factor(self) -> float:
+        """The step's load factor ``s``."""
+        return self.loads.factor
+
+    @property
+    def inertia_weight(self) -> float:
+        """The step's inertia weight ``w``."""
+        return self.inertia.weight
+
+    @property
+    def y(self) -> PETSc.Vec:
+        """The step's predictor."""
+        return self.inertia.y
 
     def add_term(self, term: Term) -> None:
         """Add ``term`` to ``g`` (its values, gradient and Hessian join the others')."""
-        self.added.append(term)
+        self.parts.add(term)
+
+    @property
+    def limits_steps(self) -> bool:
+        """Some term limits the line search's steps (the contact filter)."""
+        return self.parts.limits_steps
 
     def max_step(self, x: PETSc.Vec, dx: PETSc.Vec) -> float:
-        """The largest step fraction along ``dx`` the added terms allow (1: no limit)."""
-        return min((t.max_step(x, dx) for t in self.added if isinstance(t, StepFilter)),
-                   default=1.0)
+        """The largest step fraction along ``dx`` the terms allow (1: no limit)."""
+        return self.parts.max_step(x, dx)
 
     # -- set-up -------------------------------------------------------------------------------
 
@@ -268,7 +196,7 @@ class Problem:
         # affine simplices the per-element HRZ factor is the same for every element, so one
         # global factor is exact; for P1 this equals the row sums (vertex quadrature).
         d = M.getDiagonal()
-        total = 3.0 * _assemble_scalar(dolfinx.fem.form(self.rho * dx), self.comm)
+        total = 3.0 * assemble_scalar(dolfinx.fem.form(self.rho * dx), self.comm)
         d.scale(total / d.sum())
         d_bc = d.copy()
         arr = d_bc.getArray()
@@ -294,7 +222,7 @@ class Problem:
                 _, tag = mesh_data.groups[group]
                 t = dolfinx.fem.Constant(mesh, np.asarray(value, dtype=PETSc.ScalarType))
                 terms.append(ufl.inner(t, v) * ds(tag))
-            ft = _assembled_vector(dolfinx.fem.form(sum(terms[1:], terms[0])))
+            ft = assembled_vector(dolfinx.fem.form(sum(terms[1:], terms[0])))
             if f is None:
                 f = ft
             else:
@@ -326,7 +254,7 @@ class Problem:
         f.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         if self._declared_load is not None:
             f.axpy(1.0, self._declared_load)
-        self.load = f
+        self.loads.f = f
 
     def new_vector(self) -> PETSc.Vec:
         """Return a new ghosted vector of the displacement space."""
@@ -335,20 +263,23 @@ class Problem:
     # -- per-step state -------------------------------------------------------------------------
 
     def begin_step(self, t: float, load_factor: float = 1.0, weight: float = 0.0,
-                   predictor: PETSc.Vec | None = None) -> None:
-        """Set ``g`` for the step that ends at time ``t``.
+                   predictor: PETSc.Vec | None = None, h: float = 0.0,
+                   u_start: PETSc.Vec | None = None,
+                   velocity: tuple[float, PETSc.Vec] | None = None) -> None:
+        """Set ``g`` for the step that ends at time ``t``: prescribed values, every term's hook.
 
         Args:
             t: the time of the new state (prescribed displacements are taken there).
             load_factor: ``s``, scaling the loads and the prescribed displacements.
             weight: the inertia weight ``w`` (0: no inertia term).
             predictor: ``y``, copied (needed when ``weight != 0``).
+            h: the step's size.
+            u_start: the displacement the step starts from.
+            velocity: the scheme's velocity map ``(c, base)`` (:class:`solver.terms.Step`).
         """
         for update in self._bc_values:
             update(t, load_factor)
-        self.load_factor, self.inertia_weight = load_factor, weight
-        if predictor is not None:
-            predictor.copy(self.y)
+        self.parts.begin_step(Step(t, h, load_factor, weight, u_start, predictor, velocity))
 
     def apply_dirichlet(self, x: PETSc.Vec) -> None:
         """Overwrite the constrained entries of ``x`` with their prescribed values."""
@@ -364,18 +295,8 @@ class Problem:
     # -- energy terms -------------------------------------------------------------------------
 
     def terms(self, x: PETSc.Vec) -> dict[str, float]:
-        """Return the separate terms of ``g(x)``: inertia, elastic and load (potential)."""
-        self.set_u(x)
-        out = {"elastic": _assemble_scalar(self.forms.energy, self.comm)}
-        if self.inertia_weight != 0.0:
-            self._w.waxpy(-1.0, self.y, x)
-            self.mass.mult(self._w, self._Mw)
-            out["inertia"] = 0.5 * self.inertia_weight * self._w.dot(self._Mw)
-        if self.load is not None:
-            out["potential"] = -self.load_factor * self.load.dot(x)
-        for term in self.added:
-            out.update(term.terms(x))
-        return out
+        """Return the separate terms of ``g(x)`` by name (:meth:`solver.terms.Terms.values`)."""
+        return self.parts.values(x)
 
     def objective(self, snes: Any, x: PETSc.Vec) -> float:
         """SNES objective: ``g(x)``."""
@@ -383,53 +304,36 @@ class Problem:
 
     def residual(self, snes: Any, x: PETSc.Vec, b: PETSc.Vec) -> None:
         """SNES function: ``b = dg/dx`` with Dirichlet rows ``x - x_D``."""
-        self._gradient(x, b, self.inertia_weight, self.added)
+        self._gradient(x, b, self.parts)
 
-    def _gradient(self, x: PETSc.Vec, b: PETSc.Vec, weight: float,
-                  added: Sequence[Term] = ()) -> None:
-        """``b = dPsi(x) + weight M (x - y) - s f + sum d(added)``, Dirichlet rows ``x - x_D``."""
-        self.set_u(x)
+    def _gradient(self, x: PETSc.Vec, b: PETSc.Vec, terms: Terms) -> None:
+        """``b = sum_k dg_k(x)`` of ``terms``, Dirichlet rows ``x - x_D``."""
         with b.localForm() as b_local:
             b_local.set(0.0)
-        dolfinx.fem.petsc.assemble_vector(b, self.forms.residual)
-        b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-        if weight != 0.0:
-            self._w.waxpy(-1.0, self.y, x)
-            self.mass.mult(self._w, self._Mw)
-            b.axpy(weight, self._Mw)
-        if self.load is not None:
-            b.axpy(-self.load_factor, self.load)
-        for term in added:
-            term.add_gradient(x, b)
+        terms.add_gradient(x, b)
         dolfinx.fem.petsc.set_bc(b, self.bcs, x, -1.0)
 
     def acceleration(self, x: PETSc.Vec, a: PETSc.Vec) -> None:
         """Set ``a = M^{-1} (s f - dPsi(x))`` with the lumped mass, zero on constrained dofs."""
         if not isinstance(self.mass, LumpedMass):
             raise ValueError("explicit integrators need the lumped mass")
-        self._gradient(x, a, 0.0)  # dPsi - s f, Dirichlet rows x - x_D
+        self._gradient(x, a, Terms([self.elastic, self.loads]))  # dPsi - s f, x - x_D rows
         a.pointwiseDivide(a, self.mass.m)
         a.scale(-1.0)
         arr = a.getArray()
         arr[self.constrained_dofs] = 0.0
 
     def jacobian(self, snes: Any, x: PETSc.Vec, J: PETSc.Mat, P: PETSc.Mat) -> None:
-        """SNES Jacobian: ``J = d2 Psi + w M (+ the added terms)`` with identity Dirichlet rows."""
-        self.set_u(x)
+        """SNES Jacobian: ``J = sum_k d2g_k`` with identity Dirichlet rows (elastic first)."""
         J.zeroEntries()
-        dolfinx.fem.petsc.assemble_matrix(J, self.forms.jacobian, bcs=self.bcs)
-        J.assemble()
-        if self.inertia_weight != 0.0:
-            self.mass.add_to(J, self.inertia_weight)
-        for term in self.added:
-            term.add_hessian(x, J)
+        self.parts.add_hessian(x, J)
 
     # -- diagnostics ----------------------------------------------------------------------------
 
     def elastic_energy(self, x: PETSc.Vec) -> float:
         """Return ``Psi(x) = int psi(F) dx``."""
         self.set_u(x)
-        return _assemble_scalar(self.forms.energy, self.comm)
+        return assemble_scalar(self.forms.energy, self.comm)
 
     def potential_energy(self, x: PETSc.Vec) -> float:
         """Return the load potential ``-s f . x`` (``-int rho g.u dx - int t.u ds``)."""

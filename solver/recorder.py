@@ -16,7 +16,8 @@ from petsc4py import PETSc
 
 import numpy as np
 
-from solver.output import ProgressBar, StepLog, probe_columns
+from solver.console import ProgressBar
+from solver.output import StepLog, probe_columns
 
 
 class FieldWriter(Protocol):
@@ -42,8 +43,8 @@ class Observed(Protocol):
         """The displacement at the probes, shape ``(n_probes, 3)``, on every rank."""
         ...
 
-    def contact_columns(self, u: PETSc.Vec) -> dict[str, float]:
-        """The contact force and smallest gap of a state (empty without obstacles)."""
+    def term_columns(self, u: PETSc.Vec) -> dict[str, float]:
+        """The energy terms' columns of a state (contact force, smallest gap, ...)."""
         ...
 
 
@@ -82,7 +83,7 @@ class Recorder:
         self.probe_values = self.model.probe_values(u)
         full.update(zip(probe_columns(self.names), map(float, self.probe_values.ravel()),
                         strict=True))
-        full.update(self.model.contact_columns(u))
+        full.update(self.model.term_columns(u))
         full["cutbacks"] = row["cutbacks"]
         self.steps.append(full)
         step, t = int(row["step"]), float(row["t"])

@@ -25,10 +25,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from solver.contact import SHAPES, Obstacle, make_obstacle
 from solver.integrators import EXPLICIT_INTEGRATORS, INTEGRATORS
 from solver.materials import MATERIALS, lame_parameters
-from solver.presets import PRESET_NAMES, scene_option_problem
+from solver.obstacles import SHAPES, Obstacle, make_obstacle
+from solver.presets import PRESET_NAMES
+from solver.trust import scene_option_problem
 
 
 class SceneError(ValueError):

@@ -24,18 +24,17 @@ import numpy as np
 
 from solver import fem, interrupt, meshes
 from solver.checkpoint import Checkpoints, RestartError, comparable, restore_outputs
-from solver.contact import CONTACT_COLUMNS, surface
+from solver.console import ProgressBar
 from solver.integrators import ImplicitScheme, State, make_integrator
 from solver.mass_spring import MassSpringModel
+from solver.obstacles import surface
 from solver.output import (
     DirectoryLock,
-    ProgressBar,
     StepLog,
     iteration_stats,
     prepare_directory,
     probe_columns,
     versions,
-    write_obstacles,
     write_summary,
 )
 from solver.parallel import on_rank0
@@ -43,6 +42,7 @@ from solver.profiling import ASSEMBLY_PHASES, Timers
 from solver.recorder import Recorder
 from solver.scene import Scene
 from solver.timeloop import RunStats, StepControl, Stepper, run_steps
+from solver.xdmf import write_obstacles
 
 __all__ = ["RestartError", "RunOptions", "RunResult", "run"]
 
@@ -235,7 +235,7 @@ class _Run:
     def _recorder(self, prior: list[dict[str, float]]) -> Recorder:
         scene, out = self.scene, self.out
         names = list(scene.output.probes)
-        columns = probe_columns(names) + (list(CONTACT_COLUMNS) if scene.obstacles else [])
+        columns = probe_columns(names) + self.model.column_names()
         writer = self.model.field_writer(out / "displacement.xdmf", scene.discretization.degree,
                                          scene.output.xdmf, append=self.opts.restart is not None)
         bar = ProgressBar(scene.time.end, self.opts.progress and self.comm.rank == 0)
@@ -338,9 +338,9 @@ class _Run:
         nls = getattr(self.model, "solver", None)
         term = getattr(self.model, "contact", None)
         return {**info, "min_distance": min(gaps, default=None),
-                "filtered_directions": None if nls is None else nls.filtered,
+                "filtered_directions": None if nls is None else nls.stats.filtered,
                 "wall_s": {"assembly": getattr(term, "seconds", None),
-                           "filter": None if nls is None else nls.filter_s}}
+                           "filter": None if nls is None else nls.stats.filter_s}}
 
     def _write_obstacles(self) -> None:
         """The obstacles at the XDMF output times, for ParaView (``obstacles.pvd``)."""
@@ -370,8 +370,8 @@ class _Run:
         # solve: the step solves outside assembly (linear solves, vector work, Python)
         wall["solve"] = max(0.0, wall["solve"] - wall["assemble"])
         nls = getattr(self.model, "solver", None)
-        wall["linear_solve"] = 0.0 if nls is None else nls.linear_solve_s
-        wall["pc_setup"] = 0.0 if nls is None else nls.pc_setup_s
+        wall["linear_solve"] = 0.0 if nls is None else nls.stats.linear_solve_s
+        wall["pc_setup"] = 0.0 if nls is None else nls.stats.pc_setup_s
         wall["total"] = time.perf_counter() - self.t_start
         return wall
 
@@ -385,14 +385,12 @@ def _model_summary(model: Any, scene: Scene, stats: RunStats) -> dict[str, Any]:
     return {
         "quadrature_degree": model.problem.quadrature_degree,
         "solver": None if nls is None else {
-            "prefix": nls.prefix, "preset": scene.solver.preset,
-            "resolved_preset": nls.preset, "merit": nls.merit,
-            "options": nls.options, "unread_options": nls.unread_options,
-            "reasons": dict(stats.reasons),
-            "failed_attempt_its": stats.failed_its, "shortened_directions": nls.shortened,
-            "reversed_directions": nls.reversed, "evaluations": dict(nls.evaluations),
-            "reuse": None if nls.reuse is None else nls.reuse.to_dict(),
-            "switched": nls.switched},
+            "prefix": nls.prefix, "preset": scene.solver.preset, "merit": nls.merit,
+            **nls.summary(), "reasons": dict(stats.reasons),
+            "failed_attempt_its": stats.failed_its,
+            "shortened_directions": nls.stats.shortened,
+            "reversed_directions": nls.stats.reversed,
+            "evaluations": dict(nls.stats.evaluations)},
     }
 
 

@@ -4,8 +4,8 @@ Per step ``n -> n+1`` of size ``h`` (:class:`Stepper`, no I/O):
 
 1. the scheme's load factor ``s``; for an implicit scheme its inertia weight ``w`` and
    predictor ``y`` define ``g(x) = w/2 ||x - y||_M^2 + Pi_s(x)`` (prescribed values at
-   ``t + h``), minimised from ``x = y`` (from ``u_n``, its points inside obstacles moved out,
-   where ``g(y)`` is not finite), then the
+   ``t + h``), minimised from ``x = y`` (from ``u_n`` repaired by the model's terms where
+   ``g(y)`` is not finite), then the
    velocity update; an explicit scheme advances ``(u, v)`` from the acceleration, and the
    constrained dofs move with their prescribed values (``v = (x - u_n)/h`` there);
 2. time is counted in steps of ``dt`` as an exact fraction: the state after ``n`` steps is at
@@ -109,7 +109,7 @@ class RunStats:
 
 
 class Solved(Protocol):
-    """What a model's implicit solve returns (:class:`solver.nonlinear.SolveResult`)."""
+    """What a model's implicit solve returns (:class:`solver.solve_result.SolveResult`)."""
 
     newton_its: int
     ksp_its: int
@@ -150,11 +150,11 @@ class Model(Protocol):
         ...
 
     def finite_energy(self, x: PETSc.Vec) -> bool:
-        """False where ``g(x)`` is undefined (inverted elements, points inside obstacles)."""
+        """False where ``g(x)`` is undefined (a term is infinite there)."""
         ...
 
-    def move_out(self, x: PETSc.Vec) -> None:
-        """Move the contact points of ``x`` that lie inside an obstacle out of it."""
+    def repair(self, x: PETSc.Vec) -> None:
+        """Move ``x`` to where every term of ``g`` is defined (e.g. out of obstacles)."""
         ...
 
     def solve(self, x: PETSc.Vec) -> Solved:
@@ -239,10 +239,10 @@ class Stepper:
         self._y.copy(x)
         model.apply_dirichlet(x)
         if not model.finite_energy(x):
-            # the predictor inverts elements (ln J undefined) or enters an obstacle: start from
-            # u_n, moved out of the obstacles that moved into it
+            # the predictor is where a term is undefined (ln J of inverted elements, points
+            # inside obstacles): start from u_n, repaired by the terms (moved-in obstacles)
             state.u.copy(x)
-            model.move_out(x)
+            model.repair(x)
             model.apply_dirichlet(x)
         result = model.solve(x)
         self.timer("solve", result.wall_s)

@@ -28,7 +28,7 @@ from mpi4py import MPI
 
 import numpy as np
 
-from solver.nonlinear import PRESETS
+from solver.presets import PRESETS
 from solver.simulation import run
 
 from study_tools import (

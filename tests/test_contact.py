@@ -17,7 +17,8 @@ import pytest
 from conftest import ROOT, run_cli
 
 from solver import contact
-from solver.contact import Plane, PointContact, Sphere, barrier, mollifier
+from solver.contact import PointContact, barrier, mollifier
+from solver.obstacles import Plane, Sphere
 from solver.scene import parse_scene
 from solver.simulation import run
 

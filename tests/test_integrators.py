@@ -220,7 +220,7 @@ class Spring1D:
     def finite_energy(self, x):
         return True
 
-    def move_out(self, x):
+    def repair(self, x):
         pass
 
     def solve(self, x):

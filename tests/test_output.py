@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 from conftest import make_scene
 
-from solver.output import STEP_COLUMNS, Probes, parse_steps
+from solver.fields import Probes
+from solver.output import STEP_COLUMNS, parse_steps
 from solver.simulation import run
 
 CORNER = [1.0, 0.1, 0.1]

@@ -63,7 +63,7 @@ class FreeParticle:
     def finite_energy(self, x):
         return True
 
-    def move_out(self, x):
+    def repair(self, x):
         pass
 
     def solve(self, x):

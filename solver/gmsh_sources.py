@@ -1,0 +1,322 @@
+"""gmsh as the mesh source, without dolfinx: the builders of every mesh a scene can name.
+
+A *builder* is a function ``build(gmsh)`` that fills gmsh's model: the ``box`` generator, a
+``.msh`` file merged, or a ``.geo`` script meshed in a process of its own. The FEM mesh
+(:mod:`solver.meshes`) distributes the model with dolfinx; the mass-spring model reads it here as
+arrays (:func:`raw_from_spec`), so the NumPy reference never loads dolfinx.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from solver.errors import MeshError
+from solver.trust import check_geo
+
+__all__ = ["BOX_FACES", "MAX_CELLS", "MeshError", "RawMesh", "builder", "check_model",
+           "describe_groups", "estimated_cells", "gmsh_session", "is_geo", "node_grid",
+           "physical_groups", "raw_from_spec"]
+
+GMSH_TETRAHEDRON = 4
+"""gmsh's element type number of the 4-node tetrahedron."""
+
+BOX_FACES = ("xmin", "xmax", "ymin", "ymax", "zmin", "zmax")
+"""The facet groups that the box generator tags, besides the volume group ``body``."""
+
+
+def describe_groups(groups: dict[str, tuple[int, int]]) -> str:
+    """Return a one-line list of the groups, e.g. ``groups: body (volume), xmin (facets)``."""
+    kinds = {3: "volume", 2: "facets", 1: "edges", 0: "points"}
+    if not groups:
+        return "it has no physical groups"
+    items = ", ".join(f"{n} ({kinds.get(d, d)})" for n, (d, _) in sorted(groups.items()))
+    return f"its groups are: {items}"
+
+
+@contextlib.contextmanager
+def gmsh_session() -> Iterator[Any]:
+    """gmsh, initialised and quiet, finalised on exit."""
+    import gmsh
+
+    gmsh.initialize()
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        yield gmsh
+    finally:
+        gmsh.finalize()
+
+
+def physical_groups(gmsh: Any) -> dict[str, tuple[int, int]]:
+    """``name -> (dim, tag)`` of the model's physical groups (unnamed ones as ``dim:tag``)."""
+    groups = {}
+    for dim, tag in gmsh.model.getPhysicalGroups():
+        name = gmsh.model.getPhysicalName(dim, tag) or f"{dim}:{tag}"
+        groups[name] = (int(dim), int(tag))
+    return groups
+
+
+def check_model(gmsh: Any, source: str) -> str | None:
+    """Return a one-line reason why the model cannot be used, or ``None`` if it can."""
+    types, _, _ = gmsh.model.mesh.getElements(dim=3)
+    if len(types) == 0:
+        return f"{source}: no 3D cells; this solver needs a tetrahedral mesh"
+    if any(int(t) != GMSH_TETRAHEDRON for t in types):
+        names = sorted({gmsh.model.mesh.getElementProperties(int(t))[0] for t in types})
+        return f"{source}: cells of type {', '.join(names)}; only 4-node tetrahedra are supported"
+    groups = physical_groups(gmsh)
+    if not any(d == 3 for d, _ in groups.values()):
+        return f"{source}: no volume physical group; tag the cells (e.g. 'body') and the faces"
+    return None
+
+
+def _msh_nodes(path: Path) -> int:
+    """The node count an ASCII ``.msh`` declares (0 if binary), read before gmsh allocates it.
+
+    Raises:
+        RuntimeError: for a file without the ``$MeshFormat`` header.
+    """
+    with open(path, "rb") as f:
+        if not f.read(64).lstrip().startswith(b"$MeshFormat"):
+            raise RuntimeError("not a gmsh .msh file (no $MeshFormat header)")
+        f.seek(0)
+        f.readline()
+        version = f.readline().split()
+        if len(version) < 2 or version[1] != b"0":
+            return 0  # binary: the counts are not text
+        for line in f:
+            if line.strip() == b"$Nodes":
+                counts = f.readline().split()
+                try:
+                    return int(counts[1] if version[0].startswith(b"4") else counts[0])
+                except (IndexError, ValueError):
+                    raise RuntimeError("a malformed $Nodes section") from None
+    return 0
+
+
+def _msh_builder(path: str | Path) -> tuple[Any, str]:
+    path = Path(path)
+    if not path.is_file():
+        raise MeshError(f"mesh file {str(path)!r} does not exist")
+
+    def build(gmsh: Any) -> None:
+        nodes = _msh_nodes(path)
+        if nodes > MAX_CELLS:
+            raise RuntimeError(f"its header declares {nodes} nodes, more than {MAX_CELLS}")
+        gmsh.merge(str(path))
+
+    return build, str(path)
+
+
+MAX_CELLS = 4_000_000
+"""The default limit of the cells a mesh may have (``--max-cells``): about 10 GB of P1 run."""
+
+CELLS_PER_CUBE = 6.0
+"""Tetrahedra gmsh makes per ``h^3`` of volume at element size ``h`` (measured: 5.7)."""
+
+
+def estimated_cells(volume: float, resolution: float) -> float:
+    """About how many tetrahedra of size ``resolution`` fill ``volume``."""
+    return CELLS_PER_CUBE * volume / resolution**3
+
+
+def _too_many(source: str, estimate: float, max_cells: int) -> MeshError:
+    return MeshError(f"{source}: mesh.resolution gives about {estimate:.3g} cells, more than the "
+                     f"limit of {max_cells}; use a larger resolution or raise --max-cells")
+
+
+_GEO_TO_MSH = """
+import sys
+import gmsh
+geo, msh, h, max_cells = sys.argv[1], sys.argv[2], float(sys.argv[3]), float(sys.argv[4])
+gmsh.initialize()
+gmsh.option.setNumber("General.Terminal", 0)
+try:
+    gmsh.merge(geo)
+    x0, y0, z0, x1, y1, z1 = gmsh.model.getBoundingBox(-1, -1)
+    if h > 0 and 6.0 * (x1 - x0) * (y1 - y0) * (z1 - z0) / h**3 > max_cells:
+        print(f"mesh.resolution gives about {6.0 * (x1 - x0) * (y1 - y0) * (z1 - z0) / h**3:.3g}"
+              f" cells, more than the limit of {max_cells:.0f}; use a larger resolution or "
+              "raise --max-cells", file=sys.stderr)
+        sys.exit(1)
+    if h > 0:
+        gmsh.option.setNumber("Mesh.CharacteristicLengthMin", h)
+        gmsh.option.setNumber("Mesh.CharacteristicLengthMax", h)
+    if len(gmsh.model.mesh.getElements(dim=3)[0]) == 0:
+        gmsh.model.mesh.generate(3)
+    gmsh.option.setNumber("Mesh.Binary", 1)
+    gmsh.write(msh)
+except Exception as err:
+    print(str(err).splitlines()[0] if str(err) else type(err).__name__, file=sys.stderr)
+    sys.exit(1)
+finally:
+    gmsh.finalize()
+"""
+"""Meshes a ``.geo`` in a process of its own: gmsh's script parser keeps its error state for
+the life of a process (gmsh 4.8: after one syntax error every later script fails), and a
+script stays apart from the solver's memory."""
+
+GEO_TIMEOUT_S = 600.0
+"""The longest a ``.geo`` may take to mesh."""
+
+
+def _geo_builder(path: Path, resolution: float | None,
+                 max_cells: int = MAX_CELLS) -> tuple[Any, str]:
+    if not path.is_file():
+        raise MeshError(f"mesh file {str(path)!r} does not exist")
+
+    def build(gmsh: Any) -> None:
+        import subprocess
+        import sys
+        import tempfile
+
+        with tempfile.TemporaryDirectory(prefix="solver-geo-") as tmp:
+            msh = Path(tmp) / "mesh.msh"
+            try:
+                proc = subprocess.run(
+                    [sys.executable, "-c", _GEO_TO_MSH, str(path), str(msh),
+                     str(resolution or 0.0), str(max_cells)], capture_output=True, text=True,
+                    timeout=GEO_TIMEOUT_S, check=False)
+            except subprocess.TimeoutExpired:
+                raise RuntimeError(f"meshing took more than {GEO_TIMEOUT_S:g} s") from None
+            if proc.returncode != 0:
+                raise RuntimeError((proc.stderr.strip().splitlines() or ["gmsh failed"])[-1])
+            gmsh.merge(str(msh))
+
+    return build, str(path)
+
+
+def _box_builder(size: tuple[float, float, float], resolution: float) -> tuple[Any, str]:
+    lx, ly, lz = (float(s) for s in size)
+
+    def build(gmsh: Any) -> None:
+        gmsh.model.add("box")
+        gmsh.model.occ.addBox(0.0, 0.0, 0.0, lx, ly, lz)
+        gmsh.model.occ.synchronize()
+        lengths = (lx, ly, lz)
+        for _, tag in gmsh.model.getEntities(2):
+            c = gmsh.model.occ.getCenterOfMass(2, tag)
+            for axis in range(3):
+                for side, value in (("min", 0.0), ("max", lengths[axis])):
+                    if abs(c[axis] - value) < 1e-9 * lengths[axis]:
+                        name = "xyz"[axis] + side
+                        gmsh.model.setPhysicalName(2, gmsh.model.addPhysicalGroup(2, [tag]), name)
+        volumes = [tag for _, tag in gmsh.model.getEntities(3)]
+        gmsh.model.setPhysicalName(3, gmsh.model.addPhysicalGroup(3, volumes), "body")
+        gmsh.option.setNumber("Mesh.CharacteristicLengthMin", resolution)
+        gmsh.option.setNumber("Mesh.CharacteristicLengthMax", resolution)
+        gmsh.model.mesh.generate(3)
+
+    return build, "box generator"
+
+
+def is_geo(spec: Any) -> bool:
+    """Whether the mesh spec names a ``.geo`` script."""
+    return spec.file is not None and Path(spec.file).suffix == ".geo"
+
+
+def builder(spec: Any, trust: bool = False, max_cells: int = MAX_CELLS) -> tuple[Any, str]:
+    """How to build the mesh of ``spec`` in gmsh; a ``.geo`` is checked unless ``trust``.
+
+    Raises:
+        MeshError: for a refused ``.geo`` or a box of more than about ``max_cells`` cells.
+    """
+    if is_geo(spec):
+        if not trust:
+            check_geo(Path(spec.file))
+        return _geo_builder(Path(spec.file), spec.resolution, max_cells)
+    if spec.file is not None:
+        return _msh_builder(spec.file)
+    estimate = estimated_cells(float(np.prod(spec.size)), spec.resolution)
+    if estimate > max_cells:
+        raise _too_many("box generator", estimate, max_cells)
+    return _box_builder(spec.size, spec.resolution)
+
+
+@dataclass
+class RawMesh:
+    """The gmsh mesh itself, serial, as arrays (for the mass-spring model).
+
+    Attributes:
+        points: vertex coordinates, shape ``(n, 3)``.
+        tets: vertex indices of the tetrahedra, shape ``(m, 4)``.
+        facets: triangles (vertex indices, shape ``(k, 3)``) of every facet group by name.
+        groups: ``name -> (dim, tag)`` as in :class:`MeshData`.
+    """
+
+    points: np.ndarray
+    tets: np.ndarray
+    facets: dict[str, np.ndarray]
+    groups: dict[str, tuple[int, int]]
+
+    def facet_vertices(self, name: str) -> np.ndarray:
+        """Return the vertices of the facet group ``name``.
+
+        Raises:
+            MeshError: if there is no facet group of that name (the message lists the groups).
+        """
+        if name not in self.facets:
+            info = describe_groups(self.groups)
+            raise MeshError(f"the mesh has no facet group {name!r}; {info}")
+        return np.unique(self.facets[name])
+
+
+def raw_from_spec(spec: Any, trust: bool = False, max_cells: int = MAX_CELLS) -> RawMesh:
+    """Mesh a :class:`solver.scene.MeshSpec` with gmsh in this process and return the arrays.
+
+    Raises:
+        MeshError: as :func:`from_spec`.
+    """
+    build, source = builder(spec, trust, max_cells)
+    with gmsh_session() as gmsh:
+        try:
+            build(gmsh)
+            error = check_model(gmsh, source)
+        except Exception as err:
+            error = f"{source}: gmsh could not read it ({str(err).splitlines()[0]})"
+        if error is not None:
+            raise MeshError(error)
+        tags, coords, _ = gmsh.model.mesh.getNodes()
+        index = np.full(int(tags.max()) + 1, -1, dtype=np.int64)
+        index[tags.astype(np.int64)] = np.arange(len(tags))
+        points = np.asarray(coords, dtype=float).reshape(-1, 3)
+        groups = physical_groups(gmsh)
+        tets = []
+        for dim, tag in gmsh.model.getPhysicalGroups(3):
+            for entity in gmsh.model.getEntitiesForPhysicalGroup(dim, tag):
+                _, _, nodes = gmsh.model.mesh.getElements(3, entity)
+                tets.append(index[np.asarray(nodes[0], dtype=np.int64)].reshape(-1, 4))
+        facets = {}
+        for name, (dim, tag) in groups.items():
+            if dim != 2:
+                continue
+            tris = []
+            for entity in gmsh.model.getEntitiesForPhysicalGroup(dim, tag):
+                _, _, nodes = gmsh.model.mesh.getElements(2, entity)
+                tris.append(index[np.asarray(nodes[0], dtype=np.int64)].reshape(-1, 3))
+            facets[name] = np.concatenate(tris) if tris else np.empty((0, 3), dtype=np.int64)
+    used = np.unique(np.concatenate(tets))
+    return RawMesh(points, np.concatenate(tets), facets, groups) if len(used) == len(
+        points) else _compress(points, np.concatenate(tets), facets, groups, used)
+
+
+def _compress(points: np.ndarray, tets: np.ndarray, facets: dict[str, np.ndarray],
+              groups: dict[str, tuple[int, int]], used: np.ndarray) -> RawMesh:
+    """Drop nodes that no tetrahedron uses (gmsh keeps geometry points of lower dimension)."""
+    new = np.full(len(points), -1, dtype=np.int64)
+    new[used] = np.arange(len(used))
+    return RawMesh(points[used], new[tets], {k: new[v] for k, v in facets.items()}, groups)
+
+
+def node_grid(coords: np.ndarray, scale: float) -> np.ndarray:
+    """Integer, partition-independent coordinates of nodes: ``round(x / (1e-10 scale))``.
+
+    Two meshes built from the same input have the same grid values at the same node whatever
+    their partition or rank count; used to match checkpoints and to compare runs node by node.
+    """
+    return np.round(np.asarray(coords, dtype=float) / (1e-10 * scale)).astype(np.int64)

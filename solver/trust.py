@@ -1,0 +1,139 @@
+"""The trust rules for input from strangers: what a scene's ``.geo`` and PETSc options may do.
+
+A scene file may come from someone else. Two parts of it could reach past the solver: a gmsh
+script (gmsh's language has commands that run programs and touch files) and the PETSc options
+of ``[solver] options`` (monitors and viewers write files, Python types run code). Both are
+checked here by allow- or refuse-lists; ``--trust-scene`` and the command line (the user's own)
+lift them. Pure Python: the scene schema reads these rules without loading PETSc.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+
+from solver.errors import MeshError
+
+__all__ = ["GEO_REFUSED", "check_geo", "scene_option_problem"]
+
+OPTIONS_PREFIX = "elasto_"
+"""The step solver's options prefix (:data:`solver.presets.DEFAULT_PREFIX`)."""
+
+
+GEO_REFUSED = (
+    "SystemCall", "NonBlockingSystemCall", "OnelabRun", "ShapeFromFile", "Save", "Print",
+    "Printf", "Sleep", "Exit", "Abort", "CreateDir", "CreateDirectory", "DeleteFile",
+    "RenameFile", "GetEnv", "Plugin", "MergeWithBoundingBox",
+)
+"""gmsh script commands a scene's ``.geo`` may not use: they run programs, read or write other
+files, read the environment, or stop and stall the process (gmsh's manual, "General
+commands"); ``Include`` and ``Merge`` are allowed for plain file names inside the ``.geo``'s
+folder. ``--trust-scene`` lifts the check (:func:`check_geo`)."""
+
+_GEO_COMMENT = re.compile(r"/\*.*?\*/|//[^\n]*", re.DOTALL)
+_GEO_STRING = re.compile(r'"(?:[^"\\\n]|\\.)*"')
+_GEO_WORD = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+_GEO_FILE = re.compile(r'\b(Include|Merge)\s*"([^"]*)"\s*;')
+
+
+def check_geo(path: Path, seen: frozenset[Path] = frozenset()) -> None:
+    """Refuse a ``.geo`` script that can reach the system or files outside its folder.
+
+    Comments and strings are stripped, then every word is compared case-insensitively with
+    :data:`GEO_REFUSED`; ``Include`` and ``Merge`` must name a literal file in the script's
+    folder (checked in turn, once each) and nothing else.
+
+    Raises:
+        MeshError: naming the file, the line and the command.
+    """
+    if not path.is_file():
+        raise MeshError(f"mesh file {str(path)!r} does not exist")
+    text = path.read_text(errors="replace")
+    code = _GEO_COMMENT.sub(lambda m: "\n" * m.group(0).count("\n"), text)
+    refused = {w.lower() for w in GEO_REFUSED}
+    for number, line in enumerate(code.splitlines(), start=1):
+        bare = _GEO_STRING.sub('""', line)
+        for word in _GEO_WORD.findall(bare):
+            if word.lower() in refused or (word in ("Include", "Merge") and
+                                           not _GEO_FILE.search(line)):
+                raise MeshError(f"{path}:{number}: the .geo command {word!r} is refused (it can "
+                                "reach the system or other files); pass --trust-scene to allow "
+                                "it")
+        for _, name in _GEO_FILE.findall(line):
+            target = (path.parent / name).resolve()
+            if target.parent != path.parent.resolve() or not target.is_file():
+                raise MeshError(f"{path}:{number}: {name!r} is not a file in the .geo's folder; "
+                                "pass --trust-scene to allow it")
+            if target.suffix == ".geo" and target not in seen:
+                check_geo(target, seen | {path.resolve()})
+
+
+_KSP_TYPES = ("preonly", "cg", "gmres", "fgmres", "lgmres", "minres", "bcgs", "bicg", "cr",
+              "gcr", "tfqmr", "richardson", "chebyshev")
+_PC_TYPES = ("none", "lu", "cholesky", "ilu", "icc", "jacobi", "pbjacobi", "bjacobi", "sor",
+             "asm", "gamg", "mg", "hypre")
+_CHOICES: dict[str, tuple[str, ...]] = {
+    "snes_type": ("newtonls", "newtontr", "qn", "ncg", "ngmres", "nrichardson", "anderson"),
+    "snes_linesearch_type": ("bt", "basic", "l2", "cp", "nleqerr"),
+    "snes_qn_type": ("lbfgs", "broyden", "badbroyden"),
+    "snes_qn_scale_type": ("none", "scalar", "diagonal", "jacobian"),
+    "snes_qn_restart_type": ("none", "powell", "periodic"),
+    "snes_ncg_type": ("fr", "prp", "hs", "dy", "cd"),
+    "ksp_type": _KSP_TYPES, "mg_levels_ksp_type": _KSP_TYPES, "mg_coarse_ksp_type": _KSP_TYPES,
+    "pc_type": _PC_TYPES, "mg_levels_pc_type": _PC_TYPES, "mg_coarse_pc_type": _PC_TYPES,
+    "ksp_norm_type": ("none", "preconditioned", "unpreconditioned", "natural"),
+    "pc_factor_mat_solver_type": ("mumps", "superlu_dist", "petsc"),
+    "pc_gamg_type": ("agg", "classical", "geo"),
+    "pc_hypre_type": ("boomeramg", "pilut", "euclid"),
+    "pc_jacobi_type": ("diagonal", "rowmax", "rowsum"),
+}
+_REALS = ("snes_rtol", "snes_atol", "snes_stol", "snes_divergence_tolerance",
+          "snes_linesearch_damping", "snes_linesearch_minlambda", "snes_linesearch_maxstep",
+          "ksp_rtol", "ksp_atol", "ksp_divtol", "pc_gamg_threshold", "pc_sor_omega",
+          "pc_hypre_boomeramg_strong_threshold", "mg_levels_ksp_chebyshev_esteig")
+_INTEGERS = ("snes_max_it", "snes_max_funcs", "snes_max_fail", "snes_max_linear_solve_fail",
+             "snes_linesearch_max_it", "snes_linesearch_order", "snes_qn_m", "snes_lag_jacobian",
+             "snes_lag_preconditioner", "ksp_max_it", "ksp_gmres_restart", "pc_factor_levels",
+             "pc_gamg_agg_nsmooths", "pc_gamg_square_graph", "pc_gamg_coarse_eq_limit",
+             "pc_asm_overlap", "pc_bjacobi_blocks", "mg_levels_ksp_max_it")
+_FLAGS = ("snes_lag_jacobian_persists", "snes_lag_preconditioner_persists",
+          "ksp_initial_guess_nonzero", "pc_gamg_reuse_interpolation")
+_MUMPS = re.compile(r"mat_mumps_(icntl|cntl)_\d{1,2}")
+
+
+def scene_option_problem(name: str, value: str) -> str | None:
+    """Why a scene may not set the PETSc option ``name = value``, or ``None`` if it may.
+
+    A scene file may come from someone else, so its ``[solver] options`` are an allow-list:
+    tolerances, iteration limits, the built-in SNES/KSP/PC types and MUMPS/GAMG parameters.
+    Monitors and viewers (they write files), Python types and option files (they run code) are
+    not on it; the command line, the user's own, may pass any option.
+    """
+    key = name.lstrip("-")
+    key = key[len(OPTIONS_PREFIX):] if key.startswith(OPTIONS_PREFIX) else key
+    if key in _CHOICES:
+        if value not in _CHOICES[key]:
+            return f"= {value!r} is not known; choose one of {', '.join(_CHOICES[key])}"
+        return None
+    if key in _REALS or (_MUMPS.fullmatch(key) and key.startswith("mat_mumps_cntl")):
+        return None if _is_real(value) else f"must be a number, got {value!r}"
+    if key in _INTEGERS or _MUMPS.fullmatch(key):
+        return None if _is_integer(value) else f"must be an integer, got {value!r}"
+    if key in _FLAGS:
+        return None if value in ("", "true", "false", "1", "0") else \
+            f"must be true or false, got {value!r}"
+    return ("is not allowed in a scene file (monitors, viewers, Python types and option "
+            "files can write files or run code; tolerances, limits and built-in types are "
+            "allowed); pass it on the command line instead")
+
+
+def _is_real(value: str) -> bool:
+    try:
+        return math.isfinite(float(value))
+    except ValueError:
+        return False
+
+
+def _is_integer(value: str) -> bool:
+    return re.fullmatch(r"[+-]?\d{1,9}", value.strip()) is not None
