@@ -51,6 +51,11 @@ class StepSolver(Protocol):
         """The solver's part of ``summary.json``."""
         ...
 
+    @property
+    def snes(self) -> PETSc.SNES:
+        """The SNES solving now (for studies that read its KSP)."""
+        ...
+
     def destroy(self) -> None:
         """Free the PETSc objects."""
         ...
@@ -112,6 +117,11 @@ class AutoSolver:
     def options(self) -> dict[str, str]:
         """The PETSc options in effect."""
         return self.current.summary()["options"]
+
+    @property
+    def snes(self) -> PETSc.SNES:
+        """The SNES solving now."""
+        return self.current.snes
 
     def destroy(self) -> None:
         """Free the current SNES."""

@@ -23,6 +23,15 @@ from solver.output import parse_steps, replace_file
 from solver.parallel import on_rank0
 from solver.xdmf import trim_xdmf
 
+__all__ = [
+    "META_KEYS",
+    "Checkpoints",
+    "RestartError",
+    "comparable",
+    "restore_outputs",
+    "steps_digest",
+]
+
 
 class RestartError(ValueError):
     """A checkpoint that cannot continue this scene on this communicator."""

@@ -29,6 +29,8 @@ from petsc4py import PETSc
 from solver import interrupt
 from solver.presets import DEFAULT_PREFIX, PRESET_NAMES, parse_petsc_args
 
+__all__ = ["EXTERNAL_PACKAGES", "SOLVER_OPTION_STARTS", "main", "split_petsc_options"]
+
 SOLVER_OPTION_STARTS = ("snes_", "ksp_", "pc_", "mat_", "mg_", DEFAULT_PREFIX)
 """Option names with these starts are given to the step solver."""
 

@@ -51,6 +51,22 @@ import numpy as np
 from solver.obstacles import Obstacle, describe
 from solver.terms import EnergyTerm, Step
 
+__all__ = [
+    "CONTACT_COLUMNS",
+    "DEFAULT_DISTANCE_FRACTION",
+    "FILTER_KEEP",
+    "PUSH_OUT",
+    "ContactSettings",
+    "FemContact",
+    "PointContact",
+    "StartsInside",
+    "barrier",
+    "contact_problems",
+    "mollifier",
+    "settings_for",
+    "surface_weights",
+]
+
 FILTER_KEEP = 0.1
 """The fraction of a contact point's gap that every trial step keeps."""
 

@@ -23,9 +23,11 @@ import dolfinx.fem
 import dolfinx.fem.petsc
 import ufl
 
-from solver.materials import Linear
+from solver.materials import linear_psi
 from solver.problem import LumpedMass, Problem
 from solver.terms import EnergyTerm, Step
+
+__all__ = ["RayleighDamping"]
 
 
 class RayleighDamping(EnergyTerm):
@@ -42,8 +44,8 @@ class RayleighDamping(EnergyTerm):
         """``C`` and ``C`` with zero Dirichlet rows and columns (for the Jacobian)."""
         V = problem.V
         w = dolfinx.fem.Function(V)
-        linear = Linear(problem.constants["youngs_modulus"], problem.constants["poisson_ratio"])
-        energy = linear.psi(ufl.Identity(3) + ufl.grad(w)) * ufl.dx(
+        mu, lmbda = problem.material.small_strain()
+        energy = linear_psi(mu, lmbda, ufl.Identity(3) + ufl.grad(w)) * ufl.dx(
             domain=V.mesh, metadata={"quadrature_degree": max(1, 2 * (problem.degree - 1))})
         form = dolfinx.fem.form(ufl.derivative(ufl.derivative(
             energy, w, ufl.TestFunction(V)), w, ufl.TrialFunction(V)))

@@ -17,6 +17,8 @@ from petsc4py import PETSc
 
 import numpy as np
 
+__all__ = ["Diagnostics", "all_finite", "bounding_box"]
+
 
 class Diagnostics:
     """The columns of ``steps.csv`` that describe a state.

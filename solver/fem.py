@@ -26,9 +26,10 @@ from solver.damping import RayleighDamping
 from solver.diagnostics import Diagnostics, all_finite, bounding_box
 from solver.fields import FieldWriter, Probes
 from solver.integrators import State
-from solver.materials import make_material
 from solver.problem import Loads, Problem
 from solver.solve_result import SolveResult
+
+__all__ = ["FemModel", "build", "compiled"]
 
 
 class FemModel:
@@ -192,7 +193,7 @@ def build(scene: Any, comm: MPI.Comm, implicit: bool, petsc_options: dict[str, s
     if mesh_data is None:
         mesh_data = meshes.from_spec(scene.mesh, comm)
     m, d = scene.material, scene.discretization
-    material = make_material(m.model, m.youngs_modulus, m.poisson_ratio)
+    material = m.make()
     problem = compiled(lambda: Problem(
         mesh_data, material, m.density, degree=d.degree, mass=d.mass,
         quadrature_degree=d.quadrature_degree, dirichlet=scene.dirichlet,

@@ -24,9 +24,25 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
-from petsc4py import PETSc
+if TYPE_CHECKING:
+    from petsc4py import PETSc
+
+__all__ = [
+    "BDF2",
+    "EXPLICIT_INTEGRATORS",
+    "INTEGRATORS",
+    "ExplicitEuler",
+    "ExplicitScheme",
+    "ImplicitEuler",
+    "ImplicitScheme",
+    "QuasiStatic",
+    "State",
+    "SymplecticEuler",
+    "make_integrator",
+    "update_velocity",
+]
 
 
 @dataclass
@@ -87,7 +103,7 @@ def update_velocity(scheme: ImplicitScheme, state: State, h: float, u_new: PETSc
     v_new.scale(c / h)
 
 
-Acceleration = Callable[[PETSc.Vec, PETSc.Vec], None]
+Acceleration = Callable[["PETSc.Vec", "PETSc.Vec"], None]
 """``acceleration(u, a)`` writes ``a = M^{-1} (f - dPsi(u))``, zero on constrained dofs."""
 
 

@@ -14,6 +14,8 @@ from types import FrameType
 
 from mpi4py import MPI
 
+__all__ = ["install", "received", "signal_name", "stop_requested"]
+
 _received: list[int] = []
 
 

@@ -37,6 +37,29 @@ from typing import Protocol
 
 import numpy as np
 
+__all__ = [
+    "ARMIJO",
+    "GRADIENT_SWITCH",
+    "MAX_HALVINGS",
+    "MIN_STEP",
+    "POLISH_MAX_IT",
+    "POLISH_STEP",
+    "ROUNDOFF_DECREMENT",
+    "STALL",
+    "Energy",
+    "EnergyPolicy",
+    "NewtonOutcome",
+    "accept_last_step",
+    "backtrack",
+    "ending",
+    "finish_kept",
+    "linear_stop",
+    "newton",
+    "oriented",
+    "polish",
+    "shorten",
+]
+
 ROUNDOFF_DECREMENT = 1e-13
 """Relative Newton decrement at which an iterate is converged to the round-off of ``g``."""
 

@@ -38,7 +38,7 @@ import numpy as np
 import scipy.sparse
 import scipy.sparse.linalg
 
-from solver import contact, kinematics, linesearch
+from solver import contact, linesearch, motion
 from solver.diagnostics import Diagnostics, bounding_box
 from solver.gmsh_sources import RawMesh
 from solver.integrators import State
@@ -55,6 +55,9 @@ from solver.spring_terms import (
 )
 from solver.terms import Step, Terms
 from solver.xdmf import VertexFieldWriter
+
+__all__ = ["MassSpringModel", "barycentric_cells", "boundary_triangles", "lumped_masses",
+           "spring_network", "tet_volumes"]
 
 _EDGES = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]])
 
@@ -180,82 +183,7 @@ class MassSpringModel:
     @classmethod
     def from_scene(cls, scene: Any, raw: RawMesh) -> MassSpringModel:
         """The network, masses, loads, Dirichlet groups and probes of ``scene`` on ``raw``."""
-        m = scene.material
-        model = cls(raw.points, spring_network(raw.points, raw.tets, m.youngs_modulus),
-                    lumped_masses(raw.points, raw.tets, m.density))
-        model._loads_and_constraints(scene, raw)
-        model.set_damping(scene.discretization.spring_damping)
-        names = list(scene.output.probes)
-        points = np.array([scene.output.probes[k] for k in names]).reshape(-1, 3)
-        model.probes = barycentric_cells(raw.points, raw.tets, points, names) if names else []
-        model.cells, model.tets = len(raw.tets), raw.tets
-        if scene.obstacles:
-            model.set_contact(scene, raw)
-        return model
-
-    def set_contact(self, scene: Any, raw: RawMesh) -> None:
-        """Put the scene's obstacles in contact with the boundary vertices.
-
-        A vertex's area weight is a third of each adjacent triangle of the contact groups (or
-        of the whole boundary).
-        """
-        spec = scene.contact
-        if spec.groups:
-            for group in spec.groups:
-                try:
-                    raw.facet_vertices(group)
-                except ValueError as err:
-                    raise ValueError(f"contact.groups: {err}") from None
-            tri = np.concatenate([raw.facets[g] for g in spec.groups])
-        else:
-            tri = boundary_triangles(raw.tets)
-        x = self.X[tri]
-        area = 0.5 * np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1)
-        weights = np.bincount(tri.ravel(), weights=np.repeat(area / 3, 3), minlength=self.n)
-        settings, info = contact.settings_for(scene, bounding_box(self.X, MPI.COMM_SELF))
-        nodes = np.flatnonzero(weights > 0)
-        self.contact = contact.PointContact(self.X[nodes], weights[nodes], scene.obstacles,
-                                            settings)
-        self.contact.check_outside(self.contact.X)
-        self.contact_info = {**info, "points": self.contact.points}
-        free = (~self.fixed).reshape(-1, 3)[nodes]
-        self.parts.add(NodalContact(self.contact, self.X, nodes, free))
-
-    def _loads_and_constraints(self, scene: Any, raw: RawMesh) -> None:
-        n = self.n
-        if scene.gravity is not None:
-            self.force += self.mass[:, None] * np.asarray(scene.gravity)
-        for t in scene.traction:
-            raw.facet_vertices(t.group)
-            tri = raw.facets[t.group]
-            x = raw.points[tri]
-            area = 0.5 * np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1)
-            np.add.at(self.force, tri.ravel(), np.repeat(area / 3, 3)[:, None] * t.value)
-        fixed = np.zeros(3 * n, dtype=bool)
-        for d in scene.dirichlet:
-            nodes = raw.facet_vertices(d.group)
-            comps = (0, 1, 2) if d.rotation is not None else d.components
-            dofs = (3 * nodes[:, None] + np.asarray(comps)[None, :]).ravel()
-            fixed[dofs] = True
-            self.constraints.append((d, nodes, np.asarray(comps), dofs))
-        self.fixed = fixed
-        self.free = np.flatnonzero(~fixed)
-        self.constrained_dofs = np.flatnonzero(fixed).astype(np.int32)
-        self.diagnostics.load_norm1 = float(np.abs(self.force).sum())
-
-    def prescribed(self, u: np.ndarray, t: float, factor: float) -> None:
-        """Write the Dirichlet values at time ``t`` into the displacement ``u`` (flat)."""
-        for d, nodes, comps, dofs in self.constraints:
-            if d.rotation is not None:
-                rot = d.rotation
-                u[dofs] = kinematics.rotation_displacement(self.X[nodes], rot.axis, rot.center,
-                                                           rot.rate * t).ravel()
-            else:
-                value = factor * kinematics.ramp_factor(t, d.ramp) * np.asarray(
-                    d.displacement)[comps]
-                u[dofs] = np.tile(value, len(nodes))
-
-    # -- the energy (solver.linesearch.Energy) ----------------------------------------------
+        return _from_scene(cls, scene, raw)
 
     def terms(self, u: np.ndarray) -> dict[str, float]:
         """The terms of ``g(u)`` by name (:meth:`solver.terms.Terms.values`)."""
@@ -332,7 +260,7 @@ class MassSpringModel:
 
     def apply_dirichlet(self, x: PETSc.Vec) -> None:
         """Write the step's prescribed values into ``x``."""
-        self.prescribed(x.array, self.t, self.load_factor)
+        _prescribed(self, x.array, self.t, self.load_factor)
 
     def finite_energy(self, x: PETSc.Vec) -> bool:
         """Springs are defined everywhere; a term (contact) may not be."""
@@ -389,3 +317,87 @@ class MassSpringModel:
                      append: bool) -> VertexFieldWriter:
         """The XDMF writer of the nodal ``(u, v)``."""
         return VertexFieldWriter(path, self.X, self.tets, enabled, append=append)
+
+
+def _set_contact(model: MassSpringModel, scene: Any, raw: RawMesh) -> None:
+    """Put the scene's obstacles in contact with the boundary vertices.
+
+    A vertex's area weight is a third of each adjacent triangle of the contact groups (or
+    of the whole boundary).
+    """
+    spec = scene.contact
+    if spec.groups:
+        for group in spec.groups:
+            try:
+                raw.facet_vertices(group)
+            except ValueError as err:
+                raise ValueError(f"contact.groups: {err}") from None
+        tri = np.concatenate([raw.facets[g] for g in spec.groups])
+    else:
+        tri = boundary_triangles(raw.tets)
+    x = model.X[tri]
+    area = 0.5 * np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1)
+    weights = np.bincount(tri.ravel(), weights=np.repeat(area / 3, 3), minlength=model.n)
+    settings, info = contact.settings_for(scene, bounding_box(model.X, MPI.COMM_SELF))
+    nodes = np.flatnonzero(weights > 0)
+    model.contact = contact.PointContact(model.X[nodes], weights[nodes], scene.obstacles,
+                                        settings)
+    model.contact.check_outside(model.contact.X)
+    model.contact_info = {**info, "points": model.contact.points}
+    free = (~model.fixed).reshape(-1, 3)[nodes]
+    model.parts.add(NodalContact(model.contact, model.X, nodes, free))
+
+
+def _loads_and_constraints(model: MassSpringModel, scene: Any, raw: RawMesh) -> None:
+    """The nodal loads and the Dirichlet groups of ``scene`` on ``raw``."""
+    n = model.n
+    if scene.gravity is not None:
+        model.force += model.mass[:, None] * np.asarray(scene.gravity)
+    for t in scene.traction:
+        raw.facet_vertices(t.group)
+        tri = raw.facets[t.group]
+        x = raw.points[tri]
+        area = 0.5 * np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1)
+        np.add.at(model.force, tri.ravel(), np.repeat(area / 3, 3)[:, None] * t.value)
+    fixed = np.zeros(3 * n, dtype=bool)
+    for d in scene.dirichlet:
+        nodes = raw.facet_vertices(d.group)
+        comps = (0, 1, 2) if d.rotation is not None else d.components
+        dofs = (3 * nodes[:, None] + np.asarray(comps)[None, :]).ravel()
+        fixed[dofs] = True
+        model.constraints.append((d, nodes, np.asarray(comps), dofs))
+    model.fixed = fixed
+    model.free = np.flatnonzero(~fixed)
+    model.constrained_dofs = np.flatnonzero(fixed).astype(np.int32)
+    model.diagnostics.load_norm1 = float(np.abs(model.force).sum())
+
+
+def _prescribed(model: MassSpringModel, u: np.ndarray, t: float, factor: float) -> None:
+    """Write the Dirichlet values at time ``t`` into the displacement ``u`` (flat)."""
+    for d, nodes, comps, dofs in model.constraints:
+        if d.rotation is not None:
+            rot = d.rotation
+            u[dofs] = motion.rotation_displacement(model.X[nodes], rot.axis, rot.center,
+                                                       rot.rate * t).ravel()
+        else:
+            value = factor * motion.ramp_factor(t, d.ramp) * np.asarray(
+                d.displacement)[comps]
+            u[dofs] = np.tile(value, len(nodes))
+
+
+def _from_scene(cls: type[MassSpringModel], scene: Any, raw: RawMesh) -> MassSpringModel:
+    """:meth:`MassSpringModel.from_scene`."""
+    m = scene.material
+    model = cls(raw.points, spring_network(raw.points, raw.tets, m.youngs_modulus),
+                lumped_masses(raw.points, raw.tets, m.density))
+    _loads_and_constraints(model, scene, raw)
+    model.set_damping(scene.discretization.spring_damping)
+    names = list(scene.output.probes)
+    points = np.array([scene.output.probes[k] for k in names]).reshape(-1, 3)
+    model.probes = barycentric_cells(raw.points, raw.tets, points, names) if names else []
+    model.cells, model.tets = len(raw.tets), raw.tets
+    if scene.obstacles:
+        _set_contact(model, scene, raw)
+    return model
+
+# -- the energy (solver.linesearch.Energy) ----------------------------------------------

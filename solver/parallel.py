@@ -11,6 +11,8 @@ from typing import TypeVar
 
 from mpi4py import MPI
 
+__all__ = ["T", "on_rank0"]
+
 T = TypeVar("T")
 
 

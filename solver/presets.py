@@ -8,6 +8,10 @@ it; the solver itself only takes a concrete name.
 
 from __future__ import annotations
 
+__all__ = ["AUTO", "AUTO_LU_MAX_DOFS", "AUTO_NEWTON_MAX_DOFS", "AUTO_SWITCH_ITS", "DEFAULT_PREFIX",
+           "PRESETS", "PRESET_NAMES", "REUSE", "auto_plan", "parse_petsc_args", "resolve_plan",
+           "unprefixed"]
+
 DEFAULT_PREFIX = "elasto_"
 """The options prefix of the step solver."""
 

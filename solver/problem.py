@@ -29,7 +29,7 @@ import dolfinx.fem.petsc
 import numpy as np
 import ufl
 
-from solver import _compat, kinematics
+from solver import _compat, motion
 from solver.fem_terms import (
     ConsistentMass,
     ElasticTerm,
@@ -40,7 +40,7 @@ from solver.fem_terms import (
     assembled_vector,
     elastic_forms,
 )
-from solver.materials import Material, default_quadrature_degree, with_parameters
+from solver.materials import Material, default_quadrature_degree, parameters, with_parameters
 from solver.meshes import MeshData
 from solver.terms import Step, Term, Terms
 
@@ -60,7 +60,7 @@ class Problem:
 
     Args:
         mesh_data: the mesh with its named groups.
-        material: the material (its ``(E, nu)`` become ``dolfinx.fem.Constant`` values, so one
+        material: the material (its parameters become ``dolfinx.fem.Constant`` values, so one
             compiled kernel serves every value).
         density: ``rho`` (also a ``Constant``).
         degree: the Lagrange degree of ``u``.
@@ -74,7 +74,7 @@ class Problem:
         bcs: the Dirichlet conditions (values set by :meth:`begin_step`).
         mass: a :class:`ConsistentMass` or :class:`LumpedMass`.
         load: the external load vector ``f`` (``None`` if nothing is declared).
-        constants: the ``Constant`` objects ``youngs_modulus``, ``poisson_ratio``, ``density``.
+        constants: the ``Constant`` of each material parameter by name, and ``density``.
     """
 
     def __init__(self, mesh_data: MeshData, material: Material, density: float,
@@ -85,22 +85,20 @@ class Problem:
         self.comm = mesh.comm
         self.V = _compat.vector_function_space(mesh, "Lagrange", degree)
         self.u = dolfinx.fem.Function(self.V, name="displacement")
-        self.constants = {
-            "youngs_modulus": _constant(mesh, material.youngs_modulus),  # type: ignore[attr-defined]
-            "poisson_ratio": _constant(mesh, material.poisson_ratio),  # type: ignore[attr-defined]
-            "density": _constant(mesh, density),
-        }
-        self.material = with_parameters(material, self.constants["youngs_modulus"],
-                                        self.constants["poisson_ratio"])
+        values = parameters(material)
+        self.constants = {name: _constant(mesh, v) for name, v in values.items()}
+        self.constants["density"] = _constant(mesh, density)
+        self.material = with_parameters(material, **{k: self.constants[k] for k in values})
         self.rho = self.constants["density"]
         self.quadrature_degree = (default_quadrature_degree(material, degree)
                                   if quadrature_degree is None else quadrature_degree)
         self.forms = elastic_forms(self.u, self.material, self.quadrature_degree)
-        self.bcs, self._bc_values = self._dirichlet(mesh_data, dirichlet)
-        self.constrained_dofs = self._owned_bc_dofs()
+        self.bcs, self._bc_values = _dirichlet(self.V, mesh_data, dirichlet)
+        self.constrained_dofs = _owned_bc_dofs(self.u, self.bcs)
         self.J = dolfinx.fem.petsc.create_matrix(self.forms.jacobian)
-        self.mass = self._mass(degree, mass)
-        self._declared_load = self._load(mesh_data, loads)
+        self.mass = _mass(self.V, self.rho, self.forms.jacobian, self.bcs, self.constrained_dofs,
+                          degree, mass)
+        self._declared_load = _load(self.V, self.mass, mesh_data, loads)
         self._extra_loads: list[Any] = []
         self._extra_vector: PETSc.Vec | None = None
         self.nearnullspace = rigid_body_modes(self.V)
@@ -144,90 +142,6 @@ class Problem:
     def max_step(self, x: PETSc.Vec, dx: PETSc.Vec) -> float:
         """The largest step fraction along ``dx`` the terms allow (1: no limit)."""
         return self.parts.max_step(x, dx)
-
-    # -- set-up -------------------------------------------------------------------------------
-
-    def _dirichlet(self, mesh_data: MeshData, specs: Sequence[Any]) -> tuple[list[Any], list[Any]]:
-        mesh = mesh_data.mesh
-        fdim = mesh.topology.dim - 1
-        bcs: list[Any] = []
-        updates: list[Any] = []
-        for d in specs:
-            facets = mesh_data.facets(d.group)
-            if d.rotation is not None:
-                value = dolfinx.fem.Function(self.V)
-                dofs = dolfinx.fem.locate_dofs_topological(self.V, fdim, facets)
-                bcs.append(dolfinx.fem.dirichletbc(value, dofs))
-                updates.append(_RotationValue(value, d))
-                continue
-            for c in d.components:
-                Vc = self.V.sub(c)
-                dofs = dolfinx.fem.locate_dofs_topological(Vc, fdim, facets)
-                const = dolfinx.fem.Constant(mesh, PETSc.ScalarType(d.displacement[c]))
-                bcs.append(dolfinx.fem.dirichletbc(const, dofs, Vc))
-                updates.append(_RampValue(const, d, c))
-        return bcs, updates
-
-    def _owned_bc_dofs(self) -> np.ndarray:
-        """Local indices (into the owned part of the blocked vector) of constrained dofs."""
-        ones = _compat.petsc_vec(self.u).duplicate()
-        ones.set(1.0)
-        zero = ones.duplicate()
-        zero.set(0.0)
-        dolfinx.fem.petsc.set_bc(ones, self.bcs, zero, 0.0)  # b_D = 0 * (x_D - 0) = 0
-        arr = ones.getArray(readonly=True)
-        return np.flatnonzero(arr == 0.0).astype(np.int32)
-
-    def _mass(self, degree: int, kind: str) -> ConsistentMass | LumpedMass:
-        u, v = ufl.TrialFunction(self.V), ufl.TestFunction(self.V)
-        dx = ufl.Measure("dx", domain=self.V.mesh, metadata={"quadrature_degree": 2 * degree})
-        a = dolfinx.fem.form(self.rho * ufl.inner(u, v) * dx)
-        M = dolfinx.fem.petsc.create_matrix(self.forms.jacobian)
-        M.zeroEntries()
-        dolfinx.fem.petsc.assemble_matrix(M, a)
-        M.assemble()
-        if kind == "consistent":
-            M_bc = dolfinx.fem.petsc.create_matrix(self.forms.jacobian)
-            M_bc.zeroEntries()
-            dolfinx.fem.petsc.assemble_matrix(M_bc, a, bcs=self.bcs, diagonal=0.0)
-            M_bc.assemble()
-            return ConsistentMass(M, M_bc)
-        # HRZ lumping: scale the diagonal so that each component carries the total mass. On
-        # affine simplices the per-element HRZ factor is the same for every element, so one
-        # global factor is exact; for P1 this equals the row sums (vertex quadrature).
-        d = M.getDiagonal()
-        total = 3.0 * assemble_scalar(dolfinx.fem.form(self.rho * dx), self.comm)
-        d.scale(total / d.sum())
-        d_bc = d.copy()
-        arr = d_bc.getArray()
-        arr[self.constrained_dofs] = 0.0
-        d_bc.setArray(arr)
-        M.destroy()
-        return LumpedMass(d, d_bc)
-
-    def _load(self, mesh_data: MeshData, loads: Loads) -> PETSc.Vec | None:
-        f = None
-        if loads.gravity is not None:
-            g = _compat.petsc_vec(self.u).duplicate()
-            g.setArray(np.tile(np.asarray(loads.gravity), g.getLocalSize() // 3))
-            f = g.duplicate()
-            self.mass.mult(g, f)  # f = M g: int rho g . phi_i dx (consistent) or m_i g
-        if loads.traction:
-            mesh = mesh_data.mesh
-            ds = ufl.Measure("ds", domain=mesh, subdomain_data=mesh_data.facet_tags)
-            v = ufl.TestFunction(self.V)
-            terms = []
-            for group, value in loads.traction:
-                mesh_data.facets(group)  # raises a MeshError naming the groups if missing
-                _, tag = mesh_data.groups[group]
-                t = dolfinx.fem.Constant(mesh, np.asarray(value, dtype=PETSc.ScalarType))
-                terms.append(ufl.inner(t, v) * ds(tag))
-            ft = assembled_vector(dolfinx.fem.form(sum(terms[1:], terms[0])))
-            if f is None:
-                f = ft
-            else:
-                f.axpy(1.0, ft)
-        return f
 
     def add_load(self, form: Any) -> None:
         """Add the linear form ``L(v)`` to the load: ``f = f_declared + assemble(L)``.
@@ -340,6 +254,96 @@ class Problem:
         return 0.0 if self.load is None else -self.load_factor * self.load.dot(x)
 
 
+def _dirichlet(V: Any, mesh_data: MeshData, specs: Sequence[Any]) -> tuple[list[Any], list[Any]]:
+    """The Dirichlet conditions of ``specs`` and the updates of their values."""
+    mesh = mesh_data.mesh
+    fdim = mesh.topology.dim - 1
+    bcs: list[Any] = []
+    updates: list[Any] = []
+    for d in specs:
+        facets = mesh_data.facets(d.group)
+        if d.rotation is not None:
+            value = dolfinx.fem.Function(V)
+            dofs = dolfinx.fem.locate_dofs_topological(V, fdim, facets)
+            bcs.append(dolfinx.fem.dirichletbc(value, dofs))
+            updates.append(_RotationValue(value, d))
+            continue
+        for c in d.components:
+            Vc = V.sub(c)
+            dofs = dolfinx.fem.locate_dofs_topological(Vc, fdim, facets)
+            const = dolfinx.fem.Constant(mesh, PETSc.ScalarType(d.displacement[c]))
+            bcs.append(dolfinx.fem.dirichletbc(const, dofs, Vc))
+            updates.append(_RampValue(const, d, c))
+    return bcs, updates
+
+
+def _owned_bc_dofs(u: Any, bcs: list[Any]) -> np.ndarray:
+    """Local indices (into the owned part of the blocked vector) of constrained dofs."""
+    ones = _compat.petsc_vec(u).duplicate()
+    ones.set(1.0)
+    zero = ones.duplicate()
+    zero.set(0.0)
+    dolfinx.fem.petsc.set_bc(ones, bcs, zero, 0.0)  # b_D = 0 * (x_D - 0) = 0
+    arr = ones.getArray(readonly=True)
+    return np.flatnonzero(arr == 0.0).astype(np.int32)
+
+
+def _mass(V: Any, rho: Any, jacobian: Any, bcs: list[Any], constrained: np.ndarray, degree: int,
+          kind: str) -> ConsistentMass | LumpedMass:
+    """The consistent or HRZ-lumped mass of density ``rho`` (zero Dirichlet rows in ``M_bc``)."""
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    dx = ufl.Measure("dx", domain=V.mesh, metadata={"quadrature_degree": 2 * degree})
+    a = dolfinx.fem.form(rho * ufl.inner(u, v) * dx)
+    M = dolfinx.fem.petsc.create_matrix(jacobian)
+    M.zeroEntries()
+    dolfinx.fem.petsc.assemble_matrix(M, a)
+    M.assemble()
+    if kind == "consistent":
+        M_bc = dolfinx.fem.petsc.create_matrix(jacobian)
+        M_bc.zeroEntries()
+        dolfinx.fem.petsc.assemble_matrix(M_bc, a, bcs=bcs, diagonal=0.0)
+        M_bc.assemble()
+        return ConsistentMass(M, M_bc)
+    # HRZ lumping: scale the diagonal so that each component carries the total mass. On
+    # affine simplices the per-element HRZ factor is the same for every element, so one
+    # global factor is exact; for P1 this equals the row sums (vertex quadrature).
+    d = M.getDiagonal()
+    total = 3.0 * assemble_scalar(dolfinx.fem.form(rho * dx), V.mesh.comm)
+    d.scale(total / d.sum())
+    d_bc = d.copy()
+    arr = d_bc.getArray()
+    arr[constrained] = 0.0
+    d_bc.setArray(arr)
+    M.destroy()
+    return LumpedMass(d, d_bc)
+
+
+def _load(V: Any, mass: Any, mesh_data: MeshData, loads: Loads) -> PETSc.Vec | None:
+    """The load vector ``f`` of the declared loads (``None``: none)."""
+    f = None
+    if loads.gravity is not None:
+        g = _compat.petsc_vec(dolfinx.fem.Function(V)).duplicate()
+        g.setArray(np.tile(np.asarray(loads.gravity), g.getLocalSize() // 3))
+        f = g.duplicate()
+        mass.mult(g, f)  # f = M g: int rho g . phi_i dx (consistent) or m_i g
+    if loads.traction:
+        mesh = mesh_data.mesh
+        ds = ufl.Measure("ds", domain=mesh, subdomain_data=mesh_data.facet_tags)
+        v = ufl.TestFunction(V)
+        terms = []
+        for group, value in loads.traction:
+            mesh_data.facets(group)  # raises a MeshError naming the groups if missing
+            _, tag = mesh_data.groups[group]
+            t = dolfinx.fem.Constant(mesh, np.asarray(value, dtype=PETSc.ScalarType))
+            terms.append(ufl.inner(t, v) * ds(tag))
+        ft = assembled_vector(dolfinx.fem.form(sum(terms[1:], terms[0])))
+        if f is None:
+            f = ft
+        else:
+            f.axpy(1.0, ft)
+    return f
+
+
 def _constant(mesh: Any, value: float) -> Any:
     return dolfinx.fem.Constant(mesh, PETSc.ScalarType(value))
 
@@ -351,7 +355,7 @@ class _RampValue:
         self.const, self.value, self.ramp = const, spec.displacement[c], spec.ramp
 
     def __call__(self, t: float, factor: float) -> None:
-        self.const.value = PETSc.ScalarType(factor * kinematics.ramp_factor(t, self.ramp)
+        self.const.value = PETSc.ScalarType(factor * motion.ramp_factor(t, self.ramp)
                                             * self.value)
 
 
@@ -365,7 +369,7 @@ class _RotationValue:
 
     def __call__(self, t: float, factor: float) -> None:
         rot = self.rotation
-        values = kinematics.rotation_displacement(self.X, rot.axis, rot.center, rot.rate * t)
+        values = motion.rotation_displacement(self.X, rot.axis, rot.center, rot.rate * t)
         self.function.x.array[:] = values.ravel()
 
 

@@ -15,6 +15,8 @@ from typing import Any
 
 from petsc4py import PETSc
 
+__all__ = ["ASSEMBLY_PHASES", "LinearLog", "Timers", "timed"]
+
 ASSEMBLY_PHASES = ("objective", "residual", "jacobian")
 """Timed evaluations of ``g``, its gradient and Hessian (summed as ``wall_s.assemble``)."""
 

@@ -19,6 +19,8 @@ import numpy as np
 from solver.console import ProgressBar
 from solver.output import StepLog, probe_columns
 
+__all__ = ["FieldWriter", "Observed", "Recorder"]
+
 
 class FieldWriter(Protocol):
     """Writes the fields ``(u, v)`` at time ``t`` (XDMF)."""

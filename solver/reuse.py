@@ -26,6 +26,8 @@ from collections import defaultdict
 from dataclasses import dataclass, field
 from typing import Any
 
+__all__ = ["RefreshRule"]
+
 
 @dataclass
 class RefreshRule:

@@ -137,6 +137,11 @@ class ReuseSolver:
         """The user's options PETSc did not read."""
         return self.inner.unread_options
 
+    @property
+    def snes(self) -> PETSc.SNES:
+        """The SNES solving now (for studies that read its KSP)."""
+        return self.inner.snes
+
     def destroy(self) -> None:
         """Free the SNES."""
         self.inner.destroy()

@@ -40,6 +40,9 @@ import numpy as np
 
 from solver.integrators import ExplicitScheme, ImplicitScheme, Scheme, State, update_velocity
 
+__all__ = ["BLOWUP_FACTOR", "GROW_AFTER", "Model", "Outcome", "Recorder", "RunStats", "Solved",
+           "StepControl", "Stepper", "in_steps", "run_steps"]
+
 BLOWUP_FACTOR = 1e3
 """Energy growth (in units of ``E_ref``) at which an explicit run counts as blown up."""
 

@@ -1,8 +1,13 @@
-"""The shape of the package: no import cycle among the modules of ``solver/``, short functions."""
+"""The shape of the package: no import cycle, short functions, small classes and modules.
+
+Also the import rules of the scene and the mass-spring model, and a surface per module.
+"""
 
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 SOLVER = Path(__file__).resolve().parents[1] / "solver"
@@ -77,3 +82,44 @@ def test_no_function_in_the_package_is_longer_than_a_screen():
                 if lines > MAX_FUNCTION_LINES:
                     long.append(f"{path.name}:{node.name} ({lines} lines)")
     assert not long, f"functions over {MAX_FUNCTION_LINES} lines: {', '.join(long)}"
+
+
+MAX_CLASS_LINES = 200
+MAX_MODULE_LINES = 500
+
+
+def test_no_class_over_200_lines_and_no_module_over_500():
+    big = []
+    for path in SOLVER.glob("*.py"):
+        text = path.read_text()
+        if len(text.splitlines()) > MAX_MODULE_LINES:
+            big.append(f"{path.name} ({len(text.splitlines())} lines)")
+        for node in ast.walk(ast.parse(text)):
+            size = node.end_lineno - node.lineno + 1 if isinstance(node, ast.ClassDef) else 0
+            if size > MAX_CLASS_LINES:
+                big.append(f"{path.name}:{node.name} ({node.end_lineno - node.lineno + 1} lines)")
+    assert not big, f"over {MAX_CLASS_LINES} lines a class, {MAX_MODULE_LINES} a module: {big}"
+
+
+def _loaded_after(module: str) -> set[str]:
+    """The top-level packages ``import module`` loads in a fresh interpreter."""
+    code = (f"import sys; before = set(sys.modules); import {module}; "
+            "print(' '.join(sorted({m.split('.')[0] for m in set(sys.modules) - before})))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, cwd=SOLVER.parent)
+    return set(out.stdout.split())
+
+
+def test_the_scene_loads_no_physics_and_the_mass_spring_model_no_dolfinx():
+    scene = _loaded_after("solver.scene")
+    assert not scene & {"ufl", "petsc4py", "dolfinx", "mpi4py"}, sorted(scene)
+    springs = _loaded_after("solver.mass_spring")
+    assert "numpy" in springs and "scipy" in springs, "the check sees what a module loads"
+    assert not springs & {"dolfinx", "ufl", "basix", "ffcx"}, sorted(springs)
+
+
+def test_every_public_module_declares_its_surface():
+    missing = [p.name for p in SOLVER.glob("*.py")
+               if not p.name.startswith("_") and p.name != "__main__.py"
+               and "__all__" not in p.read_text()]
+    assert not missing, f"modules without __all__: {', '.join(sorted(missing))}"

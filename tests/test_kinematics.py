@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import ufl
 
-from solver import _compat, kinematics
+from solver import _compat, kinematics, motion
 
 
 def average(expr, mesh):
@@ -48,7 +48,7 @@ def test_deformation_gradient_strain_and_volume_ratio(homogeneous):
 
 def test_a_rotation_has_no_green_lagrange_strain():
     mesh = dolfinx.mesh.create_unit_cube(MPI.COMM_WORLD, 1, 1, 1)
-    R = kinematics.rotation_matrix([1.0, 2.0, 0.5], 0.8)
+    R = motion.rotation_matrix([1.0, 2.0, 0.5], 0.8)
     E = kinematics.green_lagrange(ufl.as_matrix(R.tolist()))
     assert math.sqrt(average(ufl.inner(E, E), mesh)) < 1e-14
     eps = kinematics.small_strain(ufl.as_matrix(R.tolist()))
@@ -56,10 +56,10 @@ def test_a_rotation_has_no_green_lagrange_strain():
 
 
 def test_rotation_matrix():
-    R = kinematics.rotation_matrix([0.0, 0.0, 2.0], math.pi / 2)
+    R = motion.rotation_matrix([0.0, 0.0, 2.0], math.pi / 2)
     assert R @ [1.0, 0.0, 0.0] == pytest.approx([0.0, 1.0, 0.0], abs=1e-15), "x to y about z"
     axis = np.array([1.0, -2.0, 3.0])
-    Q = kinematics.rotation_matrix(axis, 1.3)
+    Q = motion.rotation_matrix(axis, 1.3)
     assert Q @ Q.T == pytest.approx(np.eye(3), abs=1e-15) and np.linalg.det(Q) == pytest.approx(1)
     assert Q @ axis == pytest.approx(axis), "the axis stays"
 
@@ -67,10 +67,10 @@ def test_rotation_matrix():
 def test_rotation_displacement_and_ramp():
     X = np.array([[1.0, 0.0, 0.0], [2.0, 1.0, 0.5]])
     center = [1.0, 0.0, 0.0]
-    full = kinematics.rotation_displacement(X, [0, 0, 1], center, 2 * math.pi)
+    full = motion.rotation_displacement(X, [0, 0, 1], center, 2 * math.pi)
     assert np.abs(full).max() < 1e-14, "a full turn comes back"
-    half = kinematics.rotation_displacement(X, [0, 0, 1], center, math.pi)
+    half = motion.rotation_displacement(X, [0, 0, 1], center, math.pi)
     assert X[1] + half[1] == pytest.approx([0.0, -1.0, 0.5]), "mirrored through the axis"
     assert half[0] == pytest.approx([0.0, 0.0, 0.0]), "the centre does not move"
-    assert [kinematics.ramp_factor(t, 2.0) for t in (0.0, 1.0, 2.0, 5.0)] == [0.0, 0.5, 1, 1]
-    assert kinematics.ramp_factor(0.0, 0.0) == 1.0, "no ramp: at once"
+    assert [motion.ramp_factor(t, 2.0) for t in (0.0, 1.0, 2.0, 5.0)] == [0.0, 0.5, 1, 1]
+    assert motion.ramp_factor(0.0, 0.0) == 1.0, "no ramp: at once"

@@ -18,9 +18,18 @@ from solver.problem import Problem
 EPS = [1e-1, 5e-2, 2.5e-2, 1.25e-2]
 
 
+def material(model: str) -> dict[str, object]:
+    """E = 1e4, nu = 0.3, or for Mooney-Rivlin the same small-strain moduli."""
+    if model == "mooney-rivlin":
+        mu, bulk = 1e4 / 2.6, 1e4 / 1.2
+        return {"model": model, "c10": 0.3 * mu, "c01": 0.2 * mu, "bulk_modulus": bulk,
+                "density": 1e3}
+    return {"model": model, "youngs_modulus": 1e4, "poisson_ratio": 0.3, "density": 1e3}
+
+
 def build(model: str, degree: int, mass: str = "consistent") -> Problem:
     scene = make_scene(
-        material={"model": model, "youngs_modulus": 1e4, "poisson_ratio": 0.3, "density": 1e3},
+        material=material(model),
         discretization={"degree": degree, "mass": mass},
         traction=[{"group": "xmax", "value": [0.0, 50.0, -100.0]}],
         mesh={"generator": "box", "size": [1.0, 0.2, 0.2], "resolution": 0.2},

@@ -144,3 +144,31 @@ def test_with_changes_validates_and_updates_the_echo():
         with_changes(scene, {"time.integrator": "explicit-euler"})
     assert with_changes(scene, {"dirichlet[0].group": "xmax"}).dirichlet[0].group == "xmax"
     assert with_changes(scene, {"gravity": None}).gravity is None
+
+
+MOONEY = {"model": "mooney-rivlin", "c10": 2e4, "c01": 1e4, "bulk_modulus": 5e5,
+          "density": 1e3}
+
+
+def test_a_material_is_given_by_its_own_parameters():
+    scene = make_scene(material=MOONEY)
+    assert scene.material.parameters == {"c10": 2e4, "c01": 1e4, "bulk_modulus": 5e5}
+    # the contact and spring rules read the small-strain E: 9 K mu / (3 K + mu), mu = 6e4
+    assert scene.material.youngs_modulus == pytest.approx(9 * 5e5 * 6e4 / (3 * 5e5 + 6e4))
+    assert scene.to_dict()["material"] == MOONEY
+
+
+@pytest.mark.parametrize(("material", "message"), [
+    ({**MOONEY, "youngs_modulus": 1e5}, "material.youngs_modulus does not apply to model "
+                                        "'mooney-rivlin'"),
+    ({k: v for k, v in MOONEY.items() if k != "c01"}, "material.c01 is missing (model "
+                                                      "'mooney-rivlin' needs c10, c01"),
+    ({**MOONEY, "c10": 0.0, "c01": 0.0}, "material.c10 + material.c01 must be > 0"),
+    ({**MOONEY, "bulk_modulus": -1.0}, "material.bulk_modulus must be > 0"),
+    ({"model": "neo-hookean", "youngs_modulus": 1e5, "poisson_ratio": 0.3, "c10": 1.0,
+      "density": 1.0}, "material.c10 does not apply to model 'neo-hookean'"),
+])
+def test_parameters_of_another_model_are_one_line(material, message):
+    with pytest.raises(SceneError) as err:
+        make_scene(material=material)
+    assert message in str(err.value) and "\n" not in str(err.value)
