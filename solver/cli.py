@@ -120,7 +120,7 @@ def _run(ns: argparse.Namespace, extra: list[str], comm: MPI.Comm) -> int:
     from solver.meshes import MeshError
     from solver.output import OutputError
     from solver.scene import SceneError, load_scene, with_overrides
-    from solver.simulation import RestartError, run
+    from solver.simulation import RestartError, RunOptions, run
 
     try:
         solver_opts, global_opts = split_petsc_options(extra)
@@ -135,10 +135,10 @@ def _run(ns: argparse.Namespace, extra: list[str], comm: MPI.Comm) -> int:
     for key, value in global_opts.items():
         opts.setValue(key, value)
     try:
-        result = run(scene, ns.out, comm, petsc_options=solver_opts, log=ns.log,
-                     checkpoint_every=ns.checkpoint_every, restart=ns.restart,
-                     progress=progress, trust_scene=ns.trust_scene, overwrite=ns.overwrite,
-                     max_cells=_max_cells(ns), handle_signals=True)
+        result = run(scene, ns.out, comm, RunOptions(
+            petsc_options=solver_opts, log=ns.log, checkpoint_every=ns.checkpoint_every,
+            restart=ns.restart, progress=progress, trust_scene=ns.trust_scene,
+            overwrite=ns.overwrite, max_cells=_max_cells(ns), handle_signals=True))
     except (SceneError, MeshError, OutputError, RestartError, ValueError) as err:
         return _error(comm, str(err))
     except OSError as err:  # a full disk, a folder removed under the run

@@ -132,20 +132,20 @@ class ContactSettings:
                 "stiffness_rule": rule, "friction_velocity": self.friction_velocity}
 
 
-def settings_for(scene: Any, box: np.ndarray) -> tuple[ContactSettings, dict[str, Any]]:
-    """The contact settings of a scene's ``[contact]`` for a body in ``box`` (``[lo, hi]``).
+def settings_for(spec: Any, youngs_modulus: float, obstacles: Sequence[Obstacle],
+                 box: np.ndarray) -> tuple[ContactSettings, dict[str, Any]]:
+    """The contact settings of a ``[contact]`` spec for a body in ``box`` (``[lo, hi]``).
 
     ``d_hat`` defaults to :data:`DEFAULT_DISTANCE_FRACTION` of the box's diagonal and the
-    stiffness to ``E / d_hat``. Returns the settings and their part of ``summary.json``
-    (without the number of contact points).
+    stiffness to ``E / d_hat`` (``youngs_modulus``: the body's small-strain ``E``). Returns the
+    settings and their part of ``summary.json`` (without the number of contact points).
     """
-    spec = scene.contact
     d_hat = spec.distance or DEFAULT_DISTANCE_FRACTION * float(np.linalg.norm(box[1] - box[0]))
     rule = "scene" if spec.stiffness > 0 else "E / d_hat"
-    kappa = spec.stiffness if spec.stiffness > 0 else scene.material.youngs_modulus / d_hat
+    kappa = spec.stiffness if spec.stiffness > 0 else youngs_modulus / d_hat
     settings = ContactSettings(float(d_hat), float(kappa), float(spec.friction_velocity))
     info = {**settings.to_dict(rule), "groups": list(spec.groups) or "the whole boundary",
-            "obstacles": [describe(ob) for ob in scene.obstacles],
+            "obstacles": [describe(ob) for ob in obstacles],
             "body_box": np.asarray(box).tolist()}
     return settings, info
 

@@ -198,7 +198,10 @@ def build(scene: Any, comm: MPI.Comm, implicit: bool, petsc_options: dict[str, s
         mesh_data, material, m.density, degree=d.degree, mass=d.mass,
         quadrature_degree=d.quadrature_degree, dirichlet=scene.dirichlet,
         loads=Loads(scene.gravity, tuple((t.group, t.value) for t in scene.traction))))
-    contact_term, info = _contact(scene, mesh_data, problem)
+    contact_term, info = None, None
+    if scene.obstacles:
+        contact_term, info = _contact(scene.contact, m.youngs_modulus, scene.obstacles,
+                                      mesh_data, problem)
     if scene.damping is not None:
         problem.add_term(RayleighDamping(problem, scene.damping.mass, scene.damping.stiffness))
     solver = None
@@ -213,19 +216,17 @@ def build(scene: Any, comm: MPI.Comm, implicit: bool, petsc_options: dict[str, s
     return model
 
 
-def _contact(scene: Any, mesh_data: meshes.MeshData,
-             problem: Problem) -> tuple[contact.FemContact | None, dict[str, Any] | None]:
-    """The contact term of the scene's obstacles (added to ``problem``) and its summary."""
-    if not scene.obstacles:
-        return None, None
+def _contact(spec: Any, youngs_modulus: float, obstacles: Any, mesh_data: meshes.MeshData,
+             problem: Problem) -> tuple[contact.FemContact, dict[str, Any]]:
+    """The contact term of ``obstacles`` (added to ``problem``) and its summary."""
     mesh = mesh_data.mesh
-    settings, info = contact.settings_for(scene, bounding_box(mesh.geometry.x, mesh.comm))
+    settings, info = contact.settings_for(spec, youngs_modulus, obstacles,
+                                          bounding_box(mesh.geometry.x, mesh.comm))
     try:
-        weights = contact.surface_weights(problem.V, mesh_data, scene.contact.groups)
+        weights = contact.surface_weights(problem.V, mesh_data, spec.groups)
     except meshes.MeshError as err:
         raise meshes.MeshError(f"contact.groups: {err}") from None
-    term = contact.FemContact(problem.V, weights, scene.obstacles, settings,
-                              problem.constrained_dofs)
+    term = contact.FemContact(problem.V, weights, obstacles, settings, problem.constrained_dofs)
     term.points.check_outside(term.points.X)
     problem.add_term(term)
     return term, {**info, "points": term.points.points}

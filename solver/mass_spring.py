@@ -338,7 +338,8 @@ def _set_contact(model: MassSpringModel, scene: Any, raw: RawMesh) -> None:
     x = model.X[tri]
     area = 0.5 * np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1)
     weights = np.bincount(tri.ravel(), weights=np.repeat(area / 3, 3), minlength=model.n)
-    settings, info = contact.settings_for(scene, bounding_box(model.X, MPI.COMM_SELF))
+    settings, info = contact.settings_for(scene.contact, scene.material.youngs_modulus,
+                                          scene.obstacles, bounding_box(model.X, MPI.COMM_SELF))
     nodes = np.flatnonzero(weights > 0)
     model.contact = contact.PointContact(model.X[nodes], weights[nodes], scene.obstacles,
                                         settings)

@@ -20,7 +20,7 @@ from __future__ import annotations
 import copy
 import math
 import tomllib
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -30,19 +30,13 @@ from solver.obstacles import SHAPES, make_obstacle
 from solver.presets import PRESET_NAMES
 from solver.scene_rules import RULES, material_keys
 from solver.scene_types import (
-    ContactSpec,
-    DampingSpec,
-    Dirichlet,
-    Discretization,
-    MaterialSpec,
     MeshSpec,
-    OutputSpec,
-    Reflection,
-    Rotation,
     Scene,
-    SolverSpec,
-    TimeSpec,
-    Traction,
+    contact_spec,
+    dirichlet_spec,
+    mesh_spec,
+    output_spec,
+    traction_spec,
 )
 from solver.schema import (
     AT_LEAST_ONE,
@@ -60,7 +54,7 @@ from solver.schema import (
 )
 from solver.schema import key_table as _key_table
 
-__all__ = ["SCHEMA", "Scene", "SceneError", "key_table", "load_scene", "parse_scene",
+__all__ = ["SCHEMA", "MeshSpec", "Scene", "SceneError", "key_table", "load_scene", "parse_scene",
            "read_toml", "scene_problems", "with_changes", "with_overrides"]
 
 
@@ -271,72 +265,25 @@ def _validated(data: Mapping[str, Any], base: Path) -> tuple[list[str], dict[str
     values = _sections(data, problems)
     _resolve_paths(values, base, problems)
     for rule in RULES:
-        problems += [p for p in rule.check(values) if p not in problems]
+        problems += [p for p in rule.check(values)
+                     if p not in problems and not _named_already(p, problems)]
     return problems, _canonical(values)
 
 
-def _vec(v: Sequence[float]) -> tuple[float, float, float]:
-    return (float(v[0]), float(v[1]), float(v[2]))
+def _named_already(problem: str, problems: list[str]) -> bool:
+    """A key reported missing by a rule whose given value was reported already (no follow-on)."""
+    key, missing, _ = problem.partition(" is missing")
+    return bool(missing) and any(p.startswith(f"{key} ") for p in problems)
 
 
-def _mesh_spec(m: dict[str, Any]) -> MeshSpec:
-    if "file" in m:
-        return MeshSpec(file=Path(m["file"]), resolution=m.get("resolution"))
-    return MeshSpec(generator=m["generator"], size=_vec(m["size"]), resolution=m["resolution"])
-
-
-def _dirichlet(d: dict[str, Any]) -> Dirichlet:
-    if "rotation" in d:
-        r = d["rotation"]
-        return Dirichlet(d["group"], (0.0, 0.0, 0.0), (0, 1, 2), d["ramp"],
-                         Rotation(_vec(r["axis"]), _vec(r["center"]), r["rate"]))
-    comps = tuple(COMPONENTS.index(c) for c in d["components"])
-    return Dirichlet(d["group"], tuple(d["displacement"]), comps, d["ramp"])
-
-
-def _initial(i: dict[str, Any]) -> dict[str, Any]:
-    reflect = i.get("reflect")
-    return {
-        "initial_velocity": _vec(i["velocity"]) if "velocity" in i else None,
-        "initial_spin": (_vec(i["angular_velocity"]), _vec(i["center"]))
-        if "angular_velocity" in i else None,
-        "initial_reflection": Reflection(_vec(reflect["point"]), _vec(reflect["normal"]))
-        if reflect else None,
-    }
-
-
-def _material_spec(m: dict[str, Any]) -> MaterialSpec:
-    own = [p.name for p in MATERIALS[m["model"]].PARAMETERS]
-    return MaterialSpec(m["model"], m["density"], {k: m[k] for k in own})
-
-
-def _contact_spec(c: dict[str, Any]) -> ContactSpec:
-    return ContactSpec(c.get("distance"), c.get("stiffness", 0.0),
-                       c.get("friction_velocity", 1e-3), tuple(c.get("groups", ())))
+def _defaults(section: str) -> dict[str, Any]:
+    """The default table of ``section`` (its keys' defaults, as a file without it gets)."""
+    return convert_table(SECTIONS[section].keys, {}, section)
 
 
 def _build(values: dict[str, Any], path: Path | None) -> Scene:
     """The typed :class:`Scene` of canonical, valid ``values``."""
-    t, out = values["time"], values["output"]
-    return Scene(
-        path=path,
-        mesh=_mesh_spec(values["mesh"]),
-        material=_material_spec(values["material"]),
-        discretization=Discretization(**values["discretization"]),
-        time=TimeSpec(t["integrator"], t["dt"], t["steps"], t["max_cutbacks"]),
-        gravity=_vec(values["gravity"]["acceleration"]) if "gravity" in values else None,
-        dirichlet=tuple(_dirichlet(d) for d in values.get("dirichlet", [])),
-        traction=tuple(Traction(t["group"], _vec(t["value"]))
-                       for t in values.get("traction", [])),
-        **_initial(values.get("initial", {})),
-        output=OutputSpec(out["every"], out["xdmf"], {k: _vec(v) for k, v in
-                                                      out["probes"].items()}),
-        solver=SolverSpec(**values["solver"]) if "solver" in values else SolverSpec(),
-        obstacles=tuple(make_obstacle(ob) for ob in values.get("obstacle", [])),
-        contact=_contact_spec(values.get("contact", {})),
-        damping=DampingSpec(**values["damping"]) if "damping" in values else None,
-        values=values,
-    )
+    return Scene(path, values, _defaults)
 
 
 def parse_scene(data: Mapping[str, Any], base: Path, path: Path | None = None) -> Scene:
@@ -374,18 +321,16 @@ def scene_problems(data: Mapping[str, Any], base: Path) -> tuple[list[str], dict
 
     parts: dict[str, Any] = {}
     if "mesh" in values and not named("mesh"):
-        parts["mesh"] = _mesh_spec(values["mesh"])
+        parts["mesh"] = mesh_spec(values["mesh"])
     if not named("dirichlet"):
-        parts["dirichlet"] = tuple(_dirichlet(d) for d in values.get("dirichlet", []))
+        parts["dirichlet"] = tuple(dirichlet_spec(d) for d in values.get("dirichlet", []))
     if not named("traction"):
-        parts["traction"] = tuple(Traction(t["group"], _vec(t["value"]))
-                                  for t in values.get("traction", []))
+        parts["traction"] = tuple(traction_spec(t) for t in values.get("traction", []))
     if values.get("obstacle") and not named("obstacle") and not named("contact"):
         parts["obstacles"] = tuple(make_obstacle(ob) for ob in values["obstacle"])
-        parts["contact"] = _contact_spec(values.get("contact", {}))
+        parts["contact"] = contact_spec(values.get("contact") or _defaults("contact"))
     if "output" in values and not named("output"):
-        parts["output"] = OutputSpec(probes={k: _vec(v) for k, v in
-                                             values["output"]["probes"].items()})
+        parts["output"] = output_spec(values["output"])
     return problems, parts
 
 

@@ -1,18 +1,27 @@
-"""The typed, validated scene: frozen records the builders read (made by :mod:`solver.scene`)."""
+"""The typed, validated scene: frozen records the builders read (made by :mod:`solver.scene`).
+
+A :class:`Scene` is its canonical values (the TOML-like dict ``summary.json`` echoes) and the
+typed parts computed from them, once, when it is made: the parts cannot be replaced on their
+own (``dataclasses.replace(scene, time=...)`` is refused), so the echo is never stale. Every
+default comes from the schema (:data:`solver.scene.SCHEMA`), which fills it into the values or,
+for a section the file does not have, gives its default table (``defaults``).
+"""
 
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 from solver.materials import make_material, small_strain_moduli
-from solver.obstacles import Obstacle
+from solver.obstacles import Obstacle, make_obstacle
 
 __all__ = ["ContactSpec", "DampingSpec", "Dirichlet", "Discretization", "MaterialSpec",
            "MeshSpec", "OutputSpec", "Reflection", "Rotation", "Scene", "SolverSpec",
-           "TimeSpec", "Traction"]
+           "TimeSpec", "Traction", "contact_spec", "dirichlet_spec", "mesh_spec", "output_spec",
+           "traction_spec", "typed_parts"]
 
 
 
@@ -22,8 +31,8 @@ class MeshSpec:
 
     file: Path | None = None
     generator: str | None = None
-    size: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    resolution: float | None = 0.1
+    size: tuple[float, float, float] | None = None
+    resolution: float | None = None
     """The element size of the generator or of a ``.geo`` file (``None``: the file's own)."""
 
 
@@ -58,11 +67,11 @@ class MaterialSpec:
 class Discretization:
     """FEM space and mass matrix choices."""
 
-    method: str = "fem"
-    degree: int = 1
-    mass: str = "consistent"
-    quadrature_degree: int | None = None
-    spring_damping: float = 0.0
+    method: str
+    degree: int
+    mass: str
+    quadrature_degree: int | None
+    spring_damping: float
     """Dashpot coefficient along the springs of the mass-spring model (N s/m)."""
 
 
@@ -73,7 +82,7 @@ class TimeSpec:
     integrator: str
     dt: float
     steps: int
-    max_cutbacks: int = 8
+    max_cutbacks: int
 
     @property
     def end(self) -> float:
@@ -100,8 +109,8 @@ class Dirichlet:
 
     group: str
     displacement: tuple[float, ...]
-    components: tuple[int, ...] = (0, 1, 2)
-    ramp: float = 0.0
+    components: tuple[int, ...]
+    ramp: float
     rotation: Rotation | None = None
 
 
@@ -125,17 +134,17 @@ class Traction:
 class OutputSpec:
     """What to write: XDMF every ``every`` steps and the probe points."""
 
-    every: int = 1
-    xdmf: bool = True
-    probes: dict[str, tuple[float, float, float]] = field(default_factory=dict)
+    every: int
+    xdmf: bool
+    probes: dict[str, tuple[float, float, float]]
 
 
 @dataclass(frozen=True)
 class SolverSpec:
     """A named PETSc option set plus raw options (raw options win)."""
 
-    preset: str = "auto"
-    options: dict[str, str] = field(default_factory=dict)
+    preset: str
+    options: dict[str, str]
 
 
 @dataclass(frozen=True)
@@ -146,46 +155,147 @@ class ContactSpec:
     automatic rule; ``groups = ()``: the whole boundary.
     """
 
-    distance: float | None = None
-    stiffness: float = 0.0
-    friction_velocity: float = 1e-3
-    groups: tuple[str, ...] = ()
+    distance: float | None
+    stiffness: float
+    friction_velocity: float
+    groups: tuple[str, ...]
 
 
 @dataclass(frozen=True)
 class DampingSpec:
     """``[damping]``: Rayleigh ``alpha`` (1/s, mass) and ``beta`` (s, stiffness)."""
 
-    mass: float = 0.0
-    stiffness: float = 0.0
+    mass: float
+    stiffness: float
+
+
+Defaults = Callable[[str], dict[str, Any]]
+"""The default table of a section the file does not have (from the schema)."""
 
 
 @dataclass(frozen=True)
 class Scene:
-    """A complete, validated scene (make changed copies with :func:`with_changes`)."""
+    """A complete, validated scene (make changed copies with :func:`solver.scene.with_changes`).
+
+    Attributes:
+        path: the scene file, if any.
+        values: the canonical TOML-like form, defaults filled in (read it through
+            :meth:`to_dict`).
+        defaults: the schema's default table of a section (for absent sections).
+        initial_spin: ``(omega, center)``: an initial rigid rotation ``v += omega x (X - c)``.
+
+    The other attributes are the typed parts, computed from ``values``.
+    """
 
     path: Path | None
-    mesh: MeshSpec
-    material: MaterialSpec
-    discretization: Discretization
-    time: TimeSpec
-    gravity: tuple[float, float, float] | None = None
-    dirichlet: tuple[Dirichlet, ...] = ()
-    traction: tuple[Traction, ...] = ()
-    initial_velocity: tuple[float, float, float] | None = None
-    initial_spin: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
-    """``(omega, center)``: an initial rigid rotation ``v += omega x (X - center)``."""
-    initial_reflection: Reflection | None = None
-    output: OutputSpec = field(default_factory=OutputSpec)
-    solver: SolverSpec = field(default_factory=SolverSpec)
-    obstacles: tuple[Obstacle, ...] = ()
-    contact: ContactSpec = field(default_factory=ContactSpec)
-    damping: DampingSpec | None = None
-    values: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
-    """The validated TOML-like form, defaults filled in (read it through :meth:`to_dict`)."""
+    values: dict[str, Any] = field(repr=False)
+    defaults: Defaults = field(repr=False, compare=False)
+    mesh: MeshSpec = field(init=False, compare=False)
+    material: MaterialSpec = field(init=False, compare=False)
+    discretization: Discretization = field(init=False, compare=False)
+    time: TimeSpec = field(init=False, compare=False)
+    gravity: tuple[float, float, float] | None = field(init=False, compare=False)
+    dirichlet: tuple[Dirichlet, ...] = field(init=False, compare=False)
+    traction: tuple[Traction, ...] = field(init=False, compare=False)
+    initial_velocity: tuple[float, float, float] | None = field(init=False, compare=False)
+    initial_spin: tuple[tuple[float, float, float], tuple[float, float, float]] | None = \
+        field(init=False, compare=False)
+    initial_reflection: Reflection | None = field(init=False, compare=False)
+    output: OutputSpec = field(init=False, compare=False)
+    solver: SolverSpec = field(init=False, compare=False)
+    obstacles: tuple[Obstacle, ...] = field(init=False, compare=False)
+    contact: ContactSpec = field(init=False, compare=False)
+    damping: DampingSpec | None = field(init=False, compare=False)
+
+    def __post_init__(self) -> None:
+        for name, part in typed_parts(self.values, self.defaults).items():
+            object.__setattr__(self, name, part)
 
     def to_dict(self) -> dict[str, Any]:
         """Return the scene as a TOML-like dict that :func:`parse_scene` turns back into it."""
         return copy.deepcopy(self.values)
 
 
+COMPONENTS = ("x", "y", "z")
+
+
+def _vec(v: Sequence[float]) -> tuple[float, float, float]:
+    return (float(v[0]), float(v[1]), float(v[2]))
+
+
+def mesh_spec(m: dict[str, Any]) -> MeshSpec:
+    """The ``[mesh]`` spec of canonical values."""
+    if "file" in m:
+        return MeshSpec(file=Path(m["file"]), resolution=m.get("resolution"))
+    return MeshSpec(generator=m["generator"], size=_vec(m["size"]), resolution=m["resolution"])
+
+
+def dirichlet_spec(d: dict[str, Any]) -> Dirichlet:
+    """One ``[[dirichlet]]`` spec of canonical values."""
+    if "rotation" in d:
+        r = d["rotation"]
+        return Dirichlet(d["group"], (0.0, 0.0, 0.0), (0, 1, 2), d["ramp"],
+                         Rotation(_vec(r["axis"]), _vec(r["center"]), r["rate"]))
+    comps = tuple(COMPONENTS.index(c) for c in d["components"])
+    return Dirichlet(d["group"], tuple(d["displacement"]), comps, d["ramp"])
+
+
+def traction_spec(t: dict[str, Any]) -> Traction:
+    """One ``[[traction]]`` spec."""
+    return Traction(t["group"], _vec(t["value"]))
+
+
+def contact_spec(c: dict[str, Any]) -> ContactSpec:
+    """The ``[contact]`` spec of its full table."""
+    return ContactSpec(c.get("distance"), c["stiffness"], c["friction_velocity"],
+                       tuple(c.get("groups", ())))
+
+
+def output_spec(o: dict[str, Any]) -> OutputSpec:
+    """The ``[output]`` spec of its full table."""
+    return OutputSpec(o["every"], o["xdmf"], {k: _vec(v) for k, v in o["probes"].items()})
+
+
+def _initial(i: dict[str, Any]) -> dict[str, Any]:
+    reflect = i.get("reflect")
+    return {
+        "initial_velocity": _vec(i["velocity"]) if "velocity" in i else None,
+        "initial_spin": (_vec(i["angular_velocity"]), _vec(i["center"]))
+        if "angular_velocity" in i else None,
+        "initial_reflection": Reflection(_vec(reflect["point"]), _vec(reflect["normal"]))
+        if reflect else None,
+    }
+
+
+def _material_spec(m: dict[str, Any]) -> MaterialSpec:
+    from solver.materials import MATERIALS
+
+    own = [p.name for p in MATERIALS[m["model"]].PARAMETERS]
+    return MaterialSpec(m["model"], m["density"], {k: m[k] for k in own})
+
+
+def _spec(cls: type[Any], table: dict[str, Any]) -> Any:
+    """The spec ``cls`` whose fields are the keys of ``table`` (absent ones: ``None``)."""
+    return cls(**{f.name: table.get(f.name) for f in fields(cls)})
+
+
+def typed_parts(values: dict[str, Any], defaults: Defaults) -> dict[str, Any]:
+    """The typed parts of canonical, valid ``values`` by :class:`Scene` attribute."""
+    def table(name: str) -> dict[str, Any]:
+        return values[name] if name in values else defaults(name)
+
+    return {
+        "mesh": mesh_spec(values["mesh"]),
+        "material": _material_spec(values["material"]),
+        "discretization": _spec(Discretization, values["discretization"]),
+        "time": _spec(TimeSpec, values["time"]),
+        "gravity": _vec(values["gravity"]["acceleration"]) if "gravity" in values else None,
+        "dirichlet": tuple(dirichlet_spec(d) for d in values.get("dirichlet", [])),
+        "traction": tuple(traction_spec(t) for t in values.get("traction", [])),
+        **_initial(values.get("initial", {})),
+        "output": output_spec(values["output"]),
+        "solver": _spec(SolverSpec, table("solver")),
+        "obstacles": tuple(make_obstacle(ob) for ob in values.get("obstacle", [])),
+        "contact": contact_spec(table("contact")),
+        "damping": _spec(DampingSpec, values["damping"]) if "damping" in values else None,
+    }

@@ -12,6 +12,7 @@ Nothing non-finite is ever written to the XDMF file.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 import uuid
 from dataclasses import dataclass, field
@@ -100,27 +101,16 @@ class RunOptions:
 
 
 def run(scene: Scene, out: str | Path, comm: MPI.Comm = MPI.COMM_WORLD,
-        petsc_options: dict[str, str] | None = None, merit: str = "energy", log: bool = False,
-        checkpoint_every: int = 0, restart: str | Path | None = None,
-        progress: bool = False, trust_scene: bool = False,
-        overwrite: bool = True, max_cells: int = meshes.MAX_CELLS,
-        handle_signals: bool = False) -> RunResult:
+        options: RunOptions | None = None, **changes: Any) -> RunResult:
     """Run ``scene`` and write its outputs to the folder ``out``.
 
     Args:
         scene: a validated scene.
         out: the output folder (created).
         comm: the MPI communicator.
-        petsc_options: see :class:`RunOptions`.
-        merit: see :class:`RunOptions`.
-        log: see :class:`RunOptions`.
-        checkpoint_every: see :class:`RunOptions`.
-        restart: see :class:`RunOptions`.
-        progress: see :class:`RunOptions`.
-        trust_scene: see :class:`RunOptions`.
-        overwrite: see :class:`RunOptions`.
-        max_cells: see :class:`RunOptions`.
-        handle_signals: see :class:`RunOptions`.
+        options: how to run (default :class:`RunOptions`).
+        **changes: fields of :class:`RunOptions` that replace those of ``options``, e.g.
+            ``run(scene, out, checkpoint_every=4)``.
 
     Returns:
         The :class:`RunResult`, on every rank.
@@ -128,19 +118,22 @@ def run(scene: Scene, out: str | Path, comm: MPI.Comm = MPI.COMM_WORLD,
     Raises:
         RestartError: for a checkpoint that does not fit.
         ValueError: for options the scene's model cannot use.
+        TypeError: for a change that is not a field of :class:`RunOptions`.
     """
-    opts = RunOptions(dict(petsc_options or {}), merit, log, checkpoint_every, restart, progress,
-                      trust_scene, overwrite, max_cells, handle_signals)
-    if checkpoint_every < 0:
-        raise ValueError(f"--checkpoint-every must be >= 0, got {checkpoint_every}")
-    if scene.discretization.method == "mass-spring" and (opts.petsc_options or merit != "energy"):
+    opts = dataclasses.replace(options or RunOptions(), **changes)
+    opts = dataclasses.replace(opts, petsc_options=dict(opts.petsc_options or {}))
+    if opts.checkpoint_every < 0:
+        raise ValueError(f"--checkpoint-every must be >= 0, got {opts.checkpoint_every}")
+    if scene.discretization.method == "mass-spring" and (opts.petsc_options or
+                                                         opts.merit != "energy"):
         raise ValueError("PETSc solver options and --merit do not apply to the mass-spring "
                          "model (it has its own Newton solver)")
+    restart = opts.restart
     continues = restart is not None and Path(restart).resolve() == Path(out).resolve()
     out = prepare_directory(out, comm, keep=True)  # exists, writable: the lock file goes there
     lock = DirectoryLock(out, comm)
     try:
-        prepare_directory(out, comm, overwrite=overwrite, keep=continues)
+        prepare_directory(out, comm, overwrite=opts.overwrite, keep=continues)
         if scene.discretization.method != "mass-spring":
             return _Run(scene, out, comm, opts, comm.size).execute()
         return on_rank0(comm, lambda: _Run(scene, out, MPI.COMM_SELF, opts,

@@ -5,7 +5,14 @@ from __future__ import annotations
 import pytest
 from conftest import ROOT, beam_scene, make_scene
 
-from solver.scene import SceneError, load_scene, parse_scene, with_changes, with_overrides
+from solver.scene import (
+    SceneError,
+    load_scene,
+    parse_scene,
+    scene_problems,
+    with_changes,
+    with_overrides,
+)
 
 
 def parse(data):
@@ -172,3 +179,37 @@ def test_parameters_of_another_model_are_one_line(material, message):
     with pytest.raises(SceneError) as err:
         make_scene(material=material)
     assert message in str(err.value) and "\n" not in str(err.value)
+
+
+def test_no_change_of_a_scene_leaves_its_echo_stale():
+    import dataclasses
+
+    scene = make_scene()
+    with pytest.raises(ValueError, match="time"):
+        dataclasses.replace(scene, time=None)  # a part alone cannot be replaced
+    values = scene.to_dict()
+    values["time"]["steps"] = 3
+    changed = dataclasses.replace(scene, values=values)
+    assert changed.time.steps == 3 == changed.to_dict()["time"]["steps"]
+    assert with_changes(scene, {"time.steps": 4}).time.steps == 4
+    assert scene.time.steps != 3, "the original is unchanged"
+
+
+def test_defaults_come_from_the_schema_for_absent_sections():
+    from solver.scene import SECTIONS
+
+    scene = make_scene()
+    friction_velocity = next(k.default for k in SECTIONS["contact"].keys
+                             if k.name == "friction_velocity")
+    assert "contact" not in scene.to_dict() and scene.contact.friction_velocity == \
+        friction_velocity
+    assert scene.solver.preset == next(k.default for k in SECTIONS["solver"].keys
+                                       if k.name == "preset")
+
+
+def test_a_bad_parameter_is_not_also_reported_missing():
+    data = beam_scene(material={"model": "neo-hookean", "youngs_modulus": 1e5,
+                                "poisson_ratio": 0.7, "density": 1.0})
+    problems, _ = scene_problems(data, ROOT)
+    assert [p for p in problems if "poisson_ratio" in p] == [
+        "material.poisson_ratio must be in (-1, 0.5), got 0.7"]
