@@ -55,15 +55,13 @@ def orders(remainders: list[float]) -> list[float]:
             for i in range(len(remainders) - 1)]
 
 
-@pytest.mark.parametrize("degree", [1, 2])
-@pytest.mark.parametrize("model", list(MATERIALS))
-def test_taylor_residual_and_jacobian(model, degree):
-    p = build(model, degree)
-    x = random_vec(p, 0.002, 1)  # small enough that no element inverts (J > 0)
-    p.apply_dirichlet(x)
-    p.begin_step(0.0, load_factor=1.0, weight=3600.0, predictor=random_vec(p, 0.01, 2))
-    d = random_vec(p, 0.002, 3)
+def taylor_remainders(p: Problem, x: PETSc.Vec, d: PETSc.Vec) -> tuple[float, float, PETSc.Vec,
+                                                                        list[float], list[float]]:
+    """``g(x)``, ``dg.d``, ``J d`` and the remainders of ``g`` and ``dg`` along ``x + eps d``.
 
+    ``|g(x + eps d) - g - eps dg.d|`` and ``|dg(x + eps d) - dg - eps J d|`` fall like
+    ``eps^2`` when the gradient and the Hessian are those of ``g``.
+    """
     g0 = p.objective(None, x)
     F0 = p.new_vector()
     p.residual(None, x, F0)
@@ -71,7 +69,6 @@ def test_taylor_residual_and_jacobian(model, degree):
     p.jacobian(None, x, p.J, p.J)
     Jd = p.new_vector()
     p.J.mult(d, Jd)
-
     r_obj, r_res = [], []
     xe, Fe = p.new_vector(), p.new_vector()
     for eps in EPS:
@@ -81,6 +78,18 @@ def test_taylor_residual_and_jacobian(model, degree):
         Fe.axpy(-1.0, F0)
         Fe.axpy(-eps, Jd)
         r_res.append(Fe.norm())
+    return g0, slope, Jd, r_obj, r_res
+
+
+@pytest.mark.parametrize("degree", [1, 2])
+@pytest.mark.parametrize("model", list(MATERIALS))
+def test_taylor_residual_and_jacobian(model, degree):
+    p = build(model, degree)
+    x = random_vec(p, 0.002, 1)  # small enough that no element inverts (J > 0)
+    p.apply_dirichlet(x)
+    p.begin_step(0.0, load_factor=1.0, weight=3600.0, predictor=random_vec(p, 0.01, 2))
+    d = random_vec(p, 0.002, 3)
+    g0, slope, Jd, r_obj, r_res = taylor_remainders(p, x, d)
 
     assert np.isfinite(g0) and abs(slope) > 0.0
     o_obj = orders(r_obj)

@@ -13,7 +13,7 @@ from petsc4py import PETSc
 import numpy as np
 import pytest
 from conftest import make_problem, make_scene
-from test_problem import EPS, orders, random_vec
+from test_problem import orders, random_vec, taylor_remainders
 
 from solver.terms import EnergyTerm, Step, Terms
 
@@ -114,19 +114,6 @@ def test_a_new_term_joins_the_potential_with_consistent_derivatives(degree):
     assert p.terms(x)["tether"] == pytest.approx(expected, rel=1e-12)
     assert p.objective(None, x) == pytest.approx(before + expected, rel=1e-12)
 
-    d = random_vec(p, 0.002, 3)
-    F0, Fe, Jd, xe = p.new_vector(), p.new_vector(), p.new_vector(), p.new_vector()
-    p.residual(None, x, F0)
-    p.jacobian(None, x, p.J, p.J)
-    p.J.mult(d, Jd)
-    g0, slope = p.objective(None, x), F0.dot(d)
-    r_obj, r_res = [], []
-    for eps in EPS:
-        xe.waxpy(eps, d, x)
-        r_obj.append(abs(p.objective(None, xe) - g0 - eps * slope))
-        p.residual(None, xe, Fe)
-        Fe.axpy(-1.0, F0)
-        Fe.axpy(-eps, Jd)
-        r_res.append(Fe.norm())
+    _, _, _, r_obj, r_res = taylor_remainders(p, x, random_vec(p, 0.002, 3))
     assert min(orders(r_obj)) > 1.9, f"objective remainder orders {orders(r_obj)}"
     assert min(orders(r_res)) > 1.9, f"residual remainder orders {orders(r_res)}"
