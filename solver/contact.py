@@ -33,13 +33,20 @@ every point and obstacle (linear in the step for a plane, a quadratic for a sphe
 iterate is strictly outside every obstacle and ``B`` is finite wherever the search looks.
 
 Obstacles move rigidly, ``position = start + velocity t``; within a step's minimisation they
-stand at the step's end time. :class:`FemContact` is the FEM's :class:`solver.terms.Term`.
+stand at the step's end time.
+
+The parts are separate :class:`solver.terms.Term` objects over the positions ``(n, 3)`` of the
+contact points (:class:`ContactPoints`): :class:`Barrier` (``B``), :class:`Friction` (``D``),
+:class:`ContactFilter` (the step filter and the push-out of a first iterate) and
+:class:`ContactOutputs` (the ``steps.csv`` columns); gradients add into ``(n, 3)`` arrays,
+Hessians into ``(n, 3, 3)`` blocks. :func:`contact_parts` makes the list a scene needs; the FEM
+(:mod:`solver.contact_terms`) and the mass-spring model (:mod:`solver.spring_terms`) carry it
+to their own unknowns.
 """
 
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -49,22 +56,24 @@ from mpi4py import MPI
 import numpy as np
 
 from solver.obstacles import Obstacle, describe
-from solver.terms import EnergyTerm, Step
+from solver.terms import EnergyTerm, Step, Term
 
 __all__ = [
     "CONTACT_COLUMNS",
     "DEFAULT_DISTANCE_FRACTION",
     "FILTER_KEEP",
     "PUSH_OUT",
+    "Barrier",
+    "ContactFilter",
+    "ContactOutputs",
+    "ContactPoints",
     "ContactSettings",
-    "FemContact",
-    "PointContact",
+    "Friction",
     "StartsInside",
     "barrier",
-    "contact_problems",
+    "contact_parts",
     "mollifier",
     "settings_for",
-    "surface_weights",
 ]
 
 FILTER_KEEP = 0.1
@@ -154,15 +163,13 @@ class StartsInside(ValueError):
     """A contact point lies inside an obstacle at the start of the run."""
 
 
-# -- the contact of a set of points -----------------------------------------------------------
+# -- the parts over a set of points -------------------------------------------------------------
 
 
-class PointContact:
-    """Barrier, friction and step filter of weighted points against rigid obstacles.
+class ContactPoints:
+    """Weighted points against rigid obstacles, and the step's times (shared by the parts).
 
-    Value, gradient (``(n, 3)``) and Hessian blocks (``(n, 3, 3)``, positive semi-definite)
-    of ``B + D`` for the points this process owns; sums, minima and forces are reduced over
-    ``comm`` (each point is owned by one process).
+    Sums, minima and forces are reduced over ``comm`` (each point is owned by one process).
 
     Args:
         X: reference positions, shape ``(n, 3)``.
@@ -177,24 +184,9 @@ class PointContact:
         self.X, self.A = np.asarray(X, dtype=float).reshape(-1, 3), np.asarray(weights, float)
         self.obstacles, self.settings, self.comm = tuple(obstacles), settings, comm
         self.t, self.h = 0.0, 1.0
-        n = len(self.X)
-        self._lagged = [(np.zeros(n), np.zeros((n, 3, 3)), np.zeros((n, 3)))
-                        for _ in self.obstacles]
-        self.points = int(comm.allreduce(n, op=MPI.SUM))
-
-    # -- per step -----------------------------------------------------------------------------
-
-    def begin_step(self, t: float, h: float, x_start: np.ndarray) -> None:
-        """Fix the step ending at ``t`` (size ``h``): friction lagged at ``x_start``, ``t - h``."""
-        self.t, self.h = t, h
-        s = self.settings
-        self._lagged = []
-        for ob in self.obstacles:
-            d, n, _ = ob.distance(x_start, t - h)
-            _, b1, _ = barrier(np.maximum(d, 1e-300), s.distance)
-            lam = -s.stiffness * self.A * b1 if ob.friction > 0 else np.zeros(len(d))
-            P = np.eye(3)[None] - n[:, :, None] * n[:, None, :]
-            self._lagged.append((lam, P, x_start - h * np.asarray(ob.velocity)))
+        self.points = int(comm.allreduce(len(self.X), op=MPI.SUM))
+        self.seconds = 0.0
+        """Wall time spent in the parts' values, gradients and Hessians (the FEM counts it)."""
 
     def check_outside(self, x: np.ndarray, t: float = 0.0) -> None:
         """Raise :class:`StartsInside` naming the obstacle and the first point not outside it."""
@@ -209,256 +201,191 @@ class PointContact:
                     f"obstacle[{k}] ({ob.shape}): the body starts inside it, e.g. at the point "
                     f"({where[0]:.6g}, {where[1]:.6g}, {where[2]:.6g})")
 
-    # -- the energy ---------------------------------------------------------------------------
+    def total(self, local: float) -> float:
+        """``local`` summed over the ranks."""
+        return float(self.comm.allreduce(local, op=MPI.SUM))
 
-    def _local_terms(self, x: np.ndarray) -> tuple[float, float]:
-        s, barrier_sum, friction_sum = self.settings, 0.0, 0.0
-        for ob, (lam, P, base) in zip(self.obstacles, self._lagged, strict=True):
-            d, _, _ = ob.distance(x, self.t)
-            b, _, _ = barrier(d, s.distance)
-            barrier_sum += float(s.stiffness * self.A @ b) if len(b) else 0.0
-            if ob.friction > 0:
-                y = np.linalg.norm(np.einsum("nij,nj->ni", P, x - base), axis=1)
-                f0, _, _ = mollifier(y, s.friction_velocity * self.h)
-                friction_sum += float(ob.friction * lam @ f0)
-        return barrier_sum, friction_sum
+
+class Barrier(EnergyTerm):
+    """``B(x) = kappa sum_i A_i sum_o b(d_io)``: infinite inside an obstacle."""
+
+    can_be_infinite = True
+
+    def __init__(self, points: ContactPoints):
+        self.p = points
+
+    def begin_step(self, step: Step) -> None:
+        """The obstacles stand at the step's end time ``t``."""
+        self.p.t, self.p.h = step.t, step.h
 
     def terms(self, x: np.ndarray) -> dict[str, float]:
-        """Return ``{"contact": B(x), "friction": D(x)}`` (reduced; ``+inf`` inside)."""
-        local = self._local_terms(x)
-        total = self.comm.allreduce(np.array(local), op=MPI.SUM)
-        out = {"contact": float(total[0])}
-        if any(ob.friction > 0 for ob in self.obstacles):
-            out["friction"] = float(total[1])
-        return out
+        """``{"contact": B(x)}`` (reduced; ``+inf`` inside)."""
+        p, s, local = self.p, self.p.settings, 0.0
+        for ob in p.obstacles:
+            b, _, _ = barrier(ob.distance(x, p.t)[0], s.distance)
+            local += float(s.stiffness * p.A @ b) if len(b) else 0.0
+        return {"contact": p.total(local)}
 
-    def gradient(self, x: np.ndarray) -> np.ndarray:
-        """Return ``d(B + D)/dx`` at the local points, shape ``(n, 3)``."""
-        s, g = self.settings, np.zeros_like(x)
-        for ob, (lam, P, base) in zip(self.obstacles, self._lagged, strict=True):
-            d, n, _ = ob.distance(x, self.t)
-            _, b1, _ = barrier(d, s.distance)
-            g += (s.stiffness * self.A * b1)[:, None] * n
+    def add_gradient(self, x: np.ndarray, g: np.ndarray) -> None:
+        """``g += kappa A b'(d) n`` per obstacle."""
+        p, s = self.p, self.p.settings
+        for ob in p.obstacles:
+            d, n, _ = ob.distance(x, p.t)
+            g += (s.stiffness * p.A * barrier(d, s.distance)[1])[:, None] * n
+
+    def add_hessian(self, x: np.ndarray, H: np.ndarray) -> None:
+        """``H += kappa A b'' n n^T`` (the sphere's negative curvature term dropped: PSD)."""
+        p, s = self.p, self.p.settings
+        for ob in p.obstacles:
+            d, n, _ = ob.distance(x, p.t)
+            b2 = barrier(d, s.distance)[2]
+            H += (s.stiffness * p.A * b2)[:, None, None] * n[:, :, None] * n[:, None, :]
+
+
+class Friction(EnergyTerm):
+    """``D(x) = sum_io mu_o lambda_io f0(|P_io ((x_i - x_i^n) - v_o h)|)``, lagged.
+
+    The normal forces ``lambda`` and the projectors ``P`` are taken at the step's start
+    (:meth:`begin_step`), or at ``x`` by :meth:`update_lagging`.
+    """
+
+    def __init__(self, points: ContactPoints):
+        self.p = points
+        n = len(points.X)
+        self._lagged = [(np.zeros(n), np.zeros((n, 3, 3)), np.zeros((n, 3)))
+                        for _ in points.obstacles]
+        self._x_start = np.zeros((n, 3))
+
+    def begin_step(self, step: Step) -> None:
+        """Friction lagged at the start positions ``step.u_start``, obstacles at ``t - h``."""
+        self._x_start = np.asarray(step.u_start)
+        self._lag(self._x_start, step.t - step.h, step.h)
+
+    def update_lagging(self, x: np.ndarray) -> None:
+        """Normal forces and tangents at ``x``, obstacles at the step's end."""
+        self._lag(x, self.p.t, self.p.h)
+
+    def _lag(self, x: np.ndarray, t: float, h: float) -> None:
+        s = self.p.settings
+        self._lagged = []
+        for ob in self.p.obstacles:
+            d, n, _ = ob.distance(x, t)
+            _, b1, _ = barrier(np.maximum(d, 1e-300), s.distance)
+            lam = -s.stiffness * self.p.A * b1 if ob.friction > 0 else np.zeros(len(d))
+            P = np.eye(3)[None] - n[:, :, None] * n[:, None, :]
+            self._lagged.append((lam, P, self._x_start - h * np.asarray(ob.velocity)))
+
+    def _slips(self, x: np.ndarray) -> Any:
+        """Per obstacle with friction: ``mu``, ``lambda``, ``P``, the slip ``w`` and ``eps``."""
+        eps = self.p.settings.friction_velocity * self.p.h
+        for ob, (lam, P, base) in zip(self.p.obstacles, self._lagged, strict=True):
             if ob.friction > 0:
-                w = np.einsum("nij,nj->ni", P, x - base)
-                _, f1y, _ = mollifier(np.linalg.norm(w, axis=1), s.friction_velocity * self.h)
-                g += (ob.friction * lam * f1y)[:, None] * w
-        return g
+                yield ob.friction, lam, P, np.einsum("nij,nj->ni", P, x - base), eps
 
-    def hessian(self, x: np.ndarray) -> np.ndarray:
-        """Return the 3x3 blocks of the (projected, PSD) Hessian of ``B + D``, ``(n, 3, 3)``.
+    def terms(self, x: np.ndarray) -> dict[str, float]:
+        """``{"friction": D(x)}`` (reduced)."""
+        local = 0.0
+        for mu, lam, _, w, eps in self._slips(x):
+            local += float(mu * lam @ mollifier(np.linalg.norm(w, axis=1), eps)[0])
+        return {"friction": self.p.total(local)}
 
-        Barrier: ``kappa A b'' n n^T`` (the sphere's ``kappa A b' (I - n n^T) / rho`` is
-        negative and dropped, IPC's projection). Friction: ``mu lambda P (f1/y I +
-        (f1' y - f1)/y^3 w w^T) P`` with ``w = P (x - x^n - v h)``, positive semi-definite.
-        """
-        s, H = self.settings, np.zeros((len(x), 3, 3))
-        for ob, (lam, P, base) in zip(self.obstacles, self._lagged, strict=True):
-            d, n, _ = ob.distance(x, self.t)
-            _, _, b2 = barrier(d, s.distance)
-            H += (s.stiffness * self.A * b2)[:, None, None] * n[:, :, None] * n[:, None, :]
-            if ob.friction > 0:
-                w = np.einsum("nij,nj->ni", P, x - base)
-                _, f1y, f2 = mollifier(np.linalg.norm(w, axis=1), s.friction_velocity * self.h)
-                c = ob.friction * lam
-                H += (c * f1y)[:, None, None] * P + (c * f2)[:, None, None] * (
-                    w[:, :, None] * w[:, None, :])
-        return H
+    def add_gradient(self, x: np.ndarray, g: np.ndarray) -> None:
+        """``g += mu lambda f1(y)/y w``."""
+        for mu, lam, _, w, eps in self._slips(x):
+            f1y = mollifier(np.linalg.norm(w, axis=1), eps)[1]
+            g += (mu * lam * f1y)[:, None] * w
 
-    # -- the step filter and the start ----------------------------------------------------------
+    def add_hessian(self, x: np.ndarray, H: np.ndarray) -> None:
+        """``H += mu lambda P (f1/y I + (f1' y - f1)/y^3 w w^T) P``, positive semi-definite."""
+        for mu, lam, P, w, eps in self._slips(x):
+            _, f1y, f2 = mollifier(np.linalg.norm(w, axis=1), eps)
+            c = mu * lam
+            H += (c * f1y)[:, None, None] * P + (c * f2)[:, None, None] * (
+                w[:, :, None] * w[:, None, :])
 
-    def max_fraction(self, x: np.ndarray, dx: np.ndarray) -> float:
+
+class ContactFilter(EnergyTerm):
+    """The step filter, and the push-out of a first iterate inside an obstacle (no energy)."""
+
+    limits_steps = True
+
+    def __init__(self, points: ContactPoints):
+        self.p = points
+
+    def terms(self, x: np.ndarray) -> dict[str, float]:
+        """No energy."""
+        return {}
+
+    def add_gradient(self, x: np.ndarray, g: np.ndarray) -> None:
+        """No energy."""
+
+    def max_step(self, x: np.ndarray, dx: np.ndarray) -> float:
         """The largest ``a <= 1`` with ``d(x + a' dx) >= FILTER_KEEP d(x)`` for all ``a' <= a``."""
         local = 1.0
-        for ob in self.obstacles:
+        for ob in self.p.obstacles:
             if len(x):
-                local = min(local, float(ob.fraction(x, dx, self.t, FILTER_KEEP).min()))
-        return float(self.comm.allreduce(local, op=MPI.MIN))
+                local = min(local, float(ob.fraction(x, dx, self.p.t, FILTER_KEEP).min()))
+        return float(self.p.comm.allreduce(local, op=MPI.MIN))
 
-    def pushed_out(self, x: np.ndarray) -> tuple[np.ndarray, int]:
-        """A copy of ``x`` with every point inside an obstacle moved to ``PUSH_OUT * d_hat``.
+    def repair(self, x: np.ndarray) -> int:
+        """Move every point inside an obstacle to ``PUSH_OUT * d_hat`` (in place; reduced count).
 
-        For the first iterate of a step whose obstacles moved into the body. Returns the new
-        positions and the number of points moved (reduced).
+        For the first iterate of a step whose obstacles moved into the body.
         """
-        x, moved = x.copy(), 0
-        target = PUSH_OUT * self.settings.distance
-        for ob in self.obstacles:
-            d, n, _ = ob.distance(x, self.t)
+        moved, target = 0, PUSH_OUT * self.p.settings.distance
+        for ob in self.p.obstacles:
+            d, n, _ = ob.distance(x, self.p.t)
             inside = d < target * FILTER_KEEP
             x[inside] += (target - d[inside])[:, None] * n[inside]
             moved += int(inside.sum())
-        return x, int(self.comm.allreduce(moved, op=MPI.SUM))
+        return int(self.p.comm.allreduce(moved, op=MPI.SUM))
 
-    # -- outputs --------------------------------------------------------------------------------
+
+class ContactOutputs(EnergyTerm):
+    """The ``steps.csv`` columns: the force of the obstacles on the body and the smallest gap."""
+
+    def __init__(self, points: ContactPoints, energies: Sequence[Term]):
+        self.p, self.energies = points, tuple(energies)
+
+    def terms(self, x: np.ndarray) -> dict[str, float]:
+        """No energy."""
+        return {}
+
+    def add_gradient(self, x: np.ndarray, g: np.ndarray) -> None:
+        """No energy."""
 
     def force(self, x: np.ndarray) -> np.ndarray:
-        """The total force of the obstacles on the body, ``-sum_i d(B + D)/dx_i`` (reduced)."""
-        local = -self.gradient(x).sum(axis=0) if len(x) else np.zeros(3)
-        return np.asarray(self.comm.allreduce(local, op=MPI.SUM))
+        """``-sum_i d(B + D)/dx_i`` (reduced)."""
+        g = np.zeros_like(x)
+        for term in self.energies:
+            term.add_gradient(x, g)
+        local = -g.sum(axis=0) if len(x) else np.zeros(3)
+        return np.asarray(self.p.comm.allreduce(local, op=MPI.SUM))
 
     def min_distance(self, x: np.ndarray) -> float:
         """The smallest gap of any point to any obstacle (reduced)."""
         local = math.inf
-        for ob in self.obstacles:
+        for ob in self.p.obstacles:
             if len(x):
-                local = min(local, float(ob.distance(x, self.t)[0].min()))
-        return float(self.comm.allreduce(local, op=MPI.MIN))
+                local = min(local, float(ob.distance(x, self.p.t)[0].min()))
+        return float(self.p.comm.allreduce(local, op=MPI.MIN))
 
     def columns(self, x: np.ndarray) -> dict[str, float]:
-        """The ``steps.csv`` columns of the state ``x``."""
+        """:data:`CONTACT_COLUMNS` of the positions ``x``."""
         values = [*self.force(x), self.min_distance(x)]
         return {name: float(v) + 0.0 for name, v in zip(CONTACT_COLUMNS, values, strict=True)}
-
-
-# -- the FEM term -----------------------------------------------------------------------------
-
-
-def surface_weights(V: Any, mesh_data: Any, groups: Sequence[str]) -> np.ndarray:
-    """The area ``A_i`` of each owned dof node of ``V`` on the contact surface (0 elsewhere).
-
-    The diagonal of the surface mass ``int phi_i phi_j ds`` over the groups (the whole
-    boundary if none), scaled to the surface's area (HRZ lumping: positive for P2, the row
-    sums for P1).
-    """
-    import dolfinx.fem
-    import dolfinx.fem.petsc
-    import ufl
-
-    mesh = mesh_data.mesh
-    if groups:
-        ds = ufl.Measure("ds", domain=mesh, subdomain_data=mesh_data.facet_tags)
-        tags = []
-        for group in groups:
-            mesh_data.facets(group)  # a MeshError naming the groups if missing
-            tags.append(mesh_data.groups[group][1])
-        measure = ds(tuple(tags))
-    else:
-        measure = ufl.Measure("ds", domain=mesh)
-    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
-    M = dolfinx.fem.petsc.assemble_matrix(dolfinx.fem.form(ufl.inner(u, v) * measure))
-    M.assemble()
-    diagonal = M.getDiagonal().getArray(readonly=True).reshape(-1, 3)[:, 0].copy()
-    M.destroy()
-    one = dolfinx.fem.Constant(mesh, np.float64(1.0))
-    area = mesh.comm.allreduce(dolfinx.fem.assemble_scalar(dolfinx.fem.form(one * measure)),
-                               op=MPI.SUM)
-    total = mesh.comm.allreduce(diagonal.sum(), op=MPI.SUM)
-    return diagonal * (area / total) if total > 0 else diagonal
-
-
-def contact_problems(mesh_data: Any, obstacles: Sequence[Obstacle],
-                     groups: Sequence[str]) -> list[str]:
-    """The problems of a scene's contact on its mesh: unknown groups, a start inside.
-
-    For ``validate``: the P1 contact points are checked as a run checks them.
-    """
-    from solver import _compat
-
-    V = _compat.vector_function_space(mesh_data.mesh, "Lagrange", 1)
-    try:
-        weights = surface_weights(V, mesh_data, groups)
-    except ValueError as err:  # solver.meshes.MeshError, naming the groups
-        return [f"contact.groups: {err}"]
-    settings = ContactSettings(1.0, 1.0, 1.0)
-    term = FemContact(V, weights, obstacles, settings, np.zeros(0, dtype=np.int32))
-    try:
-        term.points.check_outside(term.points.X)
-    except StartsInside as err:
-        return [str(err)]
-    return []
-
-
-class FemContact(EnergyTerm):
-    """The contact term of a FEM problem: :class:`PointContact` on the owned surface nodes.
-
-    A :class:`solver.terms.Term` on the problem's PETSc vectors: undefined inside the
-    obstacles (``repair`` pushes a first iterate out), a step filter, and the ``steps.csv``
-    columns :data:`CONTACT_COLUMNS`; the constrained components of a contact point take no contact
-    force (their rows stay Dirichlet rows).
-
-    Args:
-        V: the displacement space.
-        weights: :func:`surface_weights`.
-        obstacles: the obstacles.
-        settings: the contact settings.
-        constrained_dofs: local indices of the constrained dofs (owned, blocked numbering).
-    """
-
-    def __init__(self, V: Any, weights: np.ndarray, obstacles: Sequence[Obstacle],
-                 settings: ContactSettings, constrained_dofs: np.ndarray):
-        n_owned = V.dofmap.index_map.size_local
-        self.nodes = np.flatnonzero(weights[:n_owned] > 0).astype(np.int32)
-        X = V.tabulate_dof_coordinates()[:n_owned][self.nodes]
-        free = np.ones(3 * n_owned, dtype=bool)
-        free[constrained_dofs] = False
-        self.free = free.reshape(-1, 3)[self.nodes].astype(float)
-        self.points = PointContact(X, weights[self.nodes], obstacles, settings, V.mesh.comm)
-        self.seconds = 0.0
-        """Wall time spent in the contact's values, gradients and Hessians."""
-
-    def positions(self, x: Any) -> np.ndarray:
-        """The current positions ``X + u`` of the contact points of the displacement ``x``."""
-        return self.points.X + x.getArray(readonly=True).reshape(-1, 3)[self.nodes]
-
-    can_be_infinite = True
-    limits_steps = True
-
-    def begin_step(self, step: Step) -> None:
-        """:meth:`PointContact.begin_step` at the step's start displacement."""
-        if step.u_start is not None:
-            self.points.begin_step(step.t, step.h, self.positions(step.u_start))
-
-    def terms(self, x: Any) -> dict[str, float]:
-        """``{"contact": B, "friction": D}``."""
-        t0 = time.perf_counter()
-        out = self.points.terms(self.positions(x))
-        self.seconds += time.perf_counter() - t0
-        return out
-
-    def add_gradient(self, x: Any, b: Any) -> None:
-        """Add ``d(B + D)/dx`` to the free components of the owned entries of ``b``."""
-        t0 = time.perf_counter()
-        rows = b.getArray().reshape(-1, 3)
-        rows[self.nodes] += self.points.gradient(self.positions(x)) * self.free
-        self.seconds += time.perf_counter() - t0
-
-    def add_hessian(self, x: Any, J: Any) -> None:
-        """Add the 3x3 blocks of the contact Hessian (free components only) and assemble."""
-        from petsc4py import PETSc
-
-        t0 = time.perf_counter()
-        H = self.points.hessian(self.positions(x)) * (self.free[:, :, None] * self.free[:, None, :])
-        active = np.flatnonzero(np.abs(H).sum(axis=(1, 2)) > 0)
-        if len(active):
-            idx = self.nodes[active].astype(PETSc.IntType)[:, None]
-            J.setValuesBlockedLocalRCV(idx, idx, H[active].reshape(-1, 9),
-                                       addv=PETSc.InsertMode.ADD_VALUES)
-        J.assemble()
-        self.seconds += time.perf_counter() - t0
-
-    def max_step(self, x: Any, dx: Any) -> float:
-        """:meth:`PointContact.max_fraction` of the direction ``dx``."""
-        step = dx.getArray(readonly=True).reshape(-1, 3)[self.nodes]
-        return self.points.max_fraction(self.positions(x), step)
-
-    def repair(self, x: Any) -> int:
-        """Move the free components of points inside an obstacle out; return how many moved."""
-        from petsc4py import PETSc
-
-        old = self.positions(x)
-        new, moved = self.points.pushed_out(old)
-        if moved:
-            arr = x.getArray(readonly=True).copy()
-            arr.reshape(-1, 3)[self.nodes] += (new - old) * self.free
-            x.setArray(arr)
-        x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
-        return moved
-
-    def columns(self, x: Any) -> dict[str, float]:
-        """The ``steps.csv`` contact columns of the displacement ``x``."""
-        return self.points.columns(self.positions(x))
 
     def column_names(self) -> list[str]:
         """:data:`CONTACT_COLUMNS`."""
         return list(CONTACT_COLUMNS)
+
+
+def contact_parts(points: ContactPoints) -> list[Term]:
+    """The parts a set of points needs, in this order: barrier, friction, filter, outputs.
+
+    Friction only where some obstacle has a friction coefficient.
+    """
+    energies: list[Term] = [Barrier(points)]
+    if any(ob.friction > 0 for ob in points.obstacles):
+        energies.append(Friction(points))
+    return [*energies, ContactFilter(points), ContactOutputs(points, energies)]

@@ -20,7 +20,7 @@ import dolfinx
 import dolfinx.fem
 import numpy as np
 
-from solver import _compat, contact, meshes
+from solver import _compat, contact, contact_terms, meshes
 from solver.auto import StepSolver, make_solver
 from solver.damping import RayleighDamping
 from solver.diagnostics import Diagnostics, all_finite, bounding_box
@@ -39,11 +39,11 @@ class FemModel:
         problem: the incremental potential.
         solver: its nonlinear solver (``None`` for explicit schemes).
         probes: the probe points (``None``: none).
-        contact: the contact term (for its summary and time), if the scene has obstacles.
+        contact: the contact points (for the summary's time), if the scene has obstacles.
     """
 
     def __init__(self, problem: Problem, solver: StepSolver | None = None,
-                 probes: Probes | None = None, contact: contact.FemContact | None = None):
+                 probes: Probes | None = None, contact: contact.ContactPoints | None = None):
         self.problem, self.solver, self.probes = problem, solver, probes
         self.contact = contact
         self.contact_info: dict[str, Any] | None = None
@@ -211,22 +211,23 @@ def build(scene: Any, comm: MPI.Comm, implicit: bool, petsc_options: dict[str, s
                              {**scene.solver.options, **petsc_options}, merit=merit,
                              safeguard=material.requires_positive_j, timer=timer)
     model = FemModel(problem, solver, Probes(mesh_data.mesh, scene.output.probes),
-                     contact=contact_term)
+                     contact=None if contact_term is None else contact_term.points)
     model.contact_info = info
     return model
 
 
 def _contact(spec: Any, youngs_modulus: float, obstacles: Any, mesh_data: meshes.MeshData,
-             problem: Problem) -> tuple[contact.FemContact, dict[str, Any]]:
+             problem: Problem) -> tuple[contact_terms.PointTerms, dict[str, Any]]:
     """The contact term of ``obstacles`` (added to ``problem``) and its summary."""
     mesh = mesh_data.mesh
     settings, info = contact.settings_for(spec, youngs_modulus, obstacles,
                                           bounding_box(mesh.geometry.x, mesh.comm))
     try:
-        weights = contact.surface_weights(problem.V, mesh_data, spec.groups)
+        weights = contact_terms.surface_weights(problem.V, mesh_data, spec.groups)
     except meshes.MeshError as err:
         raise meshes.MeshError(f"contact.groups: {err}") from None
-    term = contact.FemContact(problem.V, weights, obstacles, settings, problem.constrained_dofs)
+    term = contact_terms.fem_contact(problem.V, weights, obstacles, settings,
+                                     problem.constrained_dofs)
     term.points.check_outside(term.points.X)
     problem.add_term(term)
     return term, {**info, "points": term.points.points}

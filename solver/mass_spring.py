@@ -45,9 +45,9 @@ from solver.integrators import State
 from solver.solve_result import CONVERGED_ROUNDOFF, SolveResult
 from solver.spring_terms import (
     DashpotTerm,
-    NodalContact,
     NodalInertia,
     NodalLoad,
+    NodalPoints,
     SpringDamping,
     SpringEnergy,
     Springs,
@@ -148,7 +148,7 @@ class MassSpringModel:
         self.rtol = 1e-9
         self._v = np.zeros(3 * n)
         self.probes: list[tuple[np.ndarray, np.ndarray]] = []
-        self.contact: contact.PointContact | None = None
+        self.contact: contact.ContactPoints | None = None
         self.contact_info: dict[str, Any] | None = None
         self.cells, self.dofs, self.tets = 0, 3 * n, np.zeros((0, 4), dtype=np.int64)
         self.comm = MPI.COMM_SELF
@@ -341,12 +341,12 @@ def _set_contact(model: MassSpringModel, scene: Any, raw: RawMesh) -> None:
     settings, info = contact.settings_for(scene.contact, scene.material.youngs_modulus,
                                           scene.obstacles, bounding_box(model.X, MPI.COMM_SELF))
     nodes = np.flatnonzero(weights > 0)
-    model.contact = contact.PointContact(model.X[nodes], weights[nodes], scene.obstacles,
-                                        settings)
-    model.contact.check_outside(model.contact.X)
-    model.contact_info = {**info, "points": model.contact.points}
+    points = contact.ContactPoints(model.X[nodes], weights[nodes], scene.obstacles, settings)
+    points.check_outside(points.X)
+    model.contact = points
+    model.contact_info = {**info, "points": points.points}
     free = (~model.fixed).reshape(-1, 3)[nodes]
-    model.parts.add(NodalContact(model.contact, model.X, nodes, free))
+    model.parts.add(NodalPoints(points, contact.contact_parts(points), model.X, nodes, free))
 
 
 def _loads_and_constraints(model: MassSpringModel, scene: Any, raw: RawMesh) -> None:

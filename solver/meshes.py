@@ -210,7 +210,7 @@ def check_mesh(parts: dict[str, Any], comm: MPI.Comm = MPI.COMM_WORLD,
         except MeshError as err:
             problems.append(str(err))
     if parts.get("obstacles"):
-        from solver.contact import contact_problems
+        from solver.contact_terms import contact_problems
 
         problems += contact_problems(mesh_data, parts["obstacles"], parts["contact"].groups)
     mesh = mesh_data.mesh

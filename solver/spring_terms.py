@@ -6,8 +6,8 @@ For the nodal displacement ``u`` (flat, ``3 n``) and positions ``x = X + u``:
 * :class:`DashpotTerm`: the dashpots' dissipation potential (:class:`SpringDamping`);
 * :class:`NodalInertia`: ``w/2 sum_i m_i |u_i - y_i|^2``;
 * :class:`NodalLoad`: ``-s f . u``;
-* :class:`NodalContact`: the barrier and friction of :class:`solver.contact.PointContact` at
-  the contact nodes.
+* :class:`NodalPoints`: the contact parts of :mod:`solver.contact` (barrier, friction, filter,
+  outputs) at the contact nodes.
 
 Gradients are added into a flat array, Hessians appended to a list of ``3n x 3n`` SciPy
 matrices (the model sums them).
@@ -15,16 +15,18 @@ matrices (the model sums them).
 
 from __future__ import annotations
 
+import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import scipy.sparse
 
-from solver.contact import PointContact
-from solver.terms import EnergyTerm, Step
+from solver.contact import ContactPoints
+from solver.terms import EnergyTerm, Step, Term, Terms
 
-__all__ = ["DashpotTerm", "NodalContact", "NodalInertia", "NodalLoad", "SpringDamping",
+__all__ = ["DashpotTerm", "NodalInertia", "NodalLoad", "NodalPoints", "SpringDamping",
            "SpringEnergy", "SpringTerm", "Springs"]
 
 
@@ -235,60 +237,76 @@ class DashpotTerm(EnergyTerm):
             H.append(self.damping.hessian(self.h))
 
 
-class NodalContact(EnergyTerm):
-    """:class:`PointContact` at the nodes ``nodes``; ``free``: the unconstrained components."""
+class NodalPoints(EnergyTerm):
+    """Point parts (:mod:`solver.contact`) at the nodes ``nodes`` as one term.
 
-    can_be_infinite = True
-    limits_steps = True
+    ``free``: per point, whether each component is unconstrained (only those are moved by a
+    repair; gradients and Hessians of constrained components are dropped by the model).
+    """
 
-    def __init__(self, contact: PointContact, X: np.ndarray, nodes: np.ndarray,
-                 free: np.ndarray):
-        self.contact, self.X, self.nodes, self.free = contact, X, nodes, free
-        self.n = len(X)
+    def __init__(self, points: ContactPoints, parts: Sequence[Term], X: np.ndarray,
+                 nodes: np.ndarray, free: np.ndarray):
+        self.points, self.parts = points, Terms(parts)
+        self.X, self.nodes, self.free, self.n = X, nodes, free, len(X)
+        self.can_be_infinite = self.parts.can_be_infinite
+        self.limits_steps = self.parts.limits_steps
 
     def _points(self, u: np.ndarray) -> np.ndarray:
         return self.X[self.nodes] + u.reshape(-1, 3)[self.nodes]
 
     def begin_step(self, step: Step) -> None:
-        """Friction lagged at the step's start."""
-        self.contact.begin_step(step.t, step.h,
-                                self._points(step.u_start.getArray(readonly=True)))
+        """The parts' hook, with the start as positions."""
+        start = self._points(step.u_start.getArray(readonly=True))
+        self.parts.begin_step(Step(step.t, step.h, u_start=start))
+
+    def update_lagging(self, u: np.ndarray) -> None:
+        """The parts' lagged quantities at ``u``."""
+        self.parts.update_lagging(self._points(u))
 
     def terms(self, u: np.ndarray) -> dict[str, float]:
-        """``{"contact": B, "friction": D}``."""
-        return self.contact.terms(self._points(u))
+        """The parts' values (``contact``, ``friction``)."""
+        t0 = time.perf_counter()
+        out = self.parts.values(self._points(u))
+        self.points.seconds += time.perf_counter() - t0
+        return out
 
     def add_gradient(self, u: np.ndarray, g: np.ndarray) -> None:
-        """``g += d(B + D)/du`` at the contact nodes."""
-        g.reshape(-1, 3)[self.nodes] += self.contact.gradient(self._points(u))
+        """``g +=`` the parts' gradient at the contact nodes."""
+        t0 = time.perf_counter()
+        local = np.zeros((len(self.nodes), 3))
+        self.parts.add_gradient(self._points(u), local)
+        g.reshape(-1, 3)[self.nodes] += local
+        self.points.seconds += time.perf_counter() - t0
 
     def add_hessian(self, u: np.ndarray, H: list[Any]) -> None:
-        """Append the 3x3 blocks at the contact nodes as a ``3n x 3n`` matrix."""
-        blocks = self.contact.hessian(self._points(u))
+        """Append the parts' 3x3 blocks at the contact nodes as a ``3n x 3n`` matrix."""
+        t0 = time.perf_counter()
+        blocks = np.zeros((len(self.nodes), 3, 3))
+        self.parts.add_hessian(self._points(u), blocks)
         dofs = 3 * self.nodes[:, None] + np.arange(3)[None, :]
         rows = np.repeat(dofs, 3, axis=1).ravel()
         cols = np.tile(dofs, (1, 3)).ravel()
         n3 = 3 * self.n
         H.append(scipy.sparse.coo_matrix((blocks.ravel(), (rows, cols)),
                                          shape=(n3, n3)).tocsr())
+        self.points.seconds += time.perf_counter() - t0
 
     def max_step(self, u: np.ndarray, dx: np.ndarray) -> float:
-        """The filter's fraction of the full (``3n``) step ``dx``."""
-        return self.contact.max_fraction(self._points(u), dx.reshape(-1, 3)[self.nodes])
+        """The parts' fraction of the full (``3n``) step ``dx``."""
+        return self.parts.max_step(self._points(u), dx.reshape(-1, 3)[self.nodes])
 
     def repair(self, u: np.ndarray) -> int:
-        """Push the free components of points inside an obstacle out."""
+        """Move the free components of the points the parts move."""
         old = self._points(u)
-        new, moved = self.contact.pushed_out(old)
+        new = old.copy()
+        moved = self.parts.repair(new)
         u.reshape(-1, 3)[self.nodes] += (new - old) * self.free
         return moved
 
     def columns(self, u: np.ndarray) -> dict[str, float]:
-        """The contact columns of ``u``."""
-        return self.contact.columns(self._points(u))
+        """The parts' columns of ``u``."""
+        return self.parts.columns(self._points(u))
 
     def column_names(self) -> list[str]:
-        """The contact columns."""
-        from solver.contact import CONTACT_COLUMNS
-
-        return list(CONTACT_COLUMNS)
+        """The parts' column names."""
+        return self.parts.column_names()

@@ -17,10 +17,11 @@ import pytest
 from conftest import ROOT, run_cli
 
 from solver import contact
-from solver.contact import PointContact, barrier, mollifier
+from solver.contact import ContactPoints, barrier, contact_parts, mollifier
 from solver.obstacles import Plane, Sphere
 from solver.scene import parse_scene
 from solver.simulation import run
+from solver.terms import Step, Terms
 
 D_HAT = 1e-3
 
@@ -56,12 +57,35 @@ def test_the_friction_mollifier_is_c1_and_its_derivatives_match():
     assert abs(lo[0] - lo[1]) < 1e-9 and abs(hi[0] * eps - 1.0) < 1e-6  # f0 and f1 continuous
 
 
+class PointSum:
+    """The contact parts' value, gradient and Hessian at point positions (one Terms sum)."""
+
+    def __init__(self, points: ContactPoints):
+        self.parts = Terms(contact_parts(points))
+
+    def begin_step(self, t, h, x_start):
+        self.parts.begin_step(Step(t, h, u_start=x_start))
+
+    def terms(self, x):
+        return self.parts.values(x)
+
+    def gradient(self, x):
+        g = np.zeros_like(x)
+        self.parts.add_gradient(x, g)
+        return g
+
+    def hessian(self, x):
+        H = np.zeros((len(x), 3, 3))
+        self.parts.add_hessian(x, H)
+        return H
+
+
 def _points_near(obstacle_list, seed=0):
     rng = np.random.default_rng(seed)
     X = rng.uniform(-0.5, 0.5, (12, 3))
     X[:, 2] = rng.uniform(2e-4, 9e-4, 12)  # within d_hat above z = 0
     settings = contact.ContactSettings(D_HAT, 1e4, 1e-2)
-    pc = PointContact(X, rng.uniform(0.5, 1.5, 12), obstacle_list, settings)
+    pc = PointSum(ContactPoints(X, rng.uniform(0.5, 1.5, 12), obstacle_list, settings))
     x_start = X + rng.normal(scale=1e-5, size=X.shape)
     x_start[:, 2] = np.abs(x_start[:, 2])
     pc.begin_step(0.1, 0.05, x_start)
@@ -89,7 +113,7 @@ def test_the_sphere_hessian_is_the_psd_part_of_the_exact_one():
     sphere = Sphere((0.0, 0.0, -1.0), 1.0)
     X = np.array([[0.0, 0.0, 5e-4], [0.3, 0.1, 0.0]])
     X[1] = np.array([0.0, 0.0, -1.0]) + (1.0 + 4e-4) * np.array([0.6, 0.0, 0.8])
-    pc = PointContact(X, np.ones(2), [sphere], contact.ContactSettings(D_HAT, 1.0, 1e-3))
+    pc = PointSum(ContactPoints(X, np.ones(2), [sphere], contact.ContactSettings(D_HAT, 1.0, 1e-3)))
     pc.begin_step(0.0, 1.0, X)
     H = pc.hessian(X)
     n = (X - [0, 0, -1.0]) / np.linalg.norm(X - [0, 0, -1.0], axis=1)[:, None]
