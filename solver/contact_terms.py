@@ -95,6 +95,8 @@ class PointTerms(EnergyTerm):
         self.nodes, self.free = nodes, free
         self.can_be_infinite = self.parts.can_be_infinite
         self.limits_steps = self.parts.limits_steps
+        self.info: dict[str, Any] = {}
+        """The contact's settings as ``summary.json`` reports them (set by the builder)."""
 
     def positions(self, x: Any) -> np.ndarray:
         """The current positions ``X + u`` of the contact points of the displacement ``x``."""
@@ -163,6 +165,10 @@ class PointTerms(EnergyTerm):
     def column_names(self) -> list[str]:
         """The parts' column names."""
         return self.parts.column_names()
+
+    def summary(self) -> dict[str, Any] | None:
+        """``{"contact": info}``: the settings used (:func:`solver.contact.settings_for`)."""
+        return {"contact": {**self.info, "points": self.points.points}}
 
 
 def fem_contact(V: Any, weights: np.ndarray, obstacles: Sequence[Obstacle],

@@ -34,7 +34,7 @@ class RayleighDamping(EnergyTerm):
     """The term ``R`` of :class:`solver.problem.Problem` (``alpha`` in 1/s, ``beta`` in s)."""
 
     def __init__(self, problem: Problem, alpha: float, beta: float):
-        self.problem, self.alpha, self.beta = problem, alpha, beta
+        self.alpha, self.beta = alpha, beta
         self.C, self.C_bc = self._operators(problem)
         self.base = problem.new_vector()
         self._w, self._Cw = self.base.duplicate(), self.base.duplicate()

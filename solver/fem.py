@@ -46,7 +46,6 @@ class FemModel:
                  probes: Probes | None = None, contact: contact.ContactPoints | None = None):
         self.problem, self.solver, self.probes = problem, solver, probes
         self.contact = contact
-        self.contact_info: dict[str, Any] | None = None
         self.comm = problem.comm
         self.constrained_dofs = problem.constrained_dofs
         self.u_vec = _compat.petsc_vec(problem.u)
@@ -101,6 +100,10 @@ class FemModel:
     def column_names(self) -> list[str]:
         """The terms' ``steps.csv`` column names."""
         return self.problem.parts.column_names()
+
+    def term_summary(self) -> dict[str, Any]:
+        """The terms' parts of ``summary.json``."""
+        return self.problem.parts.summary()
 
     def solve(self, x: PETSc.Vec) -> SolveResult:
         """Minimise ``g`` from ``x`` with the SNES."""
@@ -198,10 +201,10 @@ def build(scene: Any, comm: MPI.Comm, implicit: bool, petsc_options: dict[str, s
         mesh_data, material, m.density, degree=d.degree, mass=d.mass,
         quadrature_degree=d.quadrature_degree, dirichlet=scene.dirichlet,
         loads=Loads(scene.gravity, tuple((t.group, t.value) for t in scene.traction))))
-    contact_term, info = None, None
+    contact_term = None
     if scene.obstacles:
-        contact_term, info = _contact(scene.contact, m.youngs_modulus, scene.obstacles,
-                                      mesh_data, problem)
+        contact_term = _contact(scene.contact, m.youngs_modulus, scene.obstacles, mesh_data,
+                                problem)
     if scene.damping is not None:
         problem.add_term(RayleighDamping(problem, scene.damping.mass, scene.damping.stiffness))
     solver = None
@@ -212,13 +215,12 @@ def build(scene: Any, comm: MPI.Comm, implicit: bool, petsc_options: dict[str, s
                              safeguard=material.requires_positive_j, timer=timer)
     model = FemModel(problem, solver, Probes(mesh_data.mesh, scene.output.probes),
                      contact=None if contact_term is None else contact_term.points)
-    model.contact_info = info
     return model
 
 
 def _contact(spec: Any, youngs_modulus: float, obstacles: Any, mesh_data: meshes.MeshData,
-             problem: Problem) -> tuple[contact_terms.PointTerms, dict[str, Any]]:
-    """The contact term of ``obstacles`` (added to ``problem``) and its summary."""
+             problem: Problem) -> contact_terms.PointTerms:
+    """The contact term of ``obstacles``, added to ``problem`` (its summary: the settings)."""
     mesh = mesh_data.mesh
     settings, info = contact.settings_for(spec, youngs_modulus, obstacles,
                                           bounding_box(mesh.geometry.x, mesh.comm))
@@ -229,5 +231,6 @@ def _contact(spec: Any, youngs_modulus: float, obstacles: Any, mesh_data: meshes
     term = contact_terms.fem_contact(problem.V, weights, obstacles, settings,
                                      problem.constrained_dofs)
     term.points.check_outside(term.points.X)
+    term.info = info
     problem.add_term(term)
-    return term, {**info, "points": term.points.points}
+    return term

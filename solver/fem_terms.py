@@ -16,7 +16,6 @@ with the terms a scene declares (contact, damping).
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -28,12 +27,12 @@ import dolfinx.fem
 import dolfinx.fem.petsc
 import ufl
 
-from solver import kinematics
+from solver import _compat, kinematics
 from solver.materials import Material
 from solver.terms import EnergyTerm, Step
 
 __all__ = ["ConsistentMass", "ElasticTerm", "Forms", "InertiaTerm", "LoadTerm", "LumpedMass",
-           "assemble_scalar", "elastic_forms"]
+           "assemble_scalar", "copy_into", "elastic_forms"]
 
 
 class ConsistentMass:
@@ -119,21 +118,32 @@ def assembled_vector(form: Any) -> PETSc.Vec:
     return b
 
 
+def copy_into(x: PETSc.Vec, u: Any) -> None:
+    """Copy ``x`` into the function ``u`` (ghosts updated)."""
+    uv = _compat.petsc_vec(u)
+    x.copy(uv)
+    uv.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+
+
 class ElasticTerm(EnergyTerm):
     """``Psi(x) = int psi(F) dx``; its Hessian is assembled first, with identity Dirichlet rows.
 
     Args:
         forms: the compiled elastic forms.
-        set_u: copies ``x`` into the function the forms are built on.
+        u: the function the forms are built on (``x`` is copied into it).
         bcs: the Dirichlet conditions (their rows of ``J`` become identity rows).
         comm: the mesh's communicator.
         can_be_infinite: the material is undefined at ``J <= 0``.
     """
 
-    def __init__(self, forms: Forms, set_u: Callable[[PETSc.Vec], None], bcs: list[Any],
-                 comm: MPI.Comm, can_be_infinite: bool = False):
-        self.forms, self.set_u, self.bcs, self.comm = forms, set_u, bcs, comm
+    def __init__(self, forms: Forms, u: Any, bcs: list[Any], comm: MPI.Comm,
+                 can_be_infinite: bool = False):
+        self.forms, self.u, self.bcs, self.comm = forms, u, bcs, comm
         self.can_be_infinite = can_be_infinite
+
+    def set_u(self, x: PETSc.Vec) -> None:
+        """:func:`copy_into` the forms' function."""
+        copy_into(x, self.u)
 
     def terms(self, x: PETSc.Vec) -> dict[str, float]:
         """``{"elastic": Psi(x)}``."""

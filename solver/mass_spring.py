@@ -149,7 +149,6 @@ class MassSpringModel:
         self._v = np.zeros(3 * n)
         self.probes: list[tuple[np.ndarray, np.ndarray]] = []
         self.contact: contact.ContactPoints | None = None
-        self.contact_info: dict[str, Any] | None = None
         self.cells, self.dofs, self.tets = 0, 3 * n, np.zeros((0, 4), dtype=np.int64)
         self.comm = MPI.COMM_SELF
         self._m3 = _vec(self.m3)
@@ -278,6 +277,10 @@ class MassSpringModel:
         """The terms' ``steps.csv`` column names."""
         return self.parts.column_names()
 
+    def term_summary(self) -> dict[str, Any]:
+        """The terms' parts of ``summary.json``."""
+        return self.parts.summary()
+
     def solve(self, x: PETSc.Vec) -> SolveResult:
         """Minimise ``g`` from ``x`` with :func:`solver.linesearch.newton`."""
         t0 = time.perf_counter()
@@ -344,9 +347,10 @@ def _set_contact(model: MassSpringModel, scene: Any, raw: RawMesh) -> None:
     points = contact.ContactPoints(model.X[nodes], weights[nodes], scene.obstacles, settings)
     points.check_outside(points.X)
     model.contact = points
-    model.contact_info = {**info, "points": points.points}
     free = (~model.fixed).reshape(-1, 3)[nodes]
-    model.parts.add(NodalPoints(points, contact.contact_parts(points), model.X, nodes, free))
+    term = NodalPoints(points, contact.contact_parts(points), model.X, nodes, free)
+    term.info = info
+    model.parts.add(term)
 
 
 def _loads_and_constraints(model: MassSpringModel, scene: Any, raw: RawMesh) -> None:

@@ -38,6 +38,7 @@ from solver.fem_terms import (
     LumpedMass,
     assemble_scalar,
     assembled_vector,
+    copy_into,
     elastic_forms,
 )
 from solver.materials import Material, default_quadrature_degree, parameters, with_parameters
@@ -98,12 +99,12 @@ class Problem:
         self.J = dolfinx.fem.petsc.create_matrix(self.forms.jacobian)
         self.mass = _mass(self.V, self.rho, self.forms.jacobian, self.bcs, self.constrained_dofs,
                           degree, mass)
-        self._declared_load = _load(self.V, self.mass, mesh_data, loads)
+        self._declared_load = _load(self.u, self.mass, mesh_data, loads)
         self._extra_loads: list[Any] = []
         self._extra_vector: PETSc.Vec | None = None
         self.nearnullspace = rigid_body_modes(self.V)
         self.degree = degree
-        self.elastic = ElasticTerm(self.forms, self.set_u, self.bcs, self.comm,
+        self.elastic = ElasticTerm(self.forms, self.u, self.bcs, self.comm,
                                    material.requires_positive_j)
         self.inertia = InertiaTerm(self.mass, _compat.petsc_vec(self.u))
         self.loads = LoadTerm(self._declared_load)
@@ -202,9 +203,7 @@ class Problem:
 
     def set_u(self, x: PETSc.Vec) -> None:
         """Copy ``x`` into the displacement function ``u`` (ghosts updated)."""
-        uv = _compat.petsc_vec(self.u)
-        x.copy(uv)
-        uv.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+        copy_into(x, self.u)
 
     # -- energy terms -------------------------------------------------------------------------
 
@@ -318,18 +317,18 @@ def _mass(V: Any, rho: Any, jacobian: Any, bcs: list[Any], constrained: np.ndarr
     return LumpedMass(d, d_bc)
 
 
-def _load(V: Any, mass: Any, mesh_data: MeshData, loads: Loads) -> PETSc.Vec | None:
+def _load(u: Any, mass: Any, mesh_data: MeshData, loads: Loads) -> PETSc.Vec | None:
     """The load vector ``f`` of the declared loads (``None``: none)."""
     f = None
     if loads.gravity is not None:
-        g = _compat.petsc_vec(dolfinx.fem.Function(V)).duplicate()
+        g = _compat.petsc_vec(u).duplicate()  # u must outlive the call (0.9: its Vec views u)
         g.setArray(np.tile(np.asarray(loads.gravity), g.getLocalSize() // 3))
         f = g.duplicate()
         mass.mult(g, f)  # f = M g: int rho g . phi_i dx (consistent) or m_i g
     if loads.traction:
         mesh = mesh_data.mesh
         ds = ufl.Measure("ds", domain=mesh, subdomain_data=mesh_data.facet_tags)
-        v = ufl.TestFunction(V)
+        v = ufl.TestFunction(u.function_space)
         terms = []
         for group, value in loads.traction:
             mesh_data.facets(group)  # raises a MeshError naming the groups if missing

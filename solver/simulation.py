@@ -324,7 +324,7 @@ class _Run:
 
     def _contact_summary(self) -> dict[str, Any] | None:
         """The contact settings used and the smallest gap of the run (``None``: no obstacles)."""
-        info = getattr(self.model, "contact_info", None)
+        info = self.model.term_summary().get("contact")
         if info is None:
             return None
         gaps = [row["min_distance"] for row in self.rows() if "min_distance" in row]
@@ -337,7 +337,7 @@ class _Run:
 
     def _write_obstacles(self) -> None:
         """The obstacles at the XDMF output times, for ParaView (``obstacles.pvd``)."""
-        info = getattr(self.model, "contact_info", None)
+        info = self.model.term_summary().get("contact")
         if info is None:
             return
         lo, hi = (np.asarray(c) for c in info["body_box"])

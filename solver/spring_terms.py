@@ -250,6 +250,8 @@ class NodalPoints(EnergyTerm):
         self.X, self.nodes, self.free, self.n = X, nodes, free, len(X)
         self.can_be_infinite = self.parts.can_be_infinite
         self.limits_steps = self.parts.limits_steps
+        self.info: dict[str, Any] = {}
+        """The contact's settings as ``summary.json`` reports them (set by the builder)."""
 
     def _points(self, u: np.ndarray) -> np.ndarray:
         return self.X[self.nodes] + u.reshape(-1, 3)[self.nodes]
@@ -310,3 +312,7 @@ class NodalPoints(EnergyTerm):
     def column_names(self) -> list[str]:
         """The parts' column names."""
         return self.parts.column_names()
+
+    def summary(self) -> dict[str, Any] | None:
+        """``{"contact": info}``: the settings used (:func:`solver.contact.settings_for`)."""
+        return {"contact": {**self.info, "points": self.points.points}}

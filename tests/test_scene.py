@@ -185,7 +185,7 @@ def test_no_change_of_a_scene_leaves_its_echo_stale():
     import dataclasses
 
     scene = make_scene()
-    with pytest.raises(ValueError, match="time"):
+    with pytest.raises((TypeError, ValueError), match="time"):  # 3.13 TypeError, 3.11 Value
         dataclasses.replace(scene, time=None)  # a part alone cannot be replaced
     values = scene.to_dict()
     values["time"]["steps"] = 3
