@@ -10,6 +10,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 SOLVER = Path(__file__).resolve().parents[1] / "solver"
 MAX_FUNCTION_LINES = 60
 
@@ -110,6 +112,7 @@ def _loaded_after(module: str) -> set[str]:
     return set(out.stdout.split())
 
 
+@pytest.mark.serial  # it starts interpreters of its own
 def test_the_scene_loads_no_physics_and_the_mass_spring_model_no_dolfinx():
     scene = _loaded_after("solver.scene")
     assert not scene & {"ufl", "petsc4py", "dolfinx", "mpi4py"}, sorted(scene)
