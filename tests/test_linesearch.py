@@ -158,3 +158,33 @@ def test_a_stalled_search_switches_to_the_residual_near_the_floor():
     policy.examine(g=1.0, scale=1.0, decrement=1e-7)
     assert policy.examine(g=1.0 - 1e-7, scale=1.0, decrement=1e-8) is None, "it gained"
     assert EnergyPolicy(can_switch=False).examine(1.0, 1.0, 1e-7) is None
+
+
+def test_how_a_solve_ends_after_snes_returns():
+    assert linesearch.ending("roundoff", False, False) == "last-step"
+    assert linesearch.ending("linear", True, True) == "linear"
+    assert linesearch.ending("switch", False, False) == "polish"
+    assert linesearch.ending(None, True, True) == "polish", "bt failed near convergence"
+    assert linesearch.ending(None, True, False) == "as-is", "bt failed far from it: a failure"
+    assert linesearch.ending(None, False, True) == "as-is"
+    assert linesearch.linear_stop("roundoff", False) == "linear", "a failed Krylov solve"
+    assert linesearch.linear_stop("roundoff", True) == "roundoff"
+    assert linesearch.linear_stop("switch", False) == "switch"
+
+
+def test_an_lbfgs_finish_takes_newton_steps_only_where_the_chord_steps_stall():
+    calls = []
+
+    def chord():
+        calls.append("chord")
+        return 3
+
+    def newton():
+        calls.append("newton")
+        return 2
+
+    assert linesearch.finish_kept(chord, lambda: 1e-13, 1e-12, newton) == 3
+    assert calls == ["chord"], "the chord steps reached the tolerance: no Newton step"
+    calls.clear()
+    assert linesearch.finish_kept(chord, lambda: 1e-6, 1e-12, newton) == 5
+    assert calls == ["chord", "newton"]
