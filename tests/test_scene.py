@@ -213,3 +213,20 @@ def test_a_bad_parameter_is_not_also_reported_missing():
     problems, _ = scene_problems(data, ROOT)
     assert [p for p in problems if "poisson_ratio" in p] == [
         "material.poisson_ratio must be in (-1, 0.5), got 0.7"]
+
+
+def test_the_typed_records_name_the_schema_s_keys():
+    """A record's fields are its section's keys: a key renamed in one place fails here."""
+    import dataclasses
+
+    from solver import scene_types
+    from solver.scene import SECTIONS
+
+    records = {"discretization": scene_types.Discretization, "solver": scene_types.SolverSpec,
+               "contact": scene_types.ContactSpec, "damping": scene_types.DampingSpec,
+               "output": scene_types.OutputSpec, "traction": scene_types.Traction}
+    for section, record in records.items():
+        keys = {k.name for k in SECTIONS[section].keys}
+        assert {f.name for f in dataclasses.fields(record)} == keys, section
+    time_keys = {k.name for k in SECTIONS["time"].keys} - {"end"}  # end becomes steps
+    assert {f.name for f in dataclasses.fields(scene_types.TimeSpec)} == time_keys
