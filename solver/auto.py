@@ -114,11 +114,6 @@ class AutoSolver:
         return {**self.current.summary(), "switched": self.switched}
 
     @property
-    def options(self) -> dict[str, str]:
-        """The PETSc options in effect."""
-        return self.current.summary()["options"]
-
-    @property
     def snes(self) -> PETSc.SNES:
         """The SNES solving now."""
         return self.current.snes

@@ -110,6 +110,7 @@ class Problem:
         self.loads = LoadTerm(self._declared_load)
         self.parts = Terms([self.elastic, self.inertia, self.loads])
         """The terms of ``g``: elastic, inertia, loads, then those of :meth:`add_term`."""
+        self._forces = Terms([self.elastic, self.loads])  # the explicit schemes' dPsi - s f
 
     @property
     def load(self) -> PETSc.Vec | None:
@@ -230,7 +231,7 @@ class Problem:
         """Set ``a = M^{-1} (s f - dPsi(x))`` with the lumped mass, zero on constrained dofs."""
         if not isinstance(self.mass, LumpedMass):
             raise ValueError("explicit integrators need the lumped mass")
-        self._gradient(x, a, Terms([self.elastic, self.loads]))  # dPsi - s f, x - x_D rows
+        self._gradient(x, a, self._forces)  # dPsi - s f, Dirichlet rows x - x_D
         a.pointwiseDivide(a, self.mass.m)
         a.scale(-1.0)
         arr = a.getArray()

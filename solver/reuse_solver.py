@@ -128,16 +128,6 @@ class ReuseSolver:
         return {**self.inner.summary(), "reuse": self.rule.to_dict()}
 
     @property
-    def options(self) -> dict[str, str]:
-        """The PETSc options in effect."""
-        return self.inner.options
-
-    @property
-    def unread_options(self) -> list[str]:
-        """The user's options PETSc did not read."""
-        return self.inner.unread_options
-
-    @property
     def snes(self) -> PETSc.SNES:
         """The SNES solving now (for studies that read its KSP)."""
         return self.inner.snes

@@ -22,9 +22,9 @@ one place where a model sums its terms; no model or loop names a term. Pure Pyth
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Protocol
 
 __all__ = ["EnergyTerm", "Step", "Term", "Terms"]
 
@@ -52,7 +52,6 @@ class Step:
     velocity: tuple[float, Any] | None = None
 
 
-@runtime_checkable
 class Term(Protocol):
     """One energy term ``g_k`` of the step's potential."""
 
@@ -145,9 +144,6 @@ class Terms:
     def add(self, term: Term) -> None:
         """Add ``term`` to the sum."""
         self.items.append(term)
-
-    def __iter__(self) -> Iterator[Term]:
-        return iter(self.items)
 
     def begin_step(self, step: Step) -> None:
         """Every term's per-step hook."""
