@@ -31,9 +31,11 @@ lint: $(STAMP)
 keys: $(STAMP)
 	$(PY) scripts/scene_keys.py
 
-## make contact: contact verification and hard cases (studies/contact.py): README "Contact"
+## make contact: contact verification and hard cases (studies/contact.py), friction refreshes
+## (studies/friction.py): README "Contact"
 contact: $(STAMP)
 	mpirun -n $(NP) $(PY) studies/contact.py --out out/contact
+	$(PY) studies/friction.py --out out/friction
 
 ## make stress: the stress suite table (studies/stress.py) in out/stress/stress.csv
 stress: $(STAMP)

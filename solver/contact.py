@@ -261,9 +261,20 @@ class Friction(EnergyTerm):
         self._x_start = np.asarray(step.u_start)
         self._lag(self._x_start, step.t - step.h, step.h)
 
-    def update_lagging(self, x: np.ndarray) -> None:
-        """Normal forces and tangents at ``x``, obstacles at the step's end."""
+    def update_lagging(self, x: np.ndarray) -> float:
+        """Normal forces and tangents at ``x``, obstacles at the step's end.
+
+        Returns the largest change of a normal force relative to the largest one (reduced).
+        """
+        before = [lam for lam, _, _ in self._lagged]
         self._lag(x, self.p.t, self.p.h)
+        change = scale = 0.0
+        for old, (lam, _, _) in zip(before, self._lagged, strict=True):
+            if len(lam):
+                change = max(change, float(np.abs(lam - old).max()))
+                scale = max(scale, float(np.abs(lam).max()))
+        change, scale = (float(self.p.comm.allreduce(v, op=MPI.MAX)) for v in (change, scale))
+        return change / scale if scale > 0 else 0.0
 
     def _lag(self, x: np.ndarray, t: float, h: float) -> None:
         s = self.p.settings
@@ -273,7 +284,8 @@ class Friction(EnergyTerm):
             _, b1, _ = barrier(np.maximum(d, 1e-300), s.distance)
             lam = -s.stiffness * self.p.A * b1 if ob.friction > 0 else np.zeros(len(d))
             P = np.eye(3)[None] - n[:, :, None] * n[:, None, :]
-            self._lagged.append((lam, P, self._x_start - h * np.asarray(ob.velocity)))
+            # the slip is the motion relative to the obstacle: (x - x^n) - v h
+            self._lagged.append((lam, P, self._x_start + h * np.asarray(ob.velocity)))
 
     def _slips(self, x: np.ndarray) -> Any:
         """Per obstacle with friction: ``mu``, ``lambda``, ``P``, the slip ``w`` and ``eps``."""

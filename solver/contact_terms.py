@@ -107,9 +107,9 @@ class PointTerms(EnergyTerm):
         if step.u_start is not None:
             self.parts.begin_step(Step(step.t, step.h, u_start=self.positions(step.u_start)))
 
-    def update_lagging(self, x: Any) -> None:
+    def update_lagging(self, x: Any) -> float:
         """The parts' lagged quantities at the positions of ``x``."""
-        self.parts.update_lagging(self.positions(x))
+        return self.parts.update_lagging(self.positions(x))
 
     def terms(self, x: Any) -> dict[str, float]:
         """The parts' values (``contact``, ``friction``)."""

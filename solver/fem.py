@@ -28,6 +28,7 @@ from solver.fields import FieldWriter, Probes
 from solver.integrators import State
 from solver.problem import Loads, Problem
 from solver.solve_result import SolveResult
+from solver.terms import solve_lagged
 
 __all__ = ["FemModel", "build", "compiled"]
 
@@ -40,12 +41,16 @@ class FemModel:
         solver: its nonlinear solver (``None`` for explicit schemes).
         probes: the probe points (``None``: none).
         contact: the contact points (for the summary's time), if the scene has obstacles.
+        lagging: refreshes of lagged terms per step and their tolerance
+            (:func:`solver.terms.solve_lagged`).
     """
 
     def __init__(self, problem: Problem, solver: StepSolver | None = None,
-                 probes: Probes | None = None, contact: contact.ContactPoints | None = None):
+                 probes: Probes | None = None, contact: contact.ContactPoints | None = None,
+                 lagging: tuple[int, float] = (0, 0.0)):
         self.problem, self.solver, self.probes = problem, solver, probes
         self.contact = contact
+        self.lagging = lagging
         self.comm = problem.comm
         self.constrained_dofs = problem.constrained_dofs
         self.u_vec = _compat.petsc_vec(problem.u)
@@ -106,9 +111,11 @@ class FemModel:
         return self.problem.parts.summary()
 
     def solve(self, x: PETSc.Vec) -> SolveResult:
-        """Minimise ``g`` from ``x`` with the SNES."""
-        assert self.solver is not None, "an implicit step needs a NonlinearSolver"
-        return self.solver.solve(x)
+        """Minimise ``g`` from ``x`` with the SNES (again after each lagging refresh)."""
+        solver = self.solver
+        assert solver is not None, "an implicit step needs a NonlinearSolver"
+        return solve_lagged(lambda: solver.solve(x), self.problem.parts, x,  # type: ignore[return-value]
+                            *self.lagging)
 
     def acceleration(self, u: PETSc.Vec, a: PETSc.Vec) -> None:
         """``a = M^{-1} (s f - dPsi(u))`` with the lumped mass."""
@@ -214,8 +221,14 @@ def build(scene: Any, comm: MPI.Comm, implicit: bool, petsc_options: dict[str, s
                              {**scene.solver.options, **petsc_options}, merit=merit,
                              safeguard=material.requires_positive_j, timer=timer)
     model = FemModel(problem, solver, Probes(mesh_data.mesh, scene.output.probes),
-                     contact=None if contact_term is None else contact_term.points)
+                     contact=None if contact_term is None else contact_term.points,
+                     lagging=_lagging(scene.contact))
     return model
+
+
+def _lagging(spec: Any) -> tuple[int, float]:
+    """The refreshes of the lagged friction a ``[contact]`` spec asks for, and their tolerance."""
+    return spec.friction_iterations, spec.friction_tolerance
 
 
 def _contact(spec: Any, youngs_modulus: float, obstacles: Any, mesh_data: meshes.MeshData,

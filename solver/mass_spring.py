@@ -53,7 +53,7 @@ from solver.spring_terms import (
     Springs,
     SpringTerm,
 )
-from solver.terms import Step, Terms
+from solver.terms import Step, Terms, solve_lagged
 from solver.xdmf import VertexFieldWriter
 
 __all__ = ["MassSpringModel", "barycentric_cells", "boundary_triangles", "lumped_masses",
@@ -146,6 +146,8 @@ class MassSpringModel:
         self.damping: SpringDamping | None = None
         self.h = self.t = 0.0
         self.rtol = 1e-9
+        self.lagging = (0, 0.0)
+        """Refreshes of lagged terms per step and their tolerance (``[contact]``)."""
         self._v = np.zeros(3 * n)
         self.probes: list[tuple[np.ndarray, np.ndarray]] = []
         self.contact: contact.ContactPoints | None = None
@@ -282,10 +284,14 @@ class MassSpringModel:
         return self.parts.summary()
 
     def solve(self, x: PETSc.Vec) -> SolveResult:
-        """Minimise ``g`` from ``x`` with :func:`solver.linesearch.newton`."""
+        """Minimise ``g`` from ``x`` (again after each lagging refresh)."""
+        return solve_lagged(lambda: self._newton(x), self.parts, x.array,  # type: ignore[return-value]
+                            *self.lagging)
+
+    def _newton(self, x: PETSc.Vec) -> SolveResult:
+        """:func:`solver.linesearch.newton` from ``x``: one direct solve per iteration."""
         t0 = time.perf_counter()
         out = linesearch.newton(self, x.array, rtol=self.rtol)
-        # one direct (SciPy) solve per Newton iteration
         return SolveResult(_REASONS[out.stop], out.iterations, out.iterations,
                            time.perf_counter() - t0)
 
@@ -351,6 +357,7 @@ def _set_contact(model: MassSpringModel, scene: Any, raw: RawMesh) -> None:
     term = NodalPoints(points, contact.contact_parts(points), model.X, nodes, free)
     term.info = info
     model.parts.add(term)
+    model.lagging = (scene.contact.friction_iterations, scene.contact.friction_tolerance)
 
 
 def _loads_and_constraints(model: MassSpringModel, scene: Any, raw: RawMesh) -> None:

@@ -9,6 +9,9 @@ the preconditioner is rebuilt on it:
 * after a change of the step size (a cutback, its regrowth, the end of a run): ``w = 1/h^2``
   moves the Hessian by a factor;
 * after a failed solve (the step is retried with fresh preconditioners before any cutback);
+* again after a granted rebuild that never happened: a solve that needed no iteration
+  assembles no Jacobian, and a kept preconditioner must never come from a matrix that was
+  never assembled;
 * when the time the aged preconditioner has cost, the iterations above the first solve's
   count since the last rebuild times the measured time per iteration, exceeds the measured
   time of the last rebuild (``cost``: a rebuild pays for itself from then on);
@@ -54,6 +57,8 @@ class RefreshRule:
     _baseline: int | None = None
     _excess_s: float = 0.0
     _h: float | None = None
+    _last: str | None = None
+    """The reason of the last rebuild granted (until :meth:`not_built` or the next one)."""
 
     def step_size(self, h: float) -> None:
         """A step of size ``h`` begins: a new size asks for a rebuild."""
@@ -88,8 +93,22 @@ class RefreshRule:
             return False
         self.reasons[self._pending] += 1
         self.rebuilds += 1
+        self._last = self._pending
         self._pending, self._baseline, self._excess_s = None, None, 0.0
         return True
+
+    def not_built(self) -> None:
+        """The rebuild :meth:`rebuild_now` granted did not happen; ask for it again.
+
+        No Jacobian was assembled (a solve that needed no iteration); it is not counted.
+        """
+        if self._last is None:
+            return
+        self.reasons[self._last] -= 1
+        if not self.reasons[self._last]:
+            del self.reasons[self._last]
+        self.rebuilds -= 1
+        self._pending, self._last = self._last, None
 
     def to_dict(self) -> dict[str, Any]:
         """The counts for ``summary.json``."""

@@ -93,11 +93,15 @@ class ReuseSolver:
         """Minimise ``g`` from ``x``; a failed solve on a kept preconditioner is tried again."""
         rule, keeps, snes = self.rule, self.inner.keeps_jacobian, self.inner.snes
         start, rebuilds = x.copy(), rule.rebuilds
+        hessians = self.stats.evaluations["hessian"]
+        granted = keeps and rule.rebuild_now()
         if keeps:
-            set_lag(snes, "Jacobian", -2 if rule.rebuild_now() else -1)
+            set_lag(snes, "Jacobian", -2 if granted else -1)
         before = LinearLog.now()
         result = self._solve(x)
-        if keeps:
+        if granted and self.stats.evaluations["hessian"] == hessians:
+            rule.not_built()  # nothing was assembled: the next solve builds it
+        elif keeps:
             self._judge_kept_jacobian(result, rebuilds, before)
         if result.converged:
             return result

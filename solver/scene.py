@@ -58,6 +58,13 @@ __all__ = ["SCHEMA", "MeshSpec", "Scene", "SceneError", "key_table", "load_scene
            "read_toml", "scene_problems", "with_changes", "with_overrides"]
 
 
+FRICTION_ITERATIONS = 1
+"""Refreshes of the lagged friction per step (measured: see the README's Contact section)."""
+
+FRICTION_TOLERANCE = 1e-2
+"""Relative change of the normal forces under which no further refresh is made."""
+
+
 SCHEMA: tuple[Section, ...] = (
     Section("mesh", (
         Key("file", "path", help="a gmsh `.msh` (tetrahedra, named physical groups) or `.geo` "
@@ -170,6 +177,12 @@ SCHEMA: tuple[Section, ...] = (
         Key("friction_velocity", "number", 1e-3, POSITIVE, units="m/s",
             help="`eps_v`: slip speed below which friction is smoothed"),
         Key("groups", "names", help="facet groups that may touch (default the whole boundary)"),
+        Key("friction_iterations", "integer", FRICTION_ITERATIONS,
+            (lambda v: 0 <= v <= 20, "must be in [0, 20]"),
+            help="times per step the friction's normal forces and tangents are refreshed at "
+            "the solution and the step solved again (0: lagged at the step's start only)"),
+        Key("friction_tolerance", "number", FRICTION_TOLERANCE, NON_NEGATIVE,
+            help="no refresh once the normal forces change by less than this (relative)"),
     ), help="optional settings of the contact with `[[obstacle]]`"),
     Section("damping", (
         Key("mass", "number", 0.0, NON_NEGATIVE, units="1/s", help="Rayleigh `alpha`"),

@@ -159,6 +159,8 @@ class ContactSpec:
     stiffness: float
     friction_velocity: float
     groups: tuple[str, ...]
+    friction_iterations: int
+    friction_tolerance: float
 
 
 @dataclass(frozen=True)
@@ -248,7 +250,8 @@ def traction_spec(t: dict[str, Any]) -> Traction:
 def contact_spec(c: dict[str, Any]) -> ContactSpec:
     """The ``[contact]`` spec of its full table."""
     return ContactSpec(c.get("distance"), c["stiffness"], c["friction_velocity"],
-                       tuple(c.get("groups", ())))
+                       tuple(c.get("groups", ())), c["friction_iterations"],
+                       c["friction_tolerance"])
 
 
 def output_spec(o: dict[str, Any]) -> OutputSpec:

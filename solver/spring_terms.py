@@ -261,9 +261,9 @@ class NodalPoints(EnergyTerm):
         start = self._points(step.u_start.getArray(readonly=True))
         self.parts.begin_step(Step(step.t, step.h, u_start=start))
 
-    def update_lagging(self, u: np.ndarray) -> None:
+    def update_lagging(self, u: np.ndarray) -> float:
         """The parts' lagged quantities at ``u``."""
-        self.parts.update_lagging(self._points(u))
+        return self.parts.update_lagging(self._points(u))
 
     def terms(self, u: np.ndarray) -> dict[str, float]:
         """The parts' values (``contact``, ``friction``)."""

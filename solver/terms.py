@@ -22,11 +22,11 @@ one place where a model sums its terms; no model or loop names a term. Pure Pyth
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-__all__ = ["EnergyTerm", "Step", "Term", "Terms"]
+__all__ = ["EnergyTerm", "Step", "Term", "Terms", "solve_lagged"]
 
 
 @dataclass(frozen=True)
@@ -62,8 +62,8 @@ class Term(Protocol):
         """Fix the term for ``step``."""
         ...
 
-    def update_lagging(self, x: Any) -> None:
-        """Refresh the lagged quantities at ``x``."""
+    def update_lagging(self, x: Any) -> float:
+        """Refresh the lagged quantities at ``x``; return their largest relative change."""
         ...
 
     def terms(self, x: Any) -> dict[str, float]:
@@ -108,8 +108,9 @@ class EnergyTerm:
     def begin_step(self, step: Step) -> None:
         """Nothing to fix."""
 
-    def update_lagging(self, x: Any) -> None:
+    def update_lagging(self, x: Any) -> float:
         """Nothing lagged."""
+        return 0.0
 
     def add_hessian(self, x: Any, H: Any) -> None:
         """Linear terms have none."""
@@ -135,6 +136,36 @@ class EnergyTerm:
         return None
 
 
+class Solved(Protocol):
+    """A solve's outcome that another can follow (:class:`solver.solve_result.SolveResult`)."""
+
+    @property
+    def converged(self) -> bool:
+        """True if the solve converged."""
+        ...
+
+    def then(self, again: Any) -> Any:
+        """This outcome followed by ``again`` (counts added)."""
+        ...
+
+
+def solve_lagged(solve: Callable[[], Solved], terms: Terms, x: Any, refreshes: int,
+                 tolerance: float) -> Solved:
+    """``solve()``, then refresh the lagged quantities at the solution and solve again.
+
+    At most ``refreshes`` times, while the lagged quantities at the solution ``x`` change by
+    more than ``tolerance`` (relative) from those the solve used. Friction lagged at the step's
+    start has no normal force in the step a contact begins; refreshing it at the solution gives
+    that step its friction (PolyFEM's friction iterations).
+    """
+    result = solve()
+    for _ in range(refreshes):
+        if not result.converged or terms.update_lagging(x) <= tolerance:
+            break
+        result = result.then(solve())
+    return result
+
+
 class Terms:
     """The sum ``g = sum_k g_k`` of a model's terms, in the order they were added."""
 
@@ -150,10 +181,9 @@ class Terms:
         for term in self.items:
             term.begin_step(step)
 
-    def update_lagging(self, x: Any) -> None:
-        """Every term's lagged quantities at ``x``."""
-        for term in self.items:
-            term.update_lagging(x)
+    def update_lagging(self, x: Any) -> float:
+        """Every term's lagged quantities at ``x``; the largest relative change."""
+        return max((term.update_lagging(x) for term in self.items), default=0.0)
 
     def values(self, x: Any) -> dict[str, float]:
         """Every term's values by name (``g(x)`` is their sum)."""

@@ -19,7 +19,8 @@ from conftest import ROOT, run_cli
 from solver import contact
 from solver.contact import ContactPoints, barrier, contact_parts, mollifier
 from solver.obstacles import Plane, Sphere
-from solver.scene import parse_scene
+from solver.presets import PRESET_NAMES
+from solver.scene import parse_scene, with_changes
 from solver.simulation import run
 from solver.terms import Step, Terms
 
@@ -320,3 +321,97 @@ def test_one_and_two_ranks_give_the_same_contact_history(tmp_path):
             scale = WEIGHT if c.startswith("contact") else 1.0
             assert a[c] == pytest.approx(b[c], rel=1e-7, abs=1e-9 * scale), (a["step"], c)
     assert max(r["contact_force_z"] for r in rows[2]) > WEIGHT
+
+
+CONVEYOR_MU = 0.5
+
+
+def _conveyor(tmp_path, shape, block_velocity=0.0, steps=30):
+    """The block resting on a plane, or on the top of a 5 m sphere, moving at +1 m/s."""
+    ground = ({"shape": "plane", "point": [0.0, 0.0, -3.2e-4], "normal": [0.0, 0.0, 1.0]}
+              if shape == "plane" else
+              {"shape": "sphere", "center": [0.1, 0.1, -5.0 - 3.2e-4], "radius": 5.0})
+    scene = block_scene(**{"obstacle": [{**ground, "velocity": [1.0, 0.0, 0.0],
+                                         "friction": CONVEYOR_MU}],
+                           "time.steps": steps, "time.dt": 0.01,
+                           "initial": {"velocity": [block_velocity, 0.0, 0.0]}})
+    rows = run(scene, tmp_path / f"{shape}{block_velocity}", MPI.COMM_WORLD).rows
+    mass = 1000.0 * BOX**3
+    return (np.array([r["t"] for r in rows]),
+            np.array([r["momentum_x"] for r in rows]) / mass, rows)
+
+
+def test_a_conveyor_carries_the_block_at_mu_g_then_at_its_own_speed(tmp_path):
+    """Kinetic friction accelerates the block at ``mu g`` until it moves with the belt."""
+    t, v, rows = _conveyor(tmp_path, "plane")
+    sliding = (t > 0.03) & (v < 0.8)  # after the first steps, before it catches up
+    a = np.polyfit(t[sliding], v[sliding], 1)[0]
+    assert a == pytest.approx(CONVEYOR_MU * 9.81, rel=0.05), f"a = {a}"
+    assert v[-1] == pytest.approx(1.0, abs=0.02), f"carried at {v[-1]} m/s"
+    assert min(r["min_distance"] for r in rows) > 0
+
+
+def test_a_moving_sphere_carries_the_block_at_most_at_mu_g(tmp_path):
+    """A 5 m sphere moving at 1 m/s carries the block to its own speed.
+
+    The block bounces (it starts off its resting gap) and, while slower than the sphere, sits
+    on its trailing side, whose normal pushes back: its mean acceleration until it catches up
+    lies below Coulomb's ``mu g`` and not far below it.
+    """
+    t, v, rows = _conveyor(tmp_path, "sphere", steps=50)
+    caught = int(np.argmax(v >= 0.95))
+    mean = v[caught] / t[caught]
+    assert 0.85 * CONVEYOR_MU * 9.81 < mean < 1.02 * CONVEYOR_MU * 9.81, f"mean a = {mean}"
+    assert np.mean(v[t >= 0.4]) == pytest.approx(1.0, abs=0.05), f"carried at {v[-5:]}"
+    assert min(r["min_distance"] for r in rows) > 0
+
+
+def test_a_block_thrown_against_the_belt_decelerates_at_mu_g(tmp_path):
+    """Relative to the belt the block slides back at 2 m/s; friction slows it at ``mu g``."""
+    t, v, _ = _conveyor(tmp_path, "plane", block_velocity=-1.0, steps=20)
+    sliding = (t > 0.03) & (v < 0.0)
+    a = np.polyfit(t[sliding], v[sliding], 1)[0]
+    assert a == pytest.approx(CONVEYOR_MU * 9.81, rel=0.05), f"a = {a}"
+
+
+START_CASES = {
+    # at rest without gravity, then a sphere arrives: the first step needs no iteration
+    "at rest, then struck": ({"obstacle": [{"shape": "sphere", "center": [-0.065, 0.1, 0.1],
+                                            "radius": 0.05, "velocity": [1.0, 0.0, 0.0]}]}),
+    # free flight without gravity: the predictor is exact until the block meets the ground
+    "free flight, then landing": ({"obstacle.point": [0.0, 0.0, -0.015],
+                                   "initial": {"velocity": [0.0, 0.0, -1.0]}}),
+}
+
+
+@pytest.mark.parametrize("preset", PRESET_NAMES)
+@pytest.mark.parametrize("case", list(START_CASES))
+def test_every_preset_survives_steps_without_iterations_followed_by_a_contact(case, preset,
+                                                                              tmp_path):
+    """A kept preconditioner is never taken from a matrix that was never assembled."""
+    scene = with_changes(block_scene(**START_CASES[case], **{
+        "time.steps": 2, "time.dt": 0.01, "solver": {"preset": preset}}), {"gravity": None})
+    result = run(scene, tmp_path / "out", MPI.COMM_WORLD)
+    its = [int(r["newton_its"]) for r in result.rows[1:]]
+    assert result.status == "ok", (case, preset, result.summary["status"])
+    assert its[0] == 0 and max(its) > 0, f"{case}, {preset}: Newton its per step {its}"
+    assert min(r["min_distance"] for r in result.rows) > 0
+
+
+def test_a_landing_block_has_friction_in_its_first_contact_step(tmp_path):
+    """Landing at 3.1 m/s with 0.3 m/s sideways, the first contact step has friction.
+
+    Its normal force is refreshed at the solution; the friction is bounded by Coulomb's
+    ``mu N``, and the block's sideways momentum changes by exactly ``h`` times it (implicit
+    Euler: the only horizontal force is the friction).
+    """
+    mu, h = 0.3, 1 / 60
+    scene = block_scene(**{"obstacle.friction": mu, "obstacle.point": [0.0, 0.0, -0.03],
+                           "initial": {"velocity": [0.3, 0.0, -3.1]}, "time.steps": 4})
+    rows = run(scene, tmp_path / "out", MPI.COMM_WORLD).rows
+    k = next(i for i, r in enumerate(rows) if r["contact_force_z"] > 1.0)
+    first = rows[k]
+    assert first["contact_force_x"] < -0.1 * mu * first["contact_force_z"], first
+    assert abs(first["contact_force_x"]) <= mu * first["contact_force_z"] * 1.02
+    change = first["momentum_x"] - rows[k - 1]["momentum_x"]
+    assert change == pytest.approx(h * first["contact_force_x"], rel=1e-6)

@@ -102,3 +102,13 @@ def test_a_step_the_kept_factorisation_fails_is_retried_fresh_before_any_cutback
     assert result.summary["solver"]["reuse"]["fallbacks"] >= 3
     tip, ref = (np.array(r.summary["probes"]["tip"]) for r in (result, reference))
     assert np.abs(tip - ref).max() < 1e-8 * np.abs(ref).max()
+
+
+def test_a_granted_rebuild_that_did_not_happen_is_asked_for_again_and_not_counted():
+    rule = RefreshRule()
+    assert rule.rebuild_now() and rule.rebuilds == 1
+    rule.not_built()  # the solve needed no iteration: nothing was assembled
+    assert rule.rebuilds == 0 and dict(rule.reasons) == {}
+    assert rule.rebuild_now(), "the next solve builds it"
+    assert rule.rebuilds == 1 and dict(rule.reasons) == {"first": 1}
+    assert not rule.rebuild_now()

@@ -234,3 +234,18 @@ def test_reuse_study_sets_reuse_beside_the_default_before_it(tmp_path):
     # newton-lu factorises at every Newton iteration; reuse keeps its factorisation
     assert rows["newton-lu-reuse"]["built"] < rows["newton-lu"]["built"]
     assert "| against before |" in proc.stdout
+
+
+@pytest.mark.serial
+def test_the_friction_study_shows_what_a_refresh_gives(tmp_path):
+    """The landing step's friction needs the refresh; the slope's acceleration does not.
+
+    Lagged at the step's start only, the landing step has no friction; refreshed once it has a
+    good part of ``mu N``.
+    """
+    proc = run_study("friction.py", tmp_path, 1, "--no-readme")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = {int(r["friction_iterations"]): r for r in read_rows(tmp_path / "friction.csv")}
+    assert float(rows[0]["landing_step_friction"]) == 0.0
+    assert 0.1 < float(rows[1]["landing_step_friction"]) <= 1.02
+    assert all(abs(float(r["slope_a_error"])) < 0.01 for r in rows.values())
