@@ -165,16 +165,6 @@ class MassSpringModel:
             lambda u: -self.load.factor * float(self.force.ravel() @ u.getArray(readonly=True)),
             0.0)
 
-    @property
-    def load_factor(self) -> float:
-        """The step's load factor ``s``."""
-        return self.load.factor
-
-    @property
-    def inertia_weight(self) -> float:
-        """The step's inertia weight ``w``."""
-        return self.inertia.weight
-
     def set_damping(self, c: float) -> None:
         """Add dashpots of coefficient ``c`` (N s/m) along every spring (0: none)."""
         if c > 0.0:
@@ -261,7 +251,7 @@ class MassSpringModel:
 
     def apply_dirichlet(self, x: PETSc.Vec) -> None:
         """Write the step's prescribed values into ``x``."""
-        _prescribed(self, x.array, self.t, self.load_factor)
+        _prescribed(self, x.array, self.t, self.load.factor)
 
     def finite_energy(self, x: PETSc.Vec) -> bool:
         """Springs are defined everywhere; a term (contact) may not be."""
