@@ -240,7 +240,8 @@ def _resolve_paths(values: dict[str, Any], base: Path, problems: list[str]) -> N
         problems.append(f"mesh.file: no such file {str(path)!r}")
     elif path.suffix not in (".msh", ".geo"):
         problems.append(f"mesh.file must be a .msh or .geo file, got {str(path)!r}")
-    mesh["file"] = str(path)
+    # absolute: a scene changed later (--steps, with_changes) is parsed again from its folder
+    mesh["file"] = str(path.absolute())
 
 
 def _canonical(values: dict[str, Any]) -> dict[str, Any]:

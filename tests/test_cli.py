@@ -268,6 +268,15 @@ def test_a_scene_meshed_from_a_geo_source_runs_on_one_and_two_ranks(tmp_path):
 
 
 @pytest.mark.serial
+def test_steps_override_a_scene_named_by_a_relative_path_with_a_relative_mesh(tmp_path):
+    """--steps re-validates the scene: its mesh path is not joined to the scene folder twice."""
+    proc = run_cli("run", "demos/scenes/cook.toml", "--out", str(tmp_path / "o"), "--steps",
+                   "1")  # from the project root, as the README's commands run
+    assert proc.returncode == 0, proc.stderr
+    assert "demos/scenes/demos" not in proc.stderr
+
+
+@pytest.mark.serial
 def test_the_summary_echoes_the_scene_that_ran(tmp_path):
     scene = write_scene(tmp_path / "s.toml", beam_scene())
     proc = run_cli("run", str(scene), "--out", str(tmp_path / "o"), "--steps", "3",
