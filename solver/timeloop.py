@@ -40,8 +40,8 @@ import numpy as np
 
 from solver.integrators import ExplicitScheme, ImplicitScheme, Scheme, State, update_velocity
 
-__all__ = ["BLOWUP_FACTOR", "GROW_AFTER", "Model", "Outcome", "Recorder", "RunStats", "Solved",
-           "StepControl", "Stepper", "in_steps", "run_steps"]
+__all__ = ["BLOWUP_FACTOR", "GROW_AFTER", "SMALLEST_STEP", "Model", "Outcome", "Recorder",
+           "RunStats", "Solved", "StepControl", "Stepper", "in_steps", "run_steps"]
 
 BLOWUP_FACTOR = 1e3
 """Energy growth (in units of ``E_ref``) at which an explicit run counts as blown up."""
@@ -296,11 +296,16 @@ class Recorder(Protocol):
 Log = Callable[[str], None]
 
 
+SMALLEST_STEP = Fraction(1, 2**40)
+"""The smallest step, in steps of ``dt``: time is counted in multiples of it (:func:`in_steps`);
+a step that would have to be halved below it ends the run with ``cutback-limit``."""
+
+
 def in_steps(t: float, dt: float) -> Fraction:
     """The time ``t`` in steps of ``dt``, as a multiple of ``2^-40``.
 
-    At most 40 cutbacks halve a step; rounding to the nearest multiple undoes the rounding of
-    ``t`` itself.
+    Steps are never halved below :data:`SMALLEST_STEP`; rounding to the nearest multiple undoes
+    the rounding of ``t`` itself.
     """
     return Fraction(round(Fraction(t) / Fraction(dt) * 2**40), 2**40)
 
@@ -333,7 +338,7 @@ def _step_with_cutbacks(stepper: Stepper, control: StepControl, stats: RunStats,
         stats.failed_its += outcome.newton_its
         if not stepper.implicit:
             return _Try(units, outcome, tries, outcome.failure)
-        if not control.may_retry(tries):
+        if not control.may_retry(tries) or units / 2 < SMALLEST_STEP:
             return _Try(units, outcome, tries, control.exhausted(outcome.failure))
         tries += 1
         stats.cutbacks += 1

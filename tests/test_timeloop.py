@@ -130,3 +130,22 @@ def test_cutbacks_end_exactly_on_time():
     run_steps(stepper, StepControl(dt=1 / 60, max_cutbacks=8), stats, rows)
     assert stats.cutbacks > 0 and rows.rows[-1]["t"] == 10 * (1 / 60)
     assert min(r["dt"] for r in rows.rows) == (1 / 60) / 4, "only whole halvings"
+
+
+class Shrinking(FreeParticle):
+    """Every accepted step halves the step size that works: one more cutback per step."""
+
+    def solve(self, x):
+        result = super().solve(x)
+        if result.converged:
+            self.limit /= 2
+        return result
+
+
+def test_halvings_accumulated_over_a_run_end_it_cleanly():
+    """More than 40 halvings in a run (never 40 in a row) used to reach a step of 0 s."""
+    stepper = Stepper(Shrinking(limit=1.0), ImplicitEuler(), t_end=2.0)
+    stats = RunStats()
+    status = run_steps(stepper, StepControl(dt=1.0, max_cutbacks=8), stats, Rows())
+    assert status == "cutback-limit"
+    assert stats.cutbacks >= 40 and 1.0 < stepper.t < 2.0
