@@ -8,7 +8,6 @@ rows stay Dirichlet rows), Hessian blocks inserted into the assembled matrix.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Sequence
 from typing import Any
 
@@ -17,9 +16,14 @@ from petsc4py import PETSc
 
 import numpy as np
 
-from solver.contact import ContactPoints, ContactSettings, StartsInside, contact_parts
+from solver.contact import (
+    ContactPoints,
+    ContactSettings,
+    StartsInside,
+    contact_parts,
+)
+from solver.contact_nodes import NodeContact
 from solver.obstacles import Obstacle
-from solver.terms import EnergyTerm, Step, Term, Terms
 
 __all__ = ["PointTerms", "contact_problems", "fem_contact", "surface_weights"]
 
@@ -79,96 +83,27 @@ def contact_problems(mesh_data: Any, obstacles: Sequence[Obstacle],
     return []
 
 
-class PointTerms(EnergyTerm):
-    """Point parts (:mod:`solver.contact`) as one term of the FEM problem.
+class PointTerms(NodeContact):
+    """The contact parts on the owned contact nodes of the FEM problem's PETSc vectors."""
 
-    Args:
-        points: the contact points (their reference positions are the nodes').
-        parts: the parts over the points.
-        nodes: the owned local node (block) index of each point.
-        free: per point, 1 for a free component, 0 for a constrained one (shape ``(n, 3)``).
-    """
-
-    def __init__(self, points: ContactPoints, parts: Sequence[Term], nodes: np.ndarray,
-                 free: np.ndarray):
-        self.points, self.parts = points, Terms(parts)
-        self.nodes, self.free = nodes, free
-        self.can_be_infinite = self.parts.can_be_infinite
-        self.limits_steps = self.parts.limits_steps
-        self.info: dict[str, Any] = {}
-        """The contact's settings as ``summary.json`` reports them (set by the builder)."""
-
-    def positions(self, x: Any) -> np.ndarray:
-        """The current positions ``X + u`` of the contact points of the displacement ``x``."""
-        return self.points.X + x.getArray(readonly=True).reshape(-1, 3)[self.nodes]
-
-    def begin_step(self, step: Step) -> None:
-        """The parts' hook, with the start as positions."""
-        if step.u_start is not None:
-            self.parts.begin_step(Step(step.t, step.h, u_start=self.positions(step.u_start)))
-
-    def update_lagging(self, x: Any) -> float:
-        """The parts' lagged quantities at the positions of ``x``."""
-        return self.parts.update_lagging(self.positions(x))
-
-    def terms(self, x: Any) -> dict[str, float]:
-        """The parts' values (``contact``, ``friction``)."""
-        t0 = time.perf_counter()
-        out = self.parts.values(self.positions(x))
-        self.points.seconds += time.perf_counter() - t0
-        return out
-
-    def add_gradient(self, x: Any, b: Any) -> None:
-        """Add the parts' gradient to the free components of the owned entries of ``b``."""
-        t0 = time.perf_counter()
-        g = np.zeros((len(self.nodes), 3))
-        self.parts.add_gradient(self.positions(x), g)
-        rows = b.getArray().reshape(-1, 3)
-        rows[self.nodes] += g * self.free
-        self.points.seconds += time.perf_counter() - t0
-
-    def add_hessian(self, x: Any, J: Any) -> None:
-        """Add the parts' 3x3 blocks (free components only) and assemble."""
-        t0 = time.perf_counter()
-        H = np.zeros((len(self.nodes), 3, 3))
-        self.parts.add_hessian(self.positions(x), H)
-        H *= self.free[:, :, None] * self.free[:, None, :]
-        active = np.flatnonzero(np.abs(H).sum(axis=(1, 2)) > 0)
+    def add_blocks(self, blocks: np.ndarray, J: Any) -> None:
+        """Insert the nonzero blocks into the assembled matrix, and assemble it."""
+        active = np.flatnonzero(np.abs(blocks).sum(axis=(1, 2)) > 0)
         if len(active):
             idx = self.nodes[active].astype(PETSc.IntType)[:, None]
-            J.setValuesBlockedLocalRCV(idx, idx, H[active].reshape(-1, 9),
+            J.setValuesBlockedLocalRCV(idx, idx, blocks[active].reshape(-1, 9),
                                        addv=PETSc.InsertMode.ADD_VALUES)
         J.assemble()
-        self.points.seconds += time.perf_counter() - t0
 
-    def max_step(self, x: Any, dx: Any) -> float:
-        """The parts' largest fraction of the direction ``dx``."""
-        step = dx.getArray(readonly=True).reshape(-1, 3)[self.nodes]
-        return self.parts.max_step(self.positions(x), step)
+    def write(self, x: Any, flat: np.ndarray) -> None:
+        """Set the owned entries of ``x``."""
+        x.setArray(flat)
 
     def repair(self, x: Any) -> int:
-        """Move the free components of points the parts move; return how many moved."""
-        old = self.positions(x)
-        new = old.copy()
-        moved = self.parts.repair(new)
-        if moved:
-            arr = x.getArray(readonly=True).copy()
-            arr.reshape(-1, 3)[self.nodes] += (new - old) * self.free
-            x.setArray(arr)
+        """:meth:`NodeContact.repair`, then the ghosts of ``x`` updated."""
+        moved = super().repair(x)
         x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
         return moved
-
-    def columns(self, x: Any) -> dict[str, float]:
-        """The parts' ``steps.csv`` columns of the displacement ``x``."""
-        return self.parts.columns(self.positions(x))
-
-    def column_names(self) -> list[str]:
-        """The parts' column names."""
-        return self.parts.column_names()
-
-    def summary(self) -> dict[str, Any] | None:
-        """``{"contact": info}``: the settings used (:func:`solver.contact.settings_for`)."""
-        return {"contact": {**self.info, "points": self.points.points}}
 
 
 def fem_contact(V: Any, weights: np.ndarray, obstacles: Sequence[Obstacle],

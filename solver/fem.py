@@ -114,7 +114,7 @@ class FemModel:
         """Minimise ``g`` from ``x`` with the SNES (again after each lagging refresh)."""
         solver = self.solver
         assert solver is not None, "an implicit step needs a NonlinearSolver"
-        return solve_lagged(lambda: solver.solve(x), self.problem.parts, x,  # type: ignore[return-value]
+        return solve_lagged(lambda: solver.solve(x), self.problem.parts, x,
                             *self.lagging)
 
     def acceleration(self, u: PETSc.Vec, a: PETSc.Vec) -> None:
@@ -222,13 +222,9 @@ def build(scene: Any, comm: MPI.Comm, implicit: bool, petsc_options: dict[str, s
                              safeguard=material.requires_positive_j, timer=timer)
     model = FemModel(problem, solver, Probes(mesh_data.mesh, scene.output.probes),
                      contact=None if contact_term is None else contact_term.points,
-                     lagging=_lagging(scene.contact))
+                     lagging=(scene.contact.friction_iterations,
+                              scene.contact.friction_tolerance))
     return model
-
-
-def _lagging(spec: Any) -> tuple[int, float]:
-    """The refreshes of the lagged friction a ``[contact]`` spec asks for, and their tolerance."""
-    return spec.friction_iterations, spec.friction_tolerance
 
 
 def _contact(spec: Any, youngs_modulus: float, obstacles: Any, mesh_data: meshes.MeshData,

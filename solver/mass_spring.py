@@ -275,7 +275,7 @@ class MassSpringModel:
 
     def solve(self, x: PETSc.Vec) -> SolveResult:
         """Minimise ``g`` from ``x`` (again after each lagging refresh)."""
-        return solve_lagged(lambda: self._newton(x), self.parts, x.array,  # type: ignore[return-value]
+        return solve_lagged(lambda: self._newton(x), self.parts, x.array,
                             *self.lagging)
 
     def _newton(self, x: PETSc.Vec) -> SolveResult:
@@ -344,7 +344,7 @@ def _set_contact(model: MassSpringModel, scene: Any, raw: RawMesh) -> None:
     points.check_outside(points.X)
     model.contact = points
     free = (~model.fixed).reshape(-1, 3)[nodes]
-    term = NodalPoints(points, contact.contact_parts(points), model.X, nodes, free)
+    term = NodalPoints(points, contact.contact_parts(points), model.n, nodes, free.astype(float))
     term.info = info
     model.parts.add(term)
     model.lagging = (scene.contact.friction_iterations, scene.contact.friction_tolerance)

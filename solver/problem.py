@@ -122,16 +122,6 @@ class Problem:
         """The step's load factor ``s``."""
         return self.loads.factor
 
-    @property
-    def inertia_weight(self) -> float:
-        """The step's inertia weight ``w``."""
-        return self.inertia.weight
-
-    @property
-    def y(self) -> PETSc.Vec:
-        """The step's predictor."""
-        return self.inertia.y
-
     def add_term(self, term: Term) -> None:
         """Add ``term`` to ``g`` (its values, gradient and Hessian join the others')."""
         self.parts.add(term)

@@ -15,7 +15,6 @@ matrices (the model sums them).
 
 from __future__ import annotations
 
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -24,7 +23,8 @@ import numpy as np
 import scipy.sparse
 
 from solver.contact import ContactPoints
-from solver.terms import EnergyTerm, Step, Term, Terms
+from solver.contact_nodes import NodeContact
+from solver.terms import EnergyTerm, Step, Term
 
 __all__ = ["DashpotTerm", "NodalInertia", "NodalLoad", "NodalPoints", "SpringDamping",
            "SpringEnergy", "SpringTerm", "Springs"]
@@ -237,82 +237,19 @@ class DashpotTerm(EnergyTerm):
             H.append(self.damping.hessian(self.h))
 
 
-class NodalPoints(EnergyTerm):
-    """Point parts (:mod:`solver.contact`) at the nodes ``nodes`` as one term.
+class NodalPoints(NodeContact):
+    """The contact parts at the contact nodes of the spring network (``n`` nodes in all)."""
 
-    ``free``: per point, whether each component is unconstrained (only those are moved by a
-    repair; gradients and Hessians of constrained components are dropped by the model).
-    """
+    def __init__(self, points: ContactPoints, parts: Sequence[Term], n: int, nodes: np.ndarray,
+                 free: np.ndarray):
+        super().__init__(points, parts, nodes, free)
+        self.n = n
 
-    def __init__(self, points: ContactPoints, parts: Sequence[Term], X: np.ndarray,
-                 nodes: np.ndarray, free: np.ndarray):
-        self.points, self.parts = points, Terms(parts)
-        self.X, self.nodes, self.free, self.n = X, nodes, free, len(X)
-        self.can_be_infinite = self.parts.can_be_infinite
-        self.limits_steps = self.parts.limits_steps
-        self.info: dict[str, Any] = {}
-        """The contact's settings as ``summary.json`` reports them (set by the builder)."""
-
-    def _points(self, u: np.ndarray) -> np.ndarray:
-        return self.X[self.nodes] + u.reshape(-1, 3)[self.nodes]
-
-    def begin_step(self, step: Step) -> None:
-        """The parts' hook, with the start as positions."""
-        start = self._points(step.u_start.getArray(readonly=True))
-        self.parts.begin_step(Step(step.t, step.h, u_start=start))
-
-    def update_lagging(self, u: np.ndarray) -> float:
-        """The parts' lagged quantities at ``u``."""
-        return self.parts.update_lagging(self._points(u))
-
-    def terms(self, u: np.ndarray) -> dict[str, float]:
-        """The parts' values (``contact``, ``friction``)."""
-        t0 = time.perf_counter()
-        out = self.parts.values(self._points(u))
-        self.points.seconds += time.perf_counter() - t0
-        return out
-
-    def add_gradient(self, u: np.ndarray, g: np.ndarray) -> None:
-        """``g +=`` the parts' gradient at the contact nodes."""
-        t0 = time.perf_counter()
-        local = np.zeros((len(self.nodes), 3))
-        self.parts.add_gradient(self._points(u), local)
-        g.reshape(-1, 3)[self.nodes] += local
-        self.points.seconds += time.perf_counter() - t0
-
-    def add_hessian(self, u: np.ndarray, H: list[Any]) -> None:
-        """Append the parts' 3x3 blocks at the contact nodes as a ``3n x 3n`` matrix."""
-        t0 = time.perf_counter()
-        blocks = np.zeros((len(self.nodes), 3, 3))
-        self.parts.add_hessian(self._points(u), blocks)
+    def add_blocks(self, blocks: np.ndarray, H: list[Any]) -> None:
+        """Append the blocks as a ``3n x 3n`` matrix."""
         dofs = 3 * self.nodes[:, None] + np.arange(3)[None, :]
         rows = np.repeat(dofs, 3, axis=1).ravel()
         cols = np.tile(dofs, (1, 3)).ravel()
         n3 = 3 * self.n
         H.append(scipy.sparse.coo_matrix((blocks.ravel(), (rows, cols)),
                                          shape=(n3, n3)).tocsr())
-        self.points.seconds += time.perf_counter() - t0
-
-    def max_step(self, u: np.ndarray, dx: np.ndarray) -> float:
-        """The parts' fraction of the full (``3n``) step ``dx``."""
-        return self.parts.max_step(self._points(u), dx.reshape(-1, 3)[self.nodes])
-
-    def repair(self, u: np.ndarray) -> int:
-        """Move the free components of the points the parts move."""
-        old = self._points(u)
-        new = old.copy()
-        moved = self.parts.repair(new)
-        u.reshape(-1, 3)[self.nodes] += (new - old) * self.free
-        return moved
-
-    def columns(self, u: np.ndarray) -> dict[str, float]:
-        """The parts' columns of ``u``."""
-        return self.parts.columns(self._points(u))
-
-    def column_names(self) -> list[str]:
-        """The parts' column names."""
-        return self.parts.column_names()
-
-    def summary(self) -> dict[str, Any] | None:
-        """``{"contact": info}``: the settings used (:func:`solver.contact.settings_for`)."""
-        return {"contact": {**self.info, "points": self.points.points}}

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, Protocol, TypeVar
 
 __all__ = ["EnergyTerm", "Step", "Term", "Terms", "solve_lagged"]
 
@@ -136,6 +136,9 @@ class EnergyTerm:
         return None
 
 
+S = TypeVar("S", bound="Solved")
+
+
 class Solved(Protocol):
     """A solve's outcome that another can follow (:class:`solver.solve_result.SolveResult`)."""
 
@@ -144,13 +147,13 @@ class Solved(Protocol):
         """True if the solve converged."""
         ...
 
-    def then(self, again: Any) -> Any:
+    def then(self: S, again: S) -> S:
         """This outcome followed by ``again`` (counts added)."""
         ...
 
 
-def solve_lagged(solve: Callable[[], Solved], terms: Terms, x: Any, refreshes: int,
-                 tolerance: float) -> Solved:
+def solve_lagged(solve: Callable[[], S], terms: Terms, x: Any, refreshes: int,
+                 tolerance: float) -> S:
     """``solve()``, then refresh the lagged quantities at the solution and solve again.
 
     At most ``refreshes`` times, while the lagged quantities at the solution ``x`` change by
