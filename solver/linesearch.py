@@ -51,6 +51,8 @@ __all__ = [
     "NewtonOutcome",
     "accept_last_step",
     "backtrack",
+    "best_fraction",
+    "contact_step",
     "ending",
     "finish_kept",
     "linear_stop",
@@ -74,6 +76,9 @@ POLISH_MAX_IT = 8
 
 POLISH_STEP = 1e-8
 """Relative Newton correction under which a residual at its floor counts as converged."""
+
+RAY_HALVINGS = 30
+"""Halvings :func:`best_fraction` tries along a filtered direction (``2^-30``)."""
 
 MAX_HALVINGS = 60
 """Halvings of a direction allowed by :func:`shorten` (``2^-60``: below any useful step)."""
@@ -222,6 +227,45 @@ def backtrack(g: float, decrement: float, value_at: Callable[[float], float]) ->
             return None
 
 
+def best_fraction(g: float, value_at: Callable[[float], float]) -> float:
+    """The lowest of ``g(x + a d)`` over ``a = 1, 1/2, 1/4, ...`` for a filtered direction ``d``.
+
+    A direction the step filter cut short was found from a Hessian blind to the barrier
+    beyond ``d_hat``: its full step ends next to an obstacle, where the barrier makes
+    ``g(1)`` so large that ``bt``'s quadratic fit takes the smallest step it may (``a = 0.1``)
+    and the iterate creeps towards the barrier zone. Halving instead, and stopping at the
+    first ``a`` below which ``g`` rises again once it is under ``g(x) = g``, lands near the
+    minimum of ``g`` along the ray (``g`` is convex there) for two to four evaluations.
+    """
+    alpha, best = 1.0, value_at(1.0)
+    for _ in range(RAY_HALVINGS):
+        trial = value_at(0.5 * alpha)
+        if best < g and not trial < best:
+            return alpha
+        alpha, best = 0.5 * alpha, trial
+    return alpha
+
+
+def contact_step(g: float, decrement: float, filtered: bool,
+                 value_at: Callable[[float], float]) -> float:
+    """The fraction of a direction to offer the line search when a term filters steps.
+
+    The full step stands when the filter left it whole and it passes the Armijo test
+    (``decrement`` is the direction's as offered); otherwise :func:`best_fraction`. Trial
+    values are computed once each (``bt`` evaluates the point it is offered again).
+    """
+    values: dict[float, float] = {}
+
+    def at(a: float) -> float:
+        if a not in values:
+            values[a] = value_at(a)
+        return values[a]
+
+    if not filtered and at(1.0) <= g - ARMIJO * decrement:
+        return 1.0
+    return best_fraction(g, at)
+
+
 def polish(norm: float, target: float, newton_step: Callable[[], tuple[float, float]],
            accept: Callable[[], None], x_norm: Callable[[], float]) -> tuple[bool, int]:
     """Full Newton steps accepted while the residual norm decreases.
@@ -251,6 +295,9 @@ def polish(norm: float, target: float, newton_step: Callable[[], tuple[float, fl
 
 class Energy(Protocol):
     """What :func:`newton` needs of an energy over NumPy arrays (free dofs inside)."""
+
+    limits_steps: bool
+    """Whether a term filters steps (:func:`contact_step` then chooses the fraction)."""
 
     def terms(self, x: np.ndarray) -> dict[str, float]:
         """Return the terms ``g_k(x)`` of ``g = sum_k g_k``."""
@@ -332,9 +379,12 @@ def newton(energy: Energy, x: np.ndarray, rtol: float = 1e-9, max_it: int = 100)
         if flip:
             du, reversals = -du, reversals + 1
         fraction = energy.max_step(x, du)
-        du, decrement = fraction * du, fraction * decrement
         terms = energy.terms(x)
         g, scale = sum(terms.values()), sum(abs(v) for v in terms.values())
+        du, decrement = fraction * du, fraction * decrement
+        if energy.limits_steps:
+            a = contact_step(g, decrement, fraction < 1.0, _along(energy, x, du))
+            du, decrement = a * du, a * decrement
         stop = policy.examine(g, scale, decrement)
         if stop == "roundoff":
             trial = energy.moved(x, du)

@@ -204,9 +204,14 @@ class MassSpringModel:
             H = H + M
         return H
 
+    @property
+    def limits_steps(self) -> bool:
+        """Whether a term filters steps (contact)."""
+        return self.parts.limits_steps
+
     def max_step(self, u: np.ndarray, step: np.ndarray) -> float:
         """The terms' largest fraction of ``step`` (free dofs); 1 without a step filter."""
-        if not self.parts.limits_steps:
+        if not self.limits_steps:
             return 1.0
         dx = np.zeros(3 * self.n)
         dx[self.free] = step

@@ -119,15 +119,18 @@ class NonlinearSolver:
             y.copy(self.offered)  # the round-off stop still takes it, if it lowers ||F||
             y.set(0.0)  # stay at x; the convergence test ends the solve
             return
-        self.filter(x, y, -1.0)
+        if self._filters:
+            fraction = self.filter(x, y, -1.0)
+            y.scale(linesearch.contact_step(g, fraction * decrement, fraction < 1.0,
+                                            lambda a: self._value_at(x, y, a)))
         if self.safeguard:
             self.stats.shortened += linesearch.shorten(lambda: self._finite_at(x, y),
                                                        lambda: y.scale(0.5))
 
-    def filter(self, x: PETSc.Vec, y: PETSc.Vec, sign: float) -> None:
-        """Scale ``y`` by the step filter's fraction for the direction ``sign * y``."""
+    def filter(self, x: PETSc.Vec, y: PETSc.Vec, sign: float) -> float:
+        """Scale ``y`` by the step filter's fraction for the direction ``sign * y``; return it."""
         if not self._filters:
-            return
+            return 1.0
         t0 = time.perf_counter()
         self._dx.set(0.0)
         self._dx.axpy(sign, y)
@@ -136,6 +139,13 @@ class NonlinearSolver:
             y.scale(fraction)
             self.stats.filtered += 1
         self.stats.filter_s += time.perf_counter() - t0
+        return fraction
+
+    def _value_at(self, x: PETSc.Vec, y: PETSc.Vec, a: float) -> float:
+        """``g(x - a y)`` (an evaluation of its own)."""
+        self.trial.waxpy(-a, y, x)
+        self.stats.evaluations["objective"] += 1
+        return float(self.problem.objective(None, self.trial))
 
     def _finite_at(self, x: PETSc.Vec, y: PETSc.Vec) -> bool:
         self.trial.waxpy(-1.0, y, x)

@@ -415,3 +415,54 @@ def test_a_landing_block_has_friction_in_its_first_contact_step(tmp_path):
     assert abs(first["contact_force_x"]) <= mu * first["contact_force_z"] * 1.02
     change = first["momentum_x"] - rows[k - 1]["momentum_x"]
     assert change == pytest.approx(h * first["contact_force_x"], rel=1e-6)
+
+
+# -- the IPC paper's slope: tan(theta) = 0.5, mu = 0.5 sticks, mu = 0.49 slides -------------------
+
+TAN_SLOPE = math.atan(0.5)
+STIFF = {"model": "neo-hookean", "youngs_modulus": 1e9, "poisson_ratio": 0.3, "density": 1000.0}
+
+
+@pytest.fixture(scope="module")
+def resting_gap(tmp_path_factory):
+    """The smallest gap of the stiff block at rest under the slope's normal load (settled)."""
+    scene = block_scene(**{"gravity.acceleration": [0.0, 0.0, -9.81 * math.cos(TAN_SLOPE)],
+                           "time.steps": 60, "obstacle.point": [0.0, 0.0, -3.46e-4],
+                           "material": STIFF, "damping": {"mass": 20.0}})
+    rows = run(scene, tmp_path_factory.mktemp("settle") / "out", MPI.COMM_WORLD).rows
+    assert rows[-1]["contact_force_z"] == pytest.approx(
+        WEIGHT * math.cos(TAN_SLOPE), rel=1e-6), "settled"
+    return rows[-1]["min_distance"]
+
+
+def _ipc_slope(mu, gap, out):
+    """2.5 s of the stiff block on the slope ``tan(theta) = 0.5``, released at its resting gap."""
+    g = 9.81
+    scene = block_scene(**{"gravity.acceleration": [g * math.sin(TAN_SLOPE), 0.0,
+                                                    -g * math.cos(TAN_SLOPE)],
+                           "time.steps": 150, "obstacle.friction": mu,
+                           "obstacle.point": [0.0, 0.0, -gap], "material": STIFF,
+                           "contact": {"friction_velocity": 1e-5}})
+    rows = run(scene, out, MPI.COMM_WORLD).rows
+    return rows[-1]["t"], rows[-1]["com_x"] - rows[0]["com_x"], rows
+
+
+def test_the_block_sticks_on_a_slope_of_tan_theta_equal_to_mu(resting_gap, tmp_path):
+    """``mu = tan(theta) = 0.5``: friction holds the block from the first step.
+
+    Coulomb's limit is reached exactly, so the block creeps at the smoothing speed plus what
+    the first step's settling gives it: well under a millimetre in 2.5 s.
+    """
+    t, slide, rows = _ipc_slope(0.5, resting_gap, tmp_path / "out")
+    assert t == pytest.approx(2.5)
+    assert abs(slide) < 0.5e-3, slide
+    assert min(r["min_distance"] for r in rows) > 0
+
+
+def test_the_block_slides_on_that_slope_where_mu_is_below_tan_theta(resting_gap, tmp_path):
+    """``mu = 0.49``: ``x = a t^2 / 2`` with ``a = g (sin - mu cos) = 0.0877 m/s^2`` (within 2%)."""
+    mu = 0.49
+    t, slide, _ = _ipc_slope(mu, resting_gap, tmp_path / "out")
+    a = 9.81 * (math.sin(TAN_SLOPE) - mu * math.cos(TAN_SLOPE))
+    assert a == pytest.approx(0.0877, abs=1e-4)
+    assert slide == pytest.approx(0.5 * a * t**2, rel=0.02)

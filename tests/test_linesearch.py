@@ -19,6 +19,8 @@ from solver.linesearch import EnergyPolicy, backtrack, newton, oriented, polish,
 class Energy1D:
     """``g(x) = offset + f(x)`` on one free dof, with the exact Newton direction."""
 
+    limits_steps = False
+
     def __init__(self, f, df, d2f, offset=0.0):
         self.f, self.df, self.d2f, self.offset = f, df, d2f, offset
 
@@ -188,3 +190,51 @@ def test_an_lbfgs_finish_takes_newton_steps_only_where_the_chord_steps_stall():
     calls.clear()
     assert linesearch.finish_kept(chord, lambda: 1e-6, 1e-12, newton) == 5
     assert calls == ["chord", "newton"]
+
+
+class FallingPoint(Energy1D):
+    """A unit mass whose predictor ``y = -0.5`` lies inside a plane at 0, kept out by the barrier.
+
+    ``g(x) = (x - y)^2 / 2 + kappa b(x)`` over the gap ``x``, with the step filter of the
+    contact terms (no step closes more than 90% of the gap). From ``x = 1 = 100 d_hat`` the
+    Newton model knows nothing of the barrier until the gap is below ``d_hat``.
+    """
+
+    limits_steps = True
+
+    def __init__(self, d_hat=0.01, kappa=1e3):
+        from solver.contact import barrier
+
+        def b(x, k):
+            return barrier(np.array([x]), d_hat)[k][0]
+
+        super().__init__(lambda x: 0.5 * (x + 0.5) ** 2 + kappa * b(x, 0),
+                         lambda x: (x + 0.5) + kappa * b(x, 1),
+                         lambda x: 1.0 + kappa * b(x, 2))
+        self.d_hat, self.kappa, self.b = d_hat, kappa, b
+
+    def max_step(self, x, step):
+        return 1.0 if step[0] >= 0 else min(1.0, 0.9 * x[0] / -step[0])
+
+
+def test_a_point_entering_the_barrier_zone_converges_in_few_newton_iterations():
+    from scipy.optimize import brentq
+
+    point = FallingPoint()
+    exact = brentq(lambda x: point.df(x), 1e-12, point.d_hat * (1 - 1e-12))
+    x = np.array([1.0])
+    out = newton(point, x, rtol=1e-10)
+    assert out.converged, out
+    assert x[0] == pytest.approx(exact, rel=1e-8)
+    # two filtered steps take the gap from 1 to 0.01, then Newton inside the barrier zone
+    assert out.iterations <= 8, out
+
+
+def test_best_fraction_lands_within_a_halving_of_the_minimum_along_the_ray():
+    # g(a) = (a - 0.3)^2 - 1e-3 ln(1 - a): the minimum near a = 0.3, g(1) = +inf
+    def value_at(a):
+        return (a - 0.3) ** 2 - 1e-3 * math.log(1 - a) if a < 1 else math.inf
+
+    a = linesearch.best_fraction(value_at(0.0), value_at)
+    assert 0.15 <= a <= 0.6 and a in (0.25, 0.5)
+    assert value_at(a) <= min(value_at(0.5), value_at(0.25), value_at(0.125))
