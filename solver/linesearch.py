@@ -296,8 +296,10 @@ def polish(norm: float, target: float, newton_step: Callable[[], tuple[float, fl
 class Energy(Protocol):
     """What :func:`newton` needs of an energy over NumPy arrays (free dofs inside)."""
 
-    limits_steps: bool
-    """Whether a term filters steps (:func:`contact_step` then chooses the fraction)."""
+    @property
+    def limits_steps(self) -> bool:
+        """Whether a term filters steps (:func:`contact_step` then chooses the fraction)."""
+        ...
 
     def terms(self, x: np.ndarray) -> dict[str, float]:
         """Return the terms ``g_k(x)`` of ``g = sum_k g_k``."""
