@@ -20,7 +20,7 @@ from solver import contact
 from solver.contact import ContactPoints, barrier, contact_parts, mollifier
 from solver.obstacles import Plane, Sphere
 from solver.presets import PRESET_NAMES
-from solver.scene import parse_scene, with_changes
+from solver.scene import load_scene, parse_scene, with_changes
 from solver.simulation import run
 from solver.terms import Step, Terms
 
@@ -466,3 +466,18 @@ def test_the_block_slides_on_that_slope_where_mu_is_below_tan_theta(resting_gap,
     a = 9.81 * (math.sin(TAN_SLOPE) - mu * math.cos(TAN_SLOPE))
     assert a == pytest.approx(0.0877, abs=1e-4)
     assert slide == pytest.approx(0.5 * a * t**2, rel=0.02)
+
+
+def test_the_drop_takes_few_newton_iterations_per_step_at_its_impacts(tmp_path):
+    """``demos/scenes/drop.toml`` with the default preset: median <= 3, at most 10 per step.
+
+    The bounces enter the barrier zone from far outside it, where the Newton model knows
+    nothing of the barrier; each step must still converge like a free-flight one.
+    """
+    result = run(load_scene(ROOT / "demos" / "scenes" / "drop.toml"), tmp_path / "out",
+                 MPI.COMM_WORLD)
+    its = [int(r["newton_its"]) for r in result.rows[1:]]
+    touching = [n for n, r in zip(its, result.rows[1:], strict=True) if r["contact_force_z"] > 0]
+    assert result.status == "ok" and result.summary["cutbacks"] == 0
+    assert len(touching) > 20, "the drop bounces, then rests"
+    assert np.median(its) <= 3 and max(its) <= 10, its
