@@ -41,6 +41,11 @@ DOLFINX_VERSION: tuple[int, ...] = tuple(
 
 _LEGACY = DOLFINX_VERSION < (0, 7, 0)
 
+KSP_PC_FAILED = int(getattr(PETSc.KSP.ConvergedReason, "DIVERGED_PC_FAILED",
+                            getattr(PETSc.KSP.ConvergedReason, "DIVERGED_PCSETUP_FAILED", -11)))
+"""KSP's reason for a preconditioner that broke down (``-11``; petsc4py 3.18 names it
+``DIVERGED_PCSETUP_FAILED``, later ones ``DIVERGED_PC_FAILED``)."""
+
 
 def vector_function_space(mesh: Any, family: str, degree: int) -> Any:
     """Return the vector-valued Lagrange space ``(family, degree)^gdim`` on ``mesh``."""

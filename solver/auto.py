@@ -6,7 +6,9 @@ for the presets that keep their preconditioner, and for ``auto`` an :class:`Auto
 the two presets :func:`solver.presets.auto_plan` picks by the problem's size. The first
 preset's solves stop at :data:`solver.presets.AUTO_SWITCH_ITS` iterations; a longer or failed
 solve switches the rest of the run to the second, and a failed one is retried with it before
-any cutback.
+any cutback. Every plan is wrapped in a :class:`LinearFallback`: a step whose linear solve
+failed is solved again with :data:`solver.presets.LINEAR_FALLBACK`'s preset before the time
+loop cuts it back.
 """
 
 from __future__ import annotations
@@ -19,12 +21,12 @@ from petsc4py import PETSc
 from solver import presets
 from solver.evaluations import Timer
 from solver.nonlinear import NonlinearSolver
-from solver.presets import REUSE, resolve_plan
+from solver.presets import LINEAR_FALLBACK, REUSE, resolve_plan
 from solver.reuse import RefreshRule
 from solver.reuse_solver import ReuseSolver
 from solver.solve_result import SolveResult, SolverStats
 
-__all__ = ["AutoSolver", "StepSolver", "make_solver"]
+__all__ = ["AutoSolver", "LinearFallback", "StepSolver", "make_solver"]
 
 
 class StepSolver(Protocol):
@@ -123,6 +125,66 @@ class AutoSolver:
         self.current.destroy()
 
 
+class LinearFallback:
+    """``plan``, and a step whose linear solve failed solved again by ``fallback()``.
+
+    The fallback solver is built at the first such step and kept; the plan solves the next
+    step again. ``summary.json`` counts the retries (``solver.linear_fallbacks``).
+    """
+
+    def __init__(self, plan: StepSolver, fallback: Callable[[], StepSolver] | None,
+                 name: str | None):
+        self.plan, self._make = plan, fallback
+        self._fallback: StepSolver | None = None
+        self.prefix, self.merit, self.stats = plan.prefix, plan.merit, plan.stats
+        self.name, self.steps, self.recovered = name, 0, 0
+        self._h: float | None = None
+
+    @property
+    def preset(self) -> str:
+        """The plan's preset."""
+        return self.plan.preset
+
+    def step_size(self, h: float) -> None:
+        """A step of size ``h`` begins."""
+        self._h = h
+        self.plan.step_size(h)
+
+    def solve(self, x: PETSc.Vec) -> SolveResult:
+        """Minimise ``g`` from ``x``; after a failed linear solve, again with the fallback."""
+        start = x.copy()
+        result = self.plan.solve(x)
+        if result.reason != PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE or \
+                self._make is None:
+            return result
+        if self._fallback is None:
+            self._fallback = self._make()
+        fallback = self._fallback
+        if self._h is not None:
+            fallback.step_size(self._h)
+        self.steps += 1
+        start.copy(x)
+        again = fallback.solve(x)
+        self.recovered += int(again.converged)
+        return result.then(again)
+
+    def summary(self) -> dict[str, Any]:
+        """The plan's summary, and the fallbacks."""
+        return {**self.plan.summary(), "linear_fallbacks": {
+            "to": self.name, "steps": self.steps, "recovered": self.recovered}}
+
+    @property
+    def snes(self) -> PETSc.SNES:
+        """The plan's SNES."""
+        return self.plan.snes
+
+    def destroy(self) -> None:
+        """Free the SNES objects."""
+        self.plan.destroy()
+        if self._fallback is not None:
+            self._fallback.destroy()
+
+
 def make_solver(problem: Any, preset: str, dofs: int, options: dict[str, str] | None = None,
                 merit: str = "energy", safeguard: bool = False,
                 timer: Timer | None = None) -> StepSolver:
@@ -141,6 +203,7 @@ def make_solver(problem: Any, preset: str, dofs: int, options: dict[str, str] | 
             return ReuseSolver(inner, RefreshRule(**REUSE[name]))  # type: ignore[arg-type]
         return inner
 
-    if second is None:
-        return build(first)
-    return AutoSolver(build(first, presets.AUTO_SWITCH_ITS), lambda: build(second))
+    plan = build(first) if second is None else AutoSolver(build(first, presets.AUTO_SWITCH_ITS),
+                                                          lambda: build(second))
+    name = LINEAR_FALLBACK.get(second or first)
+    return LinearFallback(plan, (lambda: build(name)) if name else None, name)

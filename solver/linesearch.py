@@ -146,13 +146,18 @@ def accept_last_step(norm: float, trial_norm: float) -> bool:
     return trial_norm < norm
 
 
-def linear_stop(stop: str | None, linear_converged: bool) -> str | None:
+def linear_stop(stop: str | None, linear_converged: bool,
+                preconditioner_failed: bool = False) -> str | None:
     """The pre-check's stop once the linear solve is known.
 
-    A round-off stop on a direction from a Krylov solve that failed is no convergence
-    (``"linear"``: a failed linear solve).
+    A round-off stop on a direction from a Krylov solve that failed is no convergence, and a
+    preconditioner that broke down (a zero pivot) gives no direction at all: both stop the
+    solve as a failed linear solve (``"linear"``), which the step solver retries with another
+    linear solver (:class:`solver.auto.LinearFallback`).
     """
-    return "linear" if stop == "roundoff" and not linear_converged else stop
+    if preconditioner_failed or (stop == "roundoff" and not linear_converged):
+        return "linear"
+    return stop
 
 
 def ending(stop: str | None, failed_search: bool, switch_after_failure: bool) -> str:

@@ -27,6 +27,7 @@ from typing import Any
 from petsc4py import PETSc
 
 from solver import linesearch
+from solver._compat import KSP_PC_FAILED
 from solver.evaluations import Evaluations, Timer
 from solver.finishing import Finisher
 from solver.petsc_options import apply_options
@@ -112,8 +113,9 @@ class NonlinearSolver:
         if flip:
             y.scale(-1.0)
             self.stats.reversed += 1
-        stop = linesearch.linear_stop(self.policy.examine(g, scale, decrement),
-                                      self.snes.getKSP().getConvergedReason() >= 0)
+        ksp = self.snes.getKSP().getConvergedReason()
+        stop = linesearch.linear_stop(self.policy.examine(g, scale, decrement), ksp >= 0,
+                                      ksp == KSP_PC_FAILED)
         if stop is not None:
             self.stop = stop
             y.copy(self.offered)  # the round-off stop still takes it, if it lowers ||F||

@@ -9,8 +9,8 @@ it; the solver itself only takes a concrete name.
 from __future__ import annotations
 
 __all__ = ["AUTO", "AUTO_LU_MAX_DOFS", "AUTO_NEWTON_MAX_DOFS", "AUTO_SWITCH_ITS", "DEFAULT_PREFIX",
-           "PRESETS", "PRESET_NAMES", "REUSE", "auto_plan", "parse_petsc_args", "resolve_plan",
-           "unprefixed"]
+           "LINEAR_FALLBACK", "PRESETS", "PRESET_NAMES", "REUSE", "auto_plan",
+           "parse_petsc_args", "resolve_plan", "unprefixed"]
 
 DEFAULT_PREFIX = "elasto_"
 """The options prefix of the step solver."""
@@ -165,6 +165,24 @@ REUSE: dict[str, dict[str, float]] = {
 }
 """The presets whose preconditioner is kept across Newton iterations and steps, with the
 parameters of their :class:`solver.reuse.RefreshRule`."""
+
+
+LINEAR_FALLBACK: dict[str, str] = {
+    "newton-lu": "newton-gmres-sor",
+    "newton-lu-reuse": "newton-gmres-sor",
+    "lbfgs": "newton-gmres-sor",
+    "lbfgs-reuse": "newton-gmres-sor",
+    "newton-cg-gamg": "newton-lu",
+    "newton-cg-gamg-reuse": "newton-lu",
+    "lbfgs-gamg-reuse": "newton-lu",
+    "newton-cg-jacobi": "newton-lu",
+    "newton-gmres-sor": "newton-lu",
+}
+"""The preset a step whose linear solve failed (``DIVERGED_LINEAR_SOLVE``: a factorisation
+that broke down, a zero Krylov direction) is solved again with before it is cut back: Newton
+with another kind of linear solver, a direct one for the iterative presets and GMRES (which
+neither factorises nor needs a definite matrix) for the factorising ones. ``ncg`` solves no
+linear systems."""
 
 
 AUTO = "auto"

@@ -172,6 +172,7 @@ def test_how_a_solve_ends_after_snes_returns():
     assert linesearch.linear_stop("roundoff", False) == "linear", "a failed Krylov solve"
     assert linesearch.linear_stop("roundoff", True) == "roundoff"
     assert linesearch.linear_stop("switch", False) == "switch"
+    assert linesearch.linear_stop(None, False, True) == "linear", "a broken preconditioner"
 
 
 def test_an_lbfgs_finish_takes_newton_steps_only_where_the_chord_steps_stall():

@@ -193,3 +193,32 @@ def test_auto_finishes_the_twist_that_lbfgs_alone_cannot(monkeypatch, shared_tmp
     assert result.status == "ok" and result.summary["cutbacks"] == 0
     switched = result.summary["solver"]["switched"]
     assert switched["to"] == "newton-lu-reuse" and switched["reason"] == "failure"
+
+
+@pytest.mark.serial  # the fault needs PETSc's own LU, which is serial
+def test_a_step_whose_linear_solve_fails_is_solved_again_before_a_cutback(monkeypatch,
+                                                                          shared_tmp):
+    """``newton-lu`` whose factorisation breaks down at every pivot (a fault injected).
+
+    Every linear solve fails (``DIVERGED_LINEAR_SOLVE``); the step is solved again by
+    :data:`solver.presets.LINEAR_FALLBACK`'s preset, another kind of linear solver: no
+    cutback, the solution of a run without the fault, and the retries counted in
+    ``summary.json``.
+    """
+    preset = "newton-lu"
+    scene = make_scene(solver={"preset": preset},
+                       time={"integrator": "implicit-euler", "dt": 1 / 60, "steps": 3,
+                             "max_cutbacks": 0})
+    clean = run(scene, shared_tmp / "clean")
+    # PETSc's LU, every pivot counted as zero: the factorisation fails, no direction
+    monkeypatch.setitem(presets.PRESETS, preset, {
+        **PRESETS[preset], "pc_factor_mat_solver_type": "petsc",
+        "pc_factor_zeropivot": "1e300"})
+    faulty = run(scene, shared_tmp / "faulty")
+    assert faulty.status == "ok" and faulty.summary["cutbacks"] == 0, faulty.summary["solver"]
+    fallbacks = faulty.summary["solver"]["linear_fallbacks"]
+    assert fallbacks["to"] == presets.LINEAR_FALLBACK[preset]
+    assert fallbacks["steps"] >= 1 and fallbacks["recovered"] == fallbacks["steps"]
+    assert clean.summary["solver"]["linear_fallbacks"]["steps"] == 0
+    u, v = (np.array([r["com_z"] for r in res.rows]) for res in (clean, faulty))
+    assert np.allclose(u, v, rtol=1e-7, atol=1e-12)
