@@ -193,7 +193,7 @@ def make_solver(problem: Any, preset: str, dofs: int, options: dict[str, str] | 
     Raises:
         ValueError: for an unknown preset (naming the known ones) or options PETSc refuses.
     """
-    first, second = resolve_plan(preset, dofs)
+    first, second = resolve_plan(preset, dofs, bool(getattr(problem, "limits_steps", False)))
     stats = SolverStats()
 
     def build(name: str, max_it: int | None = None) -> StepSolver:

@@ -8,9 +8,9 @@ it; the solver itself only takes a concrete name.
 
 from __future__ import annotations
 
-__all__ = ["AUTO", "AUTO_LU_MAX_DOFS", "AUTO_NEWTON_MAX_DOFS", "AUTO_SWITCH_ITS", "DEFAULT_PREFIX",
-           "LINEAR_FALLBACK", "PRESETS", "PRESET_NAMES", "REUSE", "auto_plan",
-           "parse_petsc_args", "resolve_plan", "unprefixed"]
+__all__ = ["AUTO", "AUTO_CONTACT_LU_MAX_DOFS", "AUTO_LU_MAX_DOFS", "AUTO_NEWTON_MAX_DOFS",
+           "AUTO_SWITCH_ITS", "DEFAULT_PREFIX", "LINEAR_FALLBACK", "PRESETS", "PRESET_NAMES",
+           "REUSE", "auto_plan", "parse_petsc_args", "resolve_plan", "unprefixed"]
 
 DEFAULT_PREFIX = "elasto_"
 """The options prefix of the step solver."""
@@ -209,7 +209,17 @@ The solver study: plain L-BFGS lost to Newton where it needed 50 and 78 iteratio
 preset's solves stop here."""
 
 
-def auto_plan(dofs: int) -> tuple[str, str | None]:
+AUTO_CONTACT_LU_MAX_DOFS = 100_000
+"""Largest problem (global dofs) with contact for which ``auto`` is ``newton-lu``.
+
+The barrier's Hessian changes by orders of magnitude within a step: L-BFGS's secant model
+cannot follow it (the P1 Hertz indentation, 6963 dofs: 30 L-BFGS iterations then a switch to
+Newton's 10 in its first step), and on the P2 indentation (48690 dofs) ``newton-cg-gamg-reuse``
+was cut back to ``dt/128`` in its first steps where ``newton-lu`` took 11 iterations a step
+without a cutback (``make contact``)."""
+
+
+def auto_plan(dofs: int, contact: bool = False) -> tuple[str, str | None]:
     """The presets ``auto`` stands for at ``dofs`` global dofs: the first, and its Newton preset.
 
     A run switches to the second (``None``: none) when the first fails a step or needs more
@@ -218,7 +228,13 @@ def auto_plan(dofs: int) -> tuple[str, str | None]:
     * up to :data:`AUTO_NEWTON_MAX_DOFS`: ``newton-lu``;
     * up to :data:`AUTO_LU_MAX_DOFS`: ``lbfgs-reuse``, then ``newton-lu-reuse``;
     * above: ``lbfgs-gamg-reuse``, then ``newton-cg-gamg-reuse``.
+
+    With ``contact`` (a term that filters steps): Newton only, ``newton-lu`` up to
+    :data:`AUTO_CONTACT_LU_MAX_DOFS`, ``newton-cg-gamg-reuse`` above.
     """
+    if contact:
+        return ("newton-lu" if dofs <= AUTO_CONTACT_LU_MAX_DOFS else "newton-cg-gamg-reuse",
+                None)
     if dofs <= AUTO_NEWTON_MAX_DOFS:
         return "newton-lu", None
     if dofs <= AUTO_LU_MAX_DOFS:
@@ -230,7 +246,7 @@ PRESET_NAMES: tuple[str, ...] = (AUTO, *PRESETS)
 """Every name ``[solver] preset`` and ``--preset`` accept (the one list)."""
 
 
-def resolve_plan(preset: str, dofs: int) -> tuple[str, str | None]:
+def resolve_plan(preset: str, dofs: int, contact: bool = False) -> tuple[str, str | None]:
     """Return the concrete preset ``preset`` names at ``dofs`` global dofs, and its switch.
 
     Only ``auto`` switches (:func:`auto_plan`); a named preset is kept (``None``).
@@ -241,7 +257,7 @@ def resolve_plan(preset: str, dofs: int) -> tuple[str, str | None]:
     if preset not in PRESET_NAMES:
         raise ValueError(f"unknown solver preset {preset!r}; known presets: "
                          f"{', '.join(PRESET_NAMES)}")
-    return auto_plan(dofs) if preset == AUTO else (preset, None)
+    return auto_plan(dofs, contact) if preset == AUTO else (preset, None)
 
 
 def unprefixed(key: str, prefix: str) -> str:

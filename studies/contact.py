@@ -83,6 +83,51 @@ def slope(out: Path) -> list[dict[str, Any]]:
     return table
 
 
+TAN_SLOPE = math.atan(0.5)
+STIFF = {"model": "neo-hookean", "youngs_modulus": 1e9, "poisson_ratio": 0.3, "density": 1000.0}
+
+
+def ipc_slope(out: Path) -> list[dict[str, Any]]:
+    """The IPC paper's slope, ``tan(theta) = 0.5``: a stiff block released at its resting gap."""
+    base = with_changes(load_scene(SCENES / "drop.toml"), {
+        "material": STIFF, "damping": None, "output.xdmf": False, "output.probes": {},
+        "time.integrator": "implicit-euler"})
+    settle = with_changes(base, {"gravity.acceleration": [0.0, 0.0, -G * math.cos(TAN_SLOPE)],
+                                 "obstacle[0].point": [0.0, 0.0, -3.46e-4], "time.end": 1.0,
+                                 "damping": {"mass": 20.0}})
+    gap = _run(settle, out / "ipc_settle")[1][-1]["min_distance"]
+    table = []
+    for mu in (0.5, 0.49):
+        scene = with_changes(base, {
+            "gravity.acceleration": [G * math.sin(TAN_SLOPE), 0.0, -G * math.cos(TAN_SLOPE)],
+            "obstacle[0].point": [0.0, 0.0, -gap], "obstacle[0].friction": mu,
+            "contact.friction_velocity": 1e-5, "time.end": 2.5})
+        summary, rows = _run(scene, out / f"ipc_slope_mu{mu}")
+        t, slide = rows[-1]["t"], rows[-1]["com_x"] - rows[0]["com_x"]
+        expected = 0.5 * max(0.0, G * (math.sin(TAN_SLOPE) - mu * math.cos(TAN_SLOPE))) * t**2
+        newton = _newton(rows)
+        table.append({"mu": mu, "slide in 2.5 s (m)": slide,
+                      "0.5 g (sin - mu cos) t^2 (m)": expected,
+                      "friction_iterations": scene.contact.friction_iterations,
+                      "newton median / max": f"{np.median(newton):g} / {max(newton)}",
+                      "cutbacks": summary["cutbacks"]})
+    return table
+
+
+def hertz_p2(out: Path) -> list[dict[str, Any]]:
+    """The Hertz indentation with P2 elements (vertices and edge midpoints as contact points)."""
+    base = load_scene(SCENES / "hertz.toml")
+    m, R = base.material, base.obstacles[0].radius  # type: ignore[union-attr]
+    scene = with_changes(base, {"discretization.degree": 2})
+    summary, rows = _run(scene, out / "hertz_p2")
+    delta = np.array([-r["tip_uz"] for r in rows[1:]])
+    force = np.array([-4 * r["contact_force_z"] for r in rows[1:]])
+    ratio = force / hertz_force(delta, m.youngs_modulus, m.poisson_ratio, R)
+    return [{"delta (m)": d, "F (N)": f, "F / F_Hertz": r, "newton its": int(n),
+             "cutbacks": summary["cutbacks"], "dofs": summary["dofs"]}
+            for d, f, r, n in zip(delta, force, ratio, _newton(rows), strict=True)]
+
+
 def hertz_force(delta: np.ndarray, E: float, nu: float, R: float) -> np.ndarray:
     """``F = 4/3 E/(1 - nu^2) sqrt(R) delta^(3/2)``."""
     return 4.0 / 3.0 * E / (1 - nu**2) * math.sqrt(R) * delta**1.5
@@ -171,8 +216,11 @@ def main() -> None:
     curve, convergence = hertz(out)
     tables = {"Drop on the ground (demos/scenes/drop.toml)": drop(out),
               "Block on a 30 degree slope (tan 30 = 0.577)": slope(out),
+              "The IPC slope, tan(theta) = 0.5, E = 1e9 (released at its resting gap)":
+                  ipc_slope(out),
               "Hertz indentation, d_hat = 1e-4 m (P1, graded slab)": curve,
               "Hertz against d_hat": convergence,
+              "Hertz indentation, P2 (the same slab)": hertz_p2(out),
               "Hard cases": hard_cases(out)}
     if MPI.COMM_WORLD.rank != 0:
         return

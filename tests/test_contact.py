@@ -303,6 +303,26 @@ def test_a_sphere_pressed_into_a_slab_follows_hertz(tmp_path):
     assert min(r["min_distance"] for r in rows) > 0
 
 
+def test_a_sphere_pressed_into_a_p2_slab_follows_hertz_without_cutbacks(tmp_path):
+    """The same indentation with P2 elements (48690 dofs), the default preset, two steps.
+
+    Its contact points are the vertices and edge midpoints of the top face, pushed out of the
+    advancing sphere and filtered like P1's; within 10% of Hertz, no cutback.
+    """
+    from solver.scene import load_scene
+
+    scene = with_changes(load_scene(ROOT / "demos" / "scenes" / "hertz.toml"),
+                         {"discretization.degree": 2, "time.steps": 2})
+    result = run(scene, tmp_path / "out", MPI.COMM_WORLD)
+    assert result.status == "ok" and result.summary["cutbacks"] == 0
+    assert result.summary["solver"]["resolved_preset"] == "newton-lu"
+    rows = result.rows[1:]
+    delta = np.array([-r["tip_uz"] for r in rows])
+    force = np.array([-4.0 * r["contact_force_z"] for r in rows])
+    assert np.all(np.abs(force / hertz_force(delta) - 1.0) < 0.10), force / hertz_force(delta)
+    assert min(r["min_distance"] for r in rows) > 0
+
+
 @pytest.mark.serial
 def test_one_and_two_ranks_give_the_same_contact_history(tmp_path):
     """Contact points on the partition boundary are counted once: the rows agree to round-off."""

@@ -111,6 +111,10 @@ def test_auto_plans_newton_for_tiny_lbfgs_with_a_kept_factorisation_then_amg(mon
     assert presets.auto_plan(presets.AUTO_LU_MAX_DOFS + 1) == ("lbfgs-gamg-reuse",
                                                                "newton-cg-gamg-reuse")
     assert resolve_plan("lbfgs", 10**9) == ("lbfgs", None), "a named preset is kept, unswitched"
+    # with contact, Newton only: L-BFGS's secant model cannot follow the barrier's Hessian
+    assert presets.auto_plan(presets.AUTO_LU_MAX_DOFS, contact=True) == ("newton-lu", None)
+    assert resolve_plan("auto", presets.AUTO_CONTACT_LU_MAX_DOFS + 1, contact=True) == (
+        "newton-cg-gamg-reuse", None)
     scene = make_scene(time={"integrator": "implicit-euler", "dt": 1 / 60, "steps": 1})
     assert scene.solver.preset == "auto", "auto is the default"
     small = run(scene, shared_tmp / "small").summary["solver"]
