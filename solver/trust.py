@@ -14,59 +14,23 @@ import re
 from pathlib import Path
 
 from solver.errors import MeshError
+from solver.geo_check import check_geo_script
 
-__all__ = ["GEO_REFUSED", "check_geo", "scene_option_problem"]
+__all__ = ["check_geo", "scene_option_problem"]
 
 OPTIONS_PREFIX = "elasto_"
 """The step solver's options prefix (:data:`solver.presets.DEFAULT_PREFIX`)."""
 
 
-GEO_REFUSED = (
-    "SystemCall", "NonBlockingSystemCall", "OnelabRun", "ShapeFromFile", "Save", "Print",
-    "Printf", "Sleep", "Exit", "Abort", "CreateDir", "CreateDirectory", "DeleteFile",
-    "RenameFile", "GetEnv", "Plugin", "MergeWithBoundingBox",
-)
-"""gmsh script commands a scene's ``.geo`` may not use: they run programs, read or write other
-files, read the environment, or stop and stall the process (gmsh's manual, "General
-commands"); ``Include`` and ``Merge`` are allowed for plain file names inside the ``.geo``'s
-folder. ``--trust-scene`` lifts the check (:func:`check_geo`)."""
-
-_GEO_COMMENT = re.compile(r"/\*.*?\*/|//[^\n]*", re.DOTALL)
-_GEO_STRING = re.compile(r'"(?:[^"\\\n]|\\.)*"')
-_GEO_WORD = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
-_GEO_FILE = re.compile(r'\b(Include|Merge)\s*"([^"]*)"\s*;')
-
-
-def check_geo(path: Path, seen: frozenset[Path] = frozenset()) -> None:
-    """Refuse a ``.geo`` script that can reach the system or files outside its folder.
-
-    Comments and strings are stripped, then every word is compared case-insensitively with
-    :data:`GEO_REFUSED`; ``Include`` and ``Merge`` must name a literal file in the script's
-    folder (checked in turn, once each) and nothing else.
+def check_geo(path: Path) -> None:
+    """Refuse a ``.geo`` script outside the allow-list of :mod:`solver.geo_check`.
 
     Raises:
-        MeshError: naming the file, the line and the command.
+        MeshError: a missing file, or naming the file, the line and the word refused.
     """
     if not path.is_file():
         raise MeshError(f"mesh file {str(path)!r} does not exist")
-    text = path.read_text(errors="replace")
-    code = _GEO_COMMENT.sub(lambda m: "\n" * m.group(0).count("\n"), text)
-    refused = {w.lower() for w in GEO_REFUSED}
-    for number, line in enumerate(code.splitlines(), start=1):
-        bare = _GEO_STRING.sub('""', line)
-        for word in _GEO_WORD.findall(bare):
-            if word.lower() in refused or (word in ("Include", "Merge") and
-                                           not _GEO_FILE.search(line)):
-                raise MeshError(f"{path}:{number}: the .geo command {word!r} is refused (it can "
-                                "reach the system or other files); pass --trust-scene to allow "
-                                "it")
-        for _, name in _GEO_FILE.findall(line):
-            target = (path.parent / name).resolve()
-            if target.parent != path.parent.resolve() or not target.is_file():
-                raise MeshError(f"{path}:{number}: {name!r} is not a file in the .geo's folder; "
-                                "pass --trust-scene to allow it")
-            if target.suffix == ".geo" and target not in seen:
-                check_geo(target, seen | {path.resolve()})
+    check_geo_script(path)
 
 
 _KSP_TYPES = ("preonly", "cg", "gmres", "fgmres", "lgmres", "minres", "bcgs", "bicg", "cr",
