@@ -263,6 +263,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _info(ns, comm)
         if ns.command == "plot":
             return _plot(ns, comm)
+    except interrupt.Interrupted as stop:  # while meshing, before the run began
+        return _error(comm, str(stop), 128 + stop.signum)
     except KeyboardInterrupt:  # a second Ctrl-C: stop at once
         return _error(comm, "interrupted (a second SIGINT: the last step may be incomplete)",
                       128 + signal.SIGINT)

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from solver import interrupt
 from solver.errors import MeshError
 from solver.trust import check_geo
 
@@ -41,15 +42,22 @@ def describe_groups(groups: dict[str, tuple[int, int]]) -> str:
 
 @contextlib.contextmanager
 def gmsh_session() -> Iterator[Any]:
-    """gmsh, initialised and quiet, finalised on exit."""
+    """gmsh, initialised and quiet, finalised on exit; the stop request kept.
+
+    gmsh's Python module sets SIGINT to its default action (4.8 at import, later versions in
+    ``initialize``) and 4.8 puts back at ``finalize`` what it found at import: both would
+    undo the run's handlers (:mod:`solver.interrupt`), which are installed again after each.
+    """
     import gmsh
 
     gmsh.initialize()
+    interrupt.reinstate()
     try:
         gmsh.option.setNumber("General.Terminal", 0)
         yield gmsh
     finally:
         gmsh.finalize()
+        interrupt.reinstate()
 
 
 def physical_groups(gmsh: Any) -> dict[str, tuple[int, int]]:
@@ -132,23 +140,33 @@ def _too_many(source: str, estimate: float, max_cells: int) -> MeshError:
 
 _GEO_TO_MSH = """
 import sys
+from pathlib import Path
 import gmsh
+from solver.confine import confine
 geo, msh, h, max_cells = sys.argv[1], sys.argv[2], float(sys.argv[3]), float(sys.argv[4])
+parent, cpu_s, memory = int(sys.argv[5]), int(sys.argv[6]), int(sys.argv[7])
+confine(Path(msh).parent, parent, cpu_s, memory)
 gmsh.initialize()
 gmsh.option.setNumber("General.Terminal", 0)
+too_many = ("mesh.resolution gives about {:.3g} cells, more than the limit of {:.0f}; use a "
+            "larger resolution or raise --max-cells")
 try:
     gmsh.merge(geo)
     x0, y0, z0, x1, y1, z1 = gmsh.model.getBoundingBox(-1, -1)
-    if h > 0 and 6.0 * (x1 - x0) * (y1 - y0) * (z1 - z0) / h**3 > max_cells:
-        print(f"mesh.resolution gives about {6.0 * (x1 - x0) * (y1 - y0) * (z1 - z0) / h**3:.3g}"
-              f" cells, more than the limit of {max_cells:.0f}; use a larger resolution or "
-              "raise --max-cells", file=sys.stderr)
+    estimate = 6.0 * (x1 - x0) * (y1 - y0) * (z1 - z0) / h**3 if h > 0 else 0.0
+    if estimate > max_cells:
+        print(too_many.format(estimate, max_cells), file=sys.stderr)
         sys.exit(1)
     if h > 0:
         gmsh.option.setNumber("Mesh.CharacteristicLengthMin", h)
         gmsh.option.setNumber("Mesh.CharacteristicLengthMax", h)
     if len(gmsh.model.mesh.getElements(dim=3)[0]) == 0:
         gmsh.model.mesh.generate(3)
+    cells = sum(len(t) for t in gmsh.model.mesh.getElements(dim=3)[1])
+    if cells > max_cells:
+        print(f"the .geo gives {cells} cells, more than the limit of {max_cells:.0f}; use a "
+              "larger resolution or raise --max-cells", file=sys.stderr)
+        sys.exit(1)
     gmsh.option.setNumber("Mesh.Binary", 1)
     gmsh.write(msh)
 except Exception as err:
@@ -157,12 +175,47 @@ except Exception as err:
 finally:
     gmsh.finalize()
 """
-"""Meshes a ``.geo`` in a process of its own: gmsh's script parser keeps its error state for
-the life of a process (gmsh 4.8: after one syntax error every later script fails), and a
-script stays apart from the solver's memory."""
+"""Meshes a ``.geo`` in a process of its own, confined by :func:`solver.confine.confine`
+(no programs, writes only in its temporary folder, killed with its parent, CPU and memory
+limits): gmsh's script parser keeps its error state for the life of a process (gmsh 4.8:
+after one syntax error every later script fails), and a script stays apart from the
+solver. Without ``resolution`` the cells are counted after meshing (the limits bound the
+meshing itself)."""
 
 GEO_TIMEOUT_S = 600.0
-"""The longest a ``.geo`` may take to mesh."""
+"""The longest a ``.geo`` may take to mesh (wall time; also its CPU-time limit)."""
+
+GEO_MEMORY_FRACTION = 0.5
+"""The meshing child's address space: this fraction of the machine's memory."""
+
+
+def _child_memory() -> int:
+    """:data:`GEO_MEMORY_FRACTION` of the physical memory, in bytes."""
+    import os
+
+    return int(GEO_MEMORY_FRACTION * os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+
+
+def _wait(proc: Any) -> tuple[int, str]:
+    """Wait for the meshing child: its exit code and stderr; killed on a stop request."""
+    import subprocess
+    import time
+
+    from solver import interrupt
+
+    end = time.monotonic() + GEO_TIMEOUT_S
+    while True:
+        try:
+            _, err = proc.communicate(timeout=0.1)
+            return int(proc.returncode), str(err)
+        except subprocess.TimeoutExpired:
+            pass
+        if interrupt.received() or time.monotonic() > end:
+            proc.kill()
+            proc.communicate()
+            if interrupt.received():
+                raise interrupt.Interrupted(interrupt.received())
+            raise RuntimeError(f"meshing took more than {GEO_TIMEOUT_S:g} s")
 
 
 def _geo_builder(path: Path, resolution: float | None,
@@ -171,21 +224,22 @@ def _geo_builder(path: Path, resolution: float | None,
         raise MeshError(f"mesh file {str(path)!r} does not exist")
 
     def build(gmsh: Any) -> None:
+        import os
         import subprocess
         import sys
         import tempfile
 
         with tempfile.TemporaryDirectory(prefix="solver-geo-") as tmp:
             msh = Path(tmp) / "mesh.msh"
-            try:
-                proc = subprocess.run(
-                    [sys.executable, "-c", _GEO_TO_MSH, str(path), str(msh),
-                     str(resolution or 0.0), str(max_cells)], capture_output=True, text=True,
-                    timeout=GEO_TIMEOUT_S, check=False)
-            except subprocess.TimeoutExpired:
-                raise RuntimeError(f"meshing took more than {GEO_TIMEOUT_S:g} s") from None
-            if proc.returncode != 0:
-                raise RuntimeError((proc.stderr.strip().splitlines() or ["gmsh failed"])[-1])
+            proc = subprocess.Popen(
+                [sys.executable, "-c", _GEO_TO_MSH, str(path), str(msh),
+                 str(resolution or 0.0), str(max_cells), str(os.getpid()),
+                 str(int(GEO_TIMEOUT_S)), str(_child_memory())],
+                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                env={**os.environ, "TMPDIR": tmp})
+            code, err = _wait(proc)
+            if code != 0:
+                raise RuntimeError((err.strip().splitlines() or ["gmsh failed"])[-1])
             gmsh.merge(str(msh))
 
     return build, str(path)
@@ -277,6 +331,8 @@ def raw_from_spec(spec: Any, trust: bool = False, max_cells: int = MAX_CELLS) ->
         try:
             build(gmsh)
             error = check_model(gmsh, source)
+        except interrupt.Interrupted:
+            raise
         except Exception as err:
             error = f"{source}: gmsh could not read it ({str(err).splitlines()[0]})"
         if error is not None:

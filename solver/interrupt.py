@@ -10,13 +10,26 @@ interrupts at once (``KeyboardInterrupt``).
 from __future__ import annotations
 
 import signal
+import threading
 from types import FrameType
 
 from mpi4py import MPI
 
-__all__ = ["install", "received", "signal_name", "stop_requested"]
+__all__ = ["Interrupted", "install", "received", "reinstate", "signal_name",
+           "stop_requested"]
 
 _received: list[int] = []
+
+
+class Interrupted(Exception):
+    """A stop request that ended a wait before the run began (meshing a ``.geo``)."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+    def __str__(self) -> str:
+        return f"interrupted by {signal_name(self.signum)} while meshing"
 
 
 def _handler(signum: int, frame: FrameType | None) -> None:
@@ -25,10 +38,20 @@ def _handler(signum: int, frame: FrameType | None) -> None:
     _received.append(signum)
 
 
+_installed: list[bool] = []
+
+
 def install() -> None:
     """Handle SIGINT and SIGTERM by a stop request (main thread only)."""
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, _handler)
+    _installed[:] = [True]
+
+
+def reinstate() -> None:
+    """Install the handlers again if :func:`install` did (a library reset them: gmsh)."""
+    if _installed and threading.current_thread() is threading.main_thread():
+        install()
 
 
 def stop_requested(comm: MPI.Comm) -> int:

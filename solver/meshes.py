@@ -16,7 +16,7 @@ from mpi4py import MPI
 
 import numpy as np
 
-from solver import _compat
+from solver import _compat, interrupt
 from solver.errors import MeshError
 from solver.gmsh_sources import (
     BOX_FACES,
@@ -73,13 +73,15 @@ class MeshData:
 
 def _to_dolfinx(comm: MPI.Comm, build: Any, source: str) -> MeshData:
     """Run ``build(gmsh)`` on rank 0, check the model and distribute it on ``comm``."""
-    error: str | None = None
+    error: str | interrupt.Interrupted | None = None
     groups: dict[str, tuple[int, int]] | None = None
     if comm.rank == 0:
         with gmsh_session() as gmsh:
             try:
                 build(gmsh)
                 error = check_model(gmsh, source)
+            except interrupt.Interrupted as stop:  # raised on every rank below
+                error = stop
             except Exception as err:  # gmsh reports parse errors as plain Exceptions
                 error = f"{source}: gmsh could not read it ({str(err).splitlines()[0]})"
             if error is None:
@@ -93,6 +95,8 @@ def _to_dolfinx(comm: MPI.Comm, build: Any, source: str) -> MeshData:
         if error is None:
             groups = comm.bcast(None, root=0)
             mesh, ct, ft = _compat.model_to_mesh(None, comm, 0)
+    if isinstance(error, interrupt.Interrupted):
+        raise error
     if error is not None:
         raise MeshError(error)
     assert groups is not None

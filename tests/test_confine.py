@@ -1,0 +1,131 @@
+"""The meshing child's confinement (:mod:`solver.confine`): what slips through still fails.
+
+A ``.geo`` passed with ``--trust-scene`` (so past the allow-list) tries to run a program and to
+write outside its folder: neither happens. A child meshing an endless loop dies with its
+parent, and a SIGTERM to the solver while it meshes ends the run at once (exit 143, one line).
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from conftest import ROOT
+
+from solver.confine import landlock_abi
+from solver.errors import MeshError
+from solver.gmsh_sources import raw_from_spec
+from solver.scene import parse_scene
+
+pytestmark = pytest.mark.serial  # they start interpreters and signal them
+
+BOX = 'SetFactory("OpenCASCADE");\nBox(1) = {0, 0, 0, 1, 1, 1};\nPhysical Volume("body") = {1};\n'
+ENDLESS = BOX + "For i In {1:1e15}\n  x = i;\nEndFor\n"
+
+
+def _scene(geo: Path, tmp_path: Path, resolution: float | None = 0.5):
+    mesh = {"file": str(geo)} | ({"resolution": resolution} if resolution else {})
+    return parse_scene({"mesh": mesh,
+                        "material": {"model": "linear", "youngs_modulus": 1e6,
+                                     "poisson_ratio": 0.3, "density": 1000.0},
+                        "time": {"integrator": "quasi-static", "dt": 1.0, "steps": 1}}, tmp_path)
+
+
+@pytest.mark.skipif(not landlock_abi(), reason="the kernel has no Landlock")
+def test_a_trusted_geo_can_neither_run_a_program_nor_write_outside(tmp_path):
+    owned, printed = tmp_path / "owned", tmp_path / "printed"
+    geo = tmp_path / "trusted.geo"
+    geo.write_text(BOX + f'SystemCall "touch {owned}";\n')
+    with pytest.raises(MeshError, match="aborting system call"):
+        raw_from_spec(_scene(geo, tmp_path).mesh, trust=True)
+    assert not owned.exists(), "SystemCall ran a program"
+    geo.write_text(BOX + f'Printf("x") > "{printed}";\n')
+    with pytest.raises(MeshError, match="Unable to open file"):
+        raw_from_spec(_scene(geo, tmp_path).mesh, trust=True)
+    assert not printed.exists(), "Printf wrote outside the child's folder"
+    geo.write_text(BOX)
+    assert len(raw_from_spec(_scene(geo, tmp_path).mesh, trust=True).tets) > 0
+
+
+def _children(pid: int) -> list[int]:
+    """The meshing children of ``pid`` (their script confines them), from ``/proc``."""
+    found = []
+    for proc in Path("/proc").iterdir():
+        try:
+            ppid = int((proc / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            cmdline = (proc / "cmdline").read_bytes()
+        except (OSError, ValueError, IndexError):
+            continue
+        if ppid == pid and b"solver.confine" in cmdline:
+            found.append(int(proc.name))
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split()[2] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def _meshing_child(parent: subprocess.Popen, seconds: float = 30.0) -> int:
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        kids = _children(parent.pid)
+        if kids:
+            return kids[0]
+        time.sleep(0.1)
+    raise AssertionError("no meshing child started")
+
+
+def _start(tmp_path: Path) -> subprocess.Popen:
+    """``python -m solver run`` on a scene whose ``.geo`` loops for ever."""
+    geo = tmp_path / "endless.geo"
+    geo.write_text(ENDLESS)
+    scene = tmp_path / "scene.toml"
+    scene.write_text(f'[mesh]\nfile = "{geo}"\n[material]\nmodel = "linear"\n'
+                     'youngs_modulus = 1e6\npoisson_ratio = 0.3\ndensity = 1000.0\n'
+                     '[time]\nintegrator = "quasi-static"\ndt = 1.0\nsteps = 1\n')
+    return subprocess.Popen([sys.executable, "-m", "solver", "run", str(scene), "--out",
+                             str(tmp_path / "out")], cwd=ROOT, stderr=subprocess.PIPE,
+                            text=True)
+
+
+def test_the_meshing_child_dies_with_its_parent(tmp_path):
+    parent = _start(tmp_path)
+    child = _meshing_child(parent)
+    time.sleep(1.0)
+    assert _alive(child), "the child meshes the endless loop"
+    parent.kill()  # as a timeout or the OOM killer would
+    parent.communicate()
+    end = time.monotonic() + 10
+    while _alive(child) and time.monotonic() < end:
+        time.sleep(0.1)
+    assert not _alive(child), "the meshing child outlived its parent"
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_while_meshing_ends_the_run_at_once(sig, tmp_path):
+    run = _start(tmp_path)
+    child = _meshing_child(run)
+    run.send_signal(sig)
+    _, err = run.communicate(timeout=15)
+    assert run.returncode == 128 + sig, err
+    assert err.strip().splitlines() == [f"error: interrupted by {sig.name} while meshing"], err
+    assert not _alive(child)
+
+
+def test_a_geo_without_resolution_is_held_to_the_cell_limit(tmp_path):
+    """Its own sizes (here ``Mesh.MeshSizeMax``) decide the cells: counted before the merge."""
+    geo = tmp_path / "fine.geo"
+    geo.write_text(BOX + "Mesh.MeshSizeMax = 0.2;\n")
+    spec = _scene(geo, tmp_path, resolution=None).mesh
+    cells = len(raw_from_spec(spec).tets)
+    assert cells > 100
+    with pytest.raises(MeshError, match=rf"gives {cells} cells, more than the limit of 100"):
+        raw_from_spec(spec, max_cells=100)
