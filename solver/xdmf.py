@@ -21,7 +21,7 @@ import numpy as np
 
 from solver.output import replace_file
 
-__all__ = ["XDMF_NOTE", "VertexFieldWriter", "trim_xdmf", "write_obstacles"]
+__all__ = ["XDMF_NOTE", "VertexFieldWriter", "stored_order", "trim_xdmf", "write_obstacles"]
 
 
 XDMF_NOTE = ("displacement and velocity are the P1 interpolants (vertex values) of the "
@@ -106,9 +106,12 @@ class VertexFieldWriter:
         sys.unraisablehook = _quiet_after_a_failed_write
         _check_space(self.path, np.asarray(points).nbytes + np.asarray(tets).nbytes)
         self.h5 = h5py.File(self.h5_path, "a" if append and self.h5_path.is_file() else "w")
+        self._order: np.ndarray | None = None
         if "Mesh" not in self.h5:
             self.h5["Mesh/geometry"] = np.asarray(points, dtype=np.float64)
             self.h5["Mesh/topology"] = np.asarray(tets, dtype=np.int64)
+        else:
+            self._order = stored_order(np.asarray(self.h5["Mesh/geometry"]), points)
         group = self.h5.require_group(f"Function/{self.FIELDS[0]}")
         times = sorted(float(name.replace("_", ".")) for name in group)
         head = self._head(note) + "".join(self._grid(t) for t in times)
@@ -154,7 +157,9 @@ class VertexFieldWriter:
         try:
             for name, values in zip(self.FIELDS, (u, v), strict=True):
                 array = values.getArray(readonly=True) if hasattr(values, "getArray") else values
-                self.h5[f"Function/{name}/{key}"] = np.asarray(array).reshape(-1, 3)
+                array = np.asarray(array).reshape(-1, 3)
+                self.h5[f"Function/{name}/{key}"] = (array if self._order is None
+                                                     else array[self._order])
             self.h5.flush()
         except (OSError, RuntimeError) as err:  # a full disk
             raise OSError(f"{self.h5_path}: {str(err).split('(')[0].strip()}") from None
@@ -172,6 +177,31 @@ class VertexFieldWriter:
                 self.h5.close()
             except (OSError, RuntimeError):  # after a failed write: it said so already
                 pass
+
+
+def stored_order(stored: np.ndarray, points: np.ndarray) -> np.ndarray | None:
+    """The vertices of ``points`` in the order of the file's ``stored`` geometry.
+
+    A restart on another partition or rank count numbers the vertices otherwise than the run
+    that wrote the file; its fields are written in the file's order so that every grid
+    matches the one stored mesh. ``None``: the same order already.
+
+    Raises:
+        ValueError: if the two sets of vertices differ (another mesh).
+    """
+    from solver.gmsh_sources import node_grid
+
+    points = np.asarray(points, dtype=float)
+    if stored.shape == points.shape and np.array_equal(stored, points):
+        return None
+    scale = max(float(np.ptp(stored)) if stored.size else 1.0, 1e-300)
+    keys = [np.ascontiguousarray(node_grid(c, scale)).view(np.dtype((np.void, 24))).ravel()
+            for c in (stored, points)]
+    order = np.argsort(keys[1])
+    pos = np.clip(np.searchsorted(keys[1][order], keys[0]), 0, len(order) - 1)
+    if stored.shape != points.shape or not np.all(keys[1][order][pos] == keys[0]):
+        raise ValueError("the mesh of the restart differs from the one in displacement.h5")
+    return order[pos]
 
 
 SPACE_MARGIN = 1 << 20

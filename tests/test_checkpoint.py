@@ -116,17 +116,41 @@ def test_a_killed_run_keeps_valid_files_and_restarts(tmp_path):
     assert json.loads((out / "summary.json").read_text())["status"] == "ok"
 
 
+def _fields_by_node(path):
+    """``{t: displacement}`` of an XDMF file, the rows in the order of the nodes' coordinates."""
+    import numpy as np
+
+    from solver.gmsh_sources import node_grid
+
+    with meshio.xdmf.TimeSeriesReader(str(path)) as reader:
+        points, _ = reader.read_points_cells()
+        order = np.lexsort(node_grid(points, 1.0).T[::-1])
+        fields = {}
+        for k in range(reader.num_steps):
+            t, data, _ = reader.read_data(k)
+            fields[round(t, 12)] = data["displacement"][order]
+    return fields
+
+
 @pytest.mark.serial
-def test_a_two_rank_checkpoint_restarts_on_one_rank(tmp_path):
+@pytest.mark.parametrize("first,then", [(2, 1), (1, 2), (2, 2)])
+def test_a_restart_on_other_ranks_continues_rows_and_fields(first, then, tmp_path):
+    """A checkpoint of ``first`` ranks restarted on ``then`` ranks continues the run.
+
+    ``steps.csv`` and the XDMF fields equal the uninterrupted run's (to the solver tolerance;
+    the fields compared node by node: the restart writes them in the order of the mesh stored
+    in the file, whatever its own partition).
+    """
     from conftest import run_cli
 
     data = beam_scene(time={"integrator": "bdf2", "dt": 0.02, "steps": 8})
+    data["output"] = {**data["output"], "xdmf": True, "every": 1}
     path = write_scene(tmp_path / "s.toml", data)
     out = tmp_path / "two"
     proc = run_cli("run", str(path), "--out", str(out), "--steps", "4", "--checkpoint-every", "4",
-                   np=2)
+                   np=first)
     assert proc.returncode == 0, proc.stderr
-    proc = run_cli("run", str(path), "--out", str(out), "--restart", str(out))
+    proc = run_cli("run", str(path), "--out", str(out), "--restart", str(out), np=then)
     assert proc.returncode == 0, proc.stderr
     proc = run_cli("run", str(path), "--out", str(tmp_path / "full"))
     assert proc.returncode == 0, proc.stderr
@@ -134,3 +158,9 @@ def test_a_two_rank_checkpoint_restarts_on_one_rank(tmp_path):
     assert len(a) == len(b) == 9
     for ra, rb in zip(a, b, strict=True):
         assert ra["tip_uz"] == pytest.approx(rb["tip_uz"], rel=1e-8, abs=1e-12), ra["step"]
+    restarted = _fields_by_node(out / "displacement.xdmf")
+    full = _fields_by_node(tmp_path / "full" / "displacement.xdmf")
+    assert sorted(restarted) == sorted(full) and len(full) == 9
+    scale = max(abs(u).max() for u in full.values())
+    for t, u in full.items():
+        assert abs(restarted[t] - u).max() <= 1e-7 * scale, t
