@@ -87,6 +87,7 @@ class Checkpoints:
                 np.savez(f, **arrays)
 
         replace_file(name, save)
+        meta["state_sha256"] = _file_digest(name)
         text = json.dumps({**meta, "scale": self.scale}, indent=1)
         replace_file(self.dir / "meta.json", lambda tmp: tmp.write_text(text))  # commit point
         for old in self.dir.glob("state*.npz"):
@@ -116,8 +117,35 @@ class Checkpoints:
         return meta
 
 
-META_KEYS = ("step", "t", "h", "good", "h_prev", "dofs", "scene", "stats", "scale")
-"""What ``meta.json`` must hold."""
+META_KEYS = ("step", "t", "h", "good", "h_prev", "dofs", "scene", "stats", "scale",
+             "steps_sha256", "state_sha256")
+"""What ``meta.json`` must hold (the digests tie it to ``steps.csv`` and its state file)."""
+
+_META_RULES = {
+    "step": (lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0,
+             "a whole number >= 0"),
+    "t": (lambda v: _real(v) and v >= 0, "a finite time >= 0"),
+    "h": (lambda v: _real(v) and v > 0, "a finite step > 0"),
+    "h_prev": (lambda v: _real(v) and v >= 0, "a finite step >= 0"),
+    "scale": (lambda v: _real(v) and v > 0, "a finite length > 0"),
+    "dofs": (lambda v: isinstance(v, int) and v > 0, "a whole number > 0"),
+}
+
+
+def _real(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and \
+        bool(np.isfinite(value))
+
+
+def _file_digest(path: Path) -> str:
+    """SHA-256 of a file's bytes."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def steps_digest(path: Path, step: int) -> str:
@@ -127,7 +155,10 @@ def steps_digest(path: Path, step: int) -> str:
     digest = hashlib.sha256()
     with open(path, "rb") as f:
         for _ in range(step + 2):
-            digest.update(f.readline())
+            line = f.readline()
+            if not line:  # fewer rows than the step: no checkpoint of this file
+                return "short"
+            digest.update(line)
     return digest.hexdigest()
 
 
@@ -142,6 +173,9 @@ def _read_meta(source: Path) -> dict[str, Any]:
     missing = [k for k in META_KEYS if not isinstance(meta, dict) or k not in meta]
     if missing:
         raise RestartError(f"{meta_path}: lacks {', '.join(missing)}")
+    for key, (valid, what) in _META_RULES.items():
+        if not valid(meta[key]):
+            raise RestartError(f"{meta_path}: {key} = {meta[key]!r} must be {what}")
     return meta
 
 
@@ -152,15 +186,22 @@ def _load(source: Path, scene_key: dict[str, Any], dofs: int) -> tuple[dict[str,
     steps = source / "steps.csv"
     if not steps.is_file():
         raise RestartError(f"--restart: {steps} is missing")
-    if "steps_sha256" in meta and steps_digest(steps, int(meta["step"])) != meta["steps_sha256"]:
+    if steps_digest(steps, int(meta["step"])) != meta["steps_sha256"]:
         raise RestartError(f"--restart: the checkpoint (step {meta['step']}) belongs to another "
                            f"run than {steps} (it was overwritten since); not continuing it")
     state = source / "checkpoint" / f"state{meta['step']}.npz"
+    if not state.is_file() or _file_digest(state) != meta["state_sha256"]:
+        raise RestartError(f"--restart: {state} is missing or is not the state meta.json "
+                           "describes (its SHA-256 differs); not continuing it")
     try:
-        with np.load(state) as f:
-            return meta, {k: f[k] for k in f.files}
+        with np.load(state, allow_pickle=False) as f:
+            data = {k: f[k] for k in f.files}
     except (OSError, ValueError) as err:
         raise RestartError(f"--restart: {state} cannot be read ({err})") from None
+    shapes = {k: data[k].shape if k in data else None for k in ("coords", *Checkpoints.VECTORS)}
+    if any(shape != (dofs // 3, 3) for shape in shapes.values()):
+        raise RestartError(f"--restart: {state} holds {shapes}, not ({dofs // 3}, 3) arrays")
+    return meta, data
 
 
 def restore_outputs(source: Path, out: Path, comm: MPI.Comm, step: int, t: float,

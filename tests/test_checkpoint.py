@@ -78,6 +78,50 @@ def test_restart_of_another_scene_is_refused(shared_tmp):
         run(scene(4), shared_tmp / "c", restart=shared_tmp / "nothing")
 
 
+def _edit_state(folder):
+    """Double ``u`` in the state file, as a hand edit would."""
+    import numpy as np
+
+    state = next((folder / "checkpoint").glob("state*.npz"))
+    with np.load(state) as f:
+        arrays = {k: f[k] for k in f.files}
+    arrays["u"] = 2 * arrays["u"]
+    np.savez(state, **arrays)
+
+
+def _edit_meta(folder, **values):
+    path = folder / "checkpoint" / "meta.json"
+    meta = json.loads(path.read_text())
+    path.write_text(json.dumps({**meta, **values}))
+
+
+EDITS = {
+    "u doubled in the state file": (_edit_state, "SHA-256 differs"),
+    "step = 10**15": (lambda f: _edit_meta(f, step=10**15), "belongs to another run"),
+    "scale = 0": (lambda f: _edit_meta(f, scale=0), "scale = 0 must be a finite length > 0"),
+    "h < 0": (lambda f: _edit_meta(f, h=-0.02), "h = -0.02 must be a finite step > 0"),
+    "step not a number": (lambda f: _edit_meta(f, step="2"), "step = '2' must be a whole"),
+    "no state digest": (lambda f: _edit_meta(f, state_sha256=None), "SHA-256 differs"),
+}
+
+
+@pytest.mark.parametrize("edit", list(EDITS))
+def test_a_hand_edited_checkpoint_is_refused(edit, shared_tmp):
+    """Each edit is one ``RestartError`` naming what is wrong.
+
+    Before: a restart 3.3 m away, a hang, a scrambled state, time running backwards.
+    """
+    comm = MPI.COMM_WORLD
+    folder = shared_tmp / edit.replace(" ", "_").replace("*", "")
+    run(scene(4), folder / "a", checkpoint_every=2)
+    change, message = EDITS[edit]
+    if comm.rank == 0:
+        change(folder / "a")
+    comm.barrier()
+    with pytest.raises(RestartError, match=message):
+        run(scene(6), folder / "b", restart=folder / "a")
+
+
 @pytest.mark.serial
 def test_a_killed_run_keeps_valid_files_and_restarts(tmp_path):
     data = beam_scene(time={"integrator": "implicit-euler", "dt": 0.01, "steps": 60},
