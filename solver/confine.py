@@ -88,7 +88,8 @@ def _landlock(folder: Path, abi: int) -> None:
         os.close(ruleset)
 
 
-def confine(folder: Path, parent: int, cpu_s: int, memory_bytes: int) -> bool:
+def confine(folder: Path, parent: int, cpu_s: int, memory_bytes: int,
+            landlock: bool = True) -> bool:
     """Confine this process: die with ``parent``, limits, Landlock beneath ``folder``.
 
     Args:
@@ -96,6 +97,8 @@ def confine(folder: Path, parent: int, cpu_s: int, memory_bytes: int) -> bool:
         parent: the pid of the process it must not outlive.
         cpu_s: CPU seconds (``RLIMIT_CPU``; SIGXCPU, then SIGKILL).
         memory_bytes: address space (``RLIMIT_AS``); files are limited to the same size.
+        landlock: apply Landlock (``--trust-scene`` lifts it: the user vouches for the
+            script's commands; the limits stay).
 
     Returns:
         Whether Landlock applies (False: a kernel without it; the limits still do).
@@ -106,7 +109,7 @@ def confine(folder: Path, parent: int, cpu_s: int, memory_bytes: int) -> bool:
     for limit, value in ((resource.RLIMIT_CPU, cpu_s), (resource.RLIMIT_AS, memory_bytes),
                          (resource.RLIMIT_FSIZE, memory_bytes), (resource.RLIMIT_CORE, 0)):
         resource.setrlimit(limit, (value, value))
-    abi = landlock_abi()
+    abi = landlock_abi() if landlock else 0
     if abi:
         _landlock(folder, abi)
     return bool(abi)

@@ -145,7 +145,7 @@ import gmsh
 from solver.confine import confine
 geo, msh, h, max_cells = sys.argv[1], sys.argv[2], float(sys.argv[3]), float(sys.argv[4])
 parent, cpu_s, memory = int(sys.argv[5]), int(sys.argv[6]), int(sys.argv[7])
-confine(Path(msh).parent, parent, cpu_s, memory)
+confine(Path(msh).parent, parent, cpu_s, memory, landlock=sys.argv[8] == "1")
 gmsh.initialize()
 gmsh.option.setNumber("General.Terminal", 0)
 too_many = ("mesh.resolution gives about {:.3g} cells, more than the limit of {:.0f}; use a "
@@ -218,8 +218,8 @@ def _wait(proc: Any) -> tuple[int, str]:
             raise RuntimeError(f"meshing took more than {GEO_TIMEOUT_S:g} s")
 
 
-def _geo_builder(path: Path, resolution: float | None,
-                 max_cells: int = MAX_CELLS) -> tuple[Any, str]:
+def _geo_builder(path: Path, resolution: float | None, max_cells: int = MAX_CELLS,
+                 confined: bool = True) -> tuple[Any, str]:
     if not path.is_file():
         raise MeshError(f"mesh file {str(path)!r} does not exist")
 
@@ -234,7 +234,7 @@ def _geo_builder(path: Path, resolution: float | None,
             proc = subprocess.Popen(
                 [sys.executable, "-c", _GEO_TO_MSH, str(path), str(msh),
                  str(resolution or 0.0), str(max_cells), str(os.getpid()),
-                 str(int(GEO_TIMEOUT_S)), str(_child_memory())],
+                 str(int(GEO_TIMEOUT_S)), str(_child_memory()), "1" if confined else "0"],
                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                 env={**os.environ, "TMPDIR": tmp})
             code, err = _wait(proc)
@@ -283,7 +283,7 @@ def builder(spec: Any, trust: bool = False, max_cells: int = MAX_CELLS) -> tuple
     if is_geo(spec):
         if not trust:
             check_geo(Path(spec.file))
-        return _geo_builder(Path(spec.file), spec.resolution, max_cells)
+        return _geo_builder(Path(spec.file), spec.resolution, max_cells, confined=not trust)
     if spec.file is not None:
         return _msh_builder(spec.file)
     estimate = estimated_cells(float(np.prod(spec.size)), spec.resolution)

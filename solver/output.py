@@ -17,6 +17,7 @@ import csv
 import json
 import math
 import os
+import re
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -75,14 +76,55 @@ def prepare_directory(out: str | Path, comm: MPI.Comm, overwrite: bool = False,
     return out
 
 
-def _check_directory(out: Path, overwrite: bool, keep: bool) -> None:
-    import shutil
+_OWN_FILES = {"checkpoint": re.compile(r"(meta\.json|state\d+\.npz)(\.tmp)?"),
+              "obstacles": re.compile(r"\d+_\d{5}\.vtu")}
+"""The files a run writes inside its folders ``checkpoint/`` and ``obstacles/``."""
 
+_HIDDEN = (".lock", ".write-test")
+"""The run's own hidden files in ``--out``."""
+
+
+def _refuse_links(out: Path) -> None:
+    """Refuse a folder where a file the run writes is a symbolic link (it would be followed)."""
+    names = [*RUN_FILES, *_HIDDEN, *(f"{n}.tmp" for n in RUN_FILES)]
+    names += [f"{d}/{f.name}" for d in _OWN_FILES if (out / d).is_dir() and
+              not (out / d).is_symlink() for f in (out / d).iterdir()]
+    links = [n for n in names if (out / n).is_symlink()]
+    if links:
+        raise OutputError(f"--out {str(out)!r}: {', '.join(links)} is a symbolic link; a run "
+                          "writes its own files there (remove the link)")
+
+
+def _remove_run_files(out: Path, found: list[str]) -> None:
+    """``--overwrite``: remove the run's files, and its folders only if nothing else is in them."""
+    for name in found:
+        path = out / name
+        if name not in _OWN_FILES:
+            path.unlink()
+            continue
+        others = [f.name for f in path.iterdir() if not _OWN_FILES[name].fullmatch(f.name)]
+        if others:
+            raise OutputError(f"--overwrite: {path} holds files no run writes "
+                              f"({', '.join(sorted(others)[:3])}); not removing them")
+        for f in path.iterdir():
+            f.unlink()
+        path.rmdir()
+
+
+def _check_directory(out: Path, overwrite: bool, keep: bool) -> None:
+    source = [n for n in ("pyproject.toml", ".git") if (out / n).exists()]
+    if source:
+        raise OutputError(f"--out {str(out)!r} is a source tree (it holds {source[0]}); "
+                          "choose a folder of its own for the run")
     try:
         out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".write-test"
-        probe.write_text("")
+        _refuse_links(out)
+        probe = out / f".write-test.{os.getpid()}"  # one per process: starts cannot race
+        fd = os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o644)
+        os.close(fd)
         probe.unlink()
+    except OutputError:
+        raise
     except OSError as err:
         raise OutputError(f"--out {str(out)!r} cannot be written: "
                           f"{err.strerror or err}") from None
@@ -93,9 +135,7 @@ def _check_directory(out: Path, overwrite: bool, keep: bool) -> None:
         raise OutputError(f"--out {str(out)!r} holds the files of an earlier run "
                           f"({', '.join(found)}): pass --overwrite to replace them, or "
                           f"--restart {str(out)!r} to continue it")
-    for name in found:
-        path = out / name
-        shutil.rmtree(path) if path.is_dir() else path.unlink()
+    _remove_run_files(out, found)
 
 
 class DirectoryLock:
@@ -112,12 +152,13 @@ class DirectoryLock:
     def _acquire(self, out: Path) -> None:
         import fcntl
 
-        f = open(out / ".lock", "a+")  # closed in release()
+        fd = os.open(out / ".lock", os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+        f = os.fdopen(fd, "a+")  # closed in release()
         try:
             fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             f.seek(0)
-            pid = f.read().strip() or "?"
+            pid = "".join(c for c in f.read(32) if c.isdigit())[:12] or "?"  # never echo it
             f.close()
             raise OutputError(f"{out} is in use by pid {pid} (another run writes there)") from None
         f.seek(0)
@@ -215,6 +256,7 @@ def replace_file(path: Path, write: Callable[[Path], object]) -> None:
     """Write ``path`` whole through ``write(tmp)`` and a rename; no ``.tmp`` stays on failure."""
     tmp = path.with_name(path.name + ".tmp")
     try:
+        tmp.unlink(missing_ok=True)  # a stale file, or a link planted there: never followed
         write(tmp)
         os.replace(tmp, path)
     except BaseException:

@@ -36,19 +36,28 @@ def _scene(geo: Path, tmp_path: Path, resolution: float | None = 0.5):
 
 
 @pytest.mark.skipif(not landlock_abi(), reason="the kernel has no Landlock")
-def test_a_trusted_geo_can_neither_run_a_program_nor_write_outside(tmp_path):
+def test_a_geo_that_slips_through_can_neither_run_a_program_nor_write_outside(monkeypatch,
+                                                                              tmp_path):
+    """The allow-list bypassed (as a flaw in it would): the child's confinement still holds."""
+    import solver.gmsh_sources
+
+    monkeypatch.setattr(solver.gmsh_sources, "check_geo", lambda path: None)
     owned, printed = tmp_path / "owned", tmp_path / "printed"
-    geo = tmp_path / "trusted.geo"
+    geo = tmp_path / "slipped.geo"
     geo.write_text(BOX + f'SystemCall "touch {owned}";\n')
     with pytest.raises(MeshError, match="aborting system call"):
-        raw_from_spec(_scene(geo, tmp_path).mesh, trust=True)
+        raw_from_spec(_scene(geo, tmp_path).mesh)
     assert not owned.exists(), "SystemCall ran a program"
     geo.write_text(BOX + f'Printf("x") > "{printed}";\n')
     with pytest.raises(MeshError, match="Unable to open file"):
-        raw_from_spec(_scene(geo, tmp_path).mesh, trust=True)
+        raw_from_spec(_scene(geo, tmp_path).mesh)
     assert not printed.exists(), "Printf wrote outside the child's folder"
     geo.write_text(BOX)
+    assert len(raw_from_spec(_scene(geo, tmp_path).mesh).tets) > 0
+    # --trust-scene: the user vouches for the script, which may then run its commands
+    geo.write_text(BOX + f'SystemCall "touch {owned}";\n')
     assert len(raw_from_spec(_scene(geo, tmp_path).mesh, trust=True).tets) > 0
+    assert owned.exists()
 
 
 def _children(pid: int) -> list[int]:

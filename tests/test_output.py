@@ -96,3 +96,55 @@ def test_p2_fields_go_to_vtx_where_dolfinx_has_adios2(result):
         assert files["vtx"] == "displacement.bp" and (Path(out) / "displacement.bp").exists()
     else:
         assert files["vtx"] is None and not (Path(out) / "displacement.bp").exists()
+
+
+# -- the run's folder: links, --overwrite, source trees (rank 0 checks; serial) ----------------
+
+
+def _prepare(out, overwrite=False):
+    from solver.output import prepare_directory
+
+    return prepare_directory(out, MPI.COMM_SELF, overwrite=overwrite)
+
+
+@pytest.mark.parametrize("name", [".lock", "summary.json.tmp", "displacement.h5",
+                                  "checkpoint/meta.json", "obstacles"])
+def test_a_planted_link_in_the_run_folder_is_refused_and_its_target_untouched(name, tmp_path):
+    from solver.output import OutputError
+
+    out, target = tmp_path / "out", tmp_path / "victim"
+    target.write_text("precious")
+    (out / name).parent.mkdir(parents=True, exist_ok=True)
+    (out / name).symlink_to(target if name != "displacement.h5" else tmp_path / "dangling")
+    with pytest.raises(OutputError, match=rf"{name.split('/')[0]}.* is a symbolic link"):
+        _prepare(out, overwrite=True)
+    assert target.read_text() == "precious"
+    assert not (tmp_path / "dangling").exists()
+
+
+def test_overwrite_removes_only_what_a_run_writes(tmp_path):
+    from solver.output import OutputError
+
+    out = tmp_path / "out"
+    (out / "checkpoint").mkdir(parents=True)
+    (out / "checkpoint" / "meta.json").write_text("{}")
+    (out / "checkpoint" / "state4.npz").write_bytes(b"x")
+    (out / "obstacles").mkdir()
+    (out / "obstacles" / "0_00001.vtu").write_text("x")
+    (out / "obstacles" / "notes.txt").write_text("mine")
+    (out / "steps.csv").write_text("step\n")
+    with pytest.raises(OutputError, match=r"obstacles holds files no run writes \(notes\.txt\)"):
+        _prepare(out, overwrite=True)
+    assert (out / "obstacles" / "notes.txt").read_text() == "mine"
+    (out / "obstacles" / "notes.txt").unlink()
+    _prepare(out, overwrite=True)
+    assert sorted(p.name for p in out.iterdir()) == []
+
+
+@pytest.mark.parametrize("marker", ["pyproject.toml", ".git"])
+def test_a_source_tree_is_refused_as_the_run_folder(marker, tmp_path):
+    from solver.output import OutputError
+
+    (tmp_path / marker).mkdir() if marker == ".git" else (tmp_path / marker).write_text("")
+    with pytest.raises(OutputError, match=f"is a source tree \\(it holds {marker}\\)"):
+        _prepare(tmp_path)
