@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import copy
 import math
+import re
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
@@ -163,7 +164,9 @@ SCHEMA: tuple[Section, ...] = (
         Key("normal", "vector", check=NONZERO,
             help="plane: towards the side the body stays on (normalised)"),
         Key("center", "vector", units="m", help="sphere: its centre"),
-        Key("radius", "number", check=POSITIVE, units="m", help="sphere: bodies stay outside"),
+        Key("radius", "number", check=(lambda v: 0 < v <= 1e6, "must be > 0 and at most 1e6 "
+                                       "(a larger sphere is a plane to double precision)"),
+            units="m", help="sphere: bodies stay outside"),
         Key("velocity", "vector", [0.0, 0.0, 0.0], units="m/s",
             help="rigid translation: position = start + velocity t"),
         Key("friction", "number", 0.0, NON_NEGATIVE, help="Coulomb coefficient `mu`"),
@@ -174,7 +177,8 @@ SCHEMA: tuple[Section, ...] = (
             "bounding-box diagonal)"),
         Key("stiffness", "number", 0.0, NON_NEGATIVE, units="Pa/m",
             help="barrier stiffness `kappa` (0: `E / d_hat`)"),
-        Key("friction_velocity", "number", 1e-3, POSITIVE, units="m/s",
+        Key("friction_velocity", "number", 1e-3,
+            (lambda v: 1e-12 <= v <= 1e6, "must be in [1e-12, 1e6]"), units="m/s",
             help="`eps_v`: slip speed below which friction is smoothed"),
         Key("groups", "names", help="facet groups that may touch (default the whole boundary)"),
         Key("friction_iterations", "integer", FRICTION_ITERATIONS,
@@ -285,9 +289,13 @@ def _validated(data: Mapping[str, Any], base: Path) -> tuple[list[str], dict[str
 
 
 def _named_already(problem: str, problems: list[str]) -> bool:
-    """A key reported missing by a rule whose given value was reported already (no follow-on)."""
-    key, missing, _ = problem.partition(" is missing")
-    return bool(missing) and any(p.startswith(f"{key} ") for p in problems)
+    """A rule's problem about a key whose given value was reported already (a follow-on).
+
+    ``time.steps = 3.5`` is reported as not an integer; that the scene then gives neither
+    ``time.end`` nor ``time.steps`` follows from it and is not reported again.
+    """
+    keys = re.findall(r"\b[a-z_]+(?:\[\d+\])?\.[a-z_]+\b", problem)
+    return any(p.startswith(f"{key} ") for key in keys for p in problems)
 
 
 def _defaults(section: str) -> dict[str, Any]:

@@ -56,11 +56,19 @@ _REALS = ("snes_rtol", "snes_atol", "snes_stol", "snes_divergence_tolerance",
           "snes_linesearch_damping", "snes_linesearch_minlambda", "snes_linesearch_maxstep",
           "ksp_rtol", "ksp_atol", "ksp_divtol", "pc_gamg_threshold", "pc_sor_omega",
           "pc_hypre_boomeramg_strong_threshold", "mg_levels_ksp_chebyshev_esteig")
-_INTEGERS = ("snes_max_it", "snes_max_funcs", "snes_max_fail", "snes_max_linear_solve_fail",
-             "snes_linesearch_max_it", "snes_linesearch_order", "snes_qn_m", "snes_lag_jacobian",
-             "snes_lag_preconditioner", "ksp_max_it", "ksp_gmres_restart", "pc_factor_levels",
-             "pc_gamg_agg_nsmooths", "pc_gamg_square_graph", "pc_gamg_coarse_eq_limit",
-             "pc_asm_overlap", "pc_bjacobi_blocks", "mg_levels_ksp_max_it")
+_BIG = 10**7
+_INTEGERS: dict[str, tuple[int, int]] = {
+    "snes_max_it": (0, _BIG), "snes_max_funcs": (1, 10**9), "snes_max_fail": (0, _BIG),
+    "snes_max_linear_solve_fail": (0, _BIG), "snes_linesearch_max_it": (1, 1000),
+    "snes_linesearch_order": (1, 3), "snes_qn_m": (1, 1000), "snes_lag_jacobian": (-2, _BIG),
+    "snes_lag_preconditioner": (-2, _BIG), "ksp_max_it": (0, _BIG),
+    "ksp_gmres_restart": (1, 1000), "pc_factor_levels": (0, 20),
+    "pc_gamg_agg_nsmooths": (0, 10), "pc_gamg_square_graph": (0, 10),
+    "pc_gamg_coarse_eq_limit": (1, _BIG), "pc_asm_overlap": (0, 10),
+    "pc_bjacobi_blocks": (1, 4096), "mg_levels_ksp_max_it": (1, 1000),
+}
+"""Integer options a scene may set, with their ranges: beyond them PETSc allocates without
+bound (``snes_qn_m = 999999999``: PETSc error 975) or fails the set-up."""
 _FLAGS = ("snes_lag_jacobian_persists", "snes_lag_preconditioner_persists",
           "ksp_initial_guess_nonzero", "pc_gamg_reuse_interpolation")
 _MUMPS = re.compile(r"mat_mumps_(icntl|cntl)_\d{1,2}")
@@ -82,7 +90,12 @@ def scene_option_problem(name: str, value: str) -> str | None:
         return None
     if key in _REALS or (_MUMPS.fullmatch(key) and key.startswith("mat_mumps_cntl")):
         return None if _is_real(value) else f"must be a number, got {value!r}"
-    if key in _INTEGERS or _MUMPS.fullmatch(key):
+    if key in _INTEGERS:
+        lo, hi = _INTEGERS[key]
+        if not _is_integer(value) or not lo <= int(value) <= hi:
+            return f"must be an integer from {lo} to {hi}, got {value!r}"
+        return None
+    if _MUMPS.fullmatch(key):
         return None if _is_integer(value) else f"must be an integer, got {value!r}"
     if key in _FLAGS:
         return None if value in ("", "true", "false", "1", "0") else \

@@ -172,11 +172,21 @@ SCENE_CASES = {
                     "solver.options.snes_max_it must be an integer"),
     "rtol text": (changed(solver__options={"snes_rtol": "tight"}),
                   "solver.options.snes_rtol must be a number"),
+    "qn memory": (changed(solver__options={"snes_qn_m": "999999999"}),
+                  "solver.options.snes_qn_m must be an integer from 1 to 1000"),
+    "gmres restart": (changed(solver__options={"ksp_gmres_restart": "100000000"}),
+                      "solver.options.ksp_gmres_restart must be an integer from 1 to 1000"),
+    "bjacobi blocks": (changed(solver__options={"pc_bjacobi_blocks": "1000000"}),
+                       "solver.options.pc_bjacobi_blocks must be an integer from 1 to 4096"),
     # contact and damping
     "zero normal": (changed(obstacle=[{**PLANE, "normal": [0.0, 0.0, 0.0]}]),
                     "obstacle[0].normal must not be zero"),
     "radius zero": (changed(obstacle=[{**SPHERE, "radius": 0.0}]),
                     "obstacle[0].radius must be > 0"),
+    "radius huge": (changed(obstacle=[{**SPHERE, "radius": 1e300}]),
+                    "obstacle[0].radius must be > 0 and at most 1e6"),
+    "friction velocity tiny": (changed(obstacle=[PLANE], contact={"friction_velocity": 1e-300}),
+                               "contact.friction_velocity must be in [1e-12, 1e6]"),
     "radius negative": (changed(obstacle=[PLANE, {**SPHERE, "radius": -1.0}]),
                         "obstacle[1].radius must be > 0"),
     "friction negative": (changed(obstacle=[{**PLANE, "friction": -0.1}]),
@@ -356,7 +366,7 @@ def test_a_damaged_restart_folder_is_one_line(damage, tmp_path, capsys):
     elif damage == "no state":
         for f in (out / "checkpoint").glob("state*.npz"):
             f.unlink()
-        needle = "cannot be read"
+        needle = "is missing or is not the state meta.json describes"
     elif damage == "meta lacks a key":
         data = json.loads(meta.read_text())
         del data["h_prev"]
