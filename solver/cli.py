@@ -116,7 +116,7 @@ def _max_cells(ns: argparse.Namespace) -> int:
 
 
 def _run(ns: argparse.Namespace, extra: list[str], comm: MPI.Comm) -> int:
-    from solver.console import format_summary
+    from solver.console import format_summary, say
     from solver.meshes import MeshError
     from solver.output import OutputError
     from solver.scene import SceneError, load_scene, with_overrides
@@ -155,8 +155,8 @@ def _run(ns: argparse.Namespace, extra: list[str], comm: MPI.Comm) -> int:
         print(f"warning: PETSc did not read {names} (misspelt, or for another solver type)",
               file=sys.stderr, flush=True)
     if comm.rank == 0 and not ns.quiet:
-        print(format_summary(result.summary), flush=True)
-        print(f"output      {ns.out}/summary.json, steps.csv, displacement.xdmf", flush=True)
+        say(format_summary(result.summary))
+        say(f"output      {ns.out}/summary.json, steps.csv, displacement.xdmf")
     return EXIT_OK if result.status == "ok" else EXIT_FAILED_RUN
 
 

@@ -5,7 +5,23 @@ from __future__ import annotations
 import sys
 from typing import Any
 
-__all__ = ["ProgressBar", "format_summary"]
+__all__ = ["ProgressBar", "format_summary", "say"]
+
+
+def say(line: str) -> None:
+    """Print ``line`` to stdout; once the reader has gone (``--log | head``), print nothing.
+
+    A closed pipe is no failure of the run: stdout is pointed at ``/dev/null`` and the run goes
+    on to write its files (SIGPIPE is ignored, :func:`solver.interrupt.install`).
+    """
+    import os
+
+    try:
+        print(line, flush=True)
+    except BrokenPipeError:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
 
 
 def format_summary(summary: dict[str, Any]) -> str:

@@ -25,7 +25,7 @@ import numpy as np
 
 from solver import fem, interrupt, meshes
 from solver.checkpoint import Checkpoints, RestartError, comparable, restore_outputs
-from solver.console import ProgressBar
+from solver.console import ProgressBar, say
 from solver.integrators import ImplicitScheme, State, make_integrator
 from solver.mass_spring import MassSpringModel
 from solver.obstacles import surface
@@ -207,7 +207,7 @@ class _Run:
 
     def _say(self, line: str) -> None:
         if self.opts.log and self.comm.rank == 0:
-            print(line, flush=True)
+            say(line)
 
     def _start(self) -> list[dict[str, float]]:
         """Set the initial state, or load the checkpoint; return the rows before it."""

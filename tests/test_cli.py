@@ -304,3 +304,26 @@ def test_a_geo_that_runs_a_command_is_refused_unless_trusted(tmp_path):
                       "--trust-scene")
     assert trusted.returncode == 0, trusted.stderr
     assert marker.exists(), "the user vouched for the scene"
+
+
+@pytest.mark.serial
+def test_a_reader_that_goes_away_does_not_end_the_run(tmp_path):
+    """``run --log | head -1``: the pipe closes after the first line; the run still finishes.
+
+    (PETSc's handler turned the SIGPIPE into MPI_Abort: exit 59, no summary.json.)
+    """
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "o"
+    proc = subprocess.Popen([sys.executable, "-m", "solver", "run",
+                             str(ROOT / "demos" / "scenes" / "drop.toml"), "--out", str(out),
+                             "--steps", "20", "--log"], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    assert proc.stdout is not None
+    assert proc.stdout.readline().startswith(b"step")
+    proc.stdout.close()  # as head does
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err.decode()
+    assert json.loads((out / "summary.json").read_text())["status"] == "ok"
