@@ -90,7 +90,8 @@ class AutoSolver:
             return self.current.solve(x)
         start = x.copy()
         result = self.current.solve(x)
-        if result.converged and result.newton_its <= presets.AUTO_SWITCH_ITS:
+        if result.interrupted or (result.converged and
+                                  result.newton_its <= presets.AUTO_SWITCH_ITS):
             return result
         out_of_its = result.converged or \
             result.reason == PETSc.SNES.ConvergedReason.DIVERGED_MAX_IT

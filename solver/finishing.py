@@ -17,7 +17,7 @@ from typing import Any
 from petsc4py import PETSc
 
 from solver import linesearch
-from solver.solve_result import CONVERGED_ROUNDOFF
+from solver.solve_result import CONVERGED_ROUNDOFF, INTERRUPTED
 
 __all__ = ["NEWTON_KSP_RTOL", "Finisher"]
 
@@ -42,6 +42,8 @@ class Finisher:
             return CONVERGED_ROUNDOFF, self.finish_kept() if s.keeps_jacobian else 0
         if how == "linear":
             return int(PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE), 0
+        if how == "interrupted":
+            return INTERRUPTED, 0
         if how == "polish":
             done, extra = self.polish()
             lost = int(PETSc.SNES.ConvergedReason.DIVERGED_LINE_SEARCH)

@@ -177,8 +177,8 @@ def ending(stop: str | None, failed_search: bool, switch_after_failure: bool) ->
     """
     if stop == "roundoff":
         return "last-step"
-    if stop == "linear":
-        return "linear"
+    if stop in ("linear", "interrupted"):
+        return stop
     if stop == "switch" or (failed_search and switch_after_failure):
         return "polish"
     return "as-is"

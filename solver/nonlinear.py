@@ -26,7 +26,7 @@ from typing import Any
 
 from petsc4py import PETSc
 
-from solver import linesearch
+from solver import interrupt, linesearch
 from solver._compat import KSP_PC_FAILED
 from solver.evaluations import Evaluations, Timer
 from solver.finishing import Finisher
@@ -72,6 +72,7 @@ class NonlinearSolver:
         self.stats = stats if stats is not None else SolverStats()
         self.calls = Evaluations(problem, self.stats, timer)
         self.b, self.x = problem.new_vector(), problem.new_vector()  # ghosted
+        self._comm = problem.J.getComm().tompi4py()
         self.trial, self.du, self._dx, self.offered = (self.x.duplicate() for _ in range(4))
         self._filters = bool(getattr(problem, "limits_steps", False))
         problem.J.setNearNullSpace(problem.nearnullspace)
@@ -159,6 +160,8 @@ class NonlinearSolver:
         reasons = PETSc.SNES.ConvergedReason
         rtol, atol, stol, max_it = snes.getTolerances()
         self.f0 = fnorm if its == 0 else self.f0
+        if interrupt.stop_requested(self._comm):  # collective: every rank ends here alike
+            self.stop = "interrupted"
         checks = (
             (self.stop is not None, reasons.CONVERGED_ITS),
             (not math.isfinite(fnorm), reasons.DIVERGED_FNORM_NAN),

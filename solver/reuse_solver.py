@@ -103,7 +103,7 @@ class ReuseSolver:
             rule.not_built()  # nothing was assembled: the next solve builds it
         elif keeps:
             self._judge_kept_jacobian(result, rebuilds, before)
-        if result.converged:
+        if result.converged or result.interrupted:
             return result
         built = rule.rebuilds - rebuilds
         reused = built == 0 if keeps else built < result.newton_its

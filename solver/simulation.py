@@ -273,6 +273,8 @@ class _Run:
             stepper.watch_energy(recorder.steps.rows[0])
             self.status = run_steps(stepper, self.control, self.stats, recorder, self._say,
                                     self._checkpoint, self._stop)
+            if self.status == "interrupted" and self.interrupted_by is None:
+                self._stop()  # a Newton iteration ended by the request: which signal
         except KeyboardInterrupt:
             self.status = "interrupted"
             raise

@@ -12,16 +12,21 @@ from dataclasses import dataclass, field
 
 from petsc4py import PETSc
 
-__all__ = ["CONVERGED_ROUNDOFF", "SolveResult", "SolverStats", "reason_name"]
+__all__ = ["CONVERGED_ROUNDOFF", "INTERRUPTED", "SolveResult", "SolverStats", "reason_name"]
 
 CONVERGED_ROUNDOFF = 100
 """Reason code reported for a solve accepted at the round-off floor of ``g``."""
+
+INTERRUPTED = -100
+"""Reason code of a solve ended by a stop request (SIGINT, SIGTERM) at a Newton iteration."""
 
 
 def reason_name(reason: int) -> str:
     """Return PETSc's name of a SNES converged reason, e.g. ``DIVERGED_LINE_SEARCH``."""
     if reason == CONVERGED_ROUNDOFF:
         return "CONVERGED_ROUNDOFF"
+    if reason == INTERRUPTED:
+        return "INTERRUPTED"
     for name in dir(PETSc.SNES.ConvergedReason):
         if not name.startswith("_") and getattr(PETSc.SNES.ConvergedReason, name) == reason:
             return str(name)
@@ -41,6 +46,11 @@ class SolveResult:
     def converged(self) -> bool:
         """True for a positive reason (including :data:`CONVERGED_ROUNDOFF`)."""
         return self.reason > 0
+
+    @property
+    def interrupted(self) -> bool:
+        """True when a stop request ended the solve (no retry, no cutback)."""
+        return self.reason == INTERRUPTED
 
     @property
     def reason_name(self) -> str:

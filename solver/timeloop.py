@@ -124,6 +124,11 @@ class Solved(Protocol):
         ...
 
     @property
+    def interrupted(self) -> bool:
+        """True if a stop request ended the solve."""
+        ...
+
+    @property
     def reason_name(self) -> str:
         """The solver's reason."""
         ...
@@ -251,6 +256,8 @@ class Stepper:
         self.timer("solve", result.wall_s)
         self.reasons[result.reason_name] += 1
         its, kits = result.newton_its, result.ksp_its
+        if result.interrupted:
+            return Outcome("interrupted", its, kits)
         if not result.converged:
             return Outcome(f"diverged:{result.reason_name}", its, kits)
         if not model.all_finite([x]):
@@ -336,7 +343,7 @@ def _step_with_cutbacks(stepper: Stepper, control: StepControl, stats: RunStats,
         if outcome.failure is None:
             return _Try(units, outcome, tries)
         stats.failed_its += outcome.newton_its
-        if not stepper.implicit:
+        if not stepper.implicit or outcome.failure == "interrupted":
             return _Try(units, outcome, tries, outcome.failure)
         if not control.may_retry(tries) or units / 2 < SMALLEST_STEP:
             return _Try(units, outcome, tries, control.exhausted(outcome.failure))

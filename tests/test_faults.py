@@ -155,3 +155,33 @@ def test_a_killed_first_compile_does_not_poison_the_cache(tmp_path):
     again = run_once("second")
     assert again.returncode == 0, again.stderr
     assert "Traceback" not in again.stderr
+
+
+def _p2_beam(tmp_path):
+    """A P2 beam of some seconds per step (about 2.7 s on 2 ranks here)."""
+    data = beam_scene(time={"integrator": "implicit-euler", "dt": 1 / 60, "steps": 50})
+    data["mesh"]["resolution"] = 0.02
+    data["discretization"] = {"degree": 2}
+    return write_scene(tmp_path / "p2.toml", data)
+
+
+@pytest.mark.serial
+@pytest.mark.parametrize("ranks", [1, 2])
+def test_a_signal_in_a_long_step_ends_it_at_the_next_newton_iteration(ranks, tmp_path):
+    """SIGTERM (to ``mpirun`` for 2 ranks) early in a long step ends it at a Newton iteration.
+
+    The step is abandoned there, so the summary is written before Open MPI's SIGKILL (1 s
+    after it forwards the signal; the summary then still said ``running``) and the run ends at
+    the last complete step.
+    """
+    out = tmp_path / "o"
+    proc = start(_p2_beam(tmp_path), out, np_=ranks)
+    wait_for_rows(out, 2, proc)  # step 1 done: step 2 has begun
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "interrupted", (summary["status"], err)
+    assert summary["interrupted_by"] == "SIGTERM" and summary["steps"] == 1, summary["steps"]
+    assert len(parse_steps(out / "steps.csv")) == 2
+    if ranks == 1:
+        assert proc.returncode == 143, err

@@ -227,8 +227,8 @@ class Spring1D:
         from types import SimpleNamespace
 
         x.setValue(0, (self.w * self.y + self.s * self.f) / (self.w + self.k))
-        return SimpleNamespace(converged=True, newton_its=1, ksp_its=1, reason_name="EXACT",
-                               wall_s=0.0)
+        return SimpleNamespace(converged=True, interrupted=False, newton_its=1, ksp_its=1,
+                               reason_name="EXACT", wall_s=0.0)
 
     def all_finite(self, vecs):
         return True

@@ -38,6 +38,7 @@ class _Result:
     ksp_its: int = 1
     reason_name: str = "OK"
     wall_s: float = 0.0
+    interrupted: bool = False
 
 
 class FreeParticle:
