@@ -117,6 +117,12 @@ class FemModel:
         return solve_lagged(lambda: solver.solve(x), self.problem.parts, x,
                             *self.lagging)
 
+    def close(self) -> None:
+        """Free the step solver (and the factorisation options it keeps in PETSc's database)."""
+        if self.solver is not None:
+            self.solver.destroy()
+            self.solver = None
+
     def acceleration(self, u: PETSc.Vec, a: PETSc.Vec) -> None:
         """``a = M^{-1} (s f - dPsi(u))`` with the lumped mass."""
         self.problem.acceleration(u, a)

@@ -100,8 +100,8 @@ class NonlinearSolver:
         snes.setFunction(self.calls.residual, self.b)
         snes.setConvergenceTest(self._converged)
         snes.setJacobian(self.calls.jacobian, self.problem.J)
-        self.options, self.unread_options = apply_options(snes, self.prefix, self.preset,
-                                                          options)
+        self.options, self.unread_options, self._kept = apply_options(
+            snes, self.prefix, self.preset, options)
         if max_it is not None:
             snes.setTolerances(max_it=min(snes.getTolerances()[3], max_it))
         return snes
@@ -202,5 +202,7 @@ class NonlinearSolver:
                 "unread_options": self.unread_options, "reuse": None, "switched": None}
 
     def destroy(self) -> None:
-        """Free the SNES."""
+        """Free the SNES, and the factorisation options kept for it."""
         self.snes.destroy()
+        for full in self._kept:
+            PETSc.Options().delValue(full)

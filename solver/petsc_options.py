@@ -20,15 +20,17 @@ _PETSC_ERRORS = {56: "not supported", 62: "an invalid argument", 63: "a value ou
 
 
 def apply_options(snes: PETSc.SNES, prefix: str, preset: str,
-                  user: dict[str, str]) -> tuple[dict[str, str], list[str]]:
+                  user: dict[str, str]) -> tuple[dict[str, str], list[str], list[str]]:
     """Set the preset's and the user's options under ``prefix``, read them into ``snes``.
 
     Options already in PETSc's database under the prefix (e.g. given to the process directly)
-    win over both; the options added here are removed again after reading.
+    win over both; the options added here are removed again after reading, except the
+    ``mat_*`` ones (MUMPS reads ``mat_mumps_*`` when it factorises, later), which the solver
+    removes when it is destroyed.
 
     Returns:
-        The options in effect (name without prefix -> value), and the user's options PETSc
-        did not read (misspelt, or meant for another solver type).
+        The options in effect (name without prefix -> value), the user's options PETSc did
+        not read (misspelt, or meant for another solver type), and the full names kept.
     """
     opts = PETSc.Options()
     merged = {**PRESETS[preset], **{unprefixed(k, prefix): v for k, v in user.items()}}
@@ -50,9 +52,11 @@ def apply_options(snes: PETSc.SNES, prefix: str, preset: str,
     finally:
         unread = unread_options(prefix, [unprefixed(k, prefix) for k in user])
         effective = {k: opts.getString(prefix + k, "") for k in merged if k not in unread}
+        kept = [full for full in added if full.startswith(prefix + "mat_")]
         for full in added:
-            opts.delValue(full)
-    return effective, unread
+            if full not in kept:
+                opts.delValue(full)
+    return effective, unread, kept
 
 
 def unread_options(prefix: str, names: list[str]) -> list[str]:

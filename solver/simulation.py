@@ -288,6 +288,8 @@ class _Run:
             self.files = _files(self.scene, recorder.writer)
             summary = self.summary(self.status)
             write_summary(self.out / "summary.json", summary, self.comm)
+            if isinstance(self.model, fem.FemModel):
+                self.model.close()
         displacement = None
         if isinstance(self.model, fem.FemModel):
             self.model.set_fields(stepper.state.u, stepper.state.v)

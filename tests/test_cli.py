@@ -327,3 +327,20 @@ def test_a_reader_that_goes_away_does_not_end_the_run(tmp_path):
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err.decode()
     assert json.loads((out / "summary.json").read_text())["status"] == "ok"
+
+
+@pytest.mark.serial
+def test_a_mumps_option_of_a_scene_reaches_mumps(tmp_path):
+    """``mat_mumps_*`` are read when MUMPS factorises, after the solver's set-up.
+
+    They are kept for it (before: removed first, never read, yet listed as in effect).
+    ICNTL(4) = 2 makes MUMPS print its statistics.
+    """
+    data = beam_scene(solver={"preset": "newton-lu", "options": {"mat_mumps_icntl_4": "2"}})
+    scene = write_scene(tmp_path / "s.toml", data)
+    proc = run_cli("run", str(scene), "--out", str(tmp_path / "o"), "--steps", "1")
+    assert proc.returncode == 0, proc.stderr
+    assert "MUMPS" in proc.stdout, proc.stdout[-2000:]
+    quiet = run_cli("run", str(write_scene(tmp_path / "q.toml", beam_scene())), "--out",
+                    str(tmp_path / "q"), "--steps", "1")
+    assert "MUMPS" not in quiet.stdout
