@@ -179,10 +179,30 @@ def _read_meta(source: Path) -> dict[str, Any]:
     return meta
 
 
+def _differences(a: Any, b: Any, where: str = "") -> list[str]:
+    """The dotted keys in which two scene tables differ."""
+    if not (isinstance(a, dict) and isinstance(b, dict)):
+        return [] if a == b else [where or "the scene"]
+    out = []
+    for key in sorted(set(a) | set(b)):
+        name = f"{where}.{key}" if where else str(key)
+        if (key in a) != (key in b):  # a key or a section given on one side only
+            only = a.get(key, b.get(key))
+            out += [f"{name}.{k}" for k in only] if isinstance(only, dict) and only else [name]
+        else:
+            out += _differences(a[key], b[key], name)
+    return out
+
+
 def _load(source: Path, scene_key: dict[str, Any], dofs: int) -> tuple[dict[str, Any], Any]:
     meta = _read_meta(source)
-    if meta["dofs"] != dofs or meta["scene"] != scene_key:
-        raise RestartError("--restart: the checkpoint belongs to another scene or mesh")
+    if meta["scene"] != scene_key:
+        keys = ", ".join(_differences(meta["scene"], scene_key)[:4])
+        raise RestartError(f"--restart: the checkpoint belongs to another scene (it differs in "
+                           f"{keys}; only time.steps and time.end may change)")
+    if meta["dofs"] != dofs:
+        raise RestartError(f"--restart: the checkpoint has {meta['dofs']} dofs, this mesh "
+                           f"{dofs}: it belongs to another mesh")
     steps = source / "steps.csv"
     if not steps.is_file():
         raise RestartError(f"--restart: {steps} is missing")

@@ -270,6 +270,8 @@ class _Run:
             if self.opts.restart is None:
                 recorder.record({"step": 0, "t": 0.0, "dt": 0.0, "newton_its": 0, "ksp_its": 0,
                                  "wall_s": 0.0, "cutbacks": 0}, stepper.state.u, stepper.state.v)
+            else:  # the probes at the restored state (a restart may take no step at all)
+                recorder.probe_values = self.model.probe_values(stepper.state.u)
             stepper.watch_energy(recorder.steps.rows[0])
             self.status = run_steps(stepper, self.control, self.stats, recorder, self._say,
                                     self._checkpoint, self._stop)

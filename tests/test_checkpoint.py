@@ -208,3 +208,18 @@ def test_a_restart_on_other_ranks_continues_rows_and_fields(first, then, tmp_pat
     scale = max(abs(u).max() for u in full.values())
     for t, u in full.items():
         assert abs(restarted[t] - u).max() <= 1e-7 * scale, t
+
+
+def test_a_restart_that_takes_no_step_reports_the_restored_probes(shared_tmp):
+    first = run(scene(4), shared_tmp / "a", checkpoint_every=4)
+    again = run(scene(4), shared_tmp / "a", restart=shared_tmp / "a")
+    assert again.status == "ok" and again.summary["steps"] == 4
+    tip = again.summary["probes"]["tip"]
+    assert tip[2] == pytest.approx(first.rows[-1]["tip_uz"], rel=1e-12) and tip[2] != 0.0
+
+
+def test_a_restart_with_another_preset_names_it(shared_tmp):
+    run(scene(4), shared_tmp / "a", checkpoint_every=2)
+    other = with_overrides(scene(6), 6, "newton-cg-jacobi")
+    with pytest.raises(RestartError, match=r"differs in solver\.preset"):
+        run(other, shared_tmp / "b", restart=shared_tmp / "a")
