@@ -37,6 +37,10 @@ SOLVER_OPTION_STARTS = ("snes_", "ksp_", "pc_", "mat_", "mg_", DEFAULT_PREFIX)
 EXIT_OK, EXIT_FAILED_RUN, EXIT_BAD_INPUT = 0, 1, 2
 
 
+_SET_HELP = ("change a scene key, by its dotted name, e.g. --set time.dt=0.005 --set "
+             "material.youngs_modulus=2e6 (VALUE is a TOML value; repeatable)")
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m solver",
@@ -51,6 +55,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     r.add_argument("scene", help="the scene TOML file")
     r.add_argument("--out", required=True, help="output folder (created)")
+    r.add_argument("--set", action="append", metavar="KEY=VALUE", help=_SET_HELP)
     r.add_argument("--steps", type=int, default=None, help="override the number of steps")
     r.add_argument("--preset", default=None, metavar="NAME",
                    help="solver preset, over the scene's [solver] preset "
@@ -76,6 +81,7 @@ def _parser() -> argparse.ArgumentParser:
                        "groups that Dirichlet and traction conditions name, the probes) and "
                        "report every problem at once. Exit code 0: valid, 2: problems.")
     v.add_argument("scene", help="the scene TOML file")
+    v.add_argument("--set", action="append", metavar="KEY=VALUE", help=_SET_HELP)
     v.add_argument("--max-cells", type=int, default=None, metavar="N",
                    help="refuse meshes of more cells (default 4e6)")
     v.add_argument("--trust-scene", action="store_true",
@@ -119,12 +125,14 @@ def _run(ns: argparse.Namespace, extra: list[str], comm: MPI.Comm) -> int:
     from solver.console import format_summary, say
     from solver.meshes import MeshError
     from solver.output import OutputError
-    from solver.scene import SceneError, load_scene, with_overrides
+    from solver.overrides import parse_sets
+    from solver.scene import SceneError, load_scene, with_changes, with_overrides
     from solver.simulation import RestartError, RunOptions, run
 
     try:
         solver_opts, global_opts = split_petsc_options(extra)
-        scene = with_overrides(load_scene(ns.scene), ns.steps, ns.preset)
+        scene, sets = load_scene(ns.scene), parse_sets(ns.set)
+        scene = with_overrides(with_changes(scene, sets) if sets else scene, ns.steps, ns.preset)
         # under mpirun the ranks' stdout is a pty even when mpirun's output goes to a file
         under_mpirun = any(k in os.environ for k in ("OMPI_COMM_WORLD_SIZE", "PMI_SIZE"))
         progress = {"on": True, "off": False}.get(
@@ -204,11 +212,12 @@ def _validate(ns: argparse.Namespace, comm: MPI.Comm) -> int:
     from pathlib import Path
 
     from solver.meshes import check_mesh
-    from solver.scene import SceneError, read_toml, scene_problems
+    from solver.overrides import parse_sets
+    from solver.scene import SceneError, apply_changes, read_toml, scene_problems
 
     path = Path(ns.scene)
     try:
-        data = read_toml(path)
+        data = apply_changes(read_toml(path), parse_sets(ns.set))
     except SceneError as err:
         return _error(comm, str(err))
     problems, parts = scene_problems(data, path.parent)

@@ -55,8 +55,8 @@ from solver.schema import (
 )
 from solver.schema import key_table as _key_table
 
-__all__ = ["SCHEMA", "MeshSpec", "Scene", "SceneError", "key_table", "load_scene", "parse_scene",
-           "read_toml", "scene_problems", "with_changes", "with_overrides"]
+__all__ = ["SCHEMA", "MeshSpec", "Scene", "SceneError", "apply_changes", "key_table", "load_scene",
+           "parse_scene", "read_toml", "scene_problems", "with_changes", "with_overrides"]
 
 
 FRICTION_ITERATIONS = 1
@@ -388,18 +388,24 @@ _EXCLUSIVE = {("time", "end"): "steps", ("time", "steps"): "end",
 
 
 def with_changes(scene: Scene, changes: Mapping[str, Any]) -> Scene:
-    """Return ``scene`` with ``changes`` applied and validated again.
-
-    Args:
-        scene: a validated scene.
-        changes: ``{"section.key": value}`` (``"dirichlet[0].group"`` for arrays; ``None``
-            removes a key, ``{"section": None}`` a section), e.g.
-            ``{"mesh.resolution": 0.025, "time.steps": 8}``.
+    """Return ``scene`` with ``changes`` applied (:func:`apply_changes`) and validated again.
 
     Raises:
         SceneError: for a change that makes the scene invalid, naming the key.
     """
-    data = scene.to_dict()
+    data = apply_changes(scene.to_dict(), changes)
+    base = scene.path.parent if scene.path is not None else Path.cwd()
+    return parse_scene(data, base, scene.path)
+
+
+def apply_changes(data: dict[str, Any], changes: Mapping[str, Any]) -> dict[str, Any]:
+    """Apply ``changes`` to a scene's TOML tables ``data`` (in place; returned).
+
+    ``changes`` maps ``"section.key"`` (``"dirichlet[0].group"`` for arrays) to a value;
+    ``None`` removes a key, ``{"section": None}`` a section; e.g.
+    ``{"mesh.resolution": 0.025, "time.steps": 8}``. Setting one key of an exclusive pair
+    (``time.end``/``time.steps``, ``mesh.file``/``mesh.generator``) removes the other.
+    """
     for dotted, value in changes.items():
         section, _, key = dotted.partition(".")
         index = None
@@ -414,19 +420,18 @@ def with_changes(scene: Scene, changes: Mapping[str, Any]) -> Scene:
             continue
         table = data.setdefault(section, [] if SECTIONS.get(section, Section("", ())).array
                                 else {})
+        if isinstance(table, list) and len(table) <= (index or 0):
+            raise SceneError(f"{dotted}: [[{section}]] has {len(table)} entries")
         target = table[index or 0] if isinstance(table, list) else table
         if value is None:
             target.pop(key, None)
-        else:
-            target[key] = copy.deepcopy(value)
-            other = _EXCLUSIVE.get((section, key))
-            if other:
-                target.pop(other, None)
-            if (section, key) == ("mesh", "file"):
-                target.pop("size", None)
-                target.pop("resolution", None)
-    base = scene.path.parent if scene.path is not None else Path.cwd()
-    return parse_scene(data, base, scene.path)
+            continue
+        target[key] = copy.deepcopy(value)
+        target.pop(_EXCLUSIVE.get((section, key), ""), None)
+        if (section, key) == ("mesh", "file"):
+            target.pop("size", None)
+            target.pop("resolution", None)
+    return data
 
 
 def with_overrides(scene: Scene, steps: int | None = None, preset: str | None = None) -> Scene:

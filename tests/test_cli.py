@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -344,3 +345,38 @@ def test_a_mumps_option_of_a_scene_reaches_mumps(tmp_path):
     quiet = run_cli("run", str(write_scene(tmp_path / "q.toml", beam_scene())), "--out",
                     str(tmp_path / "q"), "--steps", "1")
     assert "MUMPS" not in quiet.stdout
+
+
+@pytest.mark.serial
+def test_set_changes_scene_keys_and_the_summary_echoes_them(tmp_path):
+    out = tmp_path / "o"
+    proc = run_cli("run", str(SCENES / "drop.toml"), "--out", str(out), "--steps", "2",
+                   "--set", "time.dt=0.005", "--set", "material.youngs_modulus=2e6",
+                   "--set", "material.model=stvk", "--set", "obstacle[0].friction=0.25")
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["dt"] == 0.005 and summary["scene"]["time"]["dt"] == 0.005
+    assert summary["scene"]["material"]["youngs_modulus"] == 2e6
+    assert summary["scene"]["material"]["model"] == "stvk"
+    assert summary["scene"]["obstacle"][0]["friction"] == 0.25
+    rows = (out / "steps.csv").read_text().splitlines()
+    assert len(rows) == 4 and rows[-1].split(",")[1] == "0.01", "two steps of 0.005 s"
+
+
+@pytest.mark.parametrize(("item", "message"), [
+    ("material.youngs_modulu=2e6", "unknown key material.youngs_modulu"),
+    ("time.dt=abc", "time.dt must be a number, got 'abc'"),
+    ("time.dt=-1", "time.dt must be > 0"),
+    ("dt", "--set 'dt': expected KEY=VALUE"),
+    ("obstacle[3].friction=0.2", r"obstacle\[3\]\.friction: \[\[obstacle\]\] has 1 entries"),
+])
+@pytest.mark.serial  # the message is printed by rank 0 only
+def test_a_bad_set_is_one_line_naming_it(item, message, capsys):
+    from solver.cli import main
+
+    for command in ("validate", "run"):
+        args = [command, str(SCENES / "drop.toml"), "--set", item]
+        code = main(args if command == "validate" else [*args, "--out", "/nonexistent/x"])
+        err = capsys.readouterr().err
+        assert code == 2, (command, err)
+        assert re.search(message, err.splitlines()[0]), err
