@@ -117,6 +117,14 @@ def cell_dofs(V: Any) -> np.ndarray:
     return np.asarray(dofs)
 
 
+def cell_nodes(mesh: Any) -> np.ndarray:
+    """The geometry nodes of every local cell, shape ``(cells, nodes per cell)``."""
+    dofmap = mesh.geometry.dofmap
+    if _LEGACY:  # an AdjacencyList
+        return np.asarray(dofmap.array).reshape(dofmap.num_nodes, -1)
+    return np.asarray(dofmap)
+
+
 def has_adios2() -> bool:
     """True when dolfinx was built with ADIOS2 (``dolfinx.io.VTXWriter``): 0.9 on Debian 13."""
     import dolfinx.common

@@ -35,8 +35,7 @@ class Probes:
     def __init__(self, mesh: Any, points: Mapping[str, Sequence[float]]):
         self.names = list(points)
         self.comm = mesh.comm
-        self.points = np.array([points[n] for n in self.names], dtype=np.float64).reshape(-1, 3)
-        self._local, self._cells = locate_points(mesh, dict(points))
+        self._local, self._cells, self.points = locate_points(mesh, dict(points))
 
     def evaluate(self, u: Any) -> np.ndarray:
         """Return the values of ``u`` at the probes, shape ``(n_probes, 3)``, on every rank."""

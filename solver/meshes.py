@@ -8,6 +8,7 @@ every rank, never on one rank only).
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -154,30 +155,101 @@ def from_spec(spec: Any, comm: MPI.Comm = MPI.COMM_WORLD, trust: bool = False,
     return _to_dolfinx(comm, *builder(spec, trust=True, max_cells=max_cells))
 
 
-def locate_points(mesh: Any, points: dict[str, Any]) -> tuple[list[int], np.ndarray]:
+PROBE_SNAP = 1e-2
+"""A probe outside the mesh by at most this fraction of the mesh's bounding-box diagonal moves
+onto the mesh, with a warning (a point on a curved surface lies outside its faceted mesh:
+``meshes/ball.geo`` at 0.025 leaves most points of the sphere up to about 1 mm outside)."""
+
+
+def _inside(mesh: Any, point: np.ndarray) -> bool:
+    """Whether some rank's cells contain ``point`` (collective)."""
+    cells = _compat.colliding_cells(mesh, _compat.bounding_box_tree(mesh), point[None])
+    return bool(mesh.comm.allreduce(int(cells[0] >= 0), op=MPI.MAX))
+
+
+def _onto_mesh(mesh: Any, point: np.ndarray, anchors: int = 4) -> tuple[float, np.ndarray]:
+    """The nearest point of the mesh found towards nearby cell centres, and how far it is.
+
+    Bisection on the segments from ``point`` (outside) to the centres of the cells nearest to
+    it (inside), ``anchors`` per rank; the shortest wins (collective).
+    """
+    x = mesh.geometry.x
+    centres = x[_compat.cell_nodes(mesh)].mean(axis=1) if len(x) else np.empty((0, 3))
+    near = np.argsort(np.linalg.norm(centres - point, axis=1))[:anchors]
+    candidates = np.concatenate(mesh.comm.allgather(centres[near]))
+    best = (np.inf, point)
+    for anchor in candidates:
+        out, inside = 0.0, 1.0
+        for _ in range(30):
+            middle = 0.5 * (out + inside)
+            if _inside(mesh, point + middle * (anchor - point)):
+                inside = middle
+            else:
+                out = middle
+        moved = point + inside * (anchor - point)
+        best = min(best, (float(np.linalg.norm(moved - point)), moved), key=lambda b: b[0])
+    return best
+
+
+def _snap(mesh: Any, names: list[str], pts: np.ndarray, missing: list[str]) -> list[str]:
+    """Move the missing probes within :data:`PROBE_SNAP` onto the mesh; return those still out."""
+    x = mesh.geometry.x
+    lo, hi = np.empty(3), np.empty(3)
+    mesh.comm.Allreduce(x.min(axis=0) if len(x) else np.full(3, np.inf), lo, op=MPI.MIN)
+    mesh.comm.Allreduce(x.max(axis=0) if len(x) else np.full(3, -np.inf), hi, op=MPI.MAX)
+    tolerance = PROBE_SNAP * float(np.linalg.norm(hi - lo))
+    out = []
+    for name in missing:
+        i = names.index(name)
+        distance, moved = _onto_mesh(mesh, pts[i])
+        if distance > tolerance:
+            out.append(name)
+            continue
+        if mesh.comm.rank == 0:
+            print(f"warning: output.probes.{name} lies {distance:.3g} m outside the mesh; "
+                  f"moved onto it at {[round(float(c), 9) for c in moved]}",
+                  file=sys.stderr, flush=True)
+        pts[i] = moved
+    return out
+
+
+def locate_points(mesh: Any, points: dict[str, Any]) -> tuple[list[int], np.ndarray, np.ndarray]:
     """Find named points in the distributed ``mesh``: each is owned by the lowest rank that has it.
 
+    A point outside the mesh by at most :data:`PROBE_SNAP` of its bounding-box diagonal moves
+    onto the mesh (a warning on stderr says how far).
+
     Returns:
-        ``(local, cells)``: the indices (into ``points``' order) of the points this rank owns,
-        and a containing local cell of each.
+        ``(local, cells, points)``: the indices (into ``points``' order) of the points this
+        rank owns, a containing local cell of each, and the points (moved where they were).
 
     Raises:
         MeshError: on every rank, naming the points that lie outside the mesh.
     """
     names = list(points)
-    comm = mesh.comm
     pts = np.array([points[n] for n in names], dtype=np.float64).reshape(-1, 3)
+    local, cells, missing = _owners(mesh, names, pts)
+    if missing:
+        still = _snap(mesh, names, pts, missing)
+        if still:
+            raise MeshError(f"output.probes: {', '.join(still)} lie(s) outside the mesh "
+                            f"(at {[list(points[n]) for n in still]})")
+        local, cells, _ = _owners(mesh, names, pts)
+    return local, cells, pts
+
+
+def _owners(mesh: Any, names: list[str], pts: np.ndarray) -> tuple[list[int], np.ndarray,
+                                                                      list[str]]:
+    """The points this rank owns, their cells, and the names of the points no rank has."""
+    comm = mesh.comm
     cells = _compat.colliding_cells(mesh, _compat.bounding_box_tree(mesh), pts) if len(pts) else []
     rank, size = comm.rank, comm.size
     found = np.array([rank if c >= 0 else size for c in cells], dtype=np.int64)
     owners = np.empty_like(found)
     comm.Allreduce(found, owners, op=MPI.MIN)
     missing = [n for n, o in zip(names, owners, strict=True) if o == size]
-    if missing:
-        raise MeshError(f"output.probes: {', '.join(missing)} lie(s) outside the mesh "
-                        f"(at {[list(points[n]) for n in missing]})")
     local = [i for i, o in enumerate(owners) if o == rank]
-    return local, np.array([cells[i] for i in local], dtype=np.int32)
+    return local, np.array([cells[i] for i in local], dtype=np.int32), missing
 
 
 def check_mesh(parts: dict[str, Any], comm: MPI.Comm = MPI.COMM_WORLD,

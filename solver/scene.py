@@ -150,7 +150,8 @@ SCHEMA: tuple[Section, ...] = (
         Key("every", "integer", 1, AT_LEAST_ONE, help="XDMF every N steps (and the last)"),
         Key("xdmf", "bool", True, help="write `displacement.xdmf`"),
         Key("probes", "points", {}, units="m", help="`{ name = [x, y, z] }`: columns of "
-            "`steps.csv`"),
+            "`steps.csv`; a point outside the mesh by at most 1% of its bounding-box diagonal "
+            "moves onto it, with a warning"),
     ), always=True),
     Section("solver", (
         Key("preset", "choice", "auto", choices=lambda: PRESET_NAMES,

@@ -8,7 +8,7 @@ import dolfinx.fem
 import numpy as np
 import pytest
 import ufl
-from conftest import ROOT, write_gmsh_box
+from conftest import ROOT, make_scene, write_gmsh_box
 
 from solver import meshes
 
@@ -127,3 +127,29 @@ def test_comments_strings_and_local_includes_are_allowed(tmp_path):
     (tmp_path / "part.geo").write_text('SystemCall "echo x";\n')
     with pytest.raises(meshes.MeshError, match=r"part\.geo:1"):
         meshes.check_geo(geo)
+
+
+def test_a_probe_on_a_curved_surface_moves_onto_the_faceted_mesh(capsys):
+    """Points of the ball's sphere lie outside its faceted mesh (up to about 1 mm here).
+
+    Within ``PROBE_SNAP`` of the bounding-box diagonal they move onto the mesh, a warning says
+    how far; a point farther out is still an error.
+    """
+    spec = make_scene(mesh={"file": str(ROOT / "meshes" / "ball.geo"),
+                            "resolution": 0.025}).mesh
+    mesh = meshes.from_spec(spec, MPI.COMM_WORLD).mesh
+    rng = np.random.default_rng(1)
+    directions = rng.normal(size=(20, 3))
+    on_sphere = 0.1 * directions / np.linalg.norm(directions, axis=1)[:, None] + [0, 0, 0.1]
+    probes = {f"p{i}": p for i, p in enumerate(on_sphere)}
+    _, _, moved = meshes.locate_points(mesh, probes)
+    shift = np.linalg.norm(moved - on_sphere, axis=1)
+    limit = meshes.PROBE_SNAP * np.sqrt(3) * 0.2
+    assert shift.max() > 0 and shift.max() <= limit, "some moved, none by more than the limit"
+    assert np.linalg.norm(moved - [0, 0, 0.1], axis=1).max() <= 0.1 + 1e-12, "now on the mesh"
+    if MPI.COMM_WORLD.rank == 0:
+        warnings = [w for w in capsys.readouterr().err.splitlines() if "outside the mesh" in w]
+        assert len(warnings) == int((shift > 0).sum())
+        assert warnings[0].startswith("warning: output.probes.p")
+    with pytest.raises(meshes.MeshError, match="far lie"):
+        meshes.locate_points(mesh, {"far": [0.0, 0.0, 0.3]})
