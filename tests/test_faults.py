@@ -162,17 +162,18 @@ def _p2_beam(tmp_path):
     data = beam_scene(time={"integrator": "implicit-euler", "dt": 1 / 60, "steps": 50})
     data["mesh"]["resolution"] = 0.02
     data["discretization"] = {"degree": 2}
+    data["solver"] = {"preset": "newton-lu"}  # every step factorises: no fast later steps
     return write_scene(tmp_path / "p2.toml", data)
 
 
 @pytest.mark.serial
 @pytest.mark.parametrize("ranks", [1, 2])
 def test_a_signal_in_a_long_step_ends_it_at_the_next_newton_iteration(ranks, tmp_path):
-    """SIGTERM (to ``mpirun`` for 2 ranks) early in a long step ends it at a Newton iteration.
+    """SIGTERM early in a long step ends it at a Newton iteration (serially: steps = 1).
 
-    The step is abandoned there, so the summary is written before Open MPI's SIGKILL (1 s
-    after it forwards the signal; the summary then still said ``running``) and the run ends at
-    the last complete step.
+    The step is abandoned there and the run ends at the last complete step. To ``mpirun`` (2
+    ranks) the summary must say ``interrupted``: Open MPI kills the ranks 1 s after it forwards
+    the signal, and a step that went on longer left it saying ``running``.
     """
     out = tmp_path / "o"
     proc = start(_p2_beam(tmp_path), out, np_=ranks)
@@ -181,7 +182,7 @@ def test_a_signal_in_a_long_step_ends_it_at_the_next_newton_iteration(ranks, tmp
     _, err = proc.communicate(timeout=120)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "interrupted", (summary["status"], err)
-    assert summary["interrupted_by"] == "SIGTERM" and summary["steps"] == 1, summary["steps"]
-    assert len(parse_steps(out / "steps.csv")) == 2
-    if ranks == 1:
-        assert proc.returncode == 143, err
+    assert summary["interrupted_by"] == "SIGTERM"
+    assert len(parse_steps(out / "steps.csv")) == summary["steps"] + 1
+    if ranks == 1:  # mpirun may take a while to forward the signal: then step 2 ends first
+        assert summary["steps"] == 1 and proc.returncode == 143, (summary["steps"], err)
