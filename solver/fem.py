@@ -19,18 +19,21 @@ from petsc4py import PETSc
 import dolfinx
 import dolfinx.fem
 import numpy as np
+import ufl
 
 from solver import _compat, contact, contact_terms, meshes
 from solver.auto import StepSolver, make_solver
 from solver.damping import RayleighDamping
 from solver.diagnostics import Diagnostics, all_finite, bounding_box
+from solver.fem_terms import assemble_scalar
 from solver.fields import FieldWriter, Probes
 from solver.integrators import State
 from solver.problem import Loads, Problem
+from solver.reactions import ReactionGroup, Reactions, disjoint, group_names, rotation_centre
 from solver.solve_result import SolveResult
 from solver.terms import solve_lagged
 
-__all__ = ["FemModel", "build", "compiled"]
+__all__ = ["FemModel", "build", "compiled", "reaction_forces"]
 
 
 class FemModel:
@@ -43,12 +46,15 @@ class FemModel:
         contact: the contact points (for the summary's time), if the scene has obstacles.
         lagging: refreshes of lagged terms per step and their tolerance
             (:func:`solver.terms.solve_lagged`).
+        reactions: the reaction columns of the Dirichlet groups (``None``: none).
     """
 
     def __init__(self, problem: Problem, solver: StepSolver | None = None,
                  probes: Probes | None = None, contact: contact.ContactPoints | None = None,
-                 lagging: tuple[int, float] = (0, 0.0)):
+                 lagging: tuple[int, float] = (0, 0.0),
+                 reactions: Reactions | None = None):
         self.problem, self.solver, self.probes = problem, solver, probes
+        self.reactions = reactions or Reactions.none()
         self.contact = contact
         self.lagging = lagging
         self.comm = problem.comm
@@ -99,12 +105,13 @@ class FemModel:
         self.problem.parts.repair(x)
 
     def term_columns(self, u: PETSc.Vec) -> dict[str, float]:
-        """The terms' ``steps.csv`` columns of ``u``."""
-        return self.problem.parts.columns(u)
+        """The terms' ``steps.csv`` columns of ``u``, then the reactions'."""
+        reactions = self.reactions.columns(u, u.getArray(readonly=True).reshape(-1, 3))
+        return {**self.problem.parts.columns(u), **reactions}
 
     def column_names(self) -> list[str]:
-        """The terms' ``steps.csv`` column names."""
-        return self.problem.parts.column_names()
+        """The terms' ``steps.csv`` column names, then the reactions'."""
+        return self.problem.parts.column_names() + self.reactions.column_names()
 
     def term_summary(self) -> dict[str, Any]:
         """The terms' parts of ``summary.json``."""
@@ -229,7 +236,8 @@ def build(scene: Any, comm: MPI.Comm, implicit: bool, petsc_options: dict[str, s
     model = FemModel(problem, solver, Probes(mesh_data.mesh, scene.output.probes),
                      contact=None if contact_term is None else contact_term.points,
                      lagging=(scene.contact.friction_iterations,
-                              scene.contact.friction_tolerance))
+                              scene.contact.friction_tolerance),
+                     reactions=reaction_forces(problem, mesh_data, scene.dirichlet))
     return model
 
 
@@ -249,3 +257,45 @@ def _contact(spec: Any, youngs_modulus: float, obstacles: Any, mesh_data: meshes
     term.info = info
     problem.add_term(term)
     return term
+
+
+def reaction_forces(problem: Problem, mesh_data: meshes.MeshData,
+                    specs: Any) -> Reactions:
+    """The reaction columns of the Dirichlet groups of ``specs`` (:mod:`solver.reactions`)."""
+    names = group_names(specs)
+    if not names:
+        return Reactions.none()
+    V = problem.V
+    owned = V.dofmap.index_map.size_local
+    fdim = mesh_data.mesh.topology.dim - 1
+    found = [dolfinx.fem.locate_dofs_topological(V, fdim, mesh_data.facets(name))
+             for name in names]
+    nodes = disjoint([n[n < owned] for n in found], owned)
+    coords = V.tabulate_dof_coordinates()
+    groups = []
+    for name, mine in zip(names, nodes, strict=True):
+        centre = rotation_centre(specs, name)
+        if centre is None:
+            centre = _facet_centroid(mesh_data, name)
+        groups.append(ReactionGroup(name, mine, coords[mine], centre))
+    b = problem.new_vector()
+
+    def gradient(x: PETSc.Vec) -> np.ndarray:
+        with b.localForm() as local:
+            local.set(0.0)
+        problem.parts.add_gradient(x, b)
+        return b.getArray(readonly=True).reshape(-1, 3)
+
+    return Reactions(groups, gradient, problem.comm)
+
+
+def _facet_centroid(mesh_data: meshes.MeshData, name: str) -> np.ndarray:
+    """The area centroid of the facet group ``name`` in the reference configuration."""
+    mesh = mesh_data.mesh
+    ds = ufl.Measure("ds", domain=mesh, subdomain_data=mesh_data.facet_tags)(
+        mesh_data.groups[name][1])
+    one = dolfinx.fem.Constant(mesh, PETSc.ScalarType(1.0))
+    area = assemble_scalar(dolfinx.fem.form(one * ds), mesh.comm)
+    x = ufl.SpatialCoordinate(mesh)
+    return np.array([assemble_scalar(dolfinx.fem.form(x[i] * ds), mesh.comm)
+                     for i in range(3)]) / area

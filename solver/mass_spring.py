@@ -42,6 +42,7 @@ from solver import contact, linesearch, motion
 from solver.diagnostics import Diagnostics, bounding_box
 from solver.gmsh_sources import RawMesh
 from solver.integrators import State
+from solver.reactions import ReactionGroup, Reactions, disjoint, group_names, rotation_centre
 from solver.solve_result import CONVERGED_ROUNDOFF, SolveResult
 from solver.spring_terms import (
     DashpotTerm,
@@ -144,6 +145,7 @@ class MassSpringModel:
         self.free = np.arange(3 * n)
         self.constrained_dofs = np.zeros(0, dtype=np.int32)
         self.damping: SpringDamping | None = None
+        self.reactions = Reactions.none()
         self.h = self.t = 0.0
         self.rtol = 1e-9
         self.lagging = (0, 0.0)
@@ -267,12 +269,13 @@ class MassSpringModel:
         self.parts.repair(x.array)
 
     def term_columns(self, u: PETSc.Vec) -> dict[str, float]:
-        """The terms' ``steps.csv`` columns of ``u``."""
-        return self.parts.columns(u.getArray(readonly=True))
+        """The terms' ``steps.csv`` columns of ``u``, then the reactions'."""
+        x = u.getArray(readonly=True)
+        return {**self.parts.columns(x), **self.reactions.columns(x, x.reshape(-1, 3))}
 
     def column_names(self) -> list[str]:
-        """The terms' ``steps.csv`` column names."""
-        return self.parts.column_names()
+        """The terms' ``steps.csv`` column names, then the reactions'."""
+        return self.parts.column_names() + self.reactions.column_names()
 
     def term_summary(self) -> dict[str, Any]:
         """The terms' parts of ``summary.json``."""
@@ -377,6 +380,22 @@ def _loads_and_constraints(model: MassSpringModel, scene: Any, raw: RawMesh) -> 
     model.free = np.flatnonzero(~fixed)
     model.constrained_dofs = np.flatnonzero(fixed).astype(np.int32)
     model.diagnostics.load_norm1 = float(np.abs(model.force).sum())
+    model.reactions = _reactions(model, scene.dirichlet, raw)
+
+
+def _reactions(model: MassSpringModel, specs: Any, raw: RawMesh) -> Reactions:
+    """The reaction columns of the Dirichlet groups (:mod:`solver.reactions`)."""
+    names = group_names(specs)
+    nodes = disjoint([raw.facet_vertices(name) for name in names], model.n)
+    groups = []
+    for name, mine in zip(names, nodes, strict=True):
+        centre = rotation_centre(specs, name)
+        if centre is None:
+            x = raw.points[raw.facets[name]]
+            area = 0.5 * np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1)
+            centre = (area[:, None] * x.mean(axis=1)).sum(axis=0) / area.sum()
+        groups.append(ReactionGroup(name, mine, model.X[mine], centre))
+    return Reactions(groups, lambda u: model.full_gradient(u).reshape(-1, 3), MPI.COMM_SELF)
 
 
 def _prescribed(model: MassSpringModel, u: np.ndarray, t: float, factor: float) -> None:

@@ -38,7 +38,9 @@ def test_steps_csv_has_the_contract_columns_and_one_row_per_step(result):
         rows = list(csv.DictReader(f))
     assert tuple(rows[0])[: len(STEP_COLUMNS)] == STEP_COLUMNS
     assert list(rows[0])[len(STEP_COLUMNS):] == [
-        "tip_ux", "tip_uy", "tip_uz", "corner_ux", "corner_uy", "corner_uz", "cutbacks"]
+        "tip_ux", "tip_uy", "tip_uz", "corner_ux", "corner_uy", "corner_uz",
+        *(f"reaction_xmin_{a}" for a in "xyz"), *(f"reaction_moment_xmin_{a}" for a in "xyz"),
+        "cutbacks"]
     assert [int(r["step"]) for r in rows] == list(range(6))
     assert float(rows[-1]["tip_uz"]) == pytest.approx(res.summary["probes"]["tip"][2], rel=1e-15)
     assert parse_steps(f"{out}/steps.csv")[-1]["t"] == pytest.approx(0.1)
