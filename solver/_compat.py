@@ -47,12 +47,12 @@ KSP_PC_FAILED = int(getattr(PETSc.KSP.ConvergedReason, "DIVERGED_PC_FAILED",
 ``DIVERGED_PCSETUP_FAILED``, later ones ``DIVERGED_PC_FAILED``)."""
 
 
-def vector_function_space(mesh: Any, family: str, degree: int) -> Any:
-    """Return the vector-valued Lagrange space ``(family, degree)^gdim`` on ``mesh``."""
-    gdim = mesh.geometry.dim
+def vector_function_space(mesh: Any, family: str, degree: int, dim: int | None = None) -> Any:
+    """Return the vector-valued space ``(family, degree)^dim`` on ``mesh`` (``dim``: gdim)."""
+    dim = mesh.geometry.dim if dim is None else dim
     if _LEGACY:
-        return dolfinx.fem.VectorFunctionSpace(mesh, (family, degree))
-    return dolfinx.fem.functionspace(mesh, (family, degree, (gdim,)))
+        return dolfinx.fem.VectorFunctionSpace(mesh, (family, degree), dim=dim)
+    return dolfinx.fem.functionspace(mesh, (family, degree, (dim,)))
 
 
 def petsc_vec(u: Any) -> PETSc.Vec:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -23,13 +23,21 @@ import ufl
 
 from solver import _compat, contact, contact_terms, meshes
 from solver.auto import StepSolver, make_solver
+from solver.cell_fields import CELL_FIELDS, CellFields
 from solver.damping import RayleighDamping
 from solver.diagnostics import Diagnostics, all_finite, bounding_box
 from solver.fem_terms import assemble_scalar
 from solver.fields import FieldWriter, Probes
 from solver.integrators import State
 from solver.problem import Loads, Problem
-from solver.reactions import ReactionGroup, Reactions, disjoint, group_names, rotation_centre
+from solver.reactions import (
+    ReactionGroup,
+    Reactions,
+    components,
+    disjoint,
+    group_names,
+    rotation_centre,
+)
 from solver.solve_result import SolveResult
 from solver.terms import solve_lagged
 
@@ -160,9 +168,16 @@ class FemModel:
         self.problem.set_u(u)
         return self.probes.evaluate(self.problem.u)
 
-    def field_writer(self, path: Path, degree: int, enabled: bool, append: bool) -> _Fields:
-        """The XDMF writer of ``(u, v)`` (P1 interpolants)."""
-        return _Fields(self, FieldWriter(path, self.problem.V, degree, enabled, append=append))
+    def field_writer(self, path: Path, degree: int, enabled: bool, append: bool,
+                     fields: Sequence[str] = ("displacement", "velocity")) -> _Fields:
+        """The XDMF writer of ``fields``: ``(u, v)`` as P1 interpolants, cell averages."""
+        problem = self.problem
+        cells = None
+        if enabled and set(fields) & set(CELL_FIELDS):
+            cells = compiled(lambda: CellFields(problem.u, problem.material,
+                                                problem.quadrature_degree))
+        return _Fields(self, FieldWriter(path, problem.V, degree, enabled, append=append,
+                                         fields=fields, cells=cells))
 
 
 class _Fields:
@@ -268,16 +283,18 @@ def reaction_forces(problem: Problem, mesh_data: meshes.MeshData,
     V = problem.V
     owned = V.dofmap.index_map.size_local
     fdim = mesh_data.mesh.topology.dim - 1
-    found = [dolfinx.fem.locate_dofs_topological(V, fdim, mesh_data.facets(name))
-             for name in names]
-    nodes = disjoint([n[n < owned] for n in found], owned)
+    found = []
+    for name in names:
+        nodes = dolfinx.fem.locate_dofs_topological(V, fdim, mesh_data.facets(name))
+        nodes = nodes[nodes < owned].astype(np.int64)
+        found.append((3 * nodes[:, None] + np.asarray(components(specs, name))).ravel())
     coords = V.tabulate_dof_coordinates()
     groups = []
-    for name, mine in zip(names, nodes, strict=True):
+    for name, dofs in zip(names, disjoint(found, 3 * owned), strict=True):
         centre = rotation_centre(specs, name)
         if centre is None:
             centre = _facet_centroid(mesh_data, name)
-        groups.append(ReactionGroup(name, mine, coords[mine], centre))
+        groups.append(ReactionGroup(name, dofs, coords[dofs // 3], centre))
     b = problem.new_vector()
 
     def gradient(x: PETSc.Vec) -> np.ndarray:

@@ -48,6 +48,9 @@ class Probes:
 class FieldWriter:
     """``displacement.xdmf``: the P1 interpolants of displacement and velocity over time.
 
+    With ``fields`` naming cell fields (:mod:`solver.cell_fields`), ``cells`` computes them
+    and they are gathered in the order of the written cells.
+
     The P1 values are gathered on rank 0 in the global numbering of the P1 dofs and written by
     a :class:`VertexFieldWriter` (mesh once, O(1) work per step, both files complete after
     every step). For P2 results the file says that it holds the P1 interpolants
@@ -56,9 +59,11 @@ class FieldWriter:
     """
 
     def __init__(self, path: Path, V: Any, degree: int, enabled: bool = True,
-                 append: bool = False):
+                 append: bool = False, fields: Sequence[str] = ("displacement", "velocity"),
+                 cells: Any = None):
         """Create ``path`` with the mesh, or with ``append`` continue an existing file."""
         self.enabled, self.path, self.degree = enabled, path, degree
+        self.fields, self.cells = tuple(fields), cells
         self._vtx: Any = None
         self._vtx_path: Path | None = None
         self._writer: VertexFieldWriter | None = None
@@ -76,7 +81,8 @@ class FieldWriter:
         note = XDMF_NOTE.format(degree=degree) if degree > 1 else None
 
         def open_writer() -> None:
-            self._writer = VertexFieldWriter(path, points, cells, True, append, note)
+            self._writer = VertexFieldWriter(path, points, cells, True, append, note,
+                                             self.fields)
 
         on_rank0(self.comm, open_writer)
 
@@ -84,21 +90,31 @@ class FieldWriter:
         """Write ``u`` and ``v`` at time ``t`` (interpolated to P1; P2 also to VTX)."""
         if not self.enabled:
             return
-        self._u1.interpolate(u)
-        self._v1.interpolate(v)
-        parts = self.comm.gather([(self._first, f.x.array[: 3 * self._owned].reshape(-1, 3))
-                                  for f in (self._u1, self._v1)], root=0)
+        local = self._local_values(u, v)
+        parts = self.comm.gather((self._first, local), root=0)
         writer = self._writer
 
         def write_fields() -> None:
             assert parts is not None and writer is not None
-            u_all, v_all = (np.concatenate([p[k][1] for p in sorted(parts, key=lambda p: p[0][0])])
-                            for k in (0, 1))
-            writer.write(u_all, v_all, t)
+            ordered = [p[1] for p in sorted(parts, key=lambda p: p[0])]
+            writer.write_fields(t, {name: np.concatenate([p[name] for p in ordered])
+                                    for name in self.fields})
 
         on_rank0(self.comm, write_fields)
         if self.degree > 1:
             self._write_vtx(u, v, t)
+
+    def _local_values(self, u: Any, v: Any) -> dict[str, np.ndarray]:
+        """This rank's owned rows of every field (P1 vertices, cells)."""
+        local: dict[str, np.ndarray] = {}
+        for f, name in ((self._u1, "displacement"), (self._v1, "velocity")):
+            if name in self.fields:
+                f.interpolate(u if name == "displacement" else v)
+                local[name] = f.x.array[: 3 * self._owned].reshape(-1, 3).copy()
+        wanted = [name for name in self.fields if name not in local]
+        if wanted:
+            local.update(self.cells.values(wanted))
+        return local
 
     def _write_vtx(self, u: Any, v: Any, t: float) -> None:
         if self._vtx is None and self._vtx_path is None:

@@ -28,6 +28,7 @@ over springs or vertices); the model is serial (under ``mpirun`` rank 0 computes
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -320,10 +321,10 @@ class MassSpringModel:
         nodal = u.getArray(readonly=True).reshape(-1, 3)
         return np.array([w @ nodal[verts] for verts, w in self.probes]).reshape(-1, 3)
 
-    def field_writer(self, path: Path, degree: int, enabled: bool,
-                     append: bool) -> VertexFieldWriter:
-        """The XDMF writer of the nodal ``(u, v)``."""
-        return VertexFieldWriter(path, self.X, self.tets, enabled, append=append)
+    def field_writer(self, path: Path, degree: int, enabled: bool, append: bool,
+                     fields: Sequence[str] = ("displacement", "velocity")) -> VertexFieldWriter:
+        """The XDMF writer of the nodal ``(u, v)`` (``fields``: both or one)."""
+        return VertexFieldWriter(path, self.X, self.tets, enabled, append=append, fields=fields)
 
 
 def _set_contact(model: MassSpringModel, scene: Any, raw: RawMesh) -> None:
@@ -386,15 +387,16 @@ def _loads_and_constraints(model: MassSpringModel, scene: Any, raw: RawMesh) -> 
 def _reactions(model: MassSpringModel, specs: Any, raw: RawMesh) -> Reactions:
     """The reaction columns of the Dirichlet groups (:mod:`solver.reactions`)."""
     names = group_names(specs)
-    nodes = disjoint([raw.facet_vertices(name) for name in names], model.n)
+    found = [np.concatenate([dofs for d, _, _, dofs in model.constraints if d.group == name])
+             for name in names]
     groups = []
-    for name, mine in zip(names, nodes, strict=True):
+    for name, mine in zip(names, disjoint(found, 3 * model.n), strict=True):
         centre = rotation_centre(specs, name)
         if centre is None:
             x = raw.points[raw.facets[name]]
             area = 0.5 * np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1)
             centre = (area[:, None] * x.mean(axis=1)).sum(axis=0) / area.sum()
-        groups.append(ReactionGroup(name, mine, model.X[mine], centre))
+        groups.append(ReactionGroup(name, mine, model.X[mine // 3], centre))
     return Reactions(groups, lambda u: model.full_gradient(u).reshape(-1, 3), MPI.COMM_SELF)
 
 

@@ -10,7 +10,9 @@ that node). Per Dirichlet group the ``steps.csv`` columns are its sum
 ``reaction_<group>_x/_y/_z`` (N) and its moment
 ``reaction_moment_<group>_x/_y/_z = sum_i (X_i + u_i - c) x R_i`` (N m) about ``c``: the
 rotation's ``center`` for a rotated group, else the area centroid of the group's facets in the
-reference configuration. A node on several groups counts in the first of them (scene order).
+reference configuration. The sums run over the dofs the group prescribes (every component of a
+rotation, the listed ``components`` otherwise); a dof that several groups prescribe counts in
+the first of them (scene order).
 The FEM builds its groups in :func:`solver.fem.reactions`, the mass-spring model in its own
 module; this one loads neither dolfinx nor UFL.
 """
@@ -25,7 +27,8 @@ from mpi4py import MPI
 
 import numpy as np
 
-__all__ = ["ReactionGroup", "Reactions", "disjoint", "group_names", "rotation_centre"]
+__all__ = ["ReactionGroup", "Reactions", "components", "disjoint", "group_names",
+           "rotation_centre"]
 
 _AXES = ("x", "y", "z")
 
@@ -43,12 +46,28 @@ def rotation_centre(specs: Sequence[Any], name: str) -> np.ndarray | None:
     return None
 
 
+def components(specs: Sequence[Any], name: str) -> list[int]:
+    """The displacement components the specs of group ``name`` prescribe."""
+    comps: set[int] = set()
+    for d in specs:
+        if d.group == name:
+            comps.update((0, 1, 2) if d.rotation is not None else d.components)
+    return sorted(comps)
+
+
 @dataclass(frozen=True)
 class ReactionGroup:
-    """One group's nodes (local, owned, blocks of 3 dofs), their reference points, its centre."""
+    """One group's prescribed dofs, their nodes' reference points and the group's centre.
+
+    Attributes:
+        name: the group.
+        dofs: local owned dof indices ``3 node + component``.
+        X: the reference point of each dof's node, one row per dof.
+        centre: the point the moment is taken about.
+    """
 
     name: str
-    nodes: np.ndarray
+    dofs: np.ndarray
     X: np.ndarray
     centre: np.ndarray
 
@@ -89,24 +108,26 @@ class Reactions:
         """
         if not self.groups:
             return {}
-        grad = self.gradient(x)
+        grad = self.gradient(x).ravel()
+        disp = displacement.reshape(-1, 3)
         local = np.zeros((len(self.groups), 6))
         for k, group in enumerate(self.groups):
-            R = grad[group.nodes]
+            R = np.zeros((len(group.dofs), 3))
+            R[np.arange(len(group.dofs)), group.dofs % 3] = grad[group.dofs]
             local[k, :3] = R.sum(axis=0)
-            arm = group.X + displacement[group.nodes] - group.centre
+            arm = group.X + disp[group.dofs // 3] - group.centre
             local[k, 3:] = np.cross(arm, R).sum(axis=0)
         total = np.zeros_like(local)
         self.comm.Allreduce(local, total, op=MPI.SUM)
         return dict(zip(self.column_names(), map(float, total.ravel()), strict=True))
 
 
-def disjoint(nodes_by_group: Sequence[np.ndarray], size: int) -> list[np.ndarray]:
-    """Each group's nodes without those of an earlier group (a shared node counts once)."""
+def disjoint(dofs_by_group: Sequence[np.ndarray], size: int) -> list[np.ndarray]:
+    """Each group's dofs without those of an earlier group (a shared dof counts once)."""
     taken = np.zeros(size, dtype=bool)
     out = []
-    for nodes in nodes_by_group:
-        mine = nodes[~taken[nodes]]
+    for dofs in dofs_by_group:
+        mine = np.unique(dofs[~taken[dofs]])
         taken[mine] = True
         out.append(mine)
     return out

@@ -31,6 +31,7 @@ from solver.obstacles import SHAPES, make_obstacle
 from solver.presets import PRESET_NAMES
 from solver.scene_rules import RULES, material_keys
 from solver.scene_types import (
+    OUTPUT_FIELDS,
     MeshSpec,
     Scene,
     contact_spec,
@@ -149,6 +150,11 @@ SCHEMA: tuple[Section, ...] = (
     Section("output", (
         Key("every", "integer", 1, AT_LEAST_ONE, help="XDMF every N steps (and the last)"),
         Key("xdmf", "bool", True, help="write `displacement.xdmf`"),
+        Key("fields", "subset", ["displacement", "velocity"], choices=lambda: tuple(OUTPUT_FIELDS),
+            units="m, m/s, Pa, Pa, 1",
+            help="the XDMF fields: P1 vertex values of `displacement`, `velocity`; cell "
+            "averages of the Cauchy stress `cauchy_stress` (3x3), `von_mises`, `J = det F` "
+            "(FEM only)"),
         Key("probes", "points", {}, units="m", help="`{ name = [x, y, z] }`: columns of "
             "`steps.csv`; a point outside the mesh by at most 1% of its bounding-box diagonal "
             "moves onto it, with a warning"),

@@ -81,6 +81,11 @@ def _mass_spring(values: dict[str, Any]) -> list[str]:
         if "solver" in values:
             problems.append('[solver] does not apply to discretization.method = "mass-spring" '
                             "(it has its own Newton solver): remove the section")
+        cell = [f for f in values.get("output", {}).get("fields", ())
+                if f not in ("displacement", "velocity")]
+        if cell:
+            problems.append(f"output.fields: {', '.join(cell)} need the FEM; the mass-spring "
+                            "model writes displacement and velocity")
     elif disc.get("spring_damping", 0.0) > 0.0:
         problems.append('discretization.spring_damping is for the "mass-spring" method only, '
                         f"got {disc['spring_damping']}")

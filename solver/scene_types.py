@@ -18,7 +18,8 @@ from typing import Any
 from solver.materials import make_material, small_strain_moduli
 from solver.obstacles import Obstacle, make_obstacle
 
-__all__ = ["ContactSpec", "DampingSpec", "Dirichlet", "Discretization", "MaterialSpec",
+__all__ = ["OUTPUT_FIELDS", "ContactSpec", "DampingSpec", "Dirichlet", "Discretization",
+           "MaterialSpec",
            "MeshSpec", "OutputSpec", "Reflection", "Rotation", "Scene", "SolverSpec",
            "TimeSpec", "Traction", "contact_spec", "dirichlet_spec", "mesh_spec", "output_spec",
            "traction_spec", "typed_parts"]
@@ -130,13 +131,25 @@ class Traction:
     value: tuple[float, float, float]
 
 
+OUTPUT_FIELDS: dict[str, tuple[str, str, int]] = {
+    "displacement": ("Vector", "Node", 3),
+    "velocity": ("Vector", "Node", 3),
+    "cauchy_stress": ("Tensor", "Cell", 9),
+    "von_mises": ("Scalar", "Cell", 1),
+    "J": ("Scalar", "Cell", 1),
+}
+"""The fields ``[output] fields`` chooses from: XDMF ``(AttributeType, Center, components)``.
+Nodal fields are P1 vertex values, cell fields the averages over each cell."""
+
+
 @dataclass(frozen=True)
 class OutputSpec:
-    """What to write: XDMF every ``every`` steps and the probe points."""
+    """What to write: the XDMF ``fields`` every ``every`` steps and the probe points."""
 
     every: int
     xdmf: bool
     probes: dict[str, tuple[float, float, float]]
+    fields: tuple[str, ...] = ("displacement", "velocity")
 
 
 @dataclass(frozen=True)
@@ -256,7 +269,8 @@ def contact_spec(c: dict[str, Any]) -> ContactSpec:
 
 def output_spec(o: dict[str, Any]) -> OutputSpec:
     """The ``[output]`` spec of its full table."""
-    return OutputSpec(o["every"], o["xdmf"], {k: _vec(v) for k, v in o["probes"].items()})
+    return OutputSpec(o["every"], o["xdmf"], {k: _vec(v) for k, v in o["probes"].items()},
+                      tuple(o["fields"]))
 
 
 def _initial(i: dict[str, Any]) -> dict[str, Any]:

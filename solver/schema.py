@@ -125,6 +125,14 @@ def _components(v: Any, where: str) -> list[str]:
     return list(v)
 
 
+def _subset(v: Any, choices: tuple[str, ...], where: str) -> list[str]:
+    if (not isinstance(v, list) or not v or any(c not in choices for c in v)
+            or len(set(v)) != len(v)):
+        raise SceneError(f"{where} must be a list of distinct names among "
+                         f"{', '.join(choices)}; got {v!r}")
+    return list(v)
+
+
 def _points(v: Any, where: str) -> dict[str, list[float]]:
     if not isinstance(v, dict):
         raise SceneError(f"{where} must be a table of name = [x, y, z]")
@@ -193,6 +201,9 @@ def _convert(key: Key, v: Any, where: str) -> Any:
         if v not in choices:
             raise SceneError(f"{where} = {v!r} is not known; choose one of {', '.join(choices)}")
         out: Any = v
+    elif key.kind == "subset":
+        assert key.choices is not None
+        out = _subset(v, tuple(key.choices()), where)
     elif key.kind in _LISTS:
         out = _LISTS[key.kind](v, where)
     elif key.kind == "table":
@@ -255,6 +266,8 @@ def key_table(schema: Sequence[Section]) -> str:
 def _kind(key: Key) -> str:
     if key.kind == "choice" and key.choices is not None:
         return "one of " + ", ".join(f"`{c}`" for c in key.choices())
+    if key.kind == "subset" and key.choices is not None:
+        return "list of " + ", ".join(f"`{c}`" for c in key.choices())
     if key.kind == "table":
         return "table of " + ", ".join(f"`{k.name}`" for k in key.keys)
     return {"vector": "`[x, y, z]`", "numbers": "1 to 3 numbers", "points": "table of vectors",

@@ -230,7 +230,8 @@ class _Run:
         names = list(scene.output.probes)
         columns = probe_columns(names) + self.model.column_names()
         writer = self.model.field_writer(out / "displacement.xdmf", scene.discretization.degree,
-                                         scene.output.xdmf, append=self.opts.restart is not None)
+                                         scene.output.xdmf, append=self.opts.restart is not None,
+                                         fields=scene.output.fields)
         bar = ProgressBar(scene.time.end, self.opts.progress and self.comm.rank == 0)
         recorder = Recorder(self.model, StepLog(out / "steps.csv", self.comm, columns, prior),
                             names, writer, scene.output.every, scene.time.end, bar,

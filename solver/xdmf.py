@@ -20,8 +20,10 @@ from typing import Any
 import numpy as np
 
 from solver.output import replace_file
+from solver.scene_types import OUTPUT_FIELDS
 
-__all__ = ["XDMF_NOTE", "VertexFieldWriter", "stored_order", "trim_xdmf", "write_obstacles"]
+__all__ = ["XDMF_NOTE", "VertexFieldWriter", "stored_cell_order", "stored_order", "trim_xdmf",
+           "write_obstacles"]
 
 
 XDMF_NOTE = ("displacement and velocity are the P1 interpolants (vertex values) of the "
@@ -81,23 +83,25 @@ def trim_xdmf(path: Path, t_max: float) -> None:
 
 
 class VertexFieldWriter:
-    """``displacement.xdmf`` (+ ``.h5``) of vertex fields on a fixed tetrahedral mesh.
+    """``displacement.xdmf`` (+ ``.h5``) of vertex and cell fields on a fixed tetrahedral mesh.
 
     The mesh is stored once; each write adds the datasets ``Function/<name>/<t>`` (the time,
     ``.`` written ``_``, as dolfinx names them), flushes the HDF5 file and appends one grid to
     the XDMF file in a single write before its closing tags: O(1) work per step, and both
     files are complete after every step. With ``append`` the existing time steps are kept (a
-    restart trims them first). ``note``: an ``<Information Name="solver">`` text.
+    restart trims them first). ``note``: an ``<Information Name="solver">`` text. ``fields``:
+    the names (:data:`solver.scene_types.OUTPUT_FIELDS`) written at every time.
     """
 
-    FIELDS = ("displacement", "velocity")
     TAIL = "    </Grid>\n  </Domain>\n</Xdmf>\n"
 
     def __init__(self, path: Path, points: np.ndarray, tets: np.ndarray, enabled: bool = True,
-                 append: bool = False, note: str | None = None):
+                 append: bool = False, note: str | None = None,
+                 fields: Sequence[str] = ("displacement", "velocity")):
         import h5py
 
         self.enabled, self.path, self.vtx_path = enabled, Path(path), None
+        self.fields = tuple(fields)
         if not enabled:
             return
         self.h5_path = self.path.with_suffix(".h5")
@@ -106,13 +110,15 @@ class VertexFieldWriter:
         sys.unraisablehook = _quiet_after_a_failed_write
         _check_space(self.path, np.asarray(points).nbytes + np.asarray(tets).nbytes)
         self.h5 = h5py.File(self.h5_path, "a" if append and self.h5_path.is_file() else "w")
-        self._order: np.ndarray | None = None
+        self._order: dict[str, np.ndarray | None] = {"Node": None, "Cell": None}
         if "Mesh" not in self.h5:
             self.h5["Mesh/geometry"] = np.asarray(points, dtype=np.float64)
             self.h5["Mesh/topology"] = np.asarray(tets, dtype=np.int64)
         else:
-            self._order = stored_order(np.asarray(self.h5["Mesh/geometry"]), points)
-        group = self.h5.require_group(f"Function/{self.FIELDS[0]}")
+            nodes = stored_order(np.asarray(self.h5["Mesh/geometry"]), points)
+            self._order = {"Node": nodes, "Cell": stored_cell_order(
+                np.asarray(self.h5["Mesh/topology"]), np.asarray(tets), nodes)}
+        group = self.h5.require_group(f"Function/{self.fields[0]}")
         times = sorted(float(name.replace("_", ".")) for name in group)
         head = self._head(note) + "".join(self._grid(t) for t in times)
         replace_file(self.path, lambda tmp: tmp.write_text(head + self.TAIL))
@@ -139,27 +145,39 @@ class VertexFieldWriter:
     def _grid(self, t: float) -> str:
         key = repr(float(t)).replace(".", "_")
         pointer = "xpointer(//Grid[@Name=&quot;mesh&quot;]/*[self::Topology or self::Geometry])"
-        attributes = "".join(
-            f'        <Attribute Name="{name}" AttributeType="Vector" Center="Node">\n'
-            f'          <DataItem Dimensions="{self.n_points} 3" NumberType="Float" '
-            f'Precision="8" Format="HDF">{self.h5_path.name}:/Function/{name}/{key}'
-            "</DataItem>\n        </Attribute>\n" for name in self.FIELDS)
+        attributes = "".join(self._attribute(name, key) for name in self.fields)
         return (f'      <Grid Name="t={float(t)!r}" GridType="Uniform">\n'
                 f'        <xi:include xpointer="{pointer}" />\n'
                 f'        <Time Value="{float(t)!r}" />\n{attributes}      </Grid>\n')
 
+    def _attribute(self, name: str, key: str) -> str:
+        kind, centre, n = OUTPUT_FIELDS[name]
+        rows = self.n_points if centre == "Node" else self.n_cells
+        return (f'        <Attribute Name="{name}" AttributeType="{kind}" Center="{centre}">\n'
+                f'          <DataItem Dimensions="{rows} {n}" NumberType="Float" '
+                f'Precision="8" Format="HDF">{self.h5_path.name}:/Function/{name}/{key}'
+                "</DataItem>\n        </Attribute>\n")
+
     def write(self, u: Any, v: Any, t: float) -> None:
         """Append ``u`` and ``v`` (nodal values, ``(n, 3)`` arrays or Vecs) at time ``t``."""
+        self.write_fields(t, {"displacement": u, "velocity": v})
+
+    def write_fields(self, t: float, values: dict[str, Any]) -> None:
+        """Append the fields at time ``t``: ``values[name]``, an array (or Vec) per field."""
         if not self.enabled:
             return
         key = repr(float(t)).replace(".", "_")
-        _check_space(self.path, 2 * 24 * self.n_points)
+        _check_space(self.path, 8 * sum(
+            OUTPUT_FIELDS[n][2] * (self.n_points if OUTPUT_FIELDS[n][1] == "Node"
+                                   else self.n_cells) for n in self.fields))
         try:
-            for name, values in zip(self.FIELDS, (u, v), strict=True):
-                array = values.getArray(readonly=True) if hasattr(values, "getArray") else values
-                array = np.asarray(array).reshape(-1, 3)
-                self.h5[f"Function/{name}/{key}"] = (array if self._order is None
-                                                     else array[self._order])
+            for name in self.fields:
+                values_ = values[name]
+                array = values_.getArray(readonly=True) if hasattr(values_, "getArray") else values_
+                _, centre, n = OUTPUT_FIELDS[name]
+                array = np.asarray(array).reshape(-1, n)
+                order = self._order[centre]
+                self.h5[f"Function/{name}/{key}"] = array if order is None else array[order]
             self.h5.flush()
         except (OSError, RuntimeError) as err:  # a full disk
             raise OSError(f"{self.h5_path}: {str(err).split('(')[0].strip()}") from None
@@ -200,6 +218,30 @@ def stored_order(stored: np.ndarray, points: np.ndarray) -> np.ndarray | None:
     order = np.argsort(keys[1])
     pos = np.clip(np.searchsorted(keys[1][order], keys[0]), 0, len(order) - 1)
     if stored.shape != points.shape or not np.all(keys[1][order][pos] == keys[0]):
+        raise ValueError("the mesh of the restart differs from the one in displacement.h5")
+    return order[pos]
+
+
+def stored_cell_order(stored: np.ndarray, tets: np.ndarray,
+                      nodes: np.ndarray | None) -> np.ndarray | None:
+    """The cells of ``tets`` in the order of the file's ``stored`` topology.
+
+    ``nodes``: the vertex order of :func:`stored_order` (``stored`` vertex ``k`` is vertex
+    ``nodes[k]`` of ``tets``). ``None``: the same order already.
+
+    Raises:
+        ValueError: if the two sets of cells differ (another mesh).
+    """
+    if nodes is None and stored.shape == tets.shape and np.array_equal(stored, tets):
+        return None
+    renumber = np.arange(len(nodes) if nodes is not None else int(tets.max(initial=-1)) + 1)
+    if nodes is not None:
+        renumber[nodes] = np.arange(len(nodes))  # a vertex of tets -> its stored number
+    keys = [np.ascontiguousarray(np.sort(c, axis=1).astype(np.int64)).view(
+        np.dtype((np.void, 32))).ravel() for c in (stored, renumber[tets])]
+    order = np.argsort(keys[1])
+    pos = np.clip(np.searchsorted(keys[1][order], keys[0]), 0, max(len(order) - 1, 0))
+    if stored.shape != tets.shape or not np.all(keys[1][order][pos] == keys[0]):
         raise ValueError("the mesh of the restart differs from the one in displacement.h5")
     return order[pos]
 
