@@ -176,6 +176,23 @@ def _fields_by_node(path):
     return fields
 
 
+def _cells_by_centre(path):
+    """``{t: von_mises}`` of an XDMF file, the cells in the order of their centres."""
+    import numpy as np
+
+    from solver.gmsh_sources import node_grid
+
+    with meshio.xdmf.TimeSeriesReader(str(path)) as reader:
+        points, cells = reader.read_points_cells()
+        centres = points[cells[0].data].mean(axis=1)
+        order = np.lexsort(node_grid(centres, 1.0).T[::-1])
+        fields = {}
+        for k in range(reader.num_steps):
+            t, _, data = reader.read_data(k)
+            fields[round(t, 12)] = np.asarray(data["von_mises"][0])[order]
+    return fields
+
+
 @pytest.mark.serial
 @pytest.mark.parametrize("first,then", [(2, 1), (1, 2), (2, 2)])
 def test_a_restart_on_other_ranks_continues_rows_and_fields(first, then, tmp_path):
@@ -188,7 +205,8 @@ def test_a_restart_on_other_ranks_continues_rows_and_fields(first, then, tmp_pat
     from conftest import run_cli
 
     data = beam_scene(time={"integrator": "bdf2", "dt": 0.02, "steps": 8})
-    data["output"] = {**data["output"], "xdmf": True, "every": 1}
+    data["output"] = {**data["output"], "xdmf": True, "every": 1,
+                      "fields": ["displacement", "velocity", "von_mises"]}
     path = write_scene(tmp_path / "s.toml", data)
     out = tmp_path / "two"
     proc = run_cli("run", str(path), "--out", str(out), "--steps", "4", "--checkpoint-every", "4",
@@ -208,6 +226,10 @@ def test_a_restart_on_other_ranks_continues_rows_and_fields(first, then, tmp_pat
     scale = max(abs(u).max() for u in full.values())
     for t, u in full.items():
         assert abs(restarted[t] - u).max() <= 1e-7 * scale, t
+    restarted, full = (_cells_by_centre(o / "displacement.xdmf") for o in (out, tmp_path / "full"))
+    scale = max(abs(s).max() for s in full.values())
+    for t, s in full.items():
+        assert abs(restarted[t] - s).max() <= 1e-6 * scale, t
 
 
 def test_a_restart_that_takes_no_step_reports_the_restored_probes(shared_tmp):

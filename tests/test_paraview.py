@@ -89,6 +89,31 @@ def test_p2_results_are_p1_interpolants_in_xdmf_and_say_so(tmp_path):
     assert seen["frames"][-1]["points"] < summary["dofs"] // 3, "vertices, not P2 nodes"
 
 
+def test_paraview_reads_the_cell_fields(tmp_path):
+    from conftest import run_cli
+
+    fields = ["displacement", "cauchy_stress", "von_mises", "J"]
+    scene = write_scene(tmp_path / "s.toml", beam_scene(
+        time={"integrator": "implicit-euler", "dt": 0.02, "steps": 3},
+        output={"fields": fields, "probes": {}}))
+    out = tmp_path / "o"
+    proc = run_cli("run", str(scene), "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    seen = json.loads(pvpython("pv_check.py", out / "displacement.xdmf").stdout)
+    last = seen["frames"][-1]
+    assert last["arrays"] == ["displacement"]
+    cells = last["cell_arrays"]
+    assert {k: v["components"] for k, v in cells.items()} == {
+        "cauchy_stress": 9, "von_mises": 1, "J": 1}
+    with meshio.xdmf.TimeSeriesReader(str(out / "displacement.xdmf")) as reader:
+        reader.read_points_cells()
+        _, _, data = reader.read_data(reader.num_steps - 1)
+    for name in ("von_mises", "J"):
+        values = np.asarray(data[name][0])
+        assert cells[name]["range"] == pytest.approx([values.min(), values.max()], rel=1e-12)
+    assert cells["von_mises"]["range"][1] > 1e3, "the sagging beam is stressed"
+
+
 def test_render_writes_a_picture(tmp_path):
     proc = run_script("demos/cantilever.py", tmp_path, 1, "--steps", "3")
     assert proc.returncode == 0, proc.stderr[-2000:]
