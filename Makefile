@@ -88,8 +88,8 @@ speed-vs-error: $(STAMP)
 ## make pictures: ParaView (pvpython under xvfb-run) renders the demo result to docs/cantilever.png
 pictures: demo
 	command -v pvpython >/dev/null && command -v xvfb-run >/dev/null || scripts/setup-paraview.sh
-	cd scripts && xvfb-run -a pvpython pv_render.py ../out/cantilever/displacement.xdmf \
-		../docs/cantilever.png
+	$(PY) -m solver render out/cantilever --field displacement --size 1200 600 \
+		--png docs/cantilever.png
 
 ## make test-debian13: the same suite on Debian 13's dolfinx 0.9 (debootstrap root, cached)
 test-debian13:

@@ -1,10 +1,11 @@
-"""Command line: ``python -m solver {run,validate,info,plot}``.
+"""Command line: ``python -m solver {run,validate,info,plot,render}``.
 
 * ``run SCENE.toml --out DIR [--steps N] [--preset NAME] [PETSc options...]``: run a scene;
 * ``validate SCENE.toml``: check a scene and its mesh groups and probes without running,
   reporting every problem at once;
 * ``info``: versions of dolfinx, PETSc, MPI, and the PETSc external packages available;
 * ``plot DIR``: energy and probe histories of ``DIR/steps.csv`` to ``DIR/steps.png``.
+* ``render DIR``: PNG pictures of the fields, drawn by ParaView (:mod:`solver.render`).
 
 Runs the same under ``mpirun -n K``. Bad input gives exit code 2 and one line
 ``error: <message>`` printed by rank 0 (every rank reaches the same decision, so none hangs);
@@ -20,6 +21,7 @@ from __future__ import annotations
 import argparse
 import os
 import signal
+import subprocess
 import sys
 from collections.abc import Sequence
 
@@ -95,6 +97,24 @@ def _parser() -> argparse.ArgumentParser:
                         "DIR/steps.csv against time to a PNG (default DIR/steps.png).")
     pl.add_argument("dir", help="an output folder of `run`")
     pl.add_argument("--output", default=None, help="the PNG file")
+    rd = sub.add_parser("render", help="pictures of a run's fields, drawn by ParaView",
+                        description="Draw the body of DIR/displacement.xdmf deformed, coloured "
+                        "by a field, with the obstacles of DIR/obstacles.pvd, the camera fitted "
+                        "to the body; PNG files (default DIR/render.png, or DIR/render_0000.png "
+                        "... for several times). Needs pvpython (and xvfb-run without a display).")
+    rd.add_argument("dir", help="an output folder of `run`")
+    rd.add_argument("--field", default=None,
+                    help="the field to colour by (default velocity, else displacement; also "
+                    "cauchy_stress, von_mises, J when the run wrote them)")
+    rd.add_argument("--component", default="magnitude", choices=["x", "y", "z", "magnitude"],
+                    help="of a vector field (default magnitude)")
+    when = rd.add_mutually_exclusive_group()
+    when.add_argument("--time", type=float, action="append", metavar="T",
+                      help="draw the stored time nearest T (repeatable; default the last)")
+    when.add_argument("--frames", action="store_true", help="draw every stored time")
+    rd.add_argument("--png", default=None, help="the picture (numbered for several times)")
+    rd.add_argument("--size", type=int, nargs=2, default=[1200, 800], metavar=("W", "H"),
+                    help="pixels (default 1200 800)")
     return p
 
 
@@ -255,6 +275,30 @@ def _plot(ns: argparse.Namespace, comm: MPI.Comm) -> int:
     return EXIT_OK
 
 
+def _render(ns: argparse.Namespace, comm: MPI.Comm) -> int:
+    from pathlib import Path
+
+    from solver.render import RenderError, RenderRequest, render
+
+    if not all(16 <= n <= 8192 for n in ns.size):
+        return _error(comm, f"--size must be two numbers of pixels in [16, 8192], got {ns.size}")
+    request = RenderRequest(Path(ns.dir), "all" if ns.frames else ns.time, ns.field,
+                            ns.component, Path(ns.png) if ns.png else None, tuple(ns.size))
+    if comm.rank != 0:
+        return EXIT_OK
+    try:
+        print(render(request), end="", flush=True)
+    except RenderError as err:
+        return _error(comm, str(err))
+    except (RuntimeError, subprocess.TimeoutExpired) as err:
+        return _error(comm, str(err), EXIT_FAILED_RUN)
+    return EXIT_OK
+
+
+_COMMANDS = {"validate": _validate, "info": _info, "plot": _plot, "render": _render}
+"""The commands other than ``run``, by name."""
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``python -m solver``; returns the exit code."""
     comm = MPI.COMM_WORLD
@@ -266,12 +310,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _run(ns, extra, comm)
         if extra:
             return _error(comm, f"unrecognized arguments: {' '.join(extra)}")
-        if ns.command == "validate":
-            return _validate(ns, comm)
-        if ns.command == "info":
-            return _info(ns, comm)
-        if ns.command == "plot":
-            return _plot(ns, comm)
+        return _COMMANDS[ns.command](ns, comm)
     except interrupt.Interrupted as stop:  # while meshing, before the run began
         return _error(comm, str(stop), 128 + stop.signum)
     except KeyboardInterrupt:  # a second Ctrl-C: stop at once
@@ -287,4 +326,3 @@ def main(argv: Sequence[str] | None = None) -> int:
         if comm.size > 1:
             comm.Abort(EXIT_FAILED_RUN)
         return EXIT_FAILED_RUN
-    return EXIT_BAD_INPUT

@@ -222,7 +222,8 @@ def test_validate_reports_every_problem_at_once(tmp_path, np_):
 def test_plot_writes_a_png_and_the_progress_bar_stays_out_of_pipes(tmp_path):
     scene = write_scene(tmp_path / "s.toml", beam_scene())
     out = tmp_path / "o"
-    proc = run_cli("run", str(scene), "--out", str(out), "--steps", "3")
+    proc = run_cli("run", str(scene), "--out", str(out), "--steps", "3",
+                   "--set", "output.xdmf=true")
     assert proc.returncode == 0, proc.stderr
     # (captured as text, the bar's carriage returns read as newlines)
     assert "eta" not in proc.stdout and "[#" not in proc.stdout, "no bar without a terminal"
@@ -236,6 +237,19 @@ def test_plot_writes_a_png_and_the_progress_bar_stays_out_of_pipes(tmp_path):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5000
     missing = run_cli("plot", str(tmp_path))
     assert missing.returncode == 2 and "no steps.csv" in missing.stderr
+    # render checks its arguments against the run before it starts ParaView
+    helped = run_cli("render", "--help")
+    assert helped.returncode == 0 and "--frames" in helped.stdout, helped.stderr
+    bad = {("render", str(tmp_path)): "no displacement.xdmf in",
+           ("render", str(out), "--field", "stress"): "--field 'stress' is not in "
+           "displacement.xdmf; it has displacement, velocity",
+           ("render", str(out), "--time", "7"): "--time 7 is outside the stored times [0, 0.05]",
+           ("render", str(out), "--size", "5", "5"): "--size must be two numbers of pixels"}
+    for args, message in bad.items():
+        proc = run_cli(*args)
+        assert proc.returncode == 2, (args, proc.stderr)
+        assert proc.stderr.startswith(f"error: {message}") and proc.stderr.count("\n") == 1, \
+            proc.stderr
 
 
 @pytest.mark.serial

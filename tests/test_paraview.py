@@ -114,10 +114,41 @@ def test_paraview_reads_the_cell_fields(tmp_path):
     assert cells["von_mises"]["range"][1] > 1e3, "the sagging beam is stressed"
 
 
-def test_render_writes_a_picture(tmp_path):
+def _picture(path):
+    import matplotlib.image
+
+    rgb = matplotlib.image.imread(str(path))[..., :3]
+    drawn = np.any(rgb < 0.97, axis=-1).mean()  # not the white background
+    grey = (np.ptp(rgb, axis=-1) < 0.03) & (rgb[..., 0] > 0.6) & (rgb[..., 0] < 0.95)
+    return rgb, drawn, grey.mean()
+
+
+def test_render_draws_a_contact_run_frame_by_frame(tmp_path):
+    from conftest import run_cli
+
+    out = tmp_path / "drop"
+    proc = run_cli("run", str(ROOT / "demos" / "scenes" / "drop.toml"), "--out", str(out),
+                   "--steps", "24", "--set", "output.every=8")
+    assert proc.returncode == 0, proc.stderr
+    proc = run_cli("render", str(out), "--frames", timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    frames = sorted(out.glob("render_*.png"))
+    assert len(frames) == 4, proc.stdout  # t = 0 and every 8 steps
+    first, drawn, grey = _picture(frames[0])
+    last, _, _ = _picture(frames[-1])
+    assert drawn > 0.15, "the body and the ground fill the picture"
+    assert grey > 0.05, "the ground plane of obstacles.pvd is drawn"
+    assert np.abs(first - last).max() > 0.2, "the block moved between the frames"
+
+
+def test_render_draws_the_demo_by_a_chosen_field(tmp_path):
+    from conftest import run_cli
+
     proc = run_script("demos/cantilever.py", tmp_path, 1, "--steps", "3")
     assert proc.returncode == 0, proc.stderr[-2000:]
-    png = tmp_path / "picture.png"
-    pvpython("pv_render.py", tmp_path / "displacement.xdmf", png)
-    data = png.read_bytes()
-    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20000
+    proc = run_cli("render", str(tmp_path), "--field", "displacement", "--component", "z")
+    assert proc.returncode == 0, proc.stderr
+    data = (tmp_path / "render.png").read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    _, drawn, _ = _picture(tmp_path / "render.png")
+    assert drawn > 0.05
