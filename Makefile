@@ -7,12 +7,12 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.solver-installed
 NP ?= 2
 
-.PHONY: setup demo test lint keys output-cost contact stress compare solvers bench scaling studies time-convergence \
+.PHONY: setup demo test docs lint keys output-cost contact stress compare solvers bench scaling studies time-convergence \
 	space-convergence verification speed-vs-error pictures test-debian13 clean
 
 setup: $(STAMP)
 
-$(STAMP): pyproject.toml scripts/setup.sh scripts/debian-packages.txt
+$(STAMP): pyproject.toml scripts/setup.sh scripts/debian-packages.txt scripts/docs-packages.txt
 	scripts/setup.sh $(VENV)
 
 ## make demo: the neo-Hookean cantilever under mpirun -n 2, output in out/cantilever/
@@ -23,16 +23,22 @@ demo: $(STAMP)
 test: $(STAMP) lint
 	scripts/run-tests.sh $(PY)
 
+## make docs: the documentation site in docs/_build/html (warnings are errors; every internal
+## link checked)
+docs: $(STAMP)
+	$(PY) -m sphinx -W --keep-going -b html -q docs docs/_build/html
+	$(PY) scripts/check_links.py docs/_build/html
+
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/mypy
 
-## make keys: the README's table of scene keys, from the schema (solver/scene.py)
+## make keys: the tables of scene keys and materials in docs/, from the code
 keys: $(STAMP)
 	$(PY) scripts/scene_keys.py
 
 ## make contact: contact verification and hard cases (studies/contact.py), friction refreshes
-## (studies/friction.py): README "Contact"
+## (studies/friction.py): docs/contact.md
 contact: $(STAMP)
 	mpirun -n $(NP) $(PY) studies/contact.py --out out/contact
 	$(PY) studies/friction.py --out out/friction
@@ -46,13 +52,13 @@ compare: $(STAMP)
 	mpirun -n $(NP) $(PY) studies/mass_spring_vs_fem.py --out out/compare
 	cp out/compare/mass_spring_vs_fem.png docs/
 
-## make solvers: every solver preset on the same steps (README table, CSV, PNG in out/solvers/)
+## make solvers: every solver preset on the same steps (docs/solvers.md table, CSV, PNG in out/solvers/)
 solvers: $(STAMP)
 	mpirun -n $(NP) $(PY) studies/solvers.py --out out/solvers
 	cp out/solvers/solvers.png docs/
 
 ## make bench: where the time of a step goes (studies/benchmark.py, out/bench/benchmark.json),
-## then every preset with and without reuse side by side (studies/reuse.py: README "bench")
+## then every preset with and without reuse side by side (studies/reuse.py: docs/performance.md)
 bench: $(STAMP)
 	mpirun -n $(NP) $(PY) studies/benchmark.py --out out/bench
 	$(PY) studies/reuse.py --out out/bench
@@ -61,7 +67,7 @@ bench: $(STAMP)
 output-cost: $(STAMP)
 	$(PY) studies/output_cost.py --out out/output
 
-## make scaling: time per step against dofs, P1 and P2, LU and AMG, reuse off and on (README)
+## make scaling: time per step against dofs, P1 and P2, LU and AMG, reuse off and on (docs/performance.md)
 scaling: $(STAMP)
 	$(PY) studies/scaling.py --out out/scaling
 	cp out/scaling/scaling.png docs/
@@ -96,4 +102,4 @@ test-debian13:
 	scripts/debian13.sh
 
 clean:
-	rm -rf out
+	rm -rf out docs/_build docs/demos

@@ -1,13 +1,15 @@
 #!/usr/bin/env bash
 # Idempotent, non-interactive set-up on Debian 12 or 13:
-#   1. Debian's packages (dolfinx, gmsh, meshio, h5py, pytest, venv, OpenBLAS), only if missing;
+#   1. Debian's packages (dolfinx, gmsh, meshio, h5py, pytest, venv, OpenBLAS; Sphinx, MyST,
+#      furo and MathJax for the documentation site), only if missing;
 #   2. a virtual environment from Debian's interpreter with --system-site-packages;
 #   3. the project, editable, with its dev tools (ruff, mypy).
 # Usage: scripts/setup.sh [VENV]   (default .venv)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 VENV=${1:-.venv}
-mapfile -t PACKAGES < <(grep -v '^#' scripts/debian-packages.txt | grep -v '^$')
+mapfile -t PACKAGES < <(cat scripts/debian-packages.txt scripts/docs-packages.txt |
+                        grep -v '^#' | grep -v '^$')
 
 missing=()
 for p in "${PACKAGES[@]}"; do
@@ -25,7 +27,8 @@ if [ ! -x "$VENV/bin/python" ]; then
   /usr/bin/python3 -m venv --system-site-packages "$VENV"
 fi
 stamp="$VENV/.solver-installed"
-if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ scripts/debian-packages.txt -nt "$stamp" ]; then
+if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ scripts/debian-packages.txt -nt "$stamp" ] ||
+   [ scripts/docs-packages.txt -nt "$stamp" ]; then
   echo "setup: installing the project (editable) with ruff and mypy"
   "$VENV/bin/python" -m pip install -q --disable-pip-version-check --no-build-isolation -e ".[dev]"
   touch "$stamp"

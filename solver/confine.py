@@ -15,7 +15,7 @@ before gmsh starts) applies, in order:
   ``no_new_privs`` the restriction is inherited and cannot be lifted.
 
 :func:`landlock_abi` says whether the kernel has Landlock; without it the child runs with the
-limits only (the README says so).
+limits only (the trust page of the docs says so).
 """
 
 from __future__ import annotations

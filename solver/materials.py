@@ -2,7 +2,7 @@
 
 Stress, residual and Jacobian are derived from ``psi`` by UFL (see :mod:`solver.problem`).
 Each material declares its own parameters (:attr:`Material.PARAMETERS`: name, units, check,
-meaning): the scene's ``[material]`` keys, the README's material table and the problem's
+meaning): the scene's ``[material]`` keys, the documentation's material table and the problem's
 ``dolfinx.fem.Constant`` values all follow from them. The isotropic models take Young's
 modulus ``E`` and Poisson's ratio ``nu``:
 
@@ -319,7 +319,7 @@ def small_strain_moduli(material: Material) -> tuple[float, float]:
 
 
 def material_table() -> str:
-    """The Markdown table of the materials and their parameters (the README's)."""
+    """The Markdown table of the materials and their parameters (docs/getting-started.md)."""
     rows = ["| `model` | parameters | defined for `J <= 0` | strain energy |", "|---|---|---|---|"]
     for name, cls in MATERIALS.items():
         params = ", ".join(f"`{p.name}` ({p.units or '-'})" for p in cls.PARAMETERS)

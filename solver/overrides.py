@@ -1,6 +1,6 @@
 """``--set KEY=VALUE``: a scene key changed on the command line, by its dotted name.
 
-``KEY`` is a key's dotted name as in the README's key table (``time.dt``,
+``KEY`` is a key's dotted name as in the key table (docs/scenes.md) (``time.dt``,
 ``material.youngs_modulus``, ``obstacle[0].velocity``); ``VALUE`` is read as a TOML value
 (``0.005``, ``[1, 0, 0]``, ``"neo-hookean"``, ``true``), and a bare word that is no TOML value
 as a string (``--set material.model=neo-hookean``). The changes go through the scene's own

@@ -197,7 +197,7 @@ AUTO_LU_MAX_DOFS = 20_000
 """Largest problem (global dofs) for which ``auto`` factorises (MUMPS) rather than using GAMG.
 
 Measured by ``studies/scaling.py`` and ``studies/benchmark.py`` on the cantilever (see the
-README's Performance section): below this size a factorisation is cheaper than GAMG's set-up
+performance page of the docs): below this size a factorisation is cheaper than GAMG's set-up
 plus its CG iterations; above it LU's superlinear time and memory lose.
 """
 

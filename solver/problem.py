@@ -74,7 +74,6 @@ class Problem:
         V: the displacement space; ``u`` the displacement function the forms are built on.
         bcs: the Dirichlet conditions (values set by :meth:`begin_step`).
         mass: a :class:`ConsistentMass` or :class:`LumpedMass`.
-        load: the external load vector ``f`` (``None`` if nothing is declared).
         constants: the ``Constant`` of each material parameter by name, and ``density``.
     """
 

@@ -8,7 +8,7 @@ choices come from the registries (materials, integrators, presets). From it:
 * :meth:`Scene.to_dict`: the validated scene as a TOML-like dict, defaults filled in (what
   ``summary.json`` echoes and checkpoints compare);
 * :func:`with_changes`: a validated override, ``with_changes(scene, {"time.steps": 8})``;
-* :func:`key_table`: the README's table of keys.
+* :func:`key_table`: the table of keys (docs/scenes.md).
 
 Checks across keys are the named :data:`RULES`. Every message is one line naming the key
 (``section.key``, ``dirichlet[0].group``), the value or the file. Unknown sections and keys are
@@ -61,7 +61,7 @@ __all__ = ["SCHEMA", "MeshSpec", "Scene", "SceneError", "apply_changes", "key_ta
 
 
 FRICTION_ITERATIONS = 1
-"""Refreshes of the lagged friction per step (measured: see the README's Contact section)."""
+"""Refreshes of the lagged friction per step (measured: see the docs' Contact page)."""
 
 FRICTION_TOLERANCE = 1e-2
 """Relative change of the normal forces under which no further refresh is made."""
@@ -125,12 +125,15 @@ SCHEMA: tuple[Section, ...] = (
             "(default 0)", units="m"),
         Key("components", "components", help='e.g. `["x", "z"]` (default all)'),
         Key("ramp", "number", 0.0, NON_NEGATIVE, units="s",
-            help="the displacement grows linearly to its value over `ramp` s (0: at once)"),
+            help="the displacement grows linearly to its value over `ramp` s (0: at once); "
+            "a quasi-static run also scales it by the load factor `t/end`"),
         Key("rotation", "table", keys=(
             Key("axis", "vector", REQUIRED, (lambda v: math.hypot(*v) > 0, "must not be zero")),
             Key("center", "vector", REQUIRED, units="m"),
             Key("rate", "number", REQUIRED, units="rad/s"),
-        ), help="`{ axis, center, rate }`: the group turns rigidly (instead of `displacement`)"),
+        ), help="`{ axis, center, rate }`: the group turns rigidly by the angle `rate t` "
+            "about `axis` through `center` (instead of `displacement`); never ramped, in "
+            "quasi-static runs too"),
     ), array=True, help="absent: no prescribed displacement"),
     Section("traction", (
         Key("group", "text", REQUIRED, help="a facet group"),
@@ -462,5 +465,5 @@ def with_overrides(scene: Scene, steps: int | None = None, preset: str | None = 
 
 
 def key_table() -> str:
-    """The Markdown table of every key (the README's "Scene files" table)."""
+    """The Markdown table of every key (docs/scenes.md)."""
     return _key_table(SCHEMA)

@@ -251,7 +251,7 @@ def _value(key: Key, table: dict[str, Any], done: dict[str, Any], where: str) ->
 
 
 def key_table(schema: Sequence[Section]) -> str:
-    """The Markdown table of every key (the README's "Scene files" table)."""
+    """The Markdown table of every key (docs/scenes.md)."""
     rows = ["| key | kind | default | units | meaning |", "|---|---|---|---|---|"]
     for section in schema:
         head = f"[[{section.name}]]" if section.array else f"[{section.name}]"
@@ -259,7 +259,7 @@ def key_table(schema: Sequence[Section]) -> str:
             rows.append(f"| `{head}` | section | | | {section.help} |")
         for key in section.keys:
             rows.append(f"| `{head} {key.name}` | {_kind(key)} | {_default(key)} | "
-                        f"{key.units} | {key.help} |")
+                        f"{_units(key)} | {key.help} |")
     return "\n".join(rows) + "\n"
 
 
@@ -273,6 +273,12 @@ def _kind(key: Key) -> str:
     return {"vector": "`[x, y, z]`", "numbers": "1 to 3 numbers", "points": "table of vectors",
             "options": "table", "components": "list of `x`, `y`, `z`",
             "names": "list of names"}.get(key.kind, key.kind)
+
+
+def _units(key: Key) -> str:
+    if key.kind == "table" and not key.units:
+        return ", ".join(f"`{k.name}` {k.units}" for k in key.keys if k.units)
+    return key.units
 
 
 def _default(key: Key) -> str:

@@ -1,11 +1,11 @@
-"""Contact verification and hard cases: the tables of the README's "Contact" section.
+"""Contact verification and hard cases: the tables of the documentation's Contact page.
 
 Usage: ``mpirun -n 2 python studies/contact.py --out out/contact`` (``make contact``). Runs the
 drop (``demos/scenes/drop.toml``), the block on a 30 degree slope for several ``mu``, the Hertz
 indentation (``demos/scenes/hertz.toml``) with a convergence table in ``d_hat``, a soft ball
 (``meshes/ball.geo``) falling on the ground and struck by a moving sphere, and three hard cases;
-prints the tables, writes them as CSV to ``--out`` and replaces the README's block between
-``<!-- contact:start -->`` and ``<!-- contact:end -->`` (``--no-readme``: leave it).
+prints the tables, writes them as CSV to ``--out`` and replaces the docs page's block between
+``<!-- contact:start -->`` and ``<!-- contact:end -->`` (``--no-docs``: leave it).
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ import numpy as np
 from solver.scene import load_scene, with_changes
 from solver.simulation import run
 
-from study_tools import markdown_table, replace_readme_section, write_csv
+from study_tools import markdown_table, replace_doc_block, write_csv
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENES = ROOT / "demos" / "scenes"
@@ -210,7 +210,7 @@ def section(tables: dict[str, list[dict[str, Any]]]) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="out/contact")
-    parser.add_argument("--no-readme", action="store_true")
+    parser.add_argument("--no-docs", action="store_true", help="leave the docs pages alone")
     args = parser.parse_args()
     out = Path(args.out)
     curve, convergence = hertz(out)
@@ -228,8 +228,8 @@ def main() -> None:
     print(text)
     for i, rows in enumerate(tables.values()):
         write_csv(rows, out / f"contact_{i}.csv")
-    if not args.no_readme:
-        replace_readme_section("contact", text)
+    if not args.no_docs:
+        replace_doc_block("contact", text)
 
 
 if __name__ == "__main__":

@@ -10,8 +10,8 @@ costs:
   ``g (sin - mu cos)``;
 * the drop of ``demos/scenes/drop.toml`` with ``mu = 0.3``: Newton iterations per step.
 
-It prints the table, writes it as CSV to ``--out`` and replaces the README's block between
-``<!-- friction:start -->`` and ``<!-- friction:end -->`` (``--no-readme``: leave it).
+It prints the table, writes it as CSV to ``--out`` and replaces the docs page's block between
+``<!-- friction:start -->`` and ``<!-- friction:end -->`` (``--no-docs``: leave it).
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ import numpy as np
 from solver.scene import load_scene, parse_scene, with_changes
 from solver.simulation import run
 
-from study_tools import markdown_table, replace_readme_section, write_csv
+from study_tools import markdown_table, replace_doc_block, write_csv
 
 ROOT = Path(__file__).resolve().parents[1]
 THETA = math.radians(30.0)
@@ -119,7 +119,7 @@ def table(out: Path, counts: tuple[int, ...] = (0, 1, 2)) -> list[dict[str, Any]
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="out/friction")
-    parser.add_argument("--no-readme", action="store_true")
+    parser.add_argument("--no-docs", action="store_true", help="leave the docs pages alone")
     args = parser.parse_args()
     out = Path(args.out)
     rows = table(out)
@@ -128,8 +128,8 @@ def main() -> None:
     text = markdown_table(rows, COLUMNS)
     print(text)
     write_csv(rows, out / "friction.csv")
-    if not args.no_readme:
-        replace_readme_section("friction", text)
+    if not args.no_docs:
+        replace_doc_block("friction", text)
 
 
 if __name__ == "__main__":

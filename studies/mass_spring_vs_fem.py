@@ -24,7 +24,7 @@ import numpy as np
 from solver.scene import with_changes
 from solver.simulation import run
 
-from study_tools import beam, finish_axes, markdown_table, save_figure, subplots, write_csv
+from study_tools import beam, finish_axes, markdown_table, publish, save_figure, subplots, write_csv
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--out", default="out/compare", help="output folder")
@@ -32,6 +32,7 @@ parser.add_argument("--sizes", type=float, nargs="+", default=[0.1, 0.05],
                     help="mesh sizes (m)")
 parser.add_argument("--reference-size", type=float, default=None,
                     help="mesh size of the P2 reference (default: the smallest size / 2)")
+parser.add_argument("--no-docs", action="store_true", help="leave the docs pages alone")
 args = parser.parse_args()
 OUT = Path(args.out)
 comm = MPI.COMM_WORLD
@@ -67,15 +68,15 @@ for size in args.sizes:
 
 if comm.rank == 0:
     write_csv(rows, OUT / "compare.csv")
-    print(f"reference: FEM P2, h = {reference_size}, {reference['dofs']} dofs, "
-          f"tip u_z(0.5 s) = {ref_tip:.6f} m ({comm.size} rank(s))\n")
-    print(markdown_table(rows, [
+    publish("compare", [
+        f"reference: FEM P2, h = {reference_size}, {reference['dofs']} dofs, "
+        f"tip u_z(0.5 s) = {ref_tip:.6f} m ({comm.size} rank(s))", "", markdown_table(rows, [
         ("model", "model", str), ("h", "h (m)", "{:g}".format), ("dofs", "dofs", str),
         ("tip_uz", "tip u_z (m)", "{:.5f}".format),
         ("rel_error", "error", lambda e: f"{100 * e:.2f}%"),
         ("wall_s", "wall (s)", "{:.2f}".format),
         ("wall_per_sim_s", "wall per simulated s", "{:.2f}".format),
-    ]))
+    ])], not args.no_docs)
 
     fig, ax = subplots(figsize=(6, 4))
     for label in dict.fromkeys(r["model"] for r in rows):

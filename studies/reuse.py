@@ -8,7 +8,7 @@ preconditioner reuse (``newton-lu`` up to 20000 dofs, ``newton-cg-gamg`` above: 
 ``auto`` had), Newton (or L-BFGS) iterations per step, how often the preconditioner was built,
 the time of a Newton iteration against its floor (see ``studies/benchmark.py``) and the peak
 memory per rank. It writes ``reuse.csv`` and ``reuse.json`` to ``--out`` and, unless
-``--no-readme``, replaces the README's block between ``<!-- bench:start -->`` and
+``--no-docs``, replaces the docs page's block between ``<!-- bench:start -->`` and
 ``<!-- bench:end -->``.
 
 Presets that factorise at every Newton iteration are skipped above ``--newton-lu-max-dofs``
@@ -24,7 +24,7 @@ from solver.presets import AUTO_LU_MAX_DOFS
 from study_tools import (
     beam_dofs,
     markdown_table,
-    replace_readme_section,
+    replace_doc_block,
     run_benchmark,
     write_csv,
 )
@@ -43,7 +43,7 @@ parser.add_argument("--steps", type=int, default=10)
 parser.add_argument("--ranks", type=int, default=2)
 parser.add_argument("--newton-lu-max-dofs", type=float, default=5e4)
 parser.add_argument("--lu-max-dofs", type=float, default=2e5)
-parser.add_argument("--no-readme", action="store_true", help="leave README.md alone")
+parser.add_argument("--no-docs", action="store_true", help="leave the docs pages alone")
 args = parser.parse_args()
 OUT = Path(args.out)
 
@@ -111,6 +111,6 @@ text = (f"P1 cantilever, neo-Hookean, dt = 1/60 s, {args.steps} steps, {args.ran
         f"`newton-cg-gamg` above), measured in the same run.\n\n{table}\n")
 print()
 print(text)
-if not args.no_readme:
-    replace_readme_section("bench", text)
+if not args.no_docs:
+    replace_doc_block("bench", text)
 print(f"written to {OUT / 'reuse.csv'} and {OUT / 'reuse.json'}")

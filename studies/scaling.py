@@ -6,7 +6,7 @@ cantilever, dt = 1/60 s, ``--steps`` steps, no XDMF) with ``newton-lu`` (MUMPS) 
 ``newton-cg-gamg`` (CG + GAMG with the rigid-body near-nullspace), each also with its
 preconditioner kept (``newton-lu-reuse``, ``newton-cg-gamg-reuse``), P1 on ``--ranks`` ranks and
 P2 on ``--p2-ranks``; then it prints a table, writes ``scaling.csv`` and ``scaling.json``, plots
-time per step against dofs to ``scaling.png`` and, unless ``--no-readme``, replaces the README's
+time per step against dofs to ``scaling.png`` and, unless ``--no-docs``, replaces the docs page's
 block between ``<!-- scaling:start -->`` and ``<!-- scaling:end -->``. It reports:
 
 * the fitted growth exponent ``p`` of time per step ``~ dofs^p`` on the AMG path (least
@@ -30,7 +30,7 @@ from study_tools import (
     finish_axes,
     markdown_table,
     power_law_exponent,
-    replace_readme_section,
+    replace_doc_block,
     run_benchmark,
     save_figure,
     subplots,
@@ -49,7 +49,7 @@ parser.add_argument("--p2-resolutions", type=float, nargs="*",
 parser.add_argument("--ranks", type=int, nargs="+", default=[1, 2], help="ranks for P1")
 parser.add_argument("--p2-ranks", type=int, nargs="+", default=[2], help="ranks for P2")
 parser.add_argument("--presets", nargs="+", default=list(PRESETS))
-parser.add_argument("--no-readme", action="store_true", help="leave README.md alone")
+parser.add_argument("--no-docs", action="store_true", help="leave the docs pages alone")
 parser.add_argument("--steps", type=int, default=3)
 parser.add_argument("--lu-max-dofs", type=float, default=1e5,
                     help="skip LU above this many dofs")
@@ -137,7 +137,7 @@ table = markdown_table(rows, [
     ("peak_memory_mb", "peak MiB/rank", "{:.0f}".format),
 ])
 def rounded(value):
-    """``value`` with its floats to 3 significant digits (for the README)."""
+    """``value`` with its floats to 3 significant digits (for the docs)."""
     if isinstance(value, float):
         return float(f"{value:.3g}")
     if isinstance(value, dict):
@@ -150,8 +150,8 @@ text = (f"Cantilever, dt = 1/60 s, {args.steps} steps (`make scaling`); \"PC bui
         f"factorisations or AMG set-ups.\n\n{table}\n\nFindings (`scaling.json`):\n\n{notes}\n")
 print()
 print(text)
-if not args.no_readme:
-    replace_readme_section("scaling", text)
+if not args.no_docs:
+    replace_doc_block("scaling", text)
 
 
 fig, ax = subplots(figsize=(6.4, 4.6))

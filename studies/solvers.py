@@ -35,7 +35,7 @@ from study_tools import (
     beam,
     markdown_table,
     nodal_values,
-    replace_readme_section,
+    replace_doc_block,
     save_figure,
     subplots,
     write_csv,
@@ -51,7 +51,7 @@ parser.add_argument("--steps", type=int, nargs=2, default=[10, 5], metavar=("SMA
 parser.add_argument("--presets", nargs="+", default=list(PRESETS), choices=list(PRESETS))
 parser.add_argument("--cases", nargs="+", default=None,
                     help="a subset of: cantilever, near-incompressible, stiff, fine-mesh")
-parser.add_argument("--no-readme", action="store_true", help="leave README.md alone")
+parser.add_argument("--no-docs", action="store_true", help="leave the docs pages alone")
 args = parser.parse_args()
 OUT = Path(args.out)
 comm = MPI.COMM_WORLD
@@ -135,8 +135,8 @@ if comm.rank == 0:
     text = (f"{comm.size} rank(s), P1, mesh size {H} m (fine mesh {H / 2} m), "
             f"`make solvers`:\n\n{table}\n")
     print("\n" + text)
-    if not args.no_readme:
-        replace_readme_section("solvers", text)
+    if not args.no_docs:
+        replace_doc_block("solvers", text)
 
     fig, axes = subplots(1, len(cases), figsize=(3.2 * len(cases), 3.6), sharey=True,
                              squeeze=False)

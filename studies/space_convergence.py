@@ -39,6 +39,7 @@ from study_tools import (
     finish_axes,
     markdown_table,
     observed_orders,
+    publish,
     save_figure,
     subplots,
     write_csv,
@@ -51,6 +52,7 @@ parser.add_argument("--p1", type=float, nargs="+", default=[0.25, 0.125, 0.0625,
 parser.add_argument("--p2", type=float, nargs="+", default=[0.25, 0.125, 0.0625],
                     help="P2 mesh sizes (m)")
 parser.add_argument("--steps", type=int, default=4, help="implicit-Euler steps to t = 1")
+parser.add_argument("--no-docs", action="store_true", help="leave the docs pages alone")
 args = parser.parse_args()
 OUT = Path(args.out)
 comm = MPI.COMM_WORLD
@@ -122,18 +124,18 @@ for degree, sizes in ((1, args.p1), (2, args.p2)):
 
 if comm.rank == 0:
     write_csv(rows, OUT / "space_convergence.csv")
-    print(f"manufactured solution, neo-Hookean, t = {T}, {args.steps} implicit-Euler steps, "
-          f"{comm.size} rank(s)\n")
 
     def order(v):
         return "-" if np.isnan(v) else f"{v:.2f}"
 
-    print(markdown_table(rows, [
+    publish("space", [
+        f"manufactured solution, neo-Hookean, t = {T}, {args.steps} implicit-Euler steps, "
+        f"{comm.size} rank(s)", "", markdown_table(rows, [
         ("degree", "P", str), ("h", "h (m)", "{:g}".format), ("dofs", "dofs", str),
         ("l2", "L2 error", "{:.3e}".format), ("order_l2", "order", order),
         ("h1", "H1 error", "{:.3e}".format), ("order_h1", "order", order),
         ("newton_max", "max Newton its", str),
-    ]))
+    ])], not args.no_docs)
 
     fig, ax = subplots(figsize=(6, 4.2))
     for degree, marker in ((1, "o"), (2, "s")):

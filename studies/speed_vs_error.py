@@ -29,6 +29,7 @@ from study_tools import (
     finish_axes,
     markdown_table,
     pareto_front,
+    publish,
     save_figure,
     subplots,
     write_csv,
@@ -44,6 +45,7 @@ parser.add_argument("--integrators", nargs="+", default=["implicit-euler", "bdf2
 parser.add_argument("--end", type=float, default=0.5, help="simulated time (s)")
 parser.add_argument("--reference-size", type=float, default=0.025)
 parser.add_argument("--reference-dt", type=float, default=1 / 480)
+parser.add_argument("--no-docs", action="store_true", help="leave the docs pages alone")
 args = parser.parse_args()
 OUT = Path(args.out)
 comm = MPI.COMM_WORLD
@@ -85,25 +87,24 @@ for i, r in enumerate(rows):
 
 if comm.rank == 0:
     write_csv(rows, OUT / "speed_vs_error.csv")
-    print(f"reference: FEM P2, h = {args.reference_size}, BDF2 dt = {args.reference_dt:.4g} s, "
-          f"max |tip u_z| = {scale:.5f} m ({comm.size} rank(s))\n")
-    print(markdown_table(rows, [
+    lines = [f"reference: FEM P2, h = {args.reference_size}, BDF2 dt = "
+             f"{args.reference_dt:.4g} s, max |tip u_z| = {scale:.5f} m ({comm.size} rank(s))",
+             "", markdown_table([r for r in rows if r["pareto"]], [
         ("model", "model", str), ("integrator", "integrator", str),
         ("h", "h (m)", "{:g}".format), ("dt", "dt (s)", "{:.4g}".format),
         ("dofs", "dofs", str), ("newton_mean", "Newton its/step", "{:.1f}".format),
         ("error", "error", lambda e: f"{100 * e:.2f}%"), ("wall_s", "wall (s)", "{:.2f}".format),
-        ("pareto", "Pareto", lambda p: "yes" if p else ""),
-    ]))
-    print()
+    ]), ""]
     for target in (0.01, 0.05):
         ok = [r for r in rows if r["error"] <= target]
         if ok:
             best = min(ok, key=lambda r: r["wall_s"])
-            print(f"cheapest below {100 * target:.0f}%: {best['model']}, {best['integrator']}, "
-                  f"h = {best['h']:g}, dt = {best['dt']:.4g} s ({100 * best['error']:.2f}%, "
-                  f"{best['wall_s']:.2f} s)")
+            lines.append(f"cheapest below {100 * target:.0f}%: {best['model']}, "
+                         f"{best['integrator']}, h = {best['h']:g}, dt = {best['dt']:.4g} s "
+                         f"({100 * best['error']:.2f}%, {best['wall_s']:.2f} s)  ")
         else:
-            print(f"cheapest below {100 * target:.0f}%: none of the configurations")
+            lines.append(f"cheapest below {100 * target:.0f}%: none of the configurations  ")
+    publish("speed", lines, not args.no_docs)
 
     fig, ax = subplots(figsize=(6.5, 4.5))
     for k, model in enumerate(MODELS):

@@ -29,12 +29,13 @@ import ufl
 from solver import kinematics
 from solver.simulation import run
 
-from study_tools import beam, markdown_table, write_csv
+from study_tools import beam, markdown_table, publish, write_csv
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--out", default="out/stress", help="output folder")
 parser.add_argument("--resolution", type=float, default=0.05, help="mesh size of the beam (m)")
 parser.add_argument("--preset", default="auto", help="solver preset of every implicit case")
+parser.add_argument("--no-docs", action="store_true", help="leave the docs pages alone")
 args = parser.parse_args()
 OUT = Path(args.out)
 comm = MPI.COMM_WORLD
@@ -158,7 +159,7 @@ record("free flight", "h=1/24", res, "momentum drift (rel)",
 
 if comm.rank == 0:
     path = write_csv(rows, OUT / "stress.csv")
-    print(f"largest stable explicit-Euler step over 0.05 s: {stable_dt:.3g} s "
-          f"(mesh size {H} m, {comm.size} rank(s))\n")
-    print(markdown_table(rows))
+    publish("stress", [f"largest stable explicit-Euler step over 0.05 s: {stable_dt:.3g} s "
+                       f"(mesh size {H} m, {comm.size} rank(s))", "", markdown_table(rows)],
+            not args.no_docs)
     print(f"\nwritten to {path}")

@@ -1,9 +1,9 @@
 """What the study and benchmark scripts in ``studies/`` share.
 
 The scenes of ``demos/scenes/`` (the beam is typed once, in ``cantilever.toml``), tables (rows
-are dictionaries with the same keys) as CSV for tools and Markdown for the README, figures with
-one look, error norms and observed orders, the Pareto front of speed against error, nodal
-values that compare across partitions, and the benchmark record of a run.
+are dictionaries with the same keys) as CSV for tools and Markdown for the documentation
+pages, figures with one look, error norms and observed orders, the Pareto front of speed
+against error, nodal values that compare across partitions, and the benchmark record of a run.
 """
 
 from __future__ import annotations
@@ -256,13 +256,33 @@ def run_benchmark(out: Path, resolution: float, preset: str, ranks: int = 2, ste
     return record
 
 
-def replace_readme_section(name: str, text: str, readme: Path | None = None) -> None:
-    """Replace the README's text between ``<!-- name:start -->`` and ``<!-- name:end -->``."""
-    readme = readme or ROOT / "README.md"
+def replace_doc_block(name: str, text: str, docs: Path | None = None) -> Path:
+    """Replace the block ``name`` of the documentation; returns its page.
+
+    The block is the text between ``<!-- name:start -->`` and ``<!-- name:end -->`` in the one
+    page of ``docs`` (default the site's ``docs/``) that holds it.
+    """
+    docs = docs or ROOT / "docs"
     start, end = f"<!-- {name}:start -->", f"<!-- {name}:end -->"
-    head, rest = readme.read_text().split(start, 1)
+    pages = [p for p in sorted(docs.glob("*.md")) if start in p.read_text()]
+    if len(pages) != 1:
+        raise SystemExit(f"the block {name!r} is in {len(pages)} pages of {docs}, not one")
+    head, rest = pages[0].read_text().split(start, 1)
     _, tail = rest.split(end, 1)
-    readme.write_text(head + start + "\n" + text.strip("\n") + "\n" + end + tail)
+    pages[0].write_text(head + start + "\n" + text.strip("\n") + "\n" + end + tail)
+    return pages[0]
+
+
+def publish(name: str, lines: Sequence[str], docs: bool = True) -> None:
+    """Print a study's report ``lines``; with ``docs`` it becomes the docs' block ``name``.
+
+    The block is replaced by :func:`replace_doc_block`, so that no figure in the documentation
+    is typed by hand.
+    """
+    report = "\n".join(lines).strip("\n")
+    print(report)
+    if docs:
+        replace_doc_block(name, report)
 
 
 def observed_orders(sizes: Sequence[float], errors: Sequence[float]) -> list[float]:

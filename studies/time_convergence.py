@@ -29,6 +29,7 @@ from study_tools import (
     finish_axes,
     markdown_table,
     observed_orders,
+    publish,
     save_figure,
     subplots,
     write_csv,
@@ -43,6 +44,7 @@ parser.add_argument("--dt", type=float, nargs="+", default=[1 / 32, 1 / 64, 1 / 
 parser.add_argument("--explicit-dt", type=float, nargs="+",
                     default=[1e-4, 5e-5, 2.5e-5], help="explicit-Euler steps (s)")
 parser.add_argument("--reference-factor", type=int, default=16)
+parser.add_argument("--no-docs", action="store_true", help="leave the docs pages alone")
 args = parser.parse_args()
 OUT = Path(args.out)
 comm = MPI.COMM_WORLD
@@ -84,15 +86,16 @@ for integrator, steps in (("implicit-euler", args.dt), ("bdf2", args.dt),
 
 if comm.rank == 0:
     write_csv(rows, OUT / "time_convergence.csv")
-    print(f"reference: BDF2, dt = {dt_ref:.4g} s; corner displacement at t = {args.end} s: "
-          f"{np.array2string(reference, precision=6)} m ({comm.size} rank(s))\n")
-    print(markdown_table(rows, [
+    publish("time", [
+        f"reference: BDF2, dt = {dt_ref:.4g} s; corner displacement at t = {args.end} s: "
+        f"{np.array2string(reference, precision=6)} m ({comm.size} rank(s))", "",
+        markdown_table(rows, [
         ("integrator", "integrator", str), ("dt", "dt (s)", "{:.4g}".format),
         ("steps", "steps", str), ("error", "corner error (m)", "{:.3e}".format),
         ("relative_error", "relative", "{:.2e}".format),
         ("order", "order", lambda v: "-" if np.isnan(v) else f"{v:.2f}"),
         ("wall_s", "wall (s)", "{:.2f}".format),
-    ]))
+    ])], not args.no_docs)
 
     fig, ax = subplots(figsize=(6, 4.2))
     for k, name in enumerate(("implicit-euler", "bdf2", "explicit-euler")):

@@ -34,7 +34,7 @@ import numpy as np
 
 from solver.simulation import run
 
-from study_tools import beam, finish_axes, markdown_table, save_figure, subplots, write_csv
+from study_tools import beam, finish_axes, markdown_table, publish, save_figure, subplots, write_csv
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--out", default="out/verification", help="output folder")
@@ -46,6 +46,7 @@ parser.add_argument("--frequency-size", type=float, default=0.05,
 parser.add_argument("--frequency-dt", type=float, nargs="+",
                     default=[1 / 50, 1 / 100, 1 / 200, 1 / 400])
 parser.add_argument("--periods", type=float, default=2.0, help="periods simulated")
+parser.add_argument("--no-docs", action="store_true", help="leave the docs pages alone")
 args = parser.parse_args()
 OUT = Path(args.out)
 comm = MPI.COMM_WORLD
@@ -149,13 +150,13 @@ for dt in args.frequency_dt:
 
 if comm.rank == 0:
     write_csv(rows, OUT / "verification.csv")
-    print(f"Euler-Bernoulli w = q L^4 / (8 E I) = {W_EB:.5e} m (Timoshenko: {TIMOSHENKO:.4f} w);"
-          f" omega_1 = {OMEGA_1:.4f} rad/s ({comm.size} rank(s))\n")
-    print(markdown_table(rows, [
+    publish("verification", [
+        f"Euler-Bernoulli w = q L^4 / (8 E I) = {W_EB:.5e} m (Timoshenko: {TIMOSHENKO:.4f} w);"
+        f" omega_1 = {OMEGA_1:.4f} rad/s ({comm.size} rank(s))", "", markdown_table(rows, [
         ("check", "check", str), ("variant", "variant", str), ("quantity", "quantity", str),
         ("measured", "measured", "{:.5g}".format), ("expected", "expected", "{:.5g}".format),
         ("ratio", "measured / expected", lambda v: "-" if np.isnan(v) else f"{v:.4f}"),
-    ]))
+    ])], not args.no_docs)
 
     fig, axes = subplots(1, 2, figsize=(10, 4))
     for degree, marker in ((1, "o"), (2, "s")):

@@ -104,19 +104,21 @@ def test_the_demo_scenes_are_valid():
         assert load_scene(path).time.steps > 0
 
 
-def test_the_readme_key_table_is_the_schema():
+def test_the_documented_key_and_material_tables_are_the_code():
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("scene_keys", ROOT / "scripts" / "scene_keys.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    readme = (ROOT / "README.md").read_text()
-    assert module.replace(readme) == readme, "README table is stale: run make keys"
+    for name, (page, _) in module.BLOCKS.items():
+        text = page.read_text()
+        assert module.replace(name, text) == text, f"{page.name}: {name} is stale: make keys"
+    table = (ROOT / "docs" / "scenes.md").read_text()
     from solver.scene import SCHEMA
 
     for section in SCHEMA:
         for key in section.keys:
-            assert f"] {key.name}` |" in readme, f"{section.name}.{key.name} not documented"
+            assert f"] {key.name}` |" in table, f"{section.name}.{key.name} not documented"
 
 
 def test_to_dict_round_trips_and_fills_the_defaults():

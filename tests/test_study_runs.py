@@ -26,8 +26,8 @@ def run_study(script, out, np_, *args):
 
 @pytest.mark.serial
 def test_time_convergence_orders(tmp_path):
-    proc = run_study("time_convergence.py", tmp_path, 2, "--dt", str(1 / 32), str(1 / 64),
-                    str(1 / 128), "--explicit-dt", "5e-5", "2.5e-5")
+    proc = run_study("time_convergence.py", tmp_path, 2, "--no-docs", "--dt", str(1 / 32),
+                     str(1 / 64), str(1 / 128), "--explicit-dt", "5e-5", "2.5e-5")
     assert proc.returncode == 0, proc.stderr[-3000:]
     rows = read_rows(tmp_path / "time_convergence.csv")
     expected = {"implicit-euler": ((0.8, 1.2), 1e-2), "bdf2": ((1.6, 3.0), 1e-3),
@@ -42,7 +42,7 @@ def test_time_convergence_orders(tmp_path):
 
 @pytest.mark.serial
 def test_space_convergence_orders(tmp_path):
-    proc = run_study("space_convergence.py", tmp_path, 2, "--p1", "0.25", "0.125",
+    proc = run_study("space_convergence.py", tmp_path, 2, "--no-docs", "--p1", "0.25", "0.125",
                     "0.0625", "--p2", "0.25", "0.125", "--steps", "2")
     assert proc.returncode == 0, proc.stderr[-3000:]
     rows = read_rows(tmp_path / "space_convergence.csv")
@@ -57,7 +57,7 @@ def test_space_convergence_orders(tmp_path):
 
 @pytest.mark.serial
 def test_verification_against_closed_forms(tmp_path):
-    proc = run_study("verification.py", tmp_path, 2, "--projectile-dt", "0.04", "0.02",
+    proc = run_study("verification.py", tmp_path, 2, "--no-docs", "--projectile-dt", "0.04", "0.02",
                     "--beam-sizes", "0.1", "0.05", "--frequency-size", "0.1",
                     "--frequency-dt", str(1 / 50), str(1 / 200))
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -83,7 +83,7 @@ def test_verification_against_closed_forms(tmp_path):
 
 @pytest.mark.serial
 def test_speed_vs_error_names_the_cheapest(tmp_path):
-    proc = run_study("speed_vs_error.py", tmp_path, 2, "--sizes", "0.1", "--dt",
+    proc = run_study("speed_vs_error.py", tmp_path, 2, "--no-docs", "--sizes", "0.1", "--dt",
                     str(1 / 30), str(1 / 60), "--end", "0.2", "--reference-size", "0.05",
                     "--reference-dt", str(1 / 240))
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -104,7 +104,7 @@ def test_speed_vs_error_names_the_cheapest(tmp_path):
 @pytest.mark.serial
 @pytest.mark.parametrize("np_", [1, 2])
 def test_stress_suite_table(tmp_path, np_):
-    proc = run_study("stress.py", tmp_path, np_, "--resolution", "0.1")
+    proc = run_study("stress.py", tmp_path, np_, "--no-docs", "--resolution", "0.1")
     assert proc.returncode == 0, proc.stderr[-3000:]
     with open(tmp_path / "stress.csv") as f:
         rows = list(csv.DictReader(f))
@@ -128,7 +128,7 @@ def test_stress_suite_table(tmp_path, np_):
 @pytest.mark.serial
 @pytest.mark.parametrize("np_", [1, 2])
 def test_mass_spring_vs_fem_comparison(tmp_path, np_):
-    proc = run_study("mass_spring_vs_fem.py", tmp_path, np_, "--sizes", "0.1",
+    proc = run_study("mass_spring_vs_fem.py", tmp_path, np_, "--no-docs", "--sizes", "0.1",
                     "--reference-size", "0.05")
     assert proc.returncode == 0, proc.stderr[-3000:]
     with open(tmp_path / "compare.csv") as f:
@@ -144,7 +144,7 @@ def test_mass_spring_vs_fem_comparison(tmp_path, np_):
 def test_solver_study_table(tmp_path, np_):
     proc = run_study("solvers.py", tmp_path, np_, "--resolution", "0.1", "--cases",
                     "cantilever", "stiff", "--steps", "3", "2", "--presets", "newton-lu",
-                    "newton-cg-gamg", "lbfgs", "lbfgs-reuse", "--no-readme")
+                    "newton-cg-gamg", "lbfgs", "lbfgs-reuse", "--no-docs")
     assert proc.returncode == 0, proc.stderr[-3000:]
     with open(tmp_path / "solvers.csv") as f:
         rows = list(csv.DictReader(f))
@@ -192,7 +192,7 @@ def test_benchmark_accounts_for_the_step_time(tmp_path, np_):
 def test_scaling_study_fits_an_exponent(tmp_path):
     proc = run_study("scaling.py", tmp_path, 1, "--resolutions", "0.1", "0.05", "--steps", "2",
                      "--p2-resolutions", "0.1", "--p2-ranks", "1", "--fit-from", "0",
-                     "--no-readme")
+                     "--no-docs")
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads((tmp_path / "scaling.json").read_text())
     rows, findings = result["rows"], result["findings"]
@@ -224,7 +224,7 @@ def test_scaling_study_fits_an_exponent(tmp_path):
 def test_reuse_study_sets_reuse_beside_the_default_before_it(tmp_path):
     proc = run_study("reuse.py", tmp_path, 1, "--resolutions", "0.1", "--steps", "3",
                      "--ranks", "1", "--presets", "newton-lu", "newton-lu-reuse", "auto",
-                     "--no-readme")
+                     "--no-docs")
     assert proc.returncode == 0, proc.stderr[-3000:]
     rows = {r["preset"]: r for r in json.loads((tmp_path / "reuse.json").read_text())}
     assert set(rows) == {"newton-lu", "newton-lu-reuse", "auto (newton-lu)"}, rows
@@ -243,7 +243,7 @@ def test_the_friction_study_shows_what_a_refresh_gives(tmp_path):
     Lagged at the step's start only, the landing step has no friction; refreshed once it has a
     good part of ``mu N``.
     """
-    proc = run_study("friction.py", tmp_path, 1, "--no-readme")
+    proc = run_study("friction.py", tmp_path, 1, "--no-docs")
     assert proc.returncode == 0, proc.stderr[-3000:]
     rows = {int(r["friction_iterations"]): r for r in read_rows(tmp_path / "friction.csv")}
     assert float(rows[0]["landing_step_friction"]) == 0.0

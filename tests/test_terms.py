@@ -1,7 +1,7 @@
 """Energy terms: the one sum of a model's terms, and a new term through the derivative checks.
 
-The term is the README's example (Architecture): a newcomer's term is one class and one
-``add_term``; its value, gradient and Hessian must agree the way every term's do.
+The term is the example of the architecture page (docs/architecture.md): a newcomer's term is
+one class and one ``add_term``; its value, gradient and Hessian must agree the way every term's do.
 """
 
 from __future__ import annotations

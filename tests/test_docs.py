@@ -1,0 +1,107 @@
+"""The documentation site: built warning-free, every internal link resolving, seen in a browser.
+
+Needs Debian's ``python3-sphinx``, ``python3-myst-parser``, ``furo`` (installed by the set-up)
+and, for the browser's look, ``chromium`` (``.ci/run`` installs it and sets
+``SOLVER_REQUIRE_BROWSER=1``, which turns a missing browser into a failure).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from conftest import ROOT
+
+sys.path.insert(0, str(ROOT / "scripts"))
+from check_links import broken_links
+
+CHROMIUM = shutil.which("chromium")
+if CHROMIUM is None and os.environ.get("SOLVER_REQUIRE_BROWSER") == "1":
+    raise RuntimeError("SOLVER_REQUIRE_BROWSER=1 but chromium is not installed")
+pytestmark = pytest.mark.serial
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory):
+    out = tmp_path_factory.mktemp("html")
+    proc = subprocess.run([sys.executable, "-m", "sphinx", "-W", "--keep-going", "-b", "html",
+                           "-q", str(ROOT / "docs"), str(out)], capture_output=True, text=True,
+                          timeout=600, check=False)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stderr.strip() == "", "a warning-free build"
+    return out
+
+
+def test_the_site_has_every_page_and_no_broken_internal_link(site):
+    pages = {p.relative_to(site).as_posix() for p in site.rglob("*.html")}
+    for page in ("index", "getting-started", "scenes", "outputs", "contact", "solvers",
+                 "performance", "studies", "trust", "architecture", "api"):
+        assert f"{page}.html" in pages
+    demos = {p.stem for p in (ROOT / "demos").glob("*.py")}
+    assert {p[len("demos/"):-len(".html")] for p in pages if p.startswith("demos/")} == demos
+    assert broken_links(site) == []
+    # the key table is generated into the scenes page, the docstrings into the API page
+    assert "reaction_moment_" in (site / "outputs.html").read_text()
+    assert "cauchy_stress" in (site / "scenes.html").read_text()
+    assert "Return the first Piola-Kirchhoff stress" in (site / "api.html").read_text()
+
+
+def test_the_link_checker_finds_a_missing_page_and_a_missing_anchor(tmp_path):
+    (tmp_path / "a.html").write_text('<a href="b.html#here">b</a> <a href="c.html">c</a>'
+                                     '<a href="#top">top</a> <a href="https://x.org/y">x</a>')
+    (tmp_path / "b.html").write_text('<h1 id="there">b</h1>')
+    assert sorted(broken_links(tmp_path)) == [
+        "a.html: #top (no such anchor)", "a.html: b.html#here (no such anchor)",
+        "a.html: c.html (no such file)"]
+
+
+def _browser(*args):
+    cmd = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
+           "--virtual-time-budget=8000", *args]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False)
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="chromium not installed")
+def test_a_browser_shows_the_index_with_its_theme_and_renders_the_math(site, tmp_path):
+    import matplotlib.image
+
+    shot = tmp_path / "index.png"
+    proc = _browser("--window-size=1280,900", f"--screenshot={shot}",
+                    (site / "index.html").as_uri())
+    assert proc.returncode == 0 and shot.is_file(), proc.stderr[-2000:]
+    rgb = matplotlib.image.imread(str(shot))[..., :3]
+    assert rgb.shape[:2] == (900, 1280)
+    sidebar, page = rgb[300:800, 20:300], rgb[300:800, 500:1100]
+    tint = sidebar.reshape(-1, 3).mean(axis=0)
+    assert np.all(tint < 0.995) and np.ptp(tint) < 0.03, "furo's grey sidebar (its CSS loaded)"
+    assert (page.min(axis=-1) < 0.3).mean() > 0.01, "text on the page"
+    dom = _browser("--dump-dom", (site / "demos" / "contact.html").as_uri()).stdout
+    if (ROOT / "docs" / "conf.py").read_text().count("_LOCAL_MATHJAX") and \
+            os.path.isfile("/usr/share/javascript/mathjax/MathJax.js"):
+        assert dom.count('class="MathJax_Display"') >= 1, "display math typeset offline"
+
+
+def test_the_readme_is_a_front_page_whose_scene_runs(tmp_path):
+    """At most 250 lines; its first scene is valid and runs (two steps) as it is printed."""
+    import re
+    import tomllib
+
+    from solver.scene import parse_scene
+    from solver.simulation import run
+
+    readme = (ROOT / "README.md").read_text()
+    assert readme.count("\n") <= 250
+    assert "make demo" in readme.splitlines()[3] and "make test" in readme.splitlines()[4]
+    text = re.search(r"```toml\n(.*?)```", readme, re.S).group(1)
+    data = tomllib.loads(text)
+    data["time"]["steps"] = 2
+    result = run(parse_scene(data, ROOT), tmp_path / "out")
+    assert result.status == "ok"
+    assert result.rows[-1]["reaction_xmin_z"] > 0 and result.rows[-1]["tip_uz"] < 0
+    assert (tmp_path / "out" / "displacement.xdmf").read_text().count('Name="von_mises"') == 3
+    for page in re.findall(r"\]\((docs/[^)#]+)\)", readme):
+        assert (ROOT / page).is_file(), page
