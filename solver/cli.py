@@ -24,6 +24,7 @@ import signal
 import subprocess
 import sys
 from collections.abc import Sequence
+from typing import Any
 
 from mpi4py import MPI
 from petsc4py import PETSc
@@ -97,6 +98,12 @@ def _parser() -> argparse.ArgumentParser:
                         "DIR/steps.csv against time to a PNG (default DIR/steps.png).")
     pl.add_argument("dir", help="an output folder of `run`")
     pl.add_argument("--output", default=None, help="the PNG file")
+    _render_parser(sub)
+    return p
+
+
+def _render_parser(sub: Any) -> None:
+    """The ``render`` command's arguments."""
     rd = sub.add_parser("render", help="pictures of a run's fields, drawn by ParaView",
                         description="Draw the body of DIR/displacement.xdmf deformed, coloured "
                         "by a field, with the obstacles of DIR/obstacles.pvd, the camera fitted "
@@ -115,7 +122,6 @@ def _parser() -> argparse.ArgumentParser:
     rd.add_argument("--png", default=None, help="the picture (numbered for several times)")
     rd.add_argument("--size", type=int, nargs=2, default=[1200, 800], metavar=("W", "H"),
                     help="pixels (default 1200 800)")
-    return p
 
 
 def split_petsc_options(args: Sequence[str]) -> tuple[dict[str, str], dict[str, str]]:
