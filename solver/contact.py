@@ -82,7 +82,8 @@ FILTER_KEEP = 0.1
 DEFAULT_DISTANCE_FRACTION = 1e-3
 """``d_hat`` when the scene gives none: this fraction of the bounding-box diagonal."""
 
-CONTACT_COLUMNS = ("contact_force_x", "contact_force_y", "contact_force_z", "min_distance")
+CONTACT_COLUMNS = ("contact_force_x", "contact_force_y", "contact_force_z", "min_distance",
+                   "contact_energy")
 """The ``steps.csv`` columns of a scene with obstacles (the one list)."""
 
 PUSH_OUT = 0.5
@@ -384,7 +385,8 @@ class ContactOutputs(EnergyTerm):
 
     def columns(self, x: np.ndarray) -> dict[str, float]:
         """:data:`CONTACT_COLUMNS` of the positions ``x``."""
-        values = [*self.force(x), self.min_distance(x)]
+        barrier = sum(t.terms(x).get("contact", 0.0) for t in self.energies)
+        values = [*self.force(x), self.min_distance(x), barrier]
         return {name: float(v) + 0.0 for name, v in zip(CONTACT_COLUMNS, values, strict=True)}
 
     def column_names(self) -> list[str]:

@@ -23,6 +23,7 @@ import dolfinx.fem
 import dolfinx.fem.petsc
 import ufl
 
+from solver.fem_terms import add_matrix
 from solver.materials import linear_psi
 from solver.problem import LumpedMass, Problem
 from solver.terms import EnergyTerm, Step
@@ -96,7 +97,7 @@ class RayleighDamping(EnergyTerm):
     def add_hessian(self, x: PETSc.Vec, J: PETSc.Mat) -> None:
         """``J += c/h C`` (zero Dirichlet rows and columns)."""
         if self.scale != 0.0:
-            J.axpy(self.scale, self.C_bc, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
+            add_matrix(J, self.scale, self.C_bc)
 
 
 def _mass_of(problem: Problem, constrained: bool) -> Any:

@@ -41,7 +41,7 @@ from solver.reactions import (
 from solver.solve_result import SolveResult
 from solver.terms import solve_lagged
 
-__all__ = ["FemModel", "build", "compiled", "reaction_forces"]
+__all__ = ["FemModel", "build", "compiled", "reaction_forces", "self_contact"]
 
 
 class FemModel:
@@ -107,6 +107,19 @@ class FemModel:
         if not self.problem.parts.can_be_infinite:
             return True
         return math.isfinite(self.problem.objective(None, x))
+
+    def safe_start(self, u: PETSc.Vec, x: PETSc.Vec) -> None:
+        """``x = u + a (x - u)`` with the terms' :meth:`solver.terms.Terms.start_fraction`."""
+        if not self.problem.limits_steps:
+            return
+        dx = x.copy()
+        dx.axpy(-1.0, u)
+        a = self.problem.parts.start_fraction(u, dx)
+        dx.destroy()
+        if a < 1.0:
+            x.axpby(1.0 - a, a, u)
+            x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+            self.apply_dirichlet(x)
 
     def repair(self, x: PETSc.Vec) -> None:
         """Move ``x`` to where every term is defined (contact points out of obstacles)."""
@@ -240,6 +253,8 @@ def build(scene: Any, comm: MPI.Comm, implicit: bool, petsc_options: dict[str, s
     if scene.obstacles:
         contact_term = _contact(scene.contact, m.youngs_modulus, scene.obstacles, mesh_data,
                                 problem)
+    if scene.contact.self:
+        problem.add_term(self_contact(scene.contact, m.youngs_modulus, problem))
     if scene.damping is not None:
         problem.add_term(RayleighDamping(problem, scene.damping.mass, scene.damping.stiffness))
     solver = None
@@ -316,3 +331,32 @@ def _facet_centroid(mesh_data: meshes.MeshData, name: str) -> np.ndarray:
     x = ufl.SpatialCoordinate(mesh)
     return np.array([assemble_scalar(dolfinx.fem.form(x[i] * ds), mesh.comm)
                      for i in range(3)]) / area
+
+
+def self_contact(spec: Any, youngs_modulus: float, problem: Problem) -> Any:
+    """The contact of the mesh's surface with itself (:mod:`solver.surface_contact`).
+
+    ``d_hat`` and ``kappa`` follow the obstacles' rule (:func:`solver.contact.settings_for`);
+    the surface barrier's pressure-like stiffness is ``kappa d_hat``.
+
+    Raises:
+        SurfaceIntersects: if the surface intersects or touches itself at the start.
+    """
+    from solver.surface_contact import Surface, SurfaceContact, SurfaceIntersects
+
+    mesh = problem.V.mesh
+    settings, info = contact.settings_for(spec, youngs_modulus, (),
+                                          bounding_box(mesh.geometry.x, mesh.comm))
+    term = SurfaceContact(Surface(problem.V, problem.constrained_dofs), settings.distance,
+                          settings.stiffness * settings.distance)
+    term.info = {"stiffness_rule": f"{info['stiffness_rule']}, times d_hat"}
+    rest = problem.new_vector()
+    rest.set(0.0)
+    if term.intersecting(rest):
+        raise SurfaceIntersects("the mesh's surface intersects itself at the start: its bodies "
+                                "overlap (contact.self needs them apart)")
+    gap = term.columns(rest)["min_distance"]
+    if gap <= 0.0:
+        raise SurfaceIntersects("bodies of the mesh touch at the start (gap 0): contact.self "
+                                "needs a gap between them")
+    return term

@@ -32,7 +32,22 @@ from solver.materials import Material
 from solver.terms import EnergyTerm, Step
 
 __all__ = ["ConsistentMass", "ElasticTerm", "Forms", "InertiaTerm", "LoadTerm", "LumpedMass",
+           "add_matrix",
            "assemble_scalar", "copy_into", "elastic_forms"]
+
+
+def add_matrix(J: PETSc.Mat, scale: float, A: PETSc.Mat) -> None:
+    """``J += scale A`` for an ``A`` on the elastic pattern.
+
+    ``J`` has that pattern too unless a term inserted entries beyond it (surface contact
+    pairs): then ``A``'s pattern is a subset of ``J``'s, and adding it as the same pattern
+    would add the arrays entry by entry into the wrong places.
+    """
+    total = PETSc.Mat.InfoType.GLOBAL_SUM
+    same = J.getInfo(total)["nz_used"] == A.getInfo(total)["nz_used"]
+    structure = PETSc.Mat.Structure.SAME_NONZERO_PATTERN if same else \
+        PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN
+    J.axpy(scale, A, structure=structure)
 
 
 class ConsistentMass:
@@ -49,7 +64,7 @@ class ConsistentMass:
 
     def add_to(self, J: PETSc.Mat, scale: float) -> None:
         """Add ``scale M`` to ``J`` outside the Dirichlet rows and columns."""
-        J.axpy(scale, self.M_bc, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
+        add_matrix(J, scale, self.M_bc)
 
     def diagonal(self) -> PETSc.Vec:
         """Return the diagonal of ``M``."""

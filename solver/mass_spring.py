@@ -265,6 +265,14 @@ class MassSpringModel:
         """Springs are defined everywhere; a term (contact) may not be."""
         return not self.parts.can_be_infinite or bool(np.isfinite(self.objective(x.array)))
 
+    def safe_start(self, u: PETSc.Vec, x: PETSc.Vec) -> None:
+        """``x = u + a (x - u)`` with the terms' :meth:`solver.terms.Terms.start_fraction`."""
+        dx = x.array - u.array
+        a = self.parts.start_fraction(u.array, dx)
+        if a < 1.0:
+            x.array[:] = u.array + a * dx
+            self.apply_dirichlet(x)
+
     def repair(self, x: PETSc.Vec) -> None:
         """Move ``x`` to where every term is defined (contact points out of obstacles)."""
         self.parts.repair(x.array)

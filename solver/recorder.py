@@ -86,6 +86,7 @@ class Recorder:
         full.update(zip(probe_columns(self.names), map(float, self.probe_values.ravel()),
                         strict=True))
         full.update(self.model.term_columns(u))
+        full["total_energy"] += full.get("contact_energy", 0.0)  # the barriers' stored energy
         full["cutbacks"] = row["cutbacks"]
         self.steps.append(full)
         step, t = int(row["step"]), float(row["t"])

@@ -197,7 +197,12 @@ SCHEMA: tuple[Section, ...] = (
             "the solution and the step solved again (0: lagged at the step's start only)"),
         Key("friction_tolerance", "number", FRICTION_TOLERANCE, NON_NEGATIVE,
             help="no refresh once the normal forces change by less than this (relative)"),
-    ), help="optional settings of the contact with `[[obstacle]]`"),
+        Key("self", "bool", False,
+            help="the mesh's boundary touches itself: its bodies each other and themselves "
+            "(IPC Toolkit; P1 FEM only)"),
+        Key("self_friction", "number", 0.0, NON_NEGATIVE,
+            help="Coulomb coefficient between the mesh's own surfaces (with `self`)"),
+    ), help="the contact with `[[obstacle]]` and, with `self`, of the mesh with itself"),
     Section("damping", (
         Key("mass", "number", 0.0, NON_NEGATIVE, units="1/s", help="Rayleigh `alpha`"),
         Key("stiffness", "number", 0.0, NON_NEGATIVE, units="s",

@@ -179,11 +179,31 @@ def _contact_use(values: dict[str, Any]) -> list[str]:
             problems.append(f'[{"[obstacle]" if section == "obstacle" else section}] needs an '
                             f'implicit integrator (its terms are minimised), got time.integrator '
                             f'= "{integrator}"')
-    if "contact" in values and not values.get("obstacle"):
-        problems.append("[contact] has no effect without an [[obstacle]]: add one or remove it")
+    if "contact" in values and not values.get("obstacle") and not values["contact"].get("self"):
+        problems.append("[contact] has no effect without an [[obstacle]] or self = true: add "
+                        "one or remove it")
     if "damping" in values and values.get("discretization", {}).get("method") == "mass-spring":
         problems.append('[damping] is for the FEM; the "mass-spring" model has '
                         "discretization.spring_damping")
+    return problems + _self_contact(values, integrator)
+
+
+def _self_contact(values: dict[str, Any], integrator: Any) -> list[str]:
+    contact, disc = values.get("contact", {}), values.get("discretization", {})
+    if not contact.get("self"):
+        if contact.get("self_friction", 0.0) > 0.0:
+            return ["contact.self_friction needs contact.self = true"]
+        return []
+    problems = []
+    if disc.get("method") == "mass-spring":
+        problems.append('contact.self is for the FEM; the "mass-spring" model has no surface '
+                        "contact: remove it or use method = \"fem\"")
+    elif disc.get("degree", 1) != 1:
+        problems.append(f"contact.self needs P1 (discretization.degree = 1): the surface's "
+                        f"vertices are its dofs; got degree {disc['degree']}")
+    if integrator in EXPLICIT_INTEGRATORS:
+        problems.append(f"contact.self needs an implicit integrator (its barrier is minimised), "
+                        f'got time.integrator = "{integrator}"')
     return problems
 
 

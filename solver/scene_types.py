@@ -162,7 +162,7 @@ class SolverSpec:
 
 @dataclass(frozen=True)
 class ContactSpec:
-    """``[contact]``: ``d_hat``, the barrier stiffness, ``eps_v`` and the facet groups.
+    """``[contact]``: ``d_hat``, the barrier stiffness, ``eps_v``, the facet groups, self-contact.
 
     ``distance = None``: the default fraction of the bounding box; ``stiffness = 0``: the
     automatic rule; ``groups = ()``: the whole boundary.
@@ -174,6 +174,8 @@ class ContactSpec:
     groups: tuple[str, ...]
     friction_iterations: int
     friction_tolerance: float
+    self: bool = False
+    self_friction: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -264,7 +266,7 @@ def contact_spec(c: dict[str, Any]) -> ContactSpec:
     """The ``[contact]`` spec of its full table."""
     return ContactSpec(c.get("distance"), c["stiffness"], c["friction_velocity"],
                        tuple(c.get("groups", ())), c["friction_iterations"],
-                       c["friction_tolerance"])
+                       c["friction_tolerance"], c["self"], c["self_friction"])
 
 
 def output_spec(o: dict[str, Any]) -> OutputSpec:

@@ -11,7 +11,8 @@ terms a scene declares (barrier, friction, damping, dashpots). Each term is a pa
   it starts from, the scheme's velocity map);
 * ``update_lagging(x)``: refresh lagged quantities (friction's normal forces) at ``x``;
 * ``max_step(x, dx)``: the largest fraction of ``dx`` every trial point may take (the step
-  filter; ``limits_steps`` says whether the term ever limits);
+  filter; ``limits_steps`` says whether the term ever limits); ``start_fraction(u, dx)``:
+  how far along the path from the step's start to its first guess the term allows;
 * ``can_be_infinite`` and ``repair(x)``: whether ``g_k`` is undefined somewhere, and how a
   first iterate is moved to where it is defined (contact points pushed out of obstacles);
 * ``columns(x)`` and ``summary()``: what it adds to ``steps.csv`` and ``summary.json``.
@@ -82,6 +83,14 @@ class Term(Protocol):
         """The largest step fraction ``a <= 1`` along ``dx`` that keeps ``g_k`` defined."""
         ...
 
+    def start_fraction(self, u: Any, dx: Any) -> float:
+        """The fraction ``a <= 1`` of the path from the step's start ``u`` to ``u + dx``.
+
+        The path to the step's first guess must stay admissible (continuous collision
+        detection); the first guess is pulled back to ``u + a dx``.
+        """
+        ...
+
     def repair(self, x: Any) -> int:
         """Move ``x`` to where ``g_k`` is defined; return how many entries moved."""
         ...
@@ -117,6 +126,10 @@ class EnergyTerm:
 
     def max_step(self, x: Any, dx: Any) -> float:
         """No limit."""
+        return 1.0
+
+    def start_fraction(self, u: Any, dx: Any) -> float:
+        """Any first guess."""
         return 1.0
 
     def repair(self, x: Any) -> int:
@@ -169,6 +182,13 @@ def solve_lagged(solve: Callable[[], S], terms: Terms, x: Any, refreshes: int,
     return result
 
 
+COMBINED: dict[str, Callable[[float, float], float]] = {
+    "min_distance": min,
+    "contact_energy": lambda a, b: a + b,
+}
+"""How a ``steps.csv`` column that several terms report is combined."""
+
+
 class Terms:
     """The sum ``g = sum_k g_k`` of a model's terms, in the order they were added."""
 
@@ -219,20 +239,29 @@ class Terms:
         """The largest step fraction along ``dx`` every term allows (1: no limit)."""
         return min((t.max_step(x, dx) for t in self.items if t.limits_steps), default=1.0)
 
+    def start_fraction(self, u: Any, dx: Any) -> float:
+        """The fraction of the path from ``u`` to the first guess ``u + dx`` every term allows."""
+        return min((t.start_fraction(u, dx) for t in self.items), default=1.0)
+
     def repair(self, x: Any) -> int:
         """Move ``x`` to where every term is defined; return how many entries moved."""
         return sum(term.repair(x) for term in self.items)
 
     def columns(self, x: Any) -> dict[str, float]:
-        """Every term's ``steps.csv`` columns of the state ``x``."""
+        """Every term's ``steps.csv`` columns of the state ``x``.
+
+        A column that several terms report is combined by :data:`COMBINED` (the smallest gap
+        of all, the sum of the contact energies).
+        """
         out: dict[str, float] = {}
         for term in self.items:
-            out.update(term.columns(x))
+            for name, value in term.columns(x).items():
+                out[name] = COMBINED[name](out[name], value) if name in out else value
         return out
 
     def column_names(self) -> list[str]:
-        """The names of :meth:`columns`, in order."""
-        return [name for term in self.items for name in term.column_names()]
+        """The names of :meth:`columns`, in order (each once)."""
+        return list(dict.fromkeys(name for term in self.items for name in term.column_names()))
 
     def summary(self) -> dict[str, Any]:
         """The terms' parts of ``summary.json`` by key."""

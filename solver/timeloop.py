@@ -161,6 +161,10 @@ class Model(Protocol):
         """False where ``g(x)`` is undefined (a term is infinite there)."""
         ...
 
+    def safe_start(self, u: PETSc.Vec, x: PETSc.Vec) -> None:
+        """Pull the first guess ``x`` back towards ``u`` as far as the terms' paths need."""
+        ...
+
     def repair(self, x: PETSc.Vec) -> None:
         """Move ``x`` to where every term of ``g`` is defined (e.g. out of obstacles)."""
         ...
@@ -246,6 +250,7 @@ class Stepper:
                          (rate, self._base))
         self._y.copy(x)
         model.apply_dirichlet(x)
+        model.safe_start(state.u, x)
         if not model.finite_energy(x):
             # the predictor is where a term is undefined (ln J of inverted elements, points
             # inside obstacles): start from u_n, repaired by the terms (moved-in obstacles)

@@ -67,6 +67,9 @@ class FreeParticle:
     def repair(self, x):
         pass
 
+    def safe_start(self, u, x):
+        pass
+
     def solve(self, x):
         self.y.copy(x)
         return _Result(self.h <= self.limit)

@@ -1,0 +1,233 @@
+"""Contact of the mesh's boundary surface with itself: bodies touching each other and themselves.
+
+The surface is every boundary triangle of the (P1) mesh, with its edges and vertices; the IPC
+Toolkit (``ipctk``) finds the pairs of surface primitives closer than ``d_hat`` that share no
+vertex (point-triangle, edge-edge), and gives the barrier, its gradient and its Hessian:
+
+    B_s(x) = kappa_s sum_k w_k b(d_k^2) / d_hat^3,   b(y) = -(y - d_hat^2)^2 ln(y / d_hat^2),
+
+``w_k`` the pair's area weight (``use_area_weighting``), ``d_k`` its distance, ``b`` the IPC
+barrier in squared distances (``ipctk.BarrierPotential`` with its physical scaling ``1/d_hat^3``,
+so that ``kappa_s`` is a pressure); ``kappa_s = kappa d_hat`` with the obstacles' ``kappa``
+(``[contact] stiffness``, default ``E / d_hat``), so the default is ``kappa_s = E``. The step
+filter is the Toolkit's continuous collision detection over the whole step (``AdditiveCCD``,
+which keeps a fraction of every gap): no trial state of the line search ever intersects.
+
+In parallel the surface is gathered on every rank once (its triangles in the global numbering
+of the vertex dofs); each evaluation gathers the surface positions (one ``Allreduce`` of
+``3 n_s`` numbers), every rank computes the same pairs, and each adds the rows of the
+vertices it owns. Hessian entries enter the assembled matrix as new nonzeros where a pair
+appears (PETSc keeps them once allocated).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+from mpi4py import MPI
+from petsc4py import PETSc
+
+import numpy as np
+
+from solver import _compat
+from solver.terms import EnergyTerm
+
+__all__ = ["DISTANCE_RANGE", "Surface", "SurfaceContact", "SurfaceIntersects"]
+
+DISTANCE_RANGE = 10.0
+"""``min_distance`` looks for pairs within this many ``d_hat`` (beyond: ``inf``)."""
+
+
+class SurfaceIntersects(ValueError):
+    """The surface intersects itself (at the start, or a surface brought by a user)."""
+
+
+class Surface:
+    """The boundary triangles of a P1 mesh, gathered on every rank, and the maps to the dofs.
+
+    Attributes:
+        faces: the triangles, as indices into the surface vertices.
+        X: the surface vertices' reference positions, ``(n_s, 3)``, on every rank.
+        free: 1 where a surface vertex's component is free, 0 where it is constrained.
+        owned: ``(positions in the surface, local blocks)`` of the vertices this rank owns.
+    """
+
+    def __init__(self, V: Any, constrained_dofs: np.ndarray):
+        import dolfinx.mesh
+
+        mesh, self.comm = V.mesh, V.mesh.comm
+        tdim = mesh.topology.dim
+        for a, b in ((tdim - 1, tdim), (tdim - 1, 0), (tdim, 0)):
+            mesh.topology.create_connectivity(a, b)
+        facets = dolfinx.mesh.exterior_facet_indices(mesh.topology)
+        facets = facets[facets < mesh.topology.index_map(tdim - 1).size_local]
+        local = _triangles(mesh, _compat.cell_dofs(V), facets)
+        imap = V.dofmap.index_map
+        glob = np.asarray(imap.local_to_global(local.ravel().astype(np.int32)),
+                          dtype=np.int64).reshape(-1, 3)
+        every = np.concatenate(self.comm.allgather(glob))
+        self.vertices = np.unique(every)  # global blocks
+        self.faces = np.searchsorted(self.vertices, every).astype(np.int32)
+        start, end = imap.local_range
+        mine = np.flatnonzero((self.vertices >= start) & (self.vertices < end))
+        self.owned = (mine, (self.vertices[mine] - start).astype(np.int64))
+        coords = V.tabulate_dof_coordinates()
+        self.X = self.gather(coords[: imap.size_local])
+        free = np.ones(3 * imap.size_local)
+        free[constrained_dofs] = 0.0
+        self.free = self.gather(free.reshape(-1, 3))
+        self.global_dofs = (3 * self.vertices[:, None] + np.arange(3)).ravel()
+
+    def gather(self, local: np.ndarray) -> np.ndarray:
+        """Per surface vertex, the rows of ``local`` (owned blocks) of their owners."""
+        out = np.zeros((len(self.vertices), 3))
+        pos, blocks = self.owned
+        out[pos] = local.reshape(-1, 3)[blocks]
+        total = np.zeros_like(out)
+        self.comm.Allreduce(out, total, op=MPI.SUM)
+        return total
+
+    def scatter_add(self, values: np.ndarray, local: np.ndarray) -> None:
+        """Add the owned vertices' rows of ``values`` (free components) to ``local``."""
+        pos, blocks = self.owned
+        local.reshape(-1, 3)[blocks] += (values.reshape(-1, 3) * self.free)[pos]
+
+
+def _triangles(mesh: Any, cell_dofs: np.ndarray, facets: np.ndarray) -> np.ndarray:
+    """The vertex dofs (local blocks) of each facet, through a cell of it."""
+    tdim = mesh.topology.dim
+    f2c = mesh.topology.connectivity(tdim - 1, tdim)
+    f2v = mesh.topology.connectivity(tdim - 1, 0)
+    c2v = mesh.topology.connectivity(tdim, 0)
+    out = np.zeros((len(facets), 3), dtype=np.int64)
+    for k, f in enumerate(facets):
+        c = f2c.links(f)[0]
+        where = {v: i for i, v in enumerate(c2v.links(c))}
+        out[k] = [cell_dofs[c][where[v]] for v in f2v.links(f)]
+    return out
+
+
+class SurfaceContact(EnergyTerm):
+    """The barrier ``B_s`` between the surface's primitives, its CCD filter and its columns.
+
+    Args:
+        surface: the gathered surface.
+        d_hat: the activation distance (m).
+        kappa: ``kappa_s`` (Pa).
+    """
+
+    limits_steps = True
+    can_be_infinite = True
+
+    def __init__(self, surface: Surface, d_hat: float, kappa: float):
+        import ipctk
+
+        self.ipc, self.s, self.d_hat, self.kappa = ipctk, surface, d_hat, kappa
+        faces = np.asfortranarray(surface.faces)
+        self.mesh = ipctk.CollisionMesh(np.asfortranarray(surface.X), ipctk.edges(faces), faces)
+        self.barrier = ipctk.BarrierPotential(d_hat, kappa, True)
+        self.ccd = ipctk.AdditiveCCD()
+        self.seconds = 0.0
+        self._cache: tuple[bytes, Any] | None = None
+        self._free = surface.free.ravel()
+        self.info: dict[str, Any] = {}
+
+    def positions(self, x: Any) -> np.ndarray:
+        """The surface vertices' current positions (Fortran order, as ipctk wants them)."""
+        return np.asfortranarray(self.s.X + self.s.gather(x.getArray(readonly=True)))
+
+    def collisions(self, V: np.ndarray, d_hat: float | None = None) -> Any:
+        """The pairs closer than ``d_hat`` at the positions ``V`` (the last set kept)."""
+        d = self.d_hat if d_hat is None else d_hat
+        key = V.tobytes() + np.float64(d).tobytes()
+        if self._cache is None or self._cache[0] != key:
+            c = self.ipc.NormalCollisions()
+            c.use_area_weighting = True
+            c.build(self.mesh, V, d)
+            self._cache = (key, c)
+        return self._cache[1]
+
+    def intersecting(self, x: Any) -> bool:
+        """Whether the surface intersects itself at the state ``x``."""
+        return bool(self.ipc.has_intersections(self.mesh, self.positions(x)))
+
+    def terms(self, x: Any) -> dict[str, float]:
+        """``{"self_contact": B_s(x)}``."""
+        t0 = time.perf_counter()
+        V = self.positions(x)
+        value = float(self.barrier(self.collisions(V), self.mesh, V))
+        self.seconds += time.perf_counter() - t0
+        return {"self_contact": value}
+
+    def add_gradient(self, x: Any, g: Any) -> None:
+        """``g += dB_s/dx`` at the owned surface vertices (free components)."""
+        t0 = time.perf_counter()
+        V = self.positions(x)
+        grad = self.barrier.gradient(self.collisions(V), self.mesh, V)
+        self.s.scatter_add(np.asarray(grad), g.getArray())
+        self.seconds += time.perf_counter() - t0
+
+    def add_hessian(self, x: Any, H: Any) -> None:
+        """``H += d2B_s/dx2`` (projected to be positive semi-definite), owned rows, assembled."""
+        t0 = time.perf_counter()
+        V = self.positions(x)
+        c = self.collisions(V)
+        if len(c):
+            hess = self.barrier.hessian(c, self.mesh, V, self.ipc.PSDProjectionMethod.CLAMP)
+            self._insert(hess.tocsr(), H)
+        H.assemble()
+        self.seconds += time.perf_counter() - t0
+
+    def _insert(self, hess: Any, H: Any) -> None:
+        """Add the owned, free rows and free columns of ``hess`` to ``H`` (global indices)."""
+        H.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, False)
+        H.setOption(PETSc.Mat.Option.NEW_NONZERO_LOCATION_ERR, False)
+        pos = self.s.owned[0]
+        rows = (3 * pos[:, None] + np.arange(3)).ravel()
+        for r in rows[self._free[rows] > 0]:
+            lo, hi = hess.indptr[r], hess.indptr[r + 1]
+            cols, vals = hess.indices[lo:hi], hess.data[lo:hi]
+            keep = (self._free[cols] > 0) & (vals != 0.0)
+            if keep.any():
+                H.setValues([int(self.s.global_dofs[r])],
+                            self.s.global_dofs[cols[keep]].astype(PETSc.IntType),
+                            vals[keep], addv=PETSc.InsertMode.ADD_VALUES)
+
+    def max_step(self, x: Any, dx: Any) -> float:
+        """The largest fraction of ``dx`` whose whole path is intersection-free (CCD)."""
+        t0 = time.perf_counter()
+        V0 = self.positions(x)
+        V1 = np.asfortranarray(V0 + self.s.gather(dx.getArray(readonly=True)))
+        alpha = float(self.ipc.compute_collision_free_stepsize(
+            self.mesh, V0, V1, 0.0, None, self.ccd))
+        self.seconds += time.perf_counter() - t0
+        return min(1.0, alpha)
+
+    def start_fraction(self, u: Any, dx: Any) -> float:
+        """:meth:`max_step` from the step's start ``u`` to its first guess ``u + dx``.
+
+        The predictor may carry a surface through another one within one step.
+        """
+        return self.max_step(u, dx)
+
+    def columns(self, x: Any) -> dict[str, float]:
+        """The smallest gap between primitives, the active pairs, the barrier energy."""
+        V = self.positions(x)
+        near = self.collisions(V, DISTANCE_RANGE * self.d_hat)
+        gap = float(np.sqrt(near.compute_minimum_distance(self.mesh, V))) if len(near) \
+            else float("inf")
+        active = self.collisions(V)
+        return {"min_distance": gap, "contact_energy": self.terms(x)["self_contact"],
+                "self_contacts": float(len(active))}
+
+    def column_names(self) -> list[str]:
+        """``min_distance``, ``contact_energy``, ``self_contacts``."""
+        return ["min_distance", "contact_energy", "self_contacts"]
+
+    def summary(self) -> dict[str, Any] | None:
+        """``{"self_contact": settings}``."""
+        return {"self_contact": {**self.info, "distance": self.d_hat, "stiffness": self.kappa,
+                                 "surface_vertices": len(self.s.vertices),
+                                 "surface_triangles": len(self.s.faces),
+                                 "wall_s": self.seconds}}
