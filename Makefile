@@ -12,7 +12,8 @@ NP ?= 2
 
 setup: $(STAMP)
 
-$(STAMP): pyproject.toml scripts/setup.sh scripts/debian-packages.txt scripts/docs-packages.txt
+$(STAMP): pyproject.toml scripts/setup.sh scripts/debian-packages.txt scripts/docs-packages.txt \
+		scripts/python-packages.txt
 	scripts/setup.sh $(VENV)
 
 ## make demo: the neo-Hookean cantilever under mpirun -n 2, output in out/cantilever/
@@ -98,8 +99,8 @@ pictures: demo
 		--png docs/cantilever.png
 
 ## make test-debian13: the same suite on Debian 13's dolfinx 0.9 (debootstrap root, cached)
-test-debian13:
-	scripts/debian13.sh
+test-debian13: $(STAMP)
+	HOST_PYTHON=$(PY) scripts/debian13.sh
 
 clean:
 	rm -rf out docs/_build docs/demos

@@ -23,7 +23,9 @@ fi
 ROOTFS=$(realpath -m "${DEBIAN13_ROOT:-.cache/debian13}")
 MIRROR=${DEBIAN13_MIRROR:-http://deb.debian.org/debian}
 mapfile -t PACKAGES < <(grep -v '^#' scripts/debian-packages.txt | grep -v '^$')
-KEY=$(printf '%s\n' "${PACKAGES[@]}" | sha256sum | cut -c1-12)
+mapfile -t PYPI < <(grep -v '^#' scripts/python-packages.txt | grep -v '^$')
+KEY=$(printf '%s\n' "${PACKAGES[@]}" "${PYPI[@]}" | sha256sum | cut -c1-12)
+HOST_PY=${HOST_PYTHON:-.venv/bin/python}  # downloads the PyPI wheels for the root's Python
 STAMP="$ROOTFS/.solver-ready-$KEY"
 
 MOUNTS=()
@@ -68,6 +70,13 @@ if [ ! -f "$STAMP" ]; then
     DEBIAN_FRONTEND=noninteractive bash -c \
     "apt-get update -qq && apt-get install -y -qq --no-install-recommends ${PACKAGES[*]}" \
     > "$ROOTFS.apt.log" 2>&1 || { tail -20 "$ROOTFS.apt.log" >&2; exit 1; }
+  # the pinned PyPI wheels, fetched by the host (whose pip has the network set up) for the
+  # root's Python 3.13 and unpacked into its site directory (a wheel is a zip archive)
+  SITE="$ROOTFS/usr/local/lib/python3.13/dist-packages"
+  mkdir -p "$SITE" "$ROOTFS.wheels"
+  "$HOST_PY" -m pip download -q --disable-pip-version-check --no-deps --only-binary=:all: \
+    --python-version 3.13 --platform manylinux_2_28_x86_64 -d "$ROOTFS.wheels" "${PYPI[@]}"
+  for w in "$ROOTFS.wheels"/*.whl; do "$HOST_PY" -m zipfile -e "$w" "$SITE"; done
   cleanup
   touch "$STAMP"
   echo "debian13: root ready in $(( $(date +%s) - t0 )) s"

@@ -3,7 +3,8 @@
 #   1. Debian's packages (dolfinx, gmsh, meshio, h5py, pytest, venv, OpenBLAS; Sphinx, MyST,
 #      furo and MathJax for the documentation site), only if missing;
 #   2. a virtual environment from Debian's interpreter with --system-site-packages;
-#   3. the project, editable, with its dev tools (ruff, mypy).
+#   3. the project, editable, with its dev tools (ruff, mypy), and the pinned PyPI packages of
+#      scripts/python-packages.txt (the IPC Toolkit's ipctk).
 # Usage: scripts/setup.sh [VENV]   (default .venv)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -28,9 +29,11 @@ if [ ! -x "$VENV/bin/python" ]; then
 fi
 stamp="$VENV/.solver-installed"
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ scripts/debian-packages.txt -nt "$stamp" ] ||
-   [ scripts/docs-packages.txt -nt "$stamp" ]; then
+   [ scripts/docs-packages.txt -nt "$stamp" ] || [ scripts/python-packages.txt -nt "$stamp" ]; then
   echo "setup: installing the project (editable) with ruff and mypy"
   "$VENV/bin/python" -m pip install -q --disable-pip-version-check --no-build-isolation -e ".[dev]"
+  grep -v '^#' scripts/python-packages.txt | grep -v '^$' |
+    xargs "$VENV/bin/python" -m pip install -q --disable-pip-version-check --no-deps
   touch "$stamp"
 fi
 "$VENV/bin/python" -c "import dolfinx, solver; print(f'setup: dolfinx {dolfinx.__version__} ready in $VENV')"

@@ -55,6 +55,13 @@ def vector_function_space(mesh: Any, family: str, degree: int, dim: int | None =
     return dolfinx.fem.functionspace(mesh, (family, degree, (dim,)))
 
 
+def function_space(mesh: Any, family: str, degree: int) -> Any:
+    """Return the scalar space ``(family, degree)`` on ``mesh``."""
+    if _LEGACY:
+        return dolfinx.fem.FunctionSpace(mesh, (family, degree))
+    return dolfinx.fem.functionspace(mesh, (family, degree))
+
+
 def petsc_vec(u: Any) -> PETSc.Vec:
     """Return the PETSc vector that wraps the degrees of freedom of the function ``u``."""
     if _LEGACY:

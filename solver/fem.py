@@ -29,7 +29,7 @@ from solver.diagnostics import Diagnostics, all_finite, bounding_box
 from solver.fem_terms import assemble_scalar
 from solver.fields import FieldWriter, Probes
 from solver.integrators import State
-from solver.problem import Loads, Problem
+from solver.problem import Body, Loads, Problem
 from solver.reactions import (
     ReactionGroup,
     Reactions,
@@ -63,6 +63,8 @@ class FemModel:
                  reactions: Reactions | None = None):
         self.problem, self.solver, self.probes = problem, solver, probes
         self.reactions = reactions or Reactions.none()
+        self.bodies: list[tuple[np.ndarray, Any]] = []
+        """The owned dof nodes of each ``[[body]]`` and its spec (its initial motion)."""
         self.contact = contact
         self.lagging = lagging
         self.comm = problem.comm
@@ -245,16 +247,20 @@ def build(scene: Any, comm: MPI.Comm, implicit: bool, petsc_options: dict[str, s
         mesh_data = meshes.from_spec(scene.mesh, comm)
     m, d = scene.material, scene.discretization
     material = m.make()
+    bodies = [Body(body_cells(mesh_data, b.group, i), b.material.make(), b.material.density)
+              for i, b in enumerate(scene.bodies)]
     problem = compiled(lambda: Problem(
         mesh_data, material, m.density, degree=d.degree, mass=d.mass,
         quadrature_degree=d.quadrature_degree, dirichlet=scene.dirichlet,
-        loads=Loads(scene.gravity, tuple((t.group, t.value) for t in scene.traction))))
+        loads=Loads(scene.gravity, tuple((t.group, t.value) for t in scene.traction)),
+        bodies=bodies))
     contact_term = None
     if scene.obstacles:
         contact_term = _contact(scene.contact, m.youngs_modulus, scene.obstacles, mesh_data,
                                 problem)
     if scene.contact.self:
-        problem.add_term(self_contact(scene.contact, m.youngs_modulus, problem))
+        softest = min([m.youngs_modulus, *(b.material.youngs_modulus for b in scene.bodies)])
+        problem.add_term(self_contact(scene.contact, softest, problem))
     if scene.damping is not None:
         problem.add_term(RayleighDamping(problem, scene.damping.mass, scene.damping.stiffness))
     solver = None
@@ -268,7 +274,29 @@ def build(scene: Any, comm: MPI.Comm, implicit: bool, petsc_options: dict[str, s
                      lagging=(scene.contact.friction_iterations,
                               scene.contact.friction_tolerance),
                      reactions=reaction_forces(problem, mesh_data, scene.dirichlet))
+    model.bodies = [(_owned_nodes(problem.V, body.cells), spec)
+                    for body, spec in zip(bodies, scene.bodies, strict=True)]
     return model
+
+
+def body_cells(mesh_data: meshes.MeshData, group: str, index: int) -> np.ndarray:
+    """The local cells of the volume group ``group`` of ``[[body]]`` number ``index``.
+
+    Raises:
+        MeshError: if the mesh has no such volume group (naming its groups).
+    """
+    dim, tag = mesh_data.groups.get(group, (-1, -1))
+    if dim != mesh_data.mesh.topology.dim:
+        raise meshes.MeshError(f"body[{index}].group: the mesh has no volume group {group!r}; "
+                               f"{mesh_data.describe_groups()}")
+    tags = mesh_data.cell_tags
+    return tags.indices[tags.values == tag].astype(np.int32)
+
+
+def _owned_nodes(V: Any, cells: np.ndarray) -> np.ndarray:
+    """The owned dof nodes (blocks) of ``cells``."""
+    nodes = dolfinx.fem.locate_dofs_topological(V, V.mesh.topology.dim, cells)
+    return nodes[nodes < V.dofmap.index_map.size_local]
 
 
 def _contact(spec: Any, youngs_modulus: float, obstacles: Any, mesh_data: meshes.MeshData,

@@ -16,6 +16,7 @@ with the terms a scene declares (contact, damping).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -104,13 +105,26 @@ class Forms:
     quadrature_degree: int
 
 
-def elastic_forms(u: Any, material: Material, quadrature_degree: int) -> Forms:
-    """Compile ``Psi = int psi(F) dx`` and its first and second derivatives in ``u``."""
+def elastic_forms(u: Any, material: Material, quadrature_degree: int,
+                  regions: Sequence[tuple[Material, int]] = (), markers: Any = None) -> Forms:
+    """Compile ``Psi = int psi(F) dx`` and its first and second derivatives in ``u``.
+
+    With ``regions`` (``(material, marker)`` pairs over the cell ``markers``) the energy is
+    ``sum_k int_{Omega_k} psi_k(F) dx``: ``material`` on the cells marked 0, each region's
+    on its own.
+    """
     V = u.function_space
     dx = ufl.Measure(
-        "dx", domain=V.mesh, metadata={"quadrature_degree": int(quadrature_degree)}
+        "dx", domain=V.mesh, subdomain_data=markers,
+        metadata={"quadrature_degree": int(quadrature_degree)}
     )
-    energy = material.psi(kinematics.deformation_gradient(u)) * dx
+    F = kinematics.deformation_gradient(u)
+    if regions:
+        energy = material.psi(F) * dx(0)
+        for other, marker in regions:
+            energy += other.psi(F) * dx(marker)
+    else:
+        energy = material.psi(F) * dx
     residual = ufl.derivative(energy, u, ufl.TestFunction(V))
     jacobian = ufl.derivative(residual, u, ufl.TrialFunction(V))
     return Forms(

@@ -147,6 +147,7 @@ class MassSpringModel:
         self.constrained_dofs = np.zeros(0, dtype=np.int32)
         self.damping: SpringDamping | None = None
         self.reactions = Reactions.none()
+        self.bodies: list[tuple[np.ndarray, Any]] = []  # the FEM's [[body]] (refused here)
         self.h = self.t = 0.0
         self.rtol = 1e-9
         self.lagging = (0, 0.0)

@@ -26,6 +26,7 @@ from petsc4py import PETSc
 import dolfinx
 import dolfinx.fem
 import dolfinx.fem.petsc
+import dolfinx.mesh
 import numpy as np
 import ufl
 
@@ -45,7 +46,41 @@ from solver.materials import Material, default_quadrature_degree, parameters, wi
 from solver.meshes import MeshData
 from solver.terms import Step, Term, Terms
 
-__all__ = ["ConsistentMass", "Loads", "LumpedMass", "Problem", "rigid_body_modes"]
+__all__ = ["Body", "ConsistentMass", "Loads", "LumpedMass", "Problem", "rigid_body_modes"]
+
+
+@dataclass(frozen=True)
+class Body:
+    """A region of the mesh with its own material: its local cells, material and density."""
+
+    cells: np.ndarray
+    material: Material
+    density: float
+
+
+def _regions(mesh: Any, bodies: Sequence[Body], density: float
+             ) -> tuple[list[tuple[Material, int]], Any, Any]:
+    """The bodies' ``(material, marker)`` pairs, the cell markers and the density.
+
+    Marker 0 is the cells of ``[material]``, ``k`` those of the ``k``-th body; the density is
+    a cell-wise (DG0) function.
+    """
+    tdim = mesh.topology.dim
+    n = mesh.topology.index_map(tdim).size_local + mesh.topology.index_map(tdim).num_ghosts
+    marker = np.zeros(n, dtype=np.int32)
+    rho_cells = np.full(n, float(density))
+    regions = []
+    for k, body in enumerate(bodies, start=1):
+        marker[body.cells] = k
+        rho_cells[body.cells] = body.density
+        values = parameters(body.material)
+        consts = {name: _constant(mesh, v) for name, v in values.items()}
+        regions.append((with_parameters(body.material, **consts), k))
+    markers = dolfinx.mesh.meshtags(mesh, tdim, np.arange(n, dtype=np.int32), marker)
+    Q = _compat.function_space(mesh, "DG", 0)
+    rho = dolfinx.fem.Function(Q)
+    rho.x.array[_compat.cell_dofs(Q)[:, 0]] = rho_cells
+    return regions, markers, rho
 
 
 @dataclass(frozen=True)
@@ -80,7 +115,7 @@ class Problem:
     def __init__(self, mesh_data: MeshData, material: Material, density: float,
                  degree: int = 1, mass: str = "consistent",
                  quadrature_degree: int | None = None, dirichlet: Sequence[Any] = (),
-                 loads: Loads = Loads()):
+                 loads: Loads = Loads(), bodies: Sequence[Body] = ()):
         mesh = mesh_data.mesh
         self.comm = mesh.comm
         self.V = _compat.vector_function_space(mesh, "Lagrange", degree)
@@ -90,9 +125,15 @@ class Problem:
         self.constants["density"] = _constant(mesh, density)
         self.material = with_parameters(material, **{k: self.constants[k] for k in values})
         self.rho = self.constants["density"]
-        self.quadrature_degree = (default_quadrature_degree(material, degree)
+        everyone = [material, *(b.material for b in bodies)]
+        self.quadrature_degree = (max(default_quadrature_degree(m, degree) for m in everyone)
                                   if quadrature_degree is None else quadrature_degree)
-        self.forms = elastic_forms(self.u, self.material, self.quadrature_degree)
+        regions: list[tuple[Material, int]] = []
+        markers = None
+        if bodies:
+            regions, markers, self.rho = _regions(mesh, bodies, density)
+        self.forms = elastic_forms(self.u, self.material, self.quadrature_degree, regions,
+                                   markers)
         self.bcs, self._bc_values = _dirichlet(self.V, mesh_data, dirichlet)
         self.constrained_dofs = _owned_bc_dofs(self.u, self.bcs)
         self.J = dolfinx.fem.petsc.create_matrix(self.forms.jacobian)
@@ -104,7 +145,7 @@ class Problem:
         self.nearnullspace = rigid_body_modes(self.V)
         self.degree = degree
         self.elastic = ElasticTerm(self.forms, self.u, self.bcs, self.comm,
-                                   material.requires_positive_j)
+                                   any(m.requires_positive_j for m in everyone))
         self.inertia = InertiaTerm(self.mass, _compat.petsc_vec(self.u))
         self.loads = LoadTerm(self._declared_load)
         self.parts = Terms([self.elastic, self.inertia, self.loads])

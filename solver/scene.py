@@ -66,6 +66,9 @@ FRICTION_ITERATIONS = 1
 FRICTION_TOLERANCE = 1e-2
 """Relative change of the normal forces under which no further refresh is made."""
 
+BODY_PARAMETERS = ("youngs_modulus", "poisson_ratio")
+"""The material parameters a ``[[body]]`` may set (the others come from ``[material]``)."""
+
 
 SCHEMA: tuple[Section, ...] = (
     Section("mesh", (
@@ -87,6 +90,18 @@ SCHEMA: tuple[Section, ...] = (
         *material_keys(),
         Key("density", "number", REQUIRED, POSITIVE, units="kg/m^3", help="`rho`"),
     ), required=True),
+    Section("body", (
+        Key("group", "text", REQUIRED, help="a volume group of the mesh"),
+        Key("model", "choice", choices=lambda: tuple(MATERIALS),
+            help="its material (default `[material] model`)"),
+        *(k for k in material_keys() if k.name in BODY_PARAMETERS),
+        Key("density", "number", check=POSITIVE, units="kg/m^3", help="`rho`"),
+        Key("velocity", "vector", units="m/s", help="its `v_0` (default `[initial] velocity`)"),
+        Key("angular_velocity", "vector", units="rad/s",
+            help="its spin `v_0 += omega x (X - center)` (default `[initial]`'s)"),
+        Key("center", "vector", units="m", help="of its spin (default `[initial] center`)"),
+    ), array=True, help="bodies of several materials and initial motions in one mesh: each "
+        "takes the keys it does not set from `[material]` and `[initial]` (FEM only)"),
     Section("time", (
         Key("integrator", "choice", "implicit-euler", choices=lambda: tuple(INTEGRATORS),
             help='`"implicit-euler"`, `"bdf2"` (second order), `"quasi-static"` (no inertia, '

@@ -9,6 +9,7 @@ from typing import Any
 
 from solver.integrators import EXPLICIT_INTEGRATORS
 from solver.materials import MATERIALS, lame_parameters
+from solver.scene_types import body_material
 from solver.schema import COMPONENTS, MAX_STEPS, MIN_DT, Key
 
 __all__ = ["RULES", "Rule", "material_keys"]
@@ -75,6 +76,9 @@ def _mass_spring(values: dict[str, Any]) -> list[str]:
     disc = values.get("discretization", {})
     problems = []
     if disc.get("method") == "mass-spring":
+        if "body" in values:
+            problems.append('[[body]] is for the FEM; the "mass-spring" model has one '
+                            "material: remove it or use method = \"fem\"")
         if disc.get("degree", 1) != 1:
             problems.append("discretization.degree must be 1 for the mass-spring model (its "
                             f"nodes are the mesh vertices), got {disc['degree']}")
@@ -119,19 +123,44 @@ def _dirichlet_values(values: dict[str, Any]) -> list[str]:
 
 
 def _material_parameters(values: dict[str, Any]) -> list[str]:
-    """The parameters of the model, and only those."""
+    """The parameters of the model, and only those; a body's as its merged table."""
+    problems = _parameters_of(values.get("material", {}), "material")
     m = values.get("material", {})
-    cls = MATERIALS.get(m.get("model"))
+    if problems or m.get("model") not in MATERIALS:
+        return problems
+    for i, body in enumerate(values.get("body", [])):
+        merged = body_material(body, m)
+        problems += [p.replace("material.", f"body[{i}].", 1)
+                     for p in _parameters_of(merged, f"body[{i}]")]
+        if "model" in body:
+            own = {p.name for p in MATERIALS[merged["model"]].PARAMETERS}
+            problems += [f"body[{i}].{k} does not apply to model {merged['model']!r}"
+                         for k in body if k in {k.name for k in material_keys()} - own]
+    return problems
+
+
+def _parameters_of(m: dict[str, Any], where: str) -> list[str]:
+    cls = MATERIALS.get(str(m.get("model")))
     if cls is None:
         return []
     own = [p.name for p in cls.PARAMETERS]
     declared = {k.name for k in material_keys()}
-    problems = [f"material.{k} is missing (model {m['model']!r} needs {', '.join(own)})"
+    problems = [f"{where}.{k} is missing (model {m['model']!r} needs {', '.join(own)})"
                 for k in own if k not in m]
-    problems += [f"material.{k} does not apply to model {m['model']!r} (its parameters: "
+    problems += [f"{where}.{k} does not apply to model {m['model']!r} (its parameters: "
                  f"{', '.join(own)})" for k in m if k in declared and k not in own]
     if not problems and "c10" in own and m["c10"] + m["c01"] <= 0:
-        problems.append(f"material.c10 + material.c01 must be > 0, got {m['c10'] + m['c01']}")
+        problems.append(f"{where}.c10 + {where}.c01 must be > 0, got {m['c10'] + m['c01']}")
+    return problems
+
+
+def _bodies(values: dict[str, Any]) -> list[str]:
+    groups = [b.get("group") for b in values.get("body", [])]
+    problems = [f"body[{i}].group = {g!r} is named by an earlier [[body]] too"
+                for i, g in enumerate(groups) if g in groups[:i]]
+    problems += [f"body[{i}].center needs body[{i}].angular_velocity"
+                 for i, b in enumerate(values.get("body", []))
+                 if "center" in b and "angular_velocity" not in b]
     return problems
 
 
@@ -220,6 +249,7 @@ RULES: tuple[Rule, ...] = (
     Rule("dirichlet: a displacement or a rotation", _dirichlet_values),
     Rule("material: the parameters of its model", _material_parameters),
     Rule("material: finite Lame parameters", _lame_finite),
+    Rule("body: one spec per group, a centre with a spin", _bodies),
     Rule("obstacle: the keys of its shape", _obstacle_keys),
     Rule("obstacle, contact, damping: where they apply", _contact_use),
 )

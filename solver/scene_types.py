@@ -18,11 +18,31 @@ from typing import Any
 from solver.materials import make_material, small_strain_moduli
 from solver.obstacles import Obstacle, make_obstacle
 
-__all__ = ["OUTPUT_FIELDS", "ContactSpec", "DampingSpec", "Dirichlet", "Discretization",
-           "MaterialSpec",
-           "MeshSpec", "OutputSpec", "Reflection", "Rotation", "Scene", "SolverSpec",
-           "TimeSpec", "Traction", "contact_spec", "dirichlet_spec", "mesh_spec", "output_spec",
-           "traction_spec", "typed_parts"]
+__all__ = [
+    "OUTPUT_FIELDS",
+    "BodySpec",
+    "ContactSpec",
+    "DampingSpec",
+    "Dirichlet",
+    "Discretization",
+    "MaterialSpec",
+    "MeshSpec",
+    "OutputSpec",
+    "Reflection",
+    "Rotation",
+    "Scene",
+    "SolverSpec",
+    "TimeSpec",
+    "Traction",
+    "body_material",
+    "body_spec",
+    "contact_spec",
+    "dirichlet_spec",
+    "mesh_spec",
+    "output_spec",
+    "traction_spec",
+    "typed_parts",
+]
 
 
 
@@ -62,6 +82,46 @@ class MaterialSpec:
         if "poisson_ratio" in self.parameters:
             return self.parameters["poisson_ratio"]
         return small_strain_moduli(self.make())[1]
+
+
+@dataclass(frozen=True)
+class BodySpec:
+    """A ``[[body]]``: a volume group, its material and its initial motion.
+
+    ``velocity`` and ``spin`` (``(omega, center)``) are ``None`` where the body takes
+    ``[initial]``'s.
+    """
+
+    group: str
+    material: MaterialSpec
+    velocity: tuple[float, float, float] | None
+    spin: tuple[tuple[float, float, float], tuple[float, float, float]] | None
+
+
+def body_material(body: dict[str, Any], material: dict[str, Any]) -> dict[str, Any]:
+    """The ``[material]`` table of a body: its own keys over ``[material]``'s.
+
+    A body that changes the model takes only the new model's parameters from
+    ``[material]``.
+    """
+    from solver.materials import MATERIALS
+
+    model = body.get("model", material["model"])
+    table = {"model": model, "density": body.get("density", material["density"])}
+    for p in MATERIALS[model].PARAMETERS:
+        if p.name in body or p.name in material:
+            table[p.name] = body.get(p.name, material.get(p.name))
+    return table
+
+
+def body_spec(body: dict[str, Any], material: dict[str, Any]) -> BodySpec:
+    """The typed ``[[body]]`` of its table, over ``[material]``."""
+    spin = None
+    if "angular_velocity" in body:
+        spin = (_vec(body["angular_velocity"]), _vec(body.get("center", (0.0, 0.0, 0.0))))
+    velocity = _vec(body["velocity"]) if "velocity" in body else None
+    return BodySpec(body["group"], _material_spec(body_material(body, material)), velocity,
+                    spin)
 
 
 @dataclass(frozen=True)
@@ -213,6 +273,7 @@ class Scene:
     time: TimeSpec = field(init=False, compare=False)
     gravity: tuple[float, float, float] | None = field(init=False, compare=False)
     dirichlet: tuple[Dirichlet, ...] = field(init=False, compare=False)
+    bodies: tuple[BodySpec, ...] = field(init=False, compare=False)
     traction: tuple[Traction, ...] = field(init=False, compare=False)
     initial_velocity: tuple[float, float, float] | None = field(init=False, compare=False)
     initial_spin: tuple[tuple[float, float, float], tuple[float, float, float]] | None = \
@@ -310,6 +371,7 @@ def typed_parts(values: dict[str, Any], defaults: Defaults) -> dict[str, Any]:
         "time": _spec(TimeSpec, values["time"]),
         "gravity": _vec(values["gravity"]["acceleration"]) if "gravity" in values else None,
         "dirichlet": tuple(dirichlet_spec(d) for d in values.get("dirichlet", [])),
+        "bodies": tuple(body_spec(b, values["material"]) for b in values.get("body", [])),
         "traction": tuple(traction_spec(t) for t in values.get("traction", [])),
         **_initial(values.get("initial", {})),
         "output": output_spec(values["output"]),

@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import time
 import uuid
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -143,11 +144,13 @@ def run(scene: Scene, out: str | Path, comm: MPI.Comm = MPI.COMM_WORLD,
 
 
 def set_initial_state(scene: Scene, X: np.ndarray, constrained: np.ndarray,
-                      state: State) -> None:
+                      state: State, bodies: Sequence[tuple[np.ndarray, Any]] = ()) -> None:
     """Set ``u_0`` (zero, or a reflection of the body) and ``v_0`` from ``[initial]``.
 
     ``u_0 = -2 ((X - p) . n) n`` for a reflection through the plane ``(p, n)``;
-    ``v_0 = velocity + omega x (X - center)``, zero on the constrained dofs.
+    ``v_0 = velocity + omega x (X - center)``, zero on the constrained dofs. A ``[[body]]``
+    with its own velocity or spin (``bodies``: its nodes and spec) replaces ``[initial]``'s
+    at its nodes.
     """
     X = X.reshape(-1, 3)
     if scene.initial_reflection is not None:
@@ -155,15 +158,25 @@ def set_initial_state(scene: Scene, X: np.ndarray, constrained: np.ndarray,
         n = np.asarray(ref.normal) / np.linalg.norm(ref.normal)
         dist = (X - np.asarray(ref.point)) @ n
         state.u.setArray((-2.0 * dist[:, None] * n[None, :]).ravel())
-    v = np.zeros_like(X)
-    if scene.initial_velocity is not None:
-        v += np.asarray(scene.initial_velocity)
-    if scene.initial_spin is not None:
-        omega, center = (np.asarray(a) for a in scene.initial_spin)
-        v += np.cross(omega, X - center)
+    v = _motion(X, scene.initial_velocity, scene.initial_spin)
+    for nodes, body in bodies:
+        if body.velocity is not None or body.spin is not None:
+            v[nodes] = _motion(X[nodes], body.velocity or scene.initial_velocity,
+                               body.spin or scene.initial_spin)
     arr = v.ravel()
     arr[constrained] = 0.0
     state.v.setArray(arr)
+
+
+def _motion(X: np.ndarray, velocity: Any, spin: Any) -> np.ndarray:
+    """``velocity + omega x (X - center)`` at the points ``X`` (either part may be absent)."""
+    v = np.zeros_like(X)
+    if velocity is not None:
+        v += np.asarray(velocity)
+    if spin is not None:
+        omega, center = (np.asarray(a) for a in spin)
+        v += np.cross(omega, X - center)
+    return v
 
 
 def _build_model(scene: Scene, comm: MPI.Comm, implicit: bool, opts: RunOptions,
@@ -214,7 +227,7 @@ class _Run:
         state, scene = self.stepper.state, self.scene
         if self.opts.restart is None:
             set_initial_state(scene, self.model.diagnostics.X.getArray(readonly=True),
-                              self.model.constrained_dofs, state)
+                              self.model.constrained_dofs, state, self.model.bodies)
             return []
         source = Path(self.opts.restart)
         meta = self.checkpoints.read(source, comparable(scene.to_dict()), self.model.dofs, state)
