@@ -370,7 +370,7 @@ def self_contact(spec: Any, youngs_modulus: float, problem: Problem) -> Any:
     Raises:
         SurfaceIntersects: if the surface intersects or touches itself at the start.
     """
-    from solver.surface_contact import Surface, SurfaceContact, SurfaceIntersects
+    from solver.surface_contact import Surface, SurfaceContact, check_start
 
     mesh = problem.V.mesh
     settings, info = contact.settings_for(spec, youngs_modulus, (),
@@ -380,11 +380,5 @@ def self_contact(spec: Any, youngs_modulus: float, problem: Problem) -> Any:
     term.info = {"stiffness_rule": f"{info['stiffness_rule']}, times d_hat"}
     rest = problem.new_vector()
     rest.set(0.0)
-    if term.intersecting(rest):
-        raise SurfaceIntersects("the mesh's surface intersects itself at the start: its bodies "
-                                "overlap (contact.self needs them apart)")
-    gap = term.columns(rest)["min_distance"]
-    if gap <= 0.0:
-        raise SurfaceIntersects("bodies of the mesh touch at the start (gap 0): contact.self "
-                                "needs a gap between them")
+    check_start(term, rest)
     return term

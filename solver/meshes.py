@@ -285,10 +285,17 @@ def check_mesh(parts: dict[str, Any], comm: MPI.Comm = MPI.COMM_WORLD,
             locate_points(mesh_data.mesh, parts["output"].probes)
         except MeshError as err:
             problems.append(str(err))
+    problems += [f"body[{i}].group: the mesh has no volume group {g!r}; "
+                 f"{mesh_data.describe_groups()}" for i, g in enumerate(parts.get("bodies", ()))
+                 if mesh_data.groups.get(g, (-1,))[0] != mesh_data.mesh.topology.dim]
     if parts.get("obstacles"):
         from solver.contact_terms import contact_problems
 
         problems += contact_problems(mesh_data, parts["obstacles"], parts["contact"].groups)
+    if parts.get("self_contact"):
+        from solver.surface_contact import surface_problems
+
+        problems += surface_problems(mesh_data)
     mesh = mesh_data.mesh
     cells = mesh.topology.index_map(mesh.topology.dim).size_global
     vertices = mesh.topology.index_map(0).size_global

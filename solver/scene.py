@@ -383,6 +383,11 @@ def scene_problems(data: Mapping[str, Any], base: Path) -> tuple[list[str], dict
         parts["contact"] = contact_spec(values.get("contact") or _defaults("contact"))
     if "output" in values and not named("output"):
         parts["output"] = output_spec(values["output"])
+    if not named("body"):
+        parts["bodies"] = tuple(b.get("group") for b in values.get("body", []))
+    contact = values.get("contact") or {}
+    if contact.get("self") and not named("contact") and not named("discretization"):
+        parts["self_contact"] = True
     return problems, parts
 
 

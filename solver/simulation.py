@@ -339,6 +339,7 @@ class _Run:
             "probes": {name: [float(c) for c in probes[i]]
                        for i, name in enumerate(scene.output.probes)},
             "contact": self._contact_summary(),
+            "self_contact": self.model.term_summary().get("self_contact"),
             "files": self.files,
         }
 

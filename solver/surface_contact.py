@@ -33,7 +33,8 @@ import numpy as np
 from solver import _compat
 from solver.terms import EnergyTerm
 
-__all__ = ["DISTANCE_RANGE", "Surface", "SurfaceContact", "SurfaceIntersects"]
+__all__ = ["DISTANCE_RANGE", "Surface", "SurfaceContact", "SurfaceIntersects", "check_start",
+           "surface_problems"]
 
 DISTANCE_RANGE = 10.0
 """``min_distance`` looks for pairs within this many ``d_hat`` (beyond: ``inf``)."""
@@ -231,3 +232,33 @@ class SurfaceContact(EnergyTerm):
                                  "surface_vertices": len(self.s.vertices),
                                  "surface_triangles": len(self.s.faces),
                                  "wall_s": self.seconds}}
+
+
+def check_start(term: SurfaceContact, rest: Any) -> None:
+    """Refuse a surface that intersects or touches itself at the state ``rest``.
+
+    Raises:
+        SurfaceIntersects: naming what is wrong.
+    """
+    if term.intersecting(rest):
+        raise SurfaceIntersects("the mesh's surface intersects itself at the start: its bodies "
+                                "overlap (contact.self needs them apart)")
+    if term.columns(rest)["min_distance"] <= 0.0:
+        raise SurfaceIntersects("bodies of the mesh touch at the start (gap 0): contact.self "
+                                "needs a gap between them")
+
+
+def surface_problems(mesh_data: Any) -> list[str]:
+    """The problems of a mesh's surface for ``contact.self`` (for ``validate``)."""
+    from solver import _compat
+
+    V = _compat.vector_function_space(mesh_data.mesh, "Lagrange", 1)
+    term = SurfaceContact(Surface(V, np.zeros(0, dtype=np.int32)), 1.0, 1.0)
+    import dolfinx.fem
+
+    rest = _compat.petsc_vec(dolfinx.fem.Function(V)).copy()
+    try:
+        check_start(term, rest)
+    except SurfaceIntersects as err:
+        return [str(err)]
+    return []

@@ -1,0 +1,120 @@
+"""Contact of the mesh with itself (``[contact] self``, the IPC Toolkit) and ``[[body]]``.
+
+Closed forms: a block resting on another block on the ground (the ground carries the total
+weight); two equal balls colliding head-on (total momentum conserved, the balls never
+intersect and fly apart). Runs serially and under ``mpirun -n 2``; one test compares the two.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from conftest import ROOT, run_cli, write_scene
+
+from solver.output import parse_steps
+from solver.scene import parse_scene
+from solver.simulation import run
+
+RHO, G = 1000.0, 9.81
+MATERIAL = {"model": "neo-hookean", "youngs_modulus": 1e5, "poisson_ratio": 0.3,
+            "density": RHO}
+
+
+def stacked(steps=40):
+    """``meshes/two_blocks.geo``: the upper block 5 mm above the lower one.
+
+    The lower block stands 1 mm above the ground; damping brings both to rest.
+    """
+    return {
+        "mesh": {"file": "meshes/two_blocks.geo", "resolution": 0.05},
+        "material": MATERIAL,
+        "time": {"integrator": "implicit-euler", "dt": 0.02, "steps": steps},
+        "gravity": {"acceleration": [0.0, 0.0, -G]},
+        "obstacle": [{"shape": "plane", "point": [0.0, 0.0, -0.001],
+                      "normal": [0.0, 0.0, 1.0]}],
+        "contact": {"distance": 1e-3, "self": True},
+        "damping": {"mass": 5.0},
+        "output": {"xdmf": False},
+    }
+
+
+def balls(v=1.0, E_right=1e5):
+    """``meshes/two_balls.geo``: two balls 2 cm apart, thrown at each other at ``v``."""
+    return {
+        "mesh": {"file": "meshes/two_balls.geo", "resolution": 0.02},
+        "material": MATERIAL,
+        "time": {"integrator": "implicit-euler", "dt": 0.002, "steps": 40},
+        "contact": {"distance": 1e-3, "self": True},
+        "body": [{"group": "left", "velocity": [v, 0.0, 0.0]},
+                 {"group": "right", "velocity": [-v, 0.0, 0.0],
+                  "youngs_modulus": E_right}],
+        "output": {"xdmf": False, "probes": {"left": [-0.06, 0.0, 0.0],
+                                             "right": [0.06, 0.0, 0.0]}},
+    }
+
+
+def test_a_block_resting_on_a_block_carries_both_weights_to_the_ground(shared_tmp):
+    result = run(parse_scene(stacked(), ROOT), shared_tmp)
+    assert result.status == "ok" and result.summary["cutbacks"] == 0
+    weight = RHO * G * (0.2 * 0.2 * 0.1 + 0.16 * 0.14 * 0.1)
+    last = result.rows[-1]
+    assert last["contact_force_z"] == pytest.approx(weight, rel=1e-3)
+    assert last["self_contacts"] > 0, "the upper block rests on the lower one"
+    assert all(r["min_distance"] > 0 for r in result.rows), "no pair ever closes"
+    # the barriers' energy (ground and blocks) is part of the total
+    assert last["contact_energy"] > 0
+    assert last["total_energy"] == pytest.approx(
+        last["kinetic"] + last["elastic"] + last["potential"] + last["contact_energy"],
+        rel=1e-12)
+    assert result.summary["self_contact"]["surface_vertices"] > 0
+
+
+def test_two_balls_head_on_conserve_momentum_never_intersect_and_part(shared_tmp):
+    result = run(parse_scene(balls(), ROOT), shared_tmp)
+    assert result.status == "ok"
+    rows = result.rows
+    mass = RHO * 2 * (4 / 3) * np.pi * 0.05**3
+    p = np.array([[r[f"momentum_{c}"] for c in "xyz"] for r in rows])
+    assert np.abs(p - p[0]).max() < 1e-9 * mass * 1.0, "no external force: p constant"
+    assert max(r["self_contacts"] for r in rows) > 0, "they touched"
+    assert all(r["min_distance"] > 0 for r in rows)
+    left = [r["left_ux"] for r in rows]
+    right = [r["right_ux"] for r in rows]
+    assert max(left) > 0.01 and left[-1] < max(left) - 1e-3, "the left ball came and went back"
+    assert min(right) < -0.01 and right[-1] > min(right) + 1e-3
+    # equal balls: the centres move symmetrically (the meshes differ by their facets)
+    assert left[-1] == pytest.approx(-right[-1], rel=0.1)
+
+
+@pytest.mark.serial
+def test_one_and_two_ranks_give_the_same_stack(tmp_path):
+    path = write_scene(tmp_path / "stack.toml", {**stacked(12), "mesh": {
+        "file": str(ROOT / "meshes" / "two_blocks.geo"), "resolution": 0.05}})
+    for np_ in (1, 2):
+        proc = run_cli("run", str(path), "--out", str(tmp_path / f"n{np_}"), np=np_)
+        assert proc.returncode == 0, proc.stderr
+    one, two = (parse_steps(tmp_path / f"n{k}" / "steps.csv") for k in (1, 2))
+    for a, b in zip(one, two, strict=True):
+        for key in ("com_z", "contact_force_z", "min_distance", "self_contacts"):
+            assert a[key] == pytest.approx(b[key], rel=1e-6, abs=1e-12), (a["step"], key)
+    summary = json.loads((tmp_path / "n2" / "summary.json").read_text())
+    assert summary["versions"]["mpi_ranks"] == 2
+
+
+@pytest.mark.serial
+def test_overlapping_bodies_are_one_line(tmp_path):
+    (tmp_path / "overlap.geo").write_text(
+        'SetFactory("OpenCASCADE");\nBox(1) = {0, 0, 0, 0.2, 0.2, 0.1};\n'
+        'Box(2) = {0.05, 0.05, 0.08, 0.1, 0.1, 0.1};\n'
+        'Physical Volume("a") = {1};\nPhysical Volume("b") = {2};\n')
+    data = {**stacked(2), "mesh": {"file": "overlap.geo", "resolution": 0.05}}
+    path = write_scene(tmp_path / "s.toml", data)
+    message = "error: the mesh's surface intersects itself at the start: its bodies overlap"
+    checked = run_cli("validate", str(path))
+    assert checked.returncode == 2 and checked.stderr.startswith(message), checked.stderr
+    proc = run_cli("run", str(path), "--out", str(tmp_path / "o"))
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.startswith(message) and proc.stderr.count("\n") == 1, proc.stderr
+
