@@ -260,7 +260,8 @@ def build(scene: Any, comm: MPI.Comm, implicit: bool, petsc_options: dict[str, s
                                 problem)
     if scene.contact.self:
         softest = min([m.youngs_modulus, *(b.material.youngs_modulus for b in scene.bodies)])
-        problem.add_term(self_contact(scene.contact, softest, problem))
+        for term in self_contact(scene.contact, softest, problem):
+            problem.add_term(term)
     if scene.damping is not None:
         problem.add_term(RayleighDamping(problem, scene.damping.mass, scene.damping.stiffness))
     solver = None
@@ -361,8 +362,10 @@ def _facet_centroid(mesh_data: meshes.MeshData, name: str) -> np.ndarray:
                      for i in range(3)]) / area
 
 
-def self_contact(spec: Any, youngs_modulus: float, problem: Problem) -> Any:
-    """The contact of the mesh's surface with itself (:mod:`solver.surface_contact`).
+def self_contact(spec: Any, youngs_modulus: float, problem: Problem) -> list[Any]:
+    """The terms of the mesh's surface touching itself (:mod:`solver.surface_contact`).
+
+    The barrier, and its friction with ``self_friction > 0``.
 
     ``d_hat`` and ``kappa`` follow the obstacles' rule (:func:`solver.contact.settings_for`);
     the surface barrier's pressure-like stiffness is ``kappa d_hat``.
@@ -370,7 +373,7 @@ def self_contact(spec: Any, youngs_modulus: float, problem: Problem) -> Any:
     Raises:
         SurfaceIntersects: if the surface intersects or touches itself at the start.
     """
-    from solver.surface_contact import Surface, SurfaceContact, check_start
+    from solver.surface_contact import Surface, SurfaceContact, SurfaceFriction, check_start
 
     mesh = problem.V.mesh
     settings, info = contact.settings_for(spec, youngs_modulus, (),
@@ -381,4 +384,6 @@ def self_contact(spec: Any, youngs_modulus: float, problem: Problem) -> Any:
     rest = problem.new_vector()
     rest.set(0.0)
     check_start(term, rest)
-    return term
+    if spec.self_friction > 0:
+        return [term, SurfaceFriction(term, spec.self_friction, settings.friction_velocity)]
+    return [term]

@@ -31,9 +31,10 @@ from petsc4py import PETSc
 import numpy as np
 
 from solver import _compat
-from solver.terms import EnergyTerm
+from solver.terms import EnergyTerm, Step
 
-__all__ = ["DISTANCE_RANGE", "Surface", "SurfaceContact", "SurfaceIntersects", "check_start",
+__all__ = ["DISTANCE_RANGE", "Surface", "SurfaceContact", "SurfaceFriction", "SurfaceIntersects",
+           "check_start",
            "surface_problems"]
 
 DISTANCE_RANGE = 10.0
@@ -176,11 +177,11 @@ class SurfaceContact(EnergyTerm):
         c = self.collisions(V)
         if len(c):
             hess = self.barrier.hessian(c, self.mesh, V, self.ipc.PSDProjectionMethod.CLAMP)
-            self._insert(hess.tocsr(), H)
+            self.insert(hess.tocsr(), H)
         H.assemble()
         self.seconds += time.perf_counter() - t0
 
-    def _insert(self, hess: Any, H: Any) -> None:
+    def insert(self, hess: Any, H: Any) -> None:
         """Add the owned, free rows and free columns of ``hess`` to ``H`` (global indices)."""
         H.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, False)
         H.setOption(PETSc.Mat.Option.NEW_NONZERO_LOCATION_ERR, False)
@@ -232,6 +233,76 @@ class SurfaceContact(EnergyTerm):
                                  "surface_vertices": len(self.s.vertices),
                                  "surface_triangles": len(self.s.faces),
                                  "wall_s": self.seconds}}
+
+
+class SurfaceFriction(EnergyTerm):
+    """Lagged Coulomb friction between the surface's primitives (``[contact] self_friction``).
+
+    ``D(x) = sum_k mu lambda_k f0(|T_k^T (u - u_n)|)`` over the pairs of the lagged set, with
+    the normal forces ``lambda_k`` and tangent bases ``T_k`` of the barrier taken at the
+    step's start (or at ``x`` by :meth:`update_lagging`) and IPC's smoothed ``f0`` at the slip
+    ``eps_v h`` (``ipctk.FrictionPotential`` of the slips): the obstacles' scheme.
+    """
+
+    def __init__(self, contact: SurfaceContact, mu: float, friction_velocity: float):
+        self.c, self.mu, self.eps_v = contact, mu, friction_velocity
+        self._start = np.zeros_like(contact.s.X)
+        self._pairs: Any = None
+        self._forces = np.zeros(0)
+        self._potential: Any = None
+
+    def begin_step(self, step: Step) -> None:
+        """Lag at the start ``step.u_start``; the smoothing's slip is ``eps_v h``."""
+        self._potential = self.c.ipc.FrictionPotential(self.eps_v * step.h)
+        if step.u_start is not None:
+            self._start = self.c.positions(step.u_start)
+            self._lag(self._start)
+
+    def _lag(self, V: np.ndarray) -> None:
+        ipc, c = self.c.ipc, self.c
+        pairs = ipc.TangentialCollisions()
+        pairs.build(c.mesh, V, c.collisions(V), c.barrier, self.mu)
+        self._pairs = pairs
+        self._forces = np.array([p.normal_force_magnitude for p in _every(pairs)])
+
+    def update_lagging(self, x: Any) -> float:
+        """Normal forces and tangents at ``x``; the largest change relative to the largest."""
+        before = self._forces
+        self._lag(self.c.positions(x))
+        if len(before) != len(self._forces):
+            return 1.0
+        scale = float(np.abs(self._forces).max(initial=0.0))
+        return float(np.abs(self._forces - before).max(initial=0.0)) / scale if scale else 0.0
+
+    def _slip(self, x: Any) -> np.ndarray:
+        return np.asfortranarray(self.c.positions(x) - self._start)
+
+    def terms(self, x: Any) -> dict[str, float]:
+        """``{"self_friction": D(x)}``."""
+        if self._pairs is None or self._pairs.empty():
+            return {"self_friction": 0.0}
+        return {"self_friction": float(self._potential(self._pairs, self.c.mesh,
+                                                         self._slip(x)))}
+
+    def add_gradient(self, x: Any, g: Any) -> None:
+        """``g += dD/dx`` at the owned surface vertices."""
+        if self._pairs is not None and not self._pairs.empty():
+            grad = self._potential.gradient(self._pairs, self.c.mesh, self._slip(x))
+            self.c.s.scatter_add(np.asarray(grad), g.getArray())
+
+    def add_hessian(self, x: Any, H: Any) -> None:
+        """``H += d2D/dx2`` (projected to be positive semi-definite), assembled."""
+        if self._pairs is not None and not self._pairs.empty():
+            hess = self._potential.hessian(self._pairs, self.c.mesh, self._slip(x),
+                                           self.c.ipc.PSDProjectionMethod.CLAMP)
+            self.c.insert(hess.tocsr(), H)
+        H.assemble()
+
+
+def _every(pairs: Any) -> list[Any]:
+    """The pairs of a collision set, of every kind."""
+    return [*pairs.vv_collisions, *pairs.ev_collisions, *pairs.ee_collisions,
+            *pairs.fv_collisions]
 
 
 def check_start(term: SurfaceContact, rest: Any) -> None:

@@ -118,3 +118,31 @@ def test_overlapping_bodies_are_one_line(tmp_path):
     assert proc.returncode == 2, proc.stderr
     assert proc.stderr.startswith(message) and proc.stderr.count("\n") == 1, proc.stderr
 
+
+
+def slide(mu):
+    """``meshes/block_on_plate.geo`` under gravity tilted by 30 degrees, the plate clamped."""
+    g = [G * np.sin(np.pi / 6), 0.0, -G * np.cos(np.pi / 6)]
+    return {
+        "mesh": {"file": "meshes/block_on_plate.geo", "resolution": 0.05},
+        "material": {**MATERIAL, "youngs_modulus": 1e7},
+        "time": {"integrator": "implicit-euler", "dt": 0.01, "steps": 30},
+        "gravity": {"acceleration": g},
+        "dirichlet": [{"group": "bottom"}],
+        "contact": {"distance": 5e-4, "self": True, "self_friction": mu},
+        "output": {"xdmf": False, "probes": {"top": [0.1, 0.1, 0.102]}},
+    }
+
+
+@pytest.mark.parametrize("mu", [0.2, 0.7])
+def test_a_block_slides_on_a_body_at_g_sin_minus_mu_cos_or_sticks(shared_tmp, mu):
+    rows = run(parse_scene(slide(mu), ROOT), shared_tmp).rows
+    t = np.array([r["t"] for r in rows])
+    u = np.array([r["top_ux"] for r in rows])
+    assert all(r["self_contacts"] > 0 for r in rows[2:]), "it landed in the second step"
+    if mu < np.tan(np.pi / 6):
+        v = np.diff(u) / np.diff(t)
+        a = np.polyfit(t[11:], v[10:], 1)[0]  # the steps after the landing
+        assert a == pytest.approx(G * (np.sin(np.pi / 6) - mu * np.cos(np.pi / 6)), rel=1e-2)
+    else:
+        assert u[-1] - u[2] < 5e-4, "static friction holds it (creep at eps_v h per step)"
