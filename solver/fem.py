@@ -41,7 +41,7 @@ from solver.reactions import (
 from solver.solve_result import SolveResult
 from solver.terms import solve_lagged
 
-__all__ = ["FemModel", "build", "compiled", "reaction_forces", "self_contact"]
+__all__ = ["FemModel", "build", "compiled", "reaction_forces", "surface_terms"]
 
 
 class FemModel:
@@ -255,12 +255,13 @@ def build(scene: Any, comm: MPI.Comm, implicit: bool, petsc_options: dict[str, s
         loads=Loads(scene.gravity, tuple((t.group, t.value) for t in scene.traction)),
         bodies=bodies))
     contact_term = None
-    if scene.obstacles:
-        contact_term = _contact(scene.contact, m.youngs_modulus, scene.obstacles, mesh_data,
-                                problem)
-    if scene.contact.self:
+    analytic = tuple(ob for ob in scene.obstacles if ob.shape != "mesh")
+    if analytic:
+        contact_term = _contact(scene.contact, m.youngs_modulus, analytic, mesh_data, problem)
+    meshed = [(k, ob) for k, ob in enumerate(scene.obstacles) if ob.shape == "mesh"]
+    if scene.contact.self or meshed:
         softest = min([m.youngs_modulus, *(b.material.youngs_modulus for b in scene.bodies)])
-        for term in self_contact(scene.contact, softest, problem):
+        for term in surface_terms(scene.contact, softest, problem, meshed):
             problem.add_term(term)
     if scene.damping is not None:
         problem.add_term(RayleighDamping(problem, scene.damping.mass, scene.damping.stiffness))
@@ -362,28 +363,38 @@ def _facet_centroid(mesh_data: meshes.MeshData, name: str) -> np.ndarray:
                      for i in range(3)]) / area
 
 
-def self_contact(spec: Any, youngs_modulus: float, problem: Problem) -> list[Any]:
-    """The terms of the mesh's surface touching itself (:mod:`solver.surface_contact`).
+def surface_terms(spec: Any, youngs_modulus: float, problem: Problem,
+                  meshed: Any = ()) -> list[Any]:
+    """The terms of the mesh's surface touching itself and the mesh obstacles.
 
-    The barrier, and its friction with ``self_friction > 0``.
-
-    ``d_hat`` and ``kappa`` follow the obstacles' rule (:func:`solver.contact.settings_for`);
-    the surface barrier's pressure-like stiffness is ``kappa d_hat``.
+    :mod:`solver.surface_contact`: ``[contact] self`` and each ``(index, obstacle)`` of
+    ``meshed`` give a barrier, with friction where ``self_friction`` or the obstacle's
+    ``friction`` is positive. ``d_hat`` and ``kappa`` follow the obstacles' rule
+    (:func:`solver.contact.settings_for`); the surface barrier's stiffness is ``kappa d_hat``.
 
     Raises:
-        SurfaceIntersects: if the surface intersects or touches itself at the start.
+        SurfaceIntersects: if a surface intersects or touches another at the start.
     """
     from solver.surface_contact import Surface, SurfaceContact, SurfaceFriction, check_start
 
     mesh = problem.V.mesh
     settings, info = contact.settings_for(spec, youngs_modulus, (),
                                           bounding_box(mesh.geometry.x, mesh.comm))
-    term = SurfaceContact(Surface(problem.V, problem.constrained_dofs), settings.distance,
-                          settings.stiffness * settings.distance)
-    term.info = {"stiffness_rule": f"{info['stiffness_rule']}, times d_hat"}
+    surface = Surface(problem.V, problem.constrained_dofs)
+    kappa = settings.stiffness * settings.distance
     rest = problem.new_vector()
     rest.set(0.0)
-    check_start(term, rest)
-    if spec.self_friction > 0:
-        return [term, SurfaceFriction(term, spec.self_friction, settings.friction_velocity)]
-    return [term]
+    plan = ([(None, spec.self_friction)] if spec.self else []) + [
+        ((k, ob), ob.friction) for k, ob in meshed]
+    terms: list[Any] = []
+    for obstacle, mu in plan:
+        try:
+            term = SurfaceContact(surface, settings.distance, kappa, obstacle)
+        except ValueError as err:  # an unreadable surface file
+            raise ValueError(f"obstacle[{obstacle[0] if obstacle else 0}].file: {err}") from None
+        term.info = {"stiffness_rule": f"{info['stiffness_rule']}, times d_hat"}
+        check_start(term, rest)
+        terms.append(term)
+        if mu > 0:
+            terms.append(SurfaceFriction(term, mu, settings.friction_velocity))
+    return terms

@@ -269,6 +269,81 @@ def _box_builder(size: tuple[float, float, float], resolution: float) -> tuple[A
     return build, "box generator"
 
 
+SURFACE_ANGLE = 40.0
+"""Degrees: a closed surface file's triangles are grouped into patches across edges whose
+dihedral angle is below this (gmsh's ``classifySurfaces``), and the patches remeshed."""
+
+
+def closed_surface(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """The points and triangles of a closed, non-self-intersecting surface file.
+
+    Raises:
+        MeshError: for an unreadable file, an open surface (an edge not shared by exactly two
+            triangles) or one that intersects itself.
+    """
+    from solver.obstacles import read_surface
+
+    try:
+        points, triangles = read_surface(str(path))
+    except ValueError as err:
+        raise MeshError(f"mesh.file: {err}") from None
+    edges = np.sort(triangles[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    open_edges = int(np.sum(counts != 2))
+    if open_edges:
+        raise MeshError(f"mesh.file: the surface {str(path)!r} is not closed ({open_edges} edges "
+                        "not shared by exactly two triangles): it bounds no volume")
+    import ipctk
+
+    faces = np.asfortranarray(triangles)
+    mesh = ipctk.CollisionMesh(np.asfortranarray(points), ipctk.edges(faces), faces)
+    if ipctk.has_intersections(mesh, np.asfortranarray(points)):
+        raise MeshError(f"mesh.file: the surface {str(path)!r} intersects itself")
+    return points, triangles
+
+
+def _surface_builder(path: Path, resolution: float | None,
+                     max_cells: int = MAX_CELLS) -> tuple[Any, str]:
+    """A closed ``.stl``/``.obj`` surface: patches remeshed, the volume tetrahedralised.
+
+    At ``resolution`` (default the triangles' size); volume group ``body``, facet group
+    ``boundary``.
+    """
+    points, triangles = closed_surface(path)
+    x = points[triangles]
+    volume = abs(float(np.einsum("ij,ij->i", x[:, 0], np.cross(x[:, 1], x[:, 2])).sum()) / 6)
+    size = resolution or float(np.sqrt(np.linalg.norm(np.cross(x[:, 1] - x[:, 0],
+                                                                 x[:, 2] - x[:, 0]), axis=1)
+                                       .mean()))
+    estimate = estimated_cells(volume, size)
+    if estimate > max_cells:
+        raise _too_many(str(path), estimate, max_cells)
+
+    def build(gmsh: Any) -> None:
+        import math
+        import tempfile
+
+        import meshio
+
+        with tempfile.TemporaryDirectory(prefix="solver-stl-") as tmp:
+            stl = Path(tmp) / "surface.stl"
+            meshio.write(stl, meshio.Mesh(points, [("triangle", triangles)]), binary=True)
+            gmsh.merge(str(stl))
+        gmsh.model.mesh.classifySurfaces(math.radians(SURFACE_ANGLE), True, True, math.pi)
+        gmsh.model.mesh.createGeometry()
+        surfaces = [tag for _, tag in gmsh.model.getEntities(2)]
+        loop = gmsh.model.geo.addSurfaceLoop(surfaces)
+        gmsh.model.geo.addVolume([loop])
+        gmsh.model.geo.synchronize()
+        gmsh.model.setPhysicalName(2, gmsh.model.addPhysicalGroup(2, surfaces), "boundary")
+        volumes = [tag for _, tag in gmsh.model.getEntities(3)]
+        gmsh.model.setPhysicalName(3, gmsh.model.addPhysicalGroup(3, volumes), "body")
+        gmsh.option.setNumber("Mesh.CharacteristicLengthMax", size)
+        gmsh.model.mesh.generate(3)
+
+    return build, str(path)
+
+
 def is_geo(spec: Any) -> bool:
     """Whether the mesh spec names a ``.geo`` script."""
     return spec.file is not None and Path(spec.file).suffix == ".geo"
@@ -284,6 +359,8 @@ def builder(spec: Any, trust: bool = False, max_cells: int = MAX_CELLS) -> tuple
         if not trust:
             check_geo(Path(spec.file))
         return _geo_builder(Path(spec.file), spec.resolution, max_cells, confined=not trust)
+    if spec.file is not None and Path(spec.file).suffix.lower() in (".stl", ".obj"):
+        return _surface_builder(Path(spec.file), spec.resolution, max_cells)
     if spec.file is not None:
         return _msh_builder(spec.file)
     estimate = estimated_cells(float(np.prod(spec.size)), spec.resolution)

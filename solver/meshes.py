@@ -291,11 +291,14 @@ def check_mesh(parts: dict[str, Any], comm: MPI.Comm = MPI.COMM_WORLD,
     if parts.get("obstacles"):
         from solver.contact_terms import contact_problems
 
-        problems += contact_problems(mesh_data, parts["obstacles"], parts["contact"].groups)
-    if parts.get("self_contact"):
+        analytic = [ob for ob in parts["obstacles"] if ob.shape != "mesh"]
+        if analytic:
+            problems += contact_problems(mesh_data, analytic, parts["contact"].groups)
+    meshed = [(k, ob) for k, ob in enumerate(parts.get("obstacles", ())) if ob.shape == "mesh"]
+    if parts.get("self_contact") or meshed:
         from solver.surface_contact import surface_problems
 
-        problems += surface_problems(mesh_data)
+        problems += surface_problems(mesh_data, bool(parts.get("self_contact")), meshed)
     mesh = mesh_data.mesh
     cells = mesh.topology.index_map(mesh.topology.dim).size_global
     vertices = mesh.topology.index_map(0).size_global

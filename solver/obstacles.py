@@ -1,4 +1,4 @@
-"""Rigid analytic obstacles: planes and spheres that translate (NumPy only).
+"""Rigid obstacles: analytic planes and spheres that translate, meshed surfaces that also turn.
 
 Each obstacle gives the signed distance ``d`` of points to it (positive on the side the body
 stays on), its gradient and curvature, and the largest fraction of a displacement that keeps
@@ -13,7 +13,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["SHAPES", "Obstacle", "Plane", "Sphere", "describe", "make_obstacle", "surface"]
+__all__ = ["SHAPES", "AnyObstacle", "MeshObstacle", "Obstacle", "Plane", "Sphere", "describe",
+           "make_obstacle", "read_surface", "surface"]
 
 
 @dataclass(frozen=True)
@@ -89,33 +90,103 @@ class Sphere:
         return out
 
 
-Obstacle = Plane | Sphere
+@dataclass(frozen=True)
+class MeshObstacle:
+    """A rigid triangulated surface (``.stl``, ``.obj`` or ``.msh``) that translates and turns.
 
-SHAPES = ("plane", "sphere")
+    Its points at time ``t`` are ``R(rate t) (X - center) + center + velocity t``. Its contact
+    is the IPC Toolkit's, between its triangles and the body's (:mod:`solver.surface_contact`).
+    """
+
+    file: str
+    velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    friction: float = 0.0
+    rotation: tuple[tuple[float, float, float], tuple[float, float, float], float] | None = None
+    shape = "mesh"
+
+    def surface(self) -> tuple[np.ndarray, np.ndarray]:
+        """Its points and triangles at rest (:func:`read_surface`)."""
+        return read_surface(self.file)
+
+    def positions(self, X: np.ndarray, t: float) -> np.ndarray:
+        """The points ``X`` of the surface at time ``t``."""
+        from solver import motion
+
+        out = np.asarray(X, dtype=float) + t * np.asarray(self.velocity)
+        if self.rotation is not None:
+            axis, center, rate = self.rotation
+            out = out + motion.rotation_displacement(X, axis, center, rate * t)
+        return out
+
+    @property
+    def moves(self) -> bool:
+        """Whether it moves at all."""
+        return any(self.velocity) or (self.rotation is not None and self.rotation[2] != 0)
+
+
+def read_surface(path: str) -> tuple[np.ndarray, np.ndarray]:
+    """The points and triangles of a surface file, the unused points dropped.
+
+    Raises:
+        ValueError: for a file meshio cannot read, or one without triangles.
+    """
+    import meshio
+
+    try:
+        mesh = meshio.read(path)
+    except Exception as err:  # meshio raises many kinds on garbage
+        raise ValueError(f"cannot read {path!r} as a surface ({type(err).__name__})") from None
+    tris = [np.asarray(c.data) for c in mesh.cells if c.type == "triangle"]
+    if not tris:
+        raise ValueError(f"{path!r} has no triangles")
+    triangles = np.concatenate(tris).astype(np.int64)
+    used, inverse = np.unique(triangles, return_inverse=True)
+    points = np.asarray(mesh.points, dtype=float)[used]
+    if points.shape[1] != 3 or not np.all(np.isfinite(points)):
+        raise ValueError(f"{path!r}: its points must be finite and 3-D")
+    return points, inverse.reshape(-1, 3).astype(np.int32)
+
+
+Obstacle = Plane | Sphere
+"""An analytic obstacle (the points' contact, :mod:`solver.contact`)."""
+
+AnyObstacle = Plane | Sphere | MeshObstacle
+"""What ``[[obstacle]]`` declares."""
+
+SHAPES = ("plane", "sphere", "mesh")
 """The obstacle shapes of ``[[obstacle]] shape`` (the one list)."""
 
 
-def make_obstacle(spec: dict[str, Any]) -> Obstacle:
+def make_obstacle(spec: dict[str, Any]) -> AnyObstacle:
     """The obstacle of a validated ``[[obstacle]]`` table (normal already unit)."""
     velocity = tuple(spec.get("velocity", (0.0, 0.0, 0.0)))
     mu = float(spec.get("friction", 0.0))
     if spec["shape"] == "plane":
         return Plane(tuple(spec["point"]), tuple(spec["normal"]), velocity, mu)  # type: ignore[arg-type]
+    if spec["shape"] == "mesh":
+        rot = spec.get("rotation")
+        rotation = None if rot is None else (tuple(rot["axis"]), tuple(rot["center"]),
+                                             float(rot["rate"]))
+        return MeshObstacle(spec["file"], velocity, mu, rotation)  # type: ignore[arg-type]
     return Sphere(tuple(spec["center"]), float(spec["radius"]), velocity, mu)  # type: ignore[arg-type]
 
 
-def describe(obstacle: Obstacle) -> dict[str, Any]:
+def describe(obstacle: AnyObstacle) -> dict[str, Any]:
     """A JSON-able description of an obstacle (``summary.json``)."""
     out: dict[str, Any] = {"shape": obstacle.shape}
     if isinstance(obstacle, Plane):
         out.update(point=list(obstacle.point), normal=list(obstacle.normal))
+    elif isinstance(obstacle, MeshObstacle):
+        out.update(file=obstacle.file, rotation=None if obstacle.rotation is None else {
+            "axis": list(obstacle.rotation[0]), "center": list(obstacle.rotation[1]),
+            "rate": obstacle.rotation[2]})
     else:
         out.update(center=list(obstacle.center), radius=obstacle.radius)
     out.update(velocity=list(obstacle.velocity), friction=obstacle.friction)
     return out
 
 
-def surface(obstacle: Obstacle, t: float, lo: np.ndarray,
+def surface(obstacle: AnyObstacle, t: float, lo: np.ndarray,
             hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Points and triangles of the obstacle at time ``t`` for drawing (ParaView).
 
@@ -123,6 +194,9 @@ def surface(obstacle: Obstacle, t: float, lo: np.ndarray,
     projection of the box centre ``(lo + hi)/2``; a sphere as a 32 x 16 latitude-longitude
     mesh.
     """
+    if isinstance(obstacle, MeshObstacle):
+        points, triangles = obstacle.surface()
+        return obstacle.positions(points, t), triangles
     if isinstance(obstacle, Plane):
         n = np.asarray(obstacle.normal)
         p = obstacle.origin(t)

@@ -55,6 +55,7 @@ from solver.schema import (
     convert_table,
 )
 from solver.schema import key_table as _key_table
+from solver.trust import resolve_paths
 
 __all__ = ["SCHEMA", "MeshSpec", "Scene", "SceneError", "apply_changes", "key_table", "load_scene",
            "parse_scene", "read_toml", "scene_problems", "with_changes", "with_overrides"]
@@ -184,7 +185,16 @@ SCHEMA: tuple[Section, ...] = (
     )),
     Section("obstacle", (
         Key("shape", "choice", REQUIRED, choices=lambda: SHAPES,
-            help='`"plane"` (`point`, `normal`) or `"sphere"` (`center`, `radius`)'),
+            help='`"plane"` (`point`, `normal`), `"sphere"` (`center`, `radius`) or `"mesh"` '
+            "(`file`)"),
+        Key("file", "path", help="mesh: a `.stl`, `.obj` or `.msh` surface (its triangles), "
+            "relative to the scene"),
+        Key("rotation", "table", keys=(
+            Key("axis", "vector", REQUIRED, NONZERO),
+            Key("center", "vector", REQUIRED, units="m"),
+            Key("rate", "number", REQUIRED, units="rad/s"),
+        ), help="mesh: `{ axis, center, rate }`: it turns by `rate t` about `axis` through "
+            "`center` (and translates by `velocity t`)"),
         Key("point", "vector", units="m", help="plane: a point on it"),
         Key("normal", "vector", check=NONZERO,
             help="plane: towards the side the body stays on (normalised)"),
@@ -264,20 +274,6 @@ def _sections(data: Mapping[str, Any], problems: list[str]) -> dict[str, Any]:
     return values
 
 
-def _resolve_paths(values: dict[str, Any], base: Path, problems: list[str]) -> None:
-    mesh = values.get("mesh", {})
-    if "file" not in mesh:
-        return
-    path = Path(mesh["file"])
-    path = path if path.is_absolute() else base / path
-    if not path.is_file():
-        problems.append(f"mesh.file: no such file {str(path)!r}")
-    elif path.suffix not in (".msh", ".geo"):
-        problems.append(f"mesh.file must be a .msh or .geo file, got {str(path)!r}")
-    # absolute: a scene changed later (--steps, with_changes) is parsed again from its folder
-    mesh["file"] = str(path.absolute())
-
-
 def _canonical(values: dict[str, Any]) -> dict[str, Any]:
     """Fill the defaults that depend on other sections; ``end`` becomes ``steps``."""
     time = values.get("time", {})
@@ -311,7 +307,7 @@ def _validated(data: Mapping[str, Any], base: Path) -> tuple[list[str], dict[str
     """Every problem of ``data`` and its canonical values (valid where no problem names them)."""
     problems: list[str] = []
     values = _sections(data, problems)
-    _resolve_paths(values, base, problems)
+    resolve_paths(values, base, problems)
     for rule in RULES:
         problems += [p for p in rule.check(values)
                      if p not in problems and not _named_already(p, problems)]

@@ -101,8 +101,9 @@ def _mesh_keys(values: dict[str, Any]) -> list[str]:
     problems = []
     if "file" in mesh and "size" in mesh:
         problems.append("mesh.size is for mesh.generator, not mesh.file")
-    if "file" in mesh and "resolution" in mesh and not str(mesh["file"]).endswith(".geo"):
-        problems.append("mesh.resolution is for mesh.generator or a .geo file, not a .msh")
+    if "file" in mesh and "resolution" in mesh and str(mesh["file"]).endswith(".msh"):
+        problems.append("mesh.resolution is for mesh.generator, a .geo or a surface file, "
+                        "not a .msh")
     if mesh and "file" not in mesh and "generator" not in mesh:
         problems.append("[mesh] needs exactly one of mesh.file and mesh.generator")
     return problems
@@ -182,7 +183,9 @@ def _small_dt(values: dict[str, Any]) -> list[str]:
     return []
 
 
-_SHAPE_KEYS = {"plane": ("point", "normal"), "sphere": ("center", "radius")}
+_SHAPE_KEYS = {"plane": ("point", "normal"), "sphere": ("center", "radius"),
+               "mesh": ("file",)}
+_MESH_ONLY = ("rotation",)
 
 
 def _obstacle_keys(values: dict[str, Any]) -> list[str]:
@@ -194,10 +197,24 @@ def _obstacle_keys(values: dict[str, Any]) -> list[str]:
         for key in _SHAPE_KEYS[shape]:
             if key not in ob:
                 problems.append(f'obstacle[{i}].{key} is missing (shape = "{shape}")')
-        for other, keys in _SHAPE_KEYS.items():
+        for other, keys in (*_SHAPE_KEYS.items(), ("mesh", _MESH_ONLY)):
             problems += [f'obstacle[{i}].{key} is for shape = "{other}", not "{shape}"'
                          for key in keys if other != shape and key in ob]
-    return problems
+    return problems + _mesh_obstacles(values)
+
+
+def _mesh_obstacles(values: dict[str, Any]) -> list[str]:
+    meshed = [i for i, ob in enumerate(values.get("obstacle", [])) if ob.get("shape") == "mesh"]
+    disc = values.get("discretization", {})
+    if not meshed:
+        return []
+    if disc.get("method") == "mass-spring":
+        return [f'obstacle[{meshed[0]}] shape = "mesh" is for the FEM; the "mass-spring" model '
+                "meets planes and spheres"]
+    if disc.get("degree", 1) != 1:
+        return [f'obstacle[{meshed[0]}] shape = "mesh" needs P1 (discretization.degree = 1): '
+                f"the body's surface vertices are its dofs; got degree {disc['degree']}"]
+    return []
 
 
 def _contact_use(values: dict[str, Any]) -> list[str]:

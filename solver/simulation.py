@@ -27,6 +27,7 @@ import numpy as np
 from solver import fem, interrupt, meshes
 from solver.checkpoint import Checkpoints, RestartError, comparable, restore_outputs
 from solver.console import ProgressBar, say
+from solver.diagnostics import bounding_box
 from solver.integrators import ImplicitScheme, State, make_integrator
 from solver.mass_spring import MassSpringModel
 from solver.obstacles import surface
@@ -358,16 +359,16 @@ class _Run:
 
     def _write_obstacles(self) -> None:
         """The obstacles at the XDMF output times, for ParaView (``obstacles.pvd``)."""
-        info = self.model.term_summary().get("contact")
-        if info is None:
+        if not self.scene.obstacles:
             return
-        lo, hi = (np.asarray(c) for c in info["body_box"])
+        lo, hi = bounding_box(self.model.diagnostics.X.getArray(readonly=True).reshape(-1, 3),
+                              self.comm)
         every, end = self.scene.output.every, self.scene.time.end
         times = [float(r["t"]) for r in self.rows()
                  if int(r["step"]) % every == 0 or r["t"] >= end * (1 - 1e-12)]
         surfaces = []
         for k, ob in enumerate(self.scene.obstacles):
-            moving = any(ob.velocity)
+            moving = any(ob.velocity) or getattr(ob, "moves", False)
             surfaces += [(t, k, *surface(ob, t, lo, hi)) for t in (times if moving else [0.0])]
         with self.timers.phase("output"):
             on_rank0(self.comm, lambda: write_obstacles(self.out, surfaces))

@@ -23,6 +23,7 @@ appears (PETSc keeps them once allocated).
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from typing import Any
 
 from mpi4py import MPI
@@ -33,12 +34,14 @@ import numpy as np
 from solver import _compat
 from solver.terms import EnergyTerm, Step
 
-__all__ = ["DISTANCE_RANGE", "Surface", "SurfaceContact", "SurfaceFriction", "SurfaceIntersects",
-           "check_start",
-           "surface_problems"]
+__all__ = ["DISTANCE_RANGE", "FORCE_COLUMNS", "Surface", "SurfaceContact", "SurfaceFriction",
+           "SurfaceIntersects", "check_start", "surface_problems"]
 
 DISTANCE_RANGE = 10.0
 """``min_distance`` looks for pairs within this many ``d_hat`` (beyond: ``inf``)."""
+
+FORCE_COLUMNS = ("contact_force_x", "contact_force_y", "contact_force_z")
+"""The obstacles' force on the body (the points' contact reports the same columns)."""
 
 
 class SurfaceIntersects(ValueError):
@@ -111,33 +114,65 @@ def _triangles(mesh: Any, cell_dofs: np.ndarray, facets: np.ndarray) -> np.ndarr
 
 
 class SurfaceContact(EnergyTerm):
-    """The barrier ``B_s`` between the surface's primitives, its CCD filter and its columns.
+    """The barrier ``B_s`` between surface primitives, its CCD filter and its columns.
+
+    Without ``obstacle`` the pairs are the body surface's with itself (``[contact] self``);
+    with a :class:`solver.obstacles.MeshObstacle` they are those between the body surface and
+    the obstacle's triangles (appended to the collision mesh, placed at the step's times;
+    ipctk's patch filter keeps the body's and the obstacle's own pairs out).
 
     Args:
         surface: the gathered surface.
         d_hat: the activation distance (m).
         kappa: ``kappa_s`` (Pa).
+        obstacle: ``(index, obstacle)`` of a mesh obstacle.
     """
 
     limits_steps = True
     can_be_infinite = True
 
-    def __init__(self, surface: Surface, d_hat: float, kappa: float):
+    def __init__(self, surface: Surface, d_hat: float, kappa: float,
+                 obstacle: tuple[int, Any] | None = None):
         import ipctk
 
         self.ipc, self.s, self.d_hat, self.kappa = ipctk, surface, d_hat, kappa
-        faces = np.asfortranarray(surface.faces)
-        self.mesh = ipctk.CollisionMesh(np.asfortranarray(surface.X), ipctk.edges(faces), faces)
+        self.obstacle, self.t, self.t0 = obstacle, 0.0, 0.0
+        X, faces, n_o = surface.X, surface.faces, 0
+        if obstacle is not None:
+            self._P, tris = obstacle[1].surface()
+            n_o = len(self._P)
+            X = np.vstack([X, self._P])
+            faces = np.vstack([faces, tris + len(surface.X)])
+        faces = np.asfortranarray(faces.astype(np.int32))
+        self.mesh = ipctk.CollisionMesh(np.asfortranarray(X), ipctk.edges(faces), faces)
+        if obstacle is not None:
+            patches = np.r_[np.zeros(len(surface.X)), np.ones(n_o)].astype(np.int32)
+            self.mesh.can_collide = ipctk.make_vertex_patches_filter(patches)
+        self.name = "self_contact" if obstacle is None else f"obstacle_{obstacle[0]}_contact"
         self.barrier = ipctk.BarrierPotential(d_hat, kappa, True)
         self.ccd = ipctk.AdditiveCCD()
         self.seconds = 0.0
         self._cache: tuple[bytes, Any] | None = None
-        self._free = surface.free.ravel()
+        self._free = np.r_[surface.free.ravel(), np.zeros(3 * n_o)]
+        self._n = 3 * len(surface.X)
         self.info: dict[str, Any] = {}
 
-    def positions(self, x: Any) -> np.ndarray:
-        """The surface vertices' current positions (Fortran order, as ipctk wants them)."""
-        return np.asfortranarray(self.s.X + self.s.gather(x.getArray(readonly=True)))
+    def begin_step(self, step: Step) -> None:
+        """The obstacle stands at the step's end ``t`` (and at ``t - h`` at its start)."""
+        self.t, self.t0 = step.t, step.t - step.h
+
+    def positions(self, x: Any, t: float | None = None) -> np.ndarray:
+        """The collision mesh's current positions (Fortran order, as ipctk wants them)."""
+        V = self.s.X + self.s.gather(x.getArray(readonly=True))
+        if self.obstacle is not None:
+            V = np.vstack([V, self.obstacle[1].positions(self._P, self.t if t is None else t)])
+        return np.asfortranarray(V)
+
+    def _moved(self, V: np.ndarray, dx: Any) -> np.ndarray:
+        """``V`` with the body's vertices moved by ``dx``."""
+        W = V.copy()
+        W[: len(self.s.X)] += self.s.gather(dx.getArray(readonly=True))
+        return np.asfortranarray(W)
 
     def collisions(self, V: np.ndarray, d_hat: float | None = None) -> Any:
         """The pairs closer than ``d_hat`` at the positions ``V`` (the last set kept)."""
@@ -151,24 +186,27 @@ class SurfaceContact(EnergyTerm):
         return self._cache[1]
 
     def intersecting(self, x: Any) -> bool:
-        """Whether the surface intersects itself at the state ``x``."""
+        """Whether the surfaces intersect at the state ``x``."""
         return bool(self.ipc.has_intersections(self.mesh, self.positions(x)))
 
     def terms(self, x: Any) -> dict[str, float]:
-        """``{"self_contact": B_s(x)}``."""
+        """``{name: B_s(x)}``."""
         t0 = time.perf_counter()
         V = self.positions(x)
         value = float(self.barrier(self.collisions(V), self.mesh, V))
         self.seconds += time.perf_counter() - t0
-        return {"self_contact": value}
+        return {self.name: value}
 
     def add_gradient(self, x: Any, g: Any) -> None:
         """``g += dB_s/dx`` at the owned surface vertices (free components)."""
         t0 = time.perf_counter()
         V = self.positions(x)
-        grad = self.barrier.gradient(self.collisions(V), self.mesh, V)
-        self.s.scatter_add(np.asarray(grad), g.getArray())
+        self.add_rows(np.asarray(self.barrier.gradient(self.collisions(V), self.mesh, V)), g)
         self.seconds += time.perf_counter() - t0
+
+    def add_rows(self, grad: np.ndarray, g: Any) -> None:
+        """Add the body's rows of a collision-mesh gradient to ``g`` (owned, free entries)."""
+        self.s.scatter_add(grad[: self._n], g.getArray())
 
     def add_hessian(self, x: Any, H: Any) -> None:
         """``H += d2B_s/dx2`` (projected to be positive semi-definite), owned rows, assembled."""
@@ -196,39 +234,57 @@ class SurfaceContact(EnergyTerm):
                             self.s.global_dofs[cols[keep]].astype(PETSc.IntType),
                             vals[keep], addv=PETSc.InsertMode.ADD_VALUES)
 
-    def max_step(self, x: Any, dx: Any) -> float:
-        """The largest fraction of ``dx`` whose whole path is intersection-free (CCD)."""
+    def _step(self, V0: np.ndarray, V1: np.ndarray) -> float:
         t0 = time.perf_counter()
-        V0 = self.positions(x)
-        V1 = np.asfortranarray(V0 + self.s.gather(dx.getArray(readonly=True)))
-        alpha = float(self.ipc.compute_collision_free_stepsize(
-            self.mesh, V0, V1, 0.0, None, self.ccd))
+        alpha = float(self.ipc.compute_collision_free_stepsize(self.mesh, V0, V1, 0.0, None,
+                                                               self.ccd))
         self.seconds += time.perf_counter() - t0
         return min(1.0, alpha)
+
+    def max_step(self, x: Any, dx: Any) -> float:
+        """The largest fraction of ``dx`` whose whole path is intersection-free (CCD)."""
+        V0 = self.positions(x)
+        return self._step(V0, self._moved(V0, dx))
 
     def start_fraction(self, u: Any, dx: Any) -> float:
         """:meth:`max_step` from the step's start ``u`` to its first guess ``u + dx``.
 
-        The predictor may carry a surface through another one within one step.
+        The predictor may carry a surface through another one within one step; a moving
+        obstacle goes from its place at the step's start to its place at the end.
         """
-        return self.max_step(u, dx)
+        V0 = self.positions(u, self.t0)
+        V1 = self._moved(self.positions(u), dx)
+        return self._step(V0, V1)
+
+    def force(self, x: Any, grad: np.ndarray | None = None) -> np.ndarray:
+        """The force of the obstacle on the body: ``sum`` of ``dB/dx`` over its vertices."""
+        if grad is None:
+            V = self.positions(x)
+            grad = np.asarray(self.barrier.gradient(self.collisions(V), self.mesh, V))
+        return grad[self._n:].reshape(-1, 3).sum(axis=0)
 
     def columns(self, x: Any) -> dict[str, float]:
-        """The smallest gap between primitives, the active pairs, the barrier energy."""
+        """The smallest gap, the barrier energy; active pairs, or the obstacle's force."""
         V = self.positions(x)
         near = self.collisions(V, DISTANCE_RANGE * self.d_hat)
         gap = float(np.sqrt(near.compute_minimum_distance(self.mesh, V))) if len(near) \
             else float("inf")
-        active = self.collisions(V)
-        return {"min_distance": gap, "contact_energy": self.terms(x)["self_contact"],
-                "self_contacts": float(len(active))}
+        out = {"min_distance": gap, "contact_energy": self.terms(x)[self.name]}
+        if self.obstacle is None:
+            out["self_contacts"] = float(len(self.collisions(V)))
+        else:
+            out.update(zip(FORCE_COLUMNS, map(float, self.force(x)), strict=True))
+        return out
 
     def column_names(self) -> list[str]:
-        """``min_distance``, ``contact_energy``, ``self_contacts``."""
-        return ["min_distance", "contact_energy", "self_contacts"]
+        """``min_distance``, ``contact_energy`` and ``self_contacts`` or the force."""
+        extra = ["self_contacts"] if self.obstacle is None else list(FORCE_COLUMNS)
+        return ["min_distance", "contact_energy", *extra]
 
     def summary(self) -> dict[str, Any] | None:
-        """``{"self_contact": settings}``."""
+        """``{"self_contact": settings}`` (nothing for an obstacle's term)."""
+        if self.obstacle is not None:
+            return None
         return {"self_contact": {**self.info, "distance": self.d_hat, "stiffness": self.kappa,
                                  "surface_vertices": len(self.s.vertices),
                                  "surface_triangles": len(self.s.faces),
@@ -246,7 +302,7 @@ class SurfaceFriction(EnergyTerm):
 
     def __init__(self, contact: SurfaceContact, mu: float, friction_velocity: float):
         self.c, self.mu, self.eps_v = contact, mu, friction_velocity
-        self._start = np.zeros_like(contact.s.X)
+        self._start = np.asfortranarray(contact.mesh.rest_positions)
         self._pairs: Any = None
         self._forces = np.zeros(0)
         self._potential: Any = None
@@ -255,7 +311,7 @@ class SurfaceFriction(EnergyTerm):
         """Lag at the start ``step.u_start``; the smoothing's slip is ``eps_v h``."""
         self._potential = self.c.ipc.FrictionPotential(self.eps_v * step.h)
         if step.u_start is not None:
-            self._start = self.c.positions(step.u_start)
+            self._start = self.c.positions(step.u_start, step.t - step.h)
             self._lag(self._start)
 
     def _lag(self, V: np.ndarray) -> None:
@@ -278,17 +334,28 @@ class SurfaceFriction(EnergyTerm):
         return np.asfortranarray(self.c.positions(x) - self._start)
 
     def terms(self, x: Any) -> dict[str, float]:
-        """``{"self_friction": D(x)}``."""
+        """``{"self_friction": D(x)}`` (``obstacle_<k>_friction`` for an obstacle)."""
+        name = self.c.name.replace("contact", "friction")
         if self._pairs is None or self._pairs.empty():
-            return {"self_friction": 0.0}
-        return {"self_friction": float(self._potential(self._pairs, self.c.mesh,
-                                                         self._slip(x)))}
+            return {name: 0.0}
+        return {name: float(self._potential(self._pairs, self.c.mesh, self._slip(x)))}
 
     def add_gradient(self, x: Any, g: Any) -> None:
         """``g += dD/dx`` at the owned surface vertices."""
         if self._pairs is not None and not self._pairs.empty():
             grad = self._potential.gradient(self._pairs, self.c.mesh, self._slip(x))
-            self.c.s.scatter_add(np.asarray(grad), g.getArray())
+            self.c.add_rows(np.asarray(grad), g)
+
+    def columns(self, x: Any) -> dict[str, float]:
+        """An obstacle's friction force on the body (added to its normal force)."""
+        if self.c.obstacle is None or self._pairs is None or self._pairs.empty():
+            return dict.fromkeys(self.column_names(), 0.0)
+        grad = np.asarray(self._potential.gradient(self._pairs, self.c.mesh, self._slip(x)))
+        return dict(zip(FORCE_COLUMNS, map(float, self.c.force(x, grad)), strict=True))
+
+    def column_names(self) -> list[str]:
+        """The force columns, for an obstacle's friction."""
+        return [] if self.c.obstacle is None else list(FORCE_COLUMNS)
 
     def add_hessian(self, x: Any, H: Any) -> None:
         """``H += d2D/dx2`` (projected to be positive semi-definite), assembled."""
@@ -311,25 +378,40 @@ def check_start(term: SurfaceContact, rest: Any) -> None:
     Raises:
         SurfaceIntersects: naming what is wrong.
     """
+    what = "the mesh's surface intersects itself at the start: its bodies overlap " \
+        "(contact.self needs them apart)"
+    if term.obstacle is not None:
+        what = f"the body intersects obstacle[{term.obstacle[0]}] at the start (its mesh)"
     if term.intersecting(rest):
-        raise SurfaceIntersects("the mesh's surface intersects itself at the start: its bodies "
-                                "overlap (contact.self needs them apart)")
+        raise SurfaceIntersects(what)
     if term.columns(rest)["min_distance"] <= 0.0:
-        raise SurfaceIntersects("bodies of the mesh touch at the start (gap 0): contact.self "
-                                "needs a gap between them")
+        raise SurfaceIntersects(what.replace("intersects", "touches").replace(
+            "touches itself", "touches itself (gap 0)"))
 
 
-def surface_problems(mesh_data: Any) -> list[str]:
-    """The problems of a mesh's surface for ``contact.self`` (for ``validate``)."""
+def surface_problems(mesh_data: Any, self_contact: bool,
+                     obstacles: Sequence[tuple[int, Any]]) -> list[str]:
+    """The problems of a mesh's surface at the start, for ``validate``.
+
+    The surface meeting itself (``contact.self``) or a mesh obstacle ``(index, obstacle)``.
+    """
+    import dolfinx.fem
+
     from solver import _compat
 
     V = _compat.vector_function_space(mesh_data.mesh, "Lagrange", 1)
-    term = SurfaceContact(Surface(V, np.zeros(0, dtype=np.int32)), 1.0, 1.0)
-    import dolfinx.fem
-
+    surface = Surface(V, np.zeros(0, dtype=np.int32))
     rest = _compat.petsc_vec(dolfinx.fem.Function(V)).copy()
-    try:
-        check_start(term, rest)
-    except SurfaceIntersects as err:
-        return [str(err)]
-    return []
+    terms = [SurfaceContact(surface, 1.0, 1.0)] if self_contact else []
+    problems = []
+    for k, ob in obstacles:
+        try:
+            terms.append(SurfaceContact(surface, 1.0, 1.0, (k, ob)))
+        except ValueError as err:
+            problems.append(f"obstacle[{k}].file: {err}")
+    for term in terms:
+        try:
+            check_start(term, rest)
+        except SurfaceIntersects as err:
+            problems.append(str(err))
+    return problems

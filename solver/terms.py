@@ -184,7 +184,8 @@ def solve_lagged(solve: Callable[[], S], terms: Terms, x: Any, refreshes: int,
 
 COMBINED: dict[str, Callable[[float, float], float]] = {
     "min_distance": min,
-    "contact_energy": lambda a, b: a + b,
+    **dict.fromkeys(("contact_energy", "contact_force_x", "contact_force_y", "contact_force_z"),
+                    lambda a, b: a + b),
 }
 """How a ``steps.csv`` column that several terms report is combined."""
 

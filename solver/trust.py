@@ -12,11 +12,19 @@ from __future__ import annotations
 import math
 import re
 from pathlib import Path
+from typing import Any
 
 from solver.errors import MeshError
 from solver.geo_check import check_geo_script
 
-__all__ = ["check_geo", "scene_option_problem"]
+__all__ = ["MESH_SUFFIXES", "SURFACE_SUFFIXES", "check_geo", "resolve_paths",
+           "scene_option_problem"]
+
+MESH_SUFFIXES = (".msh", ".geo", ".stl", ".obj")
+"""The files ``[mesh] file`` reads (a ``.stl`` or ``.obj`` closed surface is tetrahedralised)."""
+
+SURFACE_SUFFIXES = (".stl", ".obj", ".msh")
+"""The surface files of a mesh obstacle."""
 
 OPTIONS_PREFIX = "elasto_"
 """The step solver's options prefix (:data:`solver.presets.DEFAULT_PREFIX`)."""
@@ -114,3 +122,22 @@ def _is_real(value: str) -> bool:
 
 def _is_integer(value: str) -> bool:
     return re.fullmatch(r"[+-]?\d{1,9}", value.strip()) is not None
+
+
+def resolve_paths(values: dict[str, Any], base: Path, problems: list[str]) -> None:
+    """Make the files absolute (a scene changed later is parsed again from its folder)."""
+    tables: list[tuple[str, Any, tuple[str, ...]]] = [("mesh", values.get("mesh", {}),
+                                                       MESH_SUFFIXES)]
+    tables += [(f"obstacle[{i}]", ob, SURFACE_SUFFIXES)
+               for i, ob in enumerate(values.get("obstacle", []))]
+    for where, table, suffixes in tables:
+        if "file" not in table:
+            continue
+        path = Path(table["file"])
+        path = path if path.is_absolute() else base / path
+        if not path.is_file():
+            problems.append(f"{where}.file: no such file {str(path)!r}")
+        elif path.suffix.lower() not in suffixes:
+            problems.append(f"{where}.file must be a {', '.join(suffixes)} file, got "
+                            f"{str(path)!r}")
+        table["file"] = str(path.absolute())

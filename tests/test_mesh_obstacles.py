@@ -1,0 +1,156 @@
+"""Meshed obstacles (``[[obstacle]] shape = "mesh"``) and surfaces brought as ``[mesh] file``.
+
+Closed forms: a block resting on a triangulated plane (the plane carries its weight), a block
+sliding on it (``a = g (sin - mu cos)``), a cube landing on a sphere far smaller than its
+cells (it rests on it instead of passing between the vertices), a ball brought as an ``.stl``
+surface (its volume). Bad surfaces are one line.
+"""
+
+from __future__ import annotations
+
+import math
+
+import meshio
+import numpy as np
+import pytest
+from conftest import ROOT, run_cli, write_scene
+
+from solver.scene import parse_scene
+from solver.simulation import run
+
+RHO, G = 1000.0, 9.81
+MATERIAL = {"model": "neo-hookean", "youngs_modulus": 1e5, "poisson_ratio": 0.3,
+            "density": RHO}
+
+
+def plane_file(folder, n=8):
+    """A 2 x 2 m plane ``z = -0.01`` of ``2 n^2`` triangles under the block."""
+    xs = np.linspace(-1.0, 1.0, n + 1)
+    X, Y = np.meshgrid(xs, xs, indexing="ij")
+    pts = np.c_[X.ravel() + 0.1, Y.ravel() + 0.1, np.full(X.size, -0.01)]
+    tris = []
+    for i in range(n):
+        for j in range(n):
+            a = i * (n + 1) + j
+            tris += [[a, a + n + 1, a + n + 2], [a, a + n + 2, a + 1]]
+    path = folder / "plane.stl"
+    meshio.write(path, meshio.Mesh(pts, [("triangle", np.array(tris))]))
+    return path
+
+
+def sphere_file(folder, radius, center, h, name):
+    import gmsh
+
+    gmsh.initialize()
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        gmsh.model.occ.addSphere(*center, radius)
+        gmsh.model.occ.synchronize()
+        gmsh.option.setNumber("Mesh.CharacteristicLengthMax", h)
+        gmsh.model.mesh.generate(2)
+        gmsh.write(str(folder / name))
+    finally:
+        gmsh.finalize()
+    return folder / name
+
+
+def on_rank0(comm, make):
+    if comm.rank == 0:
+        make()
+    comm.barrier()
+
+
+def block(obstacle, gravity=(0.0, 0.0, -G), steps=30, **extra):
+    return {"mesh": {"generator": "box", "size": [0.2, 0.2, 0.2], "resolution": 0.1},
+            "material": MATERIAL,
+            "time": {"integrator": "implicit-euler", "dt": 0.02, "steps": steps},
+            "gravity": {"acceleration": list(gravity)},
+            "obstacle": [obstacle], "contact": {"distance": 1e-3},
+            "output": {"xdmf": False}, **extra}
+
+
+def test_a_block_rests_on_a_meshed_plane_with_its_weight(shared_tmp, comm):
+    on_rank0(comm, lambda: plane_file(shared_tmp))
+    scene = block({"shape": "mesh", "file": str(shared_tmp / "plane.stl")},
+                  damping={"mass": 5.0})
+    result = run(parse_scene(scene, ROOT), shared_tmp / "out")
+    assert result.status == "ok"
+    last = result.rows[-1]
+    assert last["contact_force_z"] == pytest.approx(RHO * 0.008 * G, rel=1e-4)
+    assert all(r["min_distance"] > 0 for r in result.rows)
+    assert (shared_tmp / "out" / "obstacles.pvd").is_file()
+
+
+@pytest.mark.parametrize("mu", [0.2])
+def test_a_block_slides_down_a_meshed_incline_at_g_sin_minus_mu_cos(shared_tmp, comm, mu):
+    """Gravity tilted by 30 degrees against the plane's normal; the block's probe slides."""
+    theta = math.pi / 6
+    on_rank0(comm, lambda: plane_file(shared_tmp))
+    g = [G * math.sin(theta), 0.0, -G * math.cos(theta)]
+    scene = block({"shape": "mesh", "file": str(shared_tmp / "plane.stl"), "friction": mu},
+                  gravity=g, steps=25)
+    scene["material"] = {**MATERIAL, "youngs_modulus": 1e7}
+    scene["output"] = {"xdmf": False, "probes": {"top": [0.1, 0.1, 0.2]}}
+    rows = run(parse_scene(scene, ROOT), shared_tmp / "out").rows
+    t = np.array([r["t"] for r in rows])
+    v = np.diff([r["top_ux"] for r in rows]) / np.diff(t)
+    a = np.polyfit(t[11:], v[10:], 1)[0]
+    assert a == pytest.approx(G * (math.sin(theta) - mu * math.cos(theta)), rel=1e-2)
+
+
+def test_a_cube_lands_on_a_sphere_smaller_than_its_cells(shared_tmp, comm):
+    """A point-based contact would let the 1 cm sphere pass between the cube's vertices."""
+    on_rank0(comm, lambda: sphere_file(shared_tmp, 0.01, (0.1, 0.1, -0.02), 0.004,
+                                       "small.stl"))
+    scene = block({"shape": "mesh", "file": str(shared_tmp / "small.stl")}, steps=10)
+    result = run(parse_scene(scene, ROOT), shared_tmp / "out")
+    assert result.status == "ok"
+    assert all(r["min_distance"] > 0 for r in result.rows)
+    assert result.rows[-1]["contact_force_z"] > 0, "the sphere holds the cube up"
+    assert result.rows[-1]["com_z"] > 0.1 - 0.02, "it did not pass through"
+
+
+@pytest.mark.serial
+def test_a_ball_brought_as_a_surface_has_its_volume(tmp_path):
+    sphere_file(tmp_path, 0.05, (0.0, 0.0, 0.0), 0.006, "ball.stl")
+    data = {"mesh": {"file": "ball.stl", "resolution": 0.01}, "material": MATERIAL,
+            "time": {"dt": 0.01, "steps": 1}, "initial": {"velocity": [1.0, 0.0, 0.0]},
+            "output": {"xdmf": False}}
+    path = write_scene(tmp_path / "s.toml", data)
+    proc = run_cli("run", str(path), "--out", str(tmp_path / "o"))
+    assert proc.returncode == 0, proc.stderr
+    from solver.output import parse_steps
+
+    volume = parse_steps(tmp_path / "o" / "steps.csv")[0]["momentum_x"] / RHO
+    assert volume == pytest.approx(4 / 3 * math.pi * 0.05**3, rel=0.02)
+
+
+@pytest.mark.serial
+def test_bad_surfaces_are_one_line(tmp_path):
+    ball = sphere_file(tmp_path, 0.05, (0.0, 0.0, 0.0), 0.02, "ball.stl")
+    m = meshio.read(ball)
+    meshio.write(tmp_path / "open.stl", meshio.Mesh(m.points, [("triangle", m.cells[0].data[1:])]))
+    other = sphere_file(tmp_path, 0.05, (0.03, 0.0, 0.0), 0.02, "other.stl")
+    o = meshio.read(other)
+    meshio.write(tmp_path / "twice.stl", meshio.Mesh(
+        np.vstack([m.points, o.points]),
+        [("triangle", np.vstack([m.cells[0].data, o.cells[0].data + len(m.points)]))]))
+    (tmp_path / "garbage.stl").write_bytes(b"\x00\x01 not a surface" * 20)
+    cases = {
+        ("mesh", "open.stl"): "is not closed",
+        ("mesh", "twice.stl"): "intersects itself",
+        ("mesh", "garbage.stl"): "garbage.stl",
+        ("obstacle", "missing.stl"): "obstacle[0].file: no such file",
+        ("obstacle", "garbage.stl"): "obstacle[0].file: ",
+    }
+    for (where, name), message in cases.items():
+        if where == "mesh":
+            data = {"mesh": {"file": name, "resolution": 0.02}, "material": MATERIAL,
+                    "time": {"dt": 0.01, "steps": 1}}
+        else:
+            data = block({"shape": "mesh", "file": name}, steps=1)
+        path = write_scene(tmp_path / "s.toml", data)
+        proc = run_cli("run", str(path), "--out", str(tmp_path / f"o_{name}"))
+        assert proc.returncode == 2, (name, proc.stderr)
+        assert proc.stderr.startswith("error: ") and proc.stderr.count("\n") == 1, proc.stderr
+        assert message in proc.stderr, (name, proc.stderr)
