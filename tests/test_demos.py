@@ -67,8 +67,18 @@ def contact(out, stdout):
     assert (out / "drop" / "obstacles.pvd").is_file()
 
 
+def collision(out, stdout):
+    drift, p0 = (float(v) for v in re.search(
+        r"momentum drift (\S+) kg m/s \(\|p_0\| = (\S+)\)", stdout).groups())
+    assert drift < 1e-9 * p0, stdout
+    assert float(re.search(r"smallest gap (\S+) m", stdout).group(1)) > 0
+    left, right, e = (float(v) for v in re.search(
+        r"left (\S+) m/s, right (\S+) m/s, restitution (\S+)", stdout).groups())
+    assert left < 0 and 0 < e < 1, stdout
+
+
 GOLDEN = {"cantilever.py": cantilever, "mass_spring.py": mass_spring,
-          "manufactured.py": manufactured, "contact.py": contact}
+          "manufactured.py": manufactured, "contact.py": contact, "collision.py": collision}
 
 
 @pytest.mark.serial

@@ -1,0 +1,93 @@
+# ---
+# jupyter:
+#   jupytext:
+#     text_representation:
+#       extension: .py
+#       format_name: light
+#       format_version: '1.5'
+# ---
+
+# # Two bodies of different materials colliding
+#
+# This demo illustrates how to:
+#
+# - put several bodies in one mesh and give each its own material and initial motion
+#   (`[[body]]`: a volume group of the mesh, with `youngs_modulus`, `density`, `velocity`);
+# - let the mesh's surface touch itself (`[contact] self = true`): the IPC Toolkit's barrier
+#   between the surface triangles, edges and vertices of the two balls, and its continuous
+#   collision detection, so that no state along any step intersects;
+# - check the collision against two laws: total momentum is conserved (no external force),
+#   and the balls never intersect (`min_distance` stays positive in every row of `steps.csv`).
+#
+# Run it with `mpirun -n 2 python demos/collision.py --out out/collision`; render it with
+# `python -m solver render out/collision --frames`.
+#
+# ## Contact between the primitives of a surface
+#
+# The surface $S$ of the mesh is its boundary triangles. For every pair $k$ of primitives
+# (a point and a triangle, or two edges) that share no vertex and are closer than
+# $\hat d$, the barrier adds
+#
+# $$
+# B_s(u) = \kappa_s \sum_k w_k\, \frac{b(d_k^2)}{\hat d^{\,3}}, \qquad
+# b(y) = -(y - \hat d^2)^2 \ln(y / \hat d^2),
+# $$
+#
+# with $w_k$ the pair's area weight and $\kappa_s = \kappa \hat d$ a pressure (the softest
+# body's $E$ by default). The step filter takes, along every Newton direction and from the
+# step's start to its first guess, the largest fraction whose whole path is free of
+# intersections.
+
+# +
+import argparse
+from pathlib import Path
+
+from mpi4py import MPI
+
+import numpy as np
+
+from solver.scene import load_scene
+from solver.simulation import run
+
+parser = argparse.ArgumentParser(description="Two balls of different materials colliding.")
+parser.add_argument("--out", default="out/collision", help="output folder")
+args = parser.parse_args()
+comm = MPI.COMM_WORLD
+scene = load_scene(Path(__file__).parent / "scenes" / "collision.toml")
+# -
+
+# ## The run
+#
+# The left ball (soft, $E = 0.1$ MPa) and the right one (ten times stiffer, twice as dense)
+# approach at 1 m/s each, touch after about 10 ms, and part.
+
+# +
+result = run(scene, Path(args.out))
+rows = result.rows
+p = np.array([[row[f"momentum_{c}"] for c in "xyz"] for row in rows])
+gaps = [row["min_distance"] for row in rows]
+pairs = [row["self_contacts"] for row in rows]
+newton = [row["newton_its"] for row in rows[1:]]
+# -
+
+# ## Momentum, gaps and the rebound
+#
+# With no external force $\sum M v$ is constant. Both balls bounce back, the lighter left one
+# faster; the restitution $e = (v_R - v_L)/(2 v_0)$ is below 1: implicit Euler's numerical
+# damping and the balls' vibrations take part of the energy.
+
+# +
+t = np.array([row["t"] for row in rows])
+v_left = np.gradient([row["left_ux"] for row in rows], t)
+v_right = np.gradient([row["right_ux"] for row in rows], t)
+if comm.rank == 0:
+    s = result.summary["self_contact"]
+    print(f"collision: {result.status}, {s['surface_vertices']} surface vertices, "
+          f"kappa_s = {s['stiffness']:.3g} Pa, d_hat = {s['distance']:g} m")
+    print(f"momentum drift {np.abs(p - p[0]).max():.2e} kg m/s (|p_0| = "
+          f"{np.linalg.norm(p[0]):.4f}), smallest gap {min(gaps):.3e} m, "
+          f"at most {max(pairs):.0f} active pairs")
+    print(f"centre velocities after: left {v_left[-1]:+.3f} m/s, right {v_right[-1]:+.3f} m/s, "
+          f"restitution {(v_right[-1] - v_left[-1]) / 2.0:.3f}")
+    print(f"Newton per step: median {np.median(newton):g}, max {max(newton)}")
+# -
