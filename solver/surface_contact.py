@@ -220,19 +220,31 @@ class SurfaceContact(EnergyTerm):
         self.seconds += time.perf_counter() - t0
 
     def insert(self, hess: Any, H: Any) -> None:
-        """Add the owned, free rows and free columns of ``hess`` to ``H`` (global indices)."""
-        H.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, False)
-        H.setOption(PETSc.Mat.Option.NEW_NONZERO_LOCATION_ERR, False)
-        pos = self.s.owned[0]
-        rows = (3 * pos[:, None] + np.arange(3)).ravel()
-        for r in rows[self._free[rows] > 0]:
-            lo, hi = hess.indptr[r], hess.indptr[r + 1]
-            cols, vals = hess.indices[lo:hi], hess.data[lo:hi]
-            keep = (self._free[cols] > 0) & (vals != 0.0)
-            if keep.any():
-                H.setValues([int(self.s.global_dofs[r])],
-                            self.s.global_dofs[cols[keep]].astype(PETSc.IntType),
-                            vals[keep], addv=PETSc.InsertMode.ADD_VALUES)
+        """Add the owned, free rows and free columns of ``hess`` to ``H``.
+
+        The entries go into a matrix of their own (one CSR build) that is added to ``H``:
+        inserting them into ``H`` one by one, where they are new nonzeros, makes PETSc
+        reallocate ``H`` for each (seconds at 1e4 surface vertices); the addition merges the
+        two patterns once.
+        """
+        import scipy.sparse
+
+        rows = (3 * self.s.owned[0][:, None] + np.arange(3)).ravel()
+        rows = rows[self._free[rows] > 0]
+        sub = hess[rows].tocoo()
+        keep = (self._free[sub.col] > 0) & (sub.data != 0.0)
+        start, end = H.getOwnershipRange()
+        n = H.getSize()[1]
+        local = scipy.sparse.csr_matrix(
+            (sub.data[keep], (self.s.global_dofs[rows[sub.row[keep]]] - start,
+                              self.s.global_dofs[sub.col[keep]])), shape=(end - start, n))
+        local.sort_indices()
+        C = PETSc.Mat().createAIJ(size=H.getSizes(), comm=H.getComm(), csr=(
+            local.indptr.astype(PETSc.IntType), local.indices.astype(PETSc.IntType),
+            local.data))
+        C.assemble()
+        H.axpy(1.0, C, structure=PETSc.Mat.Structure.DIFFERENT_NONZERO_PATTERN)
+        C.destroy()
 
     def _step(self, V0: np.ndarray, V1: np.ndarray) -> float:
         t0 = time.perf_counter()
