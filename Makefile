@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.solver-installed
 NP ?= 2
 
-.PHONY: setup demo test docs lint keys output-cost contact stress compare solvers bench scaling studies time-convergence \
+.PHONY: setup demo test docs lint keys output-cost contact surface stress compare solvers bench scaling studies time-convergence \
 	space-convergence verification speed-vs-error pictures test-debian13 clean
 
 setup: $(STAMP)
@@ -43,6 +43,11 @@ keys: $(STAMP)
 contact: $(STAMP)
 	mpirun -n $(NP) $(PY) studies/contact.py --out out/contact
 	$(PY) studies/friction.py --out out/friction
+
+## make surface: the cost of the mesh's contact with itself at 1e3 to 1e5 surface vertices
+## (studies/surface_contact.py): docs/contact.md
+surface: $(STAMP)
+	$(PY) studies/surface_contact.py --out out/surface
 
 ## make stress: the stress suite table (studies/stress.py) in out/stress/stress.csv
 stress: $(STAMP)

@@ -37,7 +37,7 @@ from solver.terms import EnergyTerm, Step
 __all__ = ["DISTANCE_RANGE", "FORCE_COLUMNS", "Surface", "SurfaceContact", "SurfaceFriction",
            "SurfaceIntersects", "check_start", "surface_problems"]
 
-DISTANCE_RANGE = 10.0
+DISTANCE_RANGE = 2.0
 """``min_distance`` looks for pairs within this many ``d_hat`` (beyond: ``inf``)."""
 
 FORCE_COLUMNS = ("contact_force_x", "contact_force_y", "contact_force_z")
@@ -414,11 +414,12 @@ def surface_problems(mesh_data: Any, self_contact: bool,
     V = _compat.vector_function_space(mesh_data.mesh, "Lagrange", 1)
     surface = Surface(V, np.zeros(0, dtype=np.int32))
     rest = _compat.petsc_vec(dolfinx.fem.Function(V)).copy()
-    terms = [SurfaceContact(surface, 1.0, 1.0)] if self_contact else []
+    tiny = 1e-9 * float(np.linalg.norm(np.ptp(surface.X, axis=0)))  # touching pairs only
+    terms = [SurfaceContact(surface, tiny, 1.0)] if self_contact else []
     problems = []
     for k, ob in obstacles:
         try:
-            terms.append(SurfaceContact(surface, 1.0, 1.0, (k, ob)))
+            terms.append(SurfaceContact(surface, tiny, 1.0, (k, ob)))
         except ValueError as err:
             problems.append(f"obstacle[{k}].file: {err}")
     for term in terms:

@@ -74,11 +74,19 @@ def collision(out, stdout):
     assert float(re.search(r"smallest gap (\S+) m", stdout).group(1)) > 0
     left, right, e = (float(v) for v in re.search(
         r"left (\S+) m/s, right (\S+) m/s, restitution (\S+)", stdout).groups())
-    assert left < 0 and 0 < e < 1, stdout
+    assert left < 0 and left < right and 0 < e < 1, stdout
+
+
+def twist(out, stdout):
+    assert "twist: ok" in stdout and "self-contact at t =" in stdout, stdout
+    assert float(re.search(r"smallest gap (\S+) m", stdout).group(1)) > 0
+    halfway = float(re.search(r"xmax: (\S+) N m halfway", stdout).group(1))
+    assert halfway > 0, "the torque resists the twist"
 
 
 GOLDEN = {"cantilever.py": cantilever, "mass_spring.py": mass_spring,
-          "manufactured.py": manufactured, "contact.py": contact, "collision.py": collision}
+          "manufactured.py": manufactured, "contact.py": contact, "collision.py": collision,
+          "twist.py": twist}
 
 
 @pytest.mark.serial
