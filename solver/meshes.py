@@ -303,4 +303,22 @@ def check_mesh(parts: dict[str, Any], comm: MPI.Comm = MPI.COMM_WORLD,
     cells = mesh.topology.index_map(mesh.topology.dim).size_global
     vertices = mesh.topology.index_map(0).size_global
     groups = ", ".join(sorted(mesh_data.groups))
-    return problems, f"{cells} cells, {vertices} vertices, groups: {groups}"
+    notes = "".join(f"; note: {n}" for n in _sphere_notes(mesh_data, parts.get("obstacles", ())))
+    return problems, f"{cells} cells, {vertices} vertices, groups: {groups}{notes}"
+
+
+def _sphere_notes(mesh_data: MeshData, obstacles: Any) -> list[str]:
+    """Spheres smaller than the boundary's cells: they can pass between the contact points."""
+    spheres = [(k, ob) for k, ob in enumerate(obstacles) if ob.shape == "sphere"]
+    if not spheres:
+        return []
+    from solver import _compat
+    from solver.surface_contact import Surface
+
+    surface = Surface(_compat.vector_function_space(mesh_data.mesh, "Lagrange", 1),
+                      np.zeros(0, dtype=np.int32))
+    x = surface.X[surface.faces]
+    edge = float(np.linalg.norm(x - np.roll(x, 1, axis=1), axis=2).mean())
+    return [f"obstacle[{k}] (a sphere of radius {ob.radius:g} m) is smaller than the mesh's "
+            f"boundary edges (about {edge:.3g} m): it can pass between the contact points; "
+            'use shape = "mesh" for it' for k, ob in spheres if 2 * ob.radius < edge]

@@ -154,3 +154,14 @@ def test_bad_surfaces_are_one_line(tmp_path):
         assert proc.returncode == 2, (name, proc.stderr)
         assert proc.stderr.startswith("error: ") and proc.stderr.count("\n") == 1, proc.stderr
         assert message in proc.stderr, (name, proc.stderr)
+
+
+@pytest.mark.serial
+def test_validate_says_which_spheres_are_too_small_for_point_contact(tmp_path):
+    small = block({"shape": "sphere", "center": [0.1, 0.1, -0.03], "radius": 0.01}, steps=1)
+    large = block({"shape": "sphere", "center": [0.1, 0.1, -0.31], "radius": 0.3}, steps=1)
+    for data, noted in ((small, True), (large, False)):
+        path = write_scene(tmp_path / "s.toml", data)
+        proc = run_cli("validate", str(path))
+        assert proc.returncode == 0, proc.stderr
+        assert ("can pass between the contact points" in proc.stdout) == noted, proc.stdout
