@@ -138,20 +138,16 @@ class MassSpringModel:
         n = len(points)
         self.X, self.n, self.springs = points, n, springs
         self.energy = SpringEnergy(springs, n)
-        self.mass = mass
-        self.m3 = np.repeat(mass, 3)
+        self.mass, self.m3 = mass, np.repeat(mass, 3)
         self.force = np.zeros((n, 3))
         self.constraints: list[tuple[Any, np.ndarray, np.ndarray, np.ndarray]] = []
-        self.fixed = np.zeros(3 * n, dtype=bool)
-        self.free = np.arange(3 * n)
+        self.fixed, self.free = np.zeros(3 * n, dtype=bool), np.arange(3 * n)
         self.constrained_dofs = np.zeros(0, dtype=np.int32)
         self.damping: SpringDamping | None = None
         self.reactions = Reactions.none()
-        self.bodies: list[tuple[np.ndarray, Any]] = []  # the FEM's [[body]] (refused here)
-        self.h = self.t = 0.0
-        self.rtol = 1e-9
-        self.lagging = (0, 0.0)
-        """Refreshes of lagged terms per step and their tolerance (``[contact]``)."""
+        self.bodies: list[tuple[np.ndarray, Any]] = []  # [[body]]: the FEM's only
+        self.h, self.t, self.rtol = 0.0, 0.0, 1e-9
+        self.lagging = (0, 0.0)  # refreshes of lagged terms per step, their tolerance
         self._v = np.zeros(3 * n)
         self.probes: list[tuple[np.ndarray, np.ndarray]] = []
         self.contact: contact.ContactPoints | None = None
@@ -267,12 +263,7 @@ class MassSpringModel:
         return not self.parts.can_be_infinite or bool(np.isfinite(self.objective(x.array)))
 
     def safe_start(self, u: PETSc.Vec, x: PETSc.Vec) -> None:
-        """``x = u + a (x - u)`` with the terms' :meth:`solver.terms.Terms.start_fraction`."""
-        dx = x.array - u.array
-        a = self.parts.start_fraction(u.array, dx)
-        if a < 1.0:
-            x.array[:] = u.array + a * dx
-            self.apply_dirichlet(x)
+        """Any first guess: no spring-model term limits it (surface contact is the FEM's)."""
 
     def repair(self, x: PETSc.Vec) -> None:
         """Move ``x`` to where every term is defined (contact points out of obstacles)."""
