@@ -110,18 +110,25 @@ class FemModel:
             return True
         return math.isfinite(self.problem.objective(None, x))
 
-    def safe_start(self, u: PETSc.Vec, x: PETSc.Vec) -> None:
-        """``x = u + a (x - u)`` with the terms' :meth:`solver.terms.Terms.start_fraction`."""
+    def safe_start(self, u: PETSc.Vec, x: PETSc.Vec) -> bool:
+        """``x = u + a (x - u)`` with the terms' :meth:`solver.terms.Terms.start_fraction`.
+
+        Returns ``False`` where even that path is not free (a moving obstacle crosses the
+        body within the step whatever the body does).
+        """
         if not self.problem.limits_steps:
-            return
+            return True
         dx = x.copy()
         dx.axpy(-1.0, u)
         a = self.problem.parts.start_fraction(u, dx)
-        dx.destroy()
         if a < 1.0:
             x.axpby(1.0 - a, a, u)
             x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
             self.apply_dirichlet(x)
+            dx.waxpy(-1.0, u, x)
+            a = self.problem.parts.start_fraction(u, dx)
+        dx.destroy()
+        return a >= 1.0
 
     def repair(self, x: PETSc.Vec) -> None:
         """Move ``x`` to where every term is defined (contact points out of obstacles)."""

@@ -262,8 +262,9 @@ class MassSpringModel:
         """Springs are defined everywhere; a term (contact) may not be."""
         return not self.parts.can_be_infinite or bool(np.isfinite(self.objective(x.array)))
 
-    def safe_start(self, u: PETSc.Vec, x: PETSc.Vec) -> None:
+    def safe_start(self, u: PETSc.Vec, x: PETSc.Vec) -> bool:
         """Any first guess: no spring-model term limits it (surface contact is the FEM's)."""
+        return True
 
     def repair(self, x: PETSc.Vec) -> None:
         """Move ``x`` to where every term is defined (contact points out of obstacles)."""

@@ -161,8 +161,12 @@ class Model(Protocol):
         """False where ``g(x)`` is undefined (a term is infinite there)."""
         ...
 
-    def safe_start(self, u: PETSc.Vec, x: PETSc.Vec) -> None:
-        """Pull the first guess ``x`` back towards ``u`` as far as the terms' paths need."""
+    def safe_start(self, u: PETSc.Vec, x: PETSc.Vec) -> bool:
+        """Pull the first guess ``x`` back towards ``u`` as far as the terms' paths need.
+
+        ``False`` if no such guess is safe (a moving obstacle crosses the body within the
+        step): the step must be shorter.
+        """
         ...
 
     def repair(self, x: PETSc.Vec) -> None:
@@ -250,7 +254,8 @@ class Stepper:
                          (rate, self._base))
         self._y.copy(x)
         model.apply_dirichlet(x)
-        model.safe_start(state.u, x)
+        if not model.safe_start(state.u, x):
+            return Outcome("diverged:OBSTACLE_PATH")  # a moving obstacle's path: cut back
         if not model.finite_energy(x):
             # the predictor is where a term is undefined (ln J of inverted elements, points
             # inside obstacles): start from u_n, repaired by the terms (moved-in obstacles)

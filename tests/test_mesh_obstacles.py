@@ -165,3 +165,30 @@ def test_validate_says_which_spheres_are_too_small_for_point_contact(tmp_path):
         proc = run_cli("validate", str(path))
         assert proc.returncode == 0, proc.stderr
         assert ("can pass between the contact points" in proc.stdout) == noted, proc.stdout
+
+
+def test_a_rising_meshed_plane_pushes_a_block_at_rest_without_passing_it(shared_tmp, comm):
+    """The obstacle moves 1 cm per step towards a body at rest 1 cm away.
+
+    The path from each step's start is checked: where no first guess of the body is safe the
+    step is cut back, so the plane never tunnels through the block.
+    """
+    on_rank0(comm, lambda: plane_file(shared_tmp))
+    scene = block({"shape": "mesh", "file": str(shared_tmp / "plane.stl"),
+                   "velocity": [0.0, 0.0, 0.5]}, gravity=(0.0, 0.0, 0.0), steps=10)
+    rows = run(parse_scene(scene, ROOT), shared_tmp / "out").rows
+    assert all(r["min_distance"] > 0 for r in rows)
+    # the plane rose 10 cm; the block was pushed above it (its bottom 0.1 m below its centre)
+    assert rows[-1]["com_z"] > 0.1 + 0.1 - 0.01 - 0.005
+    assert rows[-1]["contact_force_z"] >= 0
+
+
+def test_a_meshed_obstacle_turns_about_its_axis():
+    from solver.obstacles import MeshObstacle
+
+    ob = MeshObstacle("unused.stl", velocity=(0.0, 0.0, 1.0),
+                      rotation=((0.0, 0.0, 1.0), (1.0, 0.0, 0.0), math.pi / 2))
+    X = np.array([[2.0, 0.0, 0.0], [1.0, 0.0, 3.0]])
+    # a quarter turn about the z axis through (1, 0, 0) after 1 s, and 1 m up
+    assert np.allclose(ob.positions(X, 1.0), [[1.0, 1.0, 1.0], [1.0, 0.0, 4.0]])
+    assert ob.moves

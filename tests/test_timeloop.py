@@ -68,7 +68,7 @@ class FreeParticle:
         pass
 
     def safe_start(self, u, x):
-        pass
+        return True
 
     def solve(self, x):
         self.y.copy(x)
