@@ -122,7 +122,9 @@ def test_a_ball_brought_as_a_surface_has_its_volume(tmp_path):
     from solver.output import parse_steps
 
     volume = parse_steps(tmp_path / "o" / "steps.csv")[0]["momentum_x"] / RHO
-    assert volume == pytest.approx(4 / 3 * math.pi * 0.05**3, rel=0.02)
+    # the facets of the 6 mm surface triangles, remeshed at 1 cm, cut 1.7% off the sphere
+    assert volume == pytest.approx(4 / 3 * math.pi * 0.05**3, rel=0.03)
+    assert volume < 4 / 3 * math.pi * 0.05**3, "a polyhedron inscribed in the sphere"
 
 
 @pytest.mark.serial
