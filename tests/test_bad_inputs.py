@@ -189,7 +189,7 @@ SCENE_CASES = {
     "msh with resolution": ({**beam_scene(), "mesh": {"file": str(ROOT / "meshes" /
                                                                   "cantilever_h0.05.msh"),
                                                       "resolution": 0.1}},
-                            "mesh.resolution is for mesh.generator or a .geo"),
+                            "mesh.resolution is for mesh.generator, a .geo or a surface file, not a .msh"),
     # PETSc options a scene may not set
     "monitor": (changed(solver__options={"snes_monitor": "ascii:/tmp/x"}),
                 "solver.options.snes_monitor is not allowed"),
@@ -312,7 +312,7 @@ def test_an_unreadable_scene_file_is_one_line(text, needle, tmp_path, capsys):
     ("no groups", "no volume physical group"), ("hexahedra", "only 4-node tetrahedra"),
     ("geo syscall", "the .geo command 'SystemCall' is refused"),
     ("geo merge outside", "is not a file in the .geo's folder"),
-    ("wrong suffix", "must be a .msh or .geo file"),
+    ("wrong suffix", "must be a .msh, .geo, .stl, .obj file"),
     ("claims 1e12 nodes", "declares 1000000000000 nodes"),
 ])
 def test_a_bad_mesh_is_one_line(kind, needle, tmp_path, capsys):
@@ -336,7 +336,7 @@ def test_a_bad_mesh_is_one_line(kind, needle, tmp_path, capsys):
         mesh.write_text("$MeshFormat\n4.1 0 8\n$EndMeshFormat\n$Nodes\n1 1000000000000 1 "
                         "1000000000000\n")
     elif kind == "wrong suffix":
-        mesh = tmp_path / "m.stl"
+        mesh = tmp_path / "m.vtk"
         mesh.write_text("solid x\n")
     data = beam_scene(mesh={"file": mesh.name})
     if kind == "missing":
