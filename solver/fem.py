@@ -125,10 +125,10 @@ class FemModel:
             x.axpby(1.0 - a, a, u)
             x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
             self.apply_dirichlet(x)
-            dx.waxpy(-1.0, u, x)
-            a = self.problem.parts.start_fraction(u, dx)
+        dx.set(0.0)  # the body at rest: do the obstacles' own paths cross it?
+        free = self.problem.parts.start_fraction(u, dx) >= 1.0
         dx.destroy()
-        return a >= 1.0
+        return free
 
     def repair(self, x: PETSc.Vec) -> None:
         """Move ``x`` to where every term is defined (contact points out of obstacles)."""

@@ -223,6 +223,9 @@ class Spring1D:
     def repair(self, x):
         pass
 
+    def safe_start(self, u, x):
+        return True
+
     def solve(self, x):
         from types import SimpleNamespace
 
