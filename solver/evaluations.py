@@ -54,7 +54,12 @@ class Evaluations:
         return wrapper
 
     def _hessian(self, snes: Any, x: PETSc.Vec, J: PETSc.Mat, P: PETSc.Mat) -> None:
+        before = _nonzeros(J)
         self.problem.jacobian(snes, x, J, P)
+        if _nonzeros(J) != before and snes is not None:
+            # a term added entries beyond the pattern (surface contact pairs): the factors of
+            # the old pattern must go (PETSc 3.22 kept them and MUMPS failed in its solve)
+            snes.getKSP().getPC().reset()
         if self.on_jacobian is not None:
             self.on_jacobian()
 
@@ -73,3 +78,8 @@ class Evaluations:
         """Whether ``g(x)`` is finite (an evaluation of its own, not cached)."""
         self.stats.evaluations["objective"] += 1
         return math.isfinite(self.problem.objective(None, x))
+
+
+def _nonzeros(J: PETSc.Mat) -> float:
+    """The nonzeros of ``J``, over every rank."""
+    return float(J.getInfo(PETSc.Mat.InfoType.GLOBAL_SUM)["nz_allocated"])

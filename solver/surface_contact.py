@@ -413,7 +413,8 @@ def surface_problems(mesh_data: Any, self_contact: bool,
 
     V = _compat.vector_function_space(mesh_data.mesh, "Lagrange", 1)
     surface = Surface(V, np.zeros(0, dtype=np.int32))
-    rest = _compat.petsc_vec(dolfinx.fem.Function(V)).copy()
+    u = dolfinx.fem.Function(V)  # alive while its Vec is read (0.9: the Vec views it)
+    rest = _compat.petsc_vec(u).copy()
     tiny = 1e-9 * float(np.linalg.norm(np.ptp(surface.X, axis=0)))  # touching pairs only
     terms = [SurfaceContact(surface, tiny, 1.0)] if self_contact else []
     problems = []

@@ -19,6 +19,8 @@ from conftest import ROOT
 sys.path.insert(0, str(ROOT / "scripts"))
 from check_links import broken_links
 
+for _module in ("sphinx", "myst_parser", "furo"):  # the set-up installs them (not Debian 13's leg)
+    pytest.importorskip(_module)
 CHROMIUM = shutil.which("chromium")
 if CHROMIUM is None and os.environ.get("SOLVER_REQUIRE_BROWSER") == "1":
     raise RuntimeError("SOLVER_REQUIRE_BROWSER=1 but chromium is not installed")
