@@ -268,7 +268,7 @@ def build(scene: Any, comm: MPI.Comm, implicit: bool, petsc_options: dict[str, s
     meshed = [(k, ob) for k, ob in enumerate(scene.obstacles) if ob.shape == "mesh"]
     if scene.contact.self or meshed:
         softest = min([m.youngs_modulus, *(b.material.youngs_modulus for b in scene.bodies)])
-        for term in surface_terms(scene.contact, softest, problem, meshed):
+        for term in surface_terms(scene.contact, softest, problem, meshed, mesh_data):
             problem.add_term(term)
     if scene.damping is not None:
         problem.add_term(RayleighDamping(problem, scene.damping.mass, scene.damping.stiffness))
@@ -371,7 +371,7 @@ def _facet_centroid(mesh_data: meshes.MeshData, name: str) -> np.ndarray:
 
 
 def surface_terms(spec: Any, youngs_modulus: float, problem: Problem,
-                  meshed: Any = ()) -> list[Any]:
+                  meshed: Any = (), mesh_data: meshes.MeshData | None = None) -> list[Any]:
     """The terms of the mesh's surface touching itself and the mesh obstacles.
 
     :mod:`solver.surface_contact`: ``[contact] self`` and each ``(index, obstacle)`` of
@@ -382,12 +382,20 @@ def surface_terms(spec: Any, youngs_modulus: float, problem: Problem,
     Raises:
         SurfaceIntersects: if a surface intersects or touches another at the start.
     """
-    from solver.surface_contact import Surface, SurfaceContact, SurfaceFriction, check_start
+    from solver.surface_contact import (
+        Surface,
+        SurfaceContact,
+        SurfaceFriction,
+        check_start,
+        volume_names,
+    )
 
     mesh = problem.V.mesh
     settings, info = contact.settings_for(spec, youngs_modulus, (),
                                           bounding_box(mesh.geometry.x, mesh.comm))
-    surface = Surface(problem.V, problem.constrained_dofs)
+    tags = None if mesh_data is None else mesh_data.cell_tags
+    names = {} if mesh_data is None else volume_names(mesh_data)
+    surface = Surface(problem.V, problem.constrained_dofs, tags)
     kappa = settings.stiffness * settings.distance
     rest = problem.new_vector()
     rest.set(0.0)
@@ -400,7 +408,7 @@ def surface_terms(spec: Any, youngs_modulus: float, problem: Problem,
         except ValueError as err:  # an unreadable surface file
             raise ValueError(f"obstacle[{obstacle[0] if obstacle else 0}].file: {err}") from None
         term.info = {"stiffness_rule": f"{info['stiffness_rule']}, times d_hat"}
-        check_start(term, rest)
+        check_start(term, rest, names)
         terms.append(term)
         if mu > 0:
             terms.append(SurfaceFriction(term, mu, settings.friction_velocity))

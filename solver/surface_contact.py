@@ -35,7 +35,7 @@ from solver import _compat
 from solver.terms import EnergyTerm, Step
 
 __all__ = ["DISTANCE_RANGE", "FORCE_COLUMNS", "Surface", "SurfaceContact", "SurfaceFriction",
-           "SurfaceIntersects", "check_start", "surface_problems"]
+           "SurfaceIntersects", "check_start", "surface_problems", "volume_names"]
 
 DISTANCE_RANGE = 2.0
 """``min_distance`` looks for pairs within this many ``d_hat`` (beyond: ``inf``)."""
@@ -58,7 +58,7 @@ class Surface:
         owned: ``(positions in the surface, local blocks)`` of the vertices this rank owns.
     """
 
-    def __init__(self, V: Any, constrained_dofs: np.ndarray):
+    def __init__(self, V: Any, constrained_dofs: np.ndarray, cell_tags: Any = None):
         import dolfinx.mesh
 
         mesh, self.comm = V.mesh, V.mesh.comm
@@ -67,11 +67,17 @@ class Surface:
             mesh.topology.create_connectivity(a, b)
         facets = dolfinx.mesh.exterior_facet_indices(mesh.topology)
         facets = facets[facets < mesh.topology.index_map(tdim - 1).size_local]
-        local = _triangles(mesh, _compat.cell_dofs(V), facets)
+        local, cells = _triangles(mesh, _compat.cell_dofs(V), facets)
         imap = V.dofmap.index_map
         glob = np.asarray(imap.local_to_global(local.ravel().astype(np.int32)),
                           dtype=np.int64).reshape(-1, 3)
         every = np.concatenate(self.comm.allgather(glob))
+        labels = np.full(mesh.topology.index_map(tdim).size_local
+                         + mesh.topology.index_map(tdim).num_ghosts, -1)
+        if cell_tags is not None:
+            labels[cell_tags.indices] = cell_tags.values
+        self.face_labels = np.concatenate(self.comm.allgather(labels[cells]))
+        """The cell tag (volume group) of each triangle's cell (-1: none)."""
         self.vertices = np.unique(every)  # global blocks
         self.faces = np.searchsorted(self.vertices, every).astype(np.int32)
         start, end = imap.local_range
@@ -99,18 +105,20 @@ class Surface:
         local.reshape(-1, 3)[blocks] += (values.reshape(-1, 3) * self.free)[pos]
 
 
-def _triangles(mesh: Any, cell_dofs: np.ndarray, facets: np.ndarray) -> np.ndarray:
-    """The vertex dofs (local blocks) of each facet, through a cell of it."""
+def _triangles(mesh: Any, cell_dofs: np.ndarray,
+               facets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The vertex dofs (local blocks) of each facet, through its cell; and that cell."""
     tdim = mesh.topology.dim
     f2c = mesh.topology.connectivity(tdim - 1, tdim)
     f2v = mesh.topology.connectivity(tdim - 1, 0)
     c2v = mesh.topology.connectivity(tdim, 0)
     out = np.zeros((len(facets), 3), dtype=np.int64)
+    cells = np.zeros(len(facets), dtype=np.int64)
     for k, f in enumerate(facets):
-        c = f2c.links(f)[0]
+        c = cells[k] = f2c.links(f)[0]
         where = {v: i for i, v in enumerate(c2v.links(c))}
         out[k] = [cell_dofs[c][where[v]] for v in f2v.links(f)]
-    return out
+    return out, cells
 
 
 class SurfaceContact(EnergyTerm):
@@ -384,8 +392,10 @@ def _every(pairs: Any) -> list[Any]:
             *pairs.fv_collisions]
 
 
-def check_start(term: SurfaceContact, rest: Any) -> None:
+def check_start(term: SurfaceContact, rest: Any, names: dict[int, str] | None = None) -> None:
     """Refuse a surface that intersects or touches itself at the state ``rest``.
+
+    ``names``: the volume groups by cell tag, to say which bodies overlap.
 
     Raises:
         SurfaceIntersects: naming what is wrong.
@@ -395,6 +405,8 @@ def check_start(term: SurfaceContact, rest: Any) -> None:
     if term.obstacle is not None:
         what = f"the body intersects obstacle[{term.obstacle[0]}] at the start (its mesh)"
     if term.intersecting(rest):
+        if term.obstacle is None:
+            what += _which(term, term.positions(rest), names or {})
         raise SurfaceIntersects(what)
     if term.columns(rest)["min_distance"] <= 0.0:
         raise SurfaceIntersects(what.replace("intersects", "touches").replace(
@@ -412,7 +424,8 @@ def surface_problems(mesh_data: Any, self_contact: bool,
     from solver import _compat
 
     V = _compat.vector_function_space(mesh_data.mesh, "Lagrange", 1)
-    surface = Surface(V, np.zeros(0, dtype=np.int32))
+    surface = Surface(V, np.zeros(0, dtype=np.int32), mesh_data.cell_tags)
+    names = volume_names(mesh_data)
     u = dolfinx.fem.Function(V)  # alive while its Vec is read (0.9: the Vec views it)
     rest = _compat.petsc_vec(u).copy()
     tiny = 1e-9 * float(np.linalg.norm(np.ptp(surface.X, axis=0)))  # touching pairs only
@@ -425,7 +438,30 @@ def surface_problems(mesh_data: Any, self_contact: bool,
             problems.append(f"obstacle[{k}].file: {err}")
     for term in terms:
         try:
-            check_start(term, rest)
+            check_start(term, rest, names)
         except SurfaceIntersects as err:
             problems.append(str(err))
     return problems
+
+
+def _which(term: SurfaceContact, V: np.ndarray, names: dict[int, str]) -> str:
+    """``": a and b"``: the bodies (volume groups) whose surfaces intersect, if they are known."""
+    ipc, labels, faces = term.ipc, term.s.face_labels, term.s.faces
+    tags = sorted(set(labels.tolist()) - {-1})
+    pairs = []
+    for i, a in enumerate(tags):
+        for b in tags[i:]:
+            sub = faces[(labels == a) | (labels == b)]
+            used, inverse = np.unique(sub, return_inverse=True)
+            F = np.asfortranarray(inverse.reshape(-1, 3).astype(np.int32))
+            W = np.asfortranarray(V[used])
+            if ipc.has_intersections(ipc.CollisionMesh(W, ipc.edges(F), F), W):
+                pairs.append(names.get(a, str(a)) if a == b else
+                             f"{names.get(a, str(a))} and {names.get(b, str(b))}")
+    return f": {'; '.join(pairs)}" if pairs else ""
+
+
+def volume_names(mesh_data: Any) -> dict[int, str]:
+    """The volume groups of a mesh by their cell tag."""
+    dim = mesh_data.mesh.topology.dim
+    return {tag: name for name, (d, tag) in mesh_data.groups.items() if d == dim}

@@ -111,9 +111,14 @@ def test_a_cube_lands_on_a_sphere_smaller_than_its_cells(shared_tmp, comm):
 
 
 @pytest.mark.serial
-def test_a_ball_brought_as_a_surface_has_its_volume(tmp_path):
-    sphere_file(tmp_path, 0.05, (0.0, 0.0, 0.0), 0.006, "ball.stl")
-    data = {"mesh": {"file": "ball.stl", "resolution": 0.01}, "material": MATERIAL,
+@pytest.mark.parametrize("suffix", [".stl", ".obj"])
+def test_a_ball_brought_as_a_surface_has_its_volume(tmp_path, suffix):
+    ball = sphere_file(tmp_path, 0.05, (0.0, 0.0, 0.0), 0.006, "ball.stl")
+    if suffix == ".obj":
+        m = meshio.read(ball)
+        meshio.write(tmp_path / "ball.obj", meshio.Mesh(m.points, [("triangle",
+                                                                    m.cells[0].data)]))
+    data = {"mesh": {"file": f"ball{suffix}", "resolution": 0.01}, "material": MATERIAL,
             "time": {"dt": 0.01, "steps": 1}, "initial": {"velocity": [1.0, 0.0, 0.0]},
             "output": {"xdmf": False}}
     path = write_scene(tmp_path / "s.toml", data)

@@ -117,6 +117,7 @@ def test_overlapping_bodies_are_one_line(tmp_path):
     proc = run_cli("run", str(path), "--out", str(tmp_path / "o"))
     assert proc.returncode == 2, proc.stderr
     assert proc.stderr.startswith(message) and proc.stderr.count("\n") == 1, proc.stderr
+    assert proc.stderr.rstrip().endswith(": a and b"), "it names the two bodies"
 
 
 
