@@ -282,7 +282,8 @@ def build(scene: Any, comm: MPI.Comm, implicit: bool, petsc_options: dict[str, s
                      contact=None if contact_term is None else contact_term.points,
                      lagging=(scene.contact.friction_iterations,
                               scene.contact.friction_tolerance),
-                     reactions=reaction_forces(problem, mesh_data, scene.dirichlet))
+                     reactions=compiled(lambda: reaction_forces(problem, mesh_data,
+                                                                scene.dirichlet)))
     model.bodies = [(_owned_nodes(problem.V, body.cells), spec)
                     for body, spec in zip(bodies, scene.bodies, strict=True)]
     return model

@@ -157,10 +157,10 @@ def test_a_killed_first_compile_does_not_poison_the_cache(tmp_path):
     assert "Traceback" not in again.stderr
 
 
-def _p2_beam(tmp_path):
-    """A P2 beam of some seconds per step (about 2.7 s on 2 ranks here)."""
+def _p2_beam(tmp_path, resolution=0.02):
+    """A P2 beam of some seconds per step (about 2.7 s on 2 ranks here at 0.02 m)."""
     data = beam_scene(time={"integrator": "implicit-euler", "dt": 1 / 60, "steps": 50})
-    data["mesh"]["resolution"] = 0.02
+    data["mesh"]["resolution"] = resolution
     data["discretization"] = {"degree": 2}
     data["solver"] = {"preset": "newton-lu"}  # every step factorises: no fast later steps
     return write_scene(tmp_path / "p2.toml", data)
@@ -176,7 +176,9 @@ def test_a_signal_in_a_long_step_ends_it_at_the_next_newton_iteration(ranks, tmp
     the signal, and a step that went on longer left it saying ``running``.
     """
     out = tmp_path / "o"
-    proc = start(_p2_beam(tmp_path), out, np_=ranks)
+    # under mpirun the Newton iterations must be shorter than the time Open MPI leaves the
+    # ranks after it forwards the signal (1 s in Open MPI 4, 0.5 s in Open MPI 5, Debian 13)
+    proc = start(_p2_beam(tmp_path, 0.02 if ranks == 1 else 0.03), out, np_=ranks)
     wait_for_rows(out, 2, proc)  # step 1 done: step 2 has begun
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=120)
