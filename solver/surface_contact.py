@@ -143,6 +143,7 @@ class SurfaceContact(EnergyTerm):
                  obstacle: tuple[int, Any] | None = None):
         import ipctk
 
+        ipctk.set_num_threads(1)  # one thread per rank: the same pairs in the same order
         self.ipc, self.s, self.d_hat, self.kappa = ipctk, surface, d_hat, kappa
         self.obstacle, self.t, self.t0 = obstacle, 0.0, 0.0
         X, faces, n_o = surface.X, surface.faces, 0
@@ -195,7 +196,8 @@ class SurfaceContact(EnergyTerm):
 
     def intersecting(self, x: Any) -> bool:
         """Whether the surfaces intersect at the state ``x``."""
-        return bool(self.ipc.has_intersections(self.mesh, self.positions(x)))
+        hit = bool(self.ipc.has_intersections(self.mesh, self.positions(x)))
+        return bool(self.s.comm.bcast(hit, root=0))
 
     def terms(self, x: Any) -> dict[str, float]:
         """``{name: B_s(x)}``."""
@@ -203,7 +205,7 @@ class SurfaceContact(EnergyTerm):
         V = self.positions(x)
         value = float(self.barrier(self.collisions(V), self.mesh, V))
         self.seconds += time.perf_counter() - t0
-        return {self.name: value}
+        return {self.name: self.s.comm.bcast(value, root=0)}  # every rank decides alike
 
     def add_gradient(self, x: Any, g: Any) -> None:
         """``g += dB_s/dx`` at the owned surface vertices (free components)."""
@@ -259,7 +261,7 @@ class SurfaceContact(EnergyTerm):
         alpha = float(self.ipc.compute_collision_free_stepsize(self.mesh, V0, V1, 0.0, None,
                                                                self.ccd))
         self.seconds += time.perf_counter() - t0
-        return min(1.0, alpha)
+        return min(1.0, float(self.s.comm.allreduce(alpha, op=MPI.MIN)))
 
     def max_step(self, x: Any, dx: Any) -> float:
         """The largest fraction of ``dx`` whose whole path is intersection-free (CCD)."""
@@ -294,7 +296,7 @@ class SurfaceContact(EnergyTerm):
             out["self_contacts"] = float(len(self.collisions(V)))
         else:
             out.update(zip(FORCE_COLUMNS, map(float, self.force(x)), strict=True))
-        return out
+        return self.s.comm.bcast(out, root=0)
 
     def column_names(self) -> list[str]:
         """``min_distance``, ``contact_energy`` and ``self_contacts`` or the force."""
@@ -345,10 +347,11 @@ class SurfaceFriction(EnergyTerm):
         """Normal forces and tangents at ``x``; the largest change relative to the largest."""
         before = self._forces
         self._lag(self.c.positions(x))
-        if len(before) != len(self._forces):
-            return 1.0
-        scale = float(np.abs(self._forces).max(initial=0.0))
-        return float(np.abs(self._forces - before).max(initial=0.0)) / scale if scale else 0.0
+        change = 1.0
+        if len(before) == len(self._forces):
+            scale = float(np.abs(self._forces).max(initial=0.0))
+            change = float(np.abs(self._forces - before).max(initial=0.0)) / scale if scale else 0.0
+        return float(self.c.s.comm.bcast(change, root=0))
 
     def _slip(self, x: Any) -> np.ndarray:
         return np.asfortranarray(self.c.positions(x) - self._start)
@@ -358,7 +361,8 @@ class SurfaceFriction(EnergyTerm):
         name = self.c.name.replace("contact", "friction")
         if self._pairs is None or self._pairs.empty():
             return {name: 0.0}
-        return {name: float(self._potential(self._pairs, self.c.mesh, self._slip(x)))}
+        value = float(self._potential(self._pairs, self.c.mesh, self._slip(x)))
+        return {name: self.c.s.comm.bcast(value, root=0)}
 
     def add_gradient(self, x: Any, g: Any) -> None:
         """``g += dD/dx`` at the owned surface vertices."""
