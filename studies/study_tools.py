@@ -239,21 +239,29 @@ def run_benchmark(out: Path, resolution: float, preset: str, ranks: int = 2, ste
         SystemExit: when the benchmark fails (with the end of its standard error).
     """
     import json
-    import os
-    import subprocess
     import sys
 
-    cmd = [sys.executable, str(ROOT / "studies" / "benchmark.py"), "--out", str(out),
-           "--resolution", str(resolution), "--steps", str(steps), "--preset", preset,
-           "--degree", str(degree), *extra]
-    if ranks > 1:
-        cmd = ["mpirun", "-n", str(ranks), *cmd]
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
-    if proc.returncode != 0:
-        raise SystemExit(f"benchmark failed ({' '.join(cmd)}):\n{proc.stderr[-2000:]}")
+    run_on_ranks([sys.executable, str(ROOT / "studies" / "benchmark.py"), "--out", str(out),
+                  "--resolution", str(resolution), "--steps", str(steps), "--preset", preset,
+                  "--degree", str(degree), *extra], ranks, "benchmark")
     record: dict[str, Any] = json.loads((Path(out) / "benchmark.json").read_text())
     return record
+
+
+def run_on_ranks(cmd: Sequence[str], ranks: int, what: str) -> None:
+    """Run ``cmd`` (under ``mpirun -n ranks`` if ``ranks > 1``) with the project importable.
+
+    Raises:
+        SystemExit: when it fails (with the end of its standard error).
+    """
+    import os
+    import subprocess
+
+    full = ["mpirun", "-n", str(ranks), *cmd] if ranks > 1 else list(cmd)
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.run(full, capture_output=True, text=True, env=env, check=False)
+    if proc.returncode != 0:
+        raise SystemExit(f"{what} failed ({' '.join(full)}):\n{proc.stderr[-2000:]}")
 
 
 def replace_doc_block(name: str, text: str, docs: Path | None = None) -> Path:

@@ -14,12 +14,10 @@ table, writes it as CSV and replaces the block ``surface`` of ``docs/contact.md`
 
 import argparse
 import json
-import os
-import subprocess
 import sys
 from pathlib import Path
 
-from study_tools import ROOT, markdown_table, publish, write_csv
+from study_tools import ROOT, markdown_table, publish, run_on_ranks, write_csv
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--out", default="out/surface", help="output folder")
@@ -61,14 +59,8 @@ def one(h: float, ranks: int) -> dict:
     scene = OUT / f"plates_{h:g}.toml"
     scene.write_text(SCENE.format(geo=ROOT / "meshes" / "two_plates.geo", h=h,
                                   steps=args.steps))
-    cmd = [sys.executable, "-m", "solver", "run", str(scene), "--out", str(folder),
-           "--overwrite", "--quiet"]
-    if ranks > 1:
-        cmd = ["mpirun", "-n", str(ranks), *cmd]
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
-    if proc.returncode != 0:
-        raise SystemExit(f"failed: {' '.join(cmd)}\n{proc.stderr[-2000:]}")
+    run_on_ranks([sys.executable, "-m", "solver", "run", str(scene), "--out", str(folder),
+                  "--overwrite", "--quiet"], ranks, "surface contact run")
     s = json.loads((folder / "summary.json").read_text())
     w = s["wall_s"]
     stepping = w["total"] - w["mesh"] - w["compile"]
