@@ -47,8 +47,8 @@ from mpi4py import MPI
 import numpy as np
 
 from solver import fem, meshes
-from solver.console import format_summary
-from solver.integrators import ImplicitEuler
+from solver.io.console import format_summary
+from solver.physics.integrators import ImplicitEuler
 from solver.scene import load_scene, with_changes
 from solver.simulation import run
 from solver.timeloop import Stepper

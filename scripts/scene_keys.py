@@ -2,7 +2,7 @@
 
 The key table (``docs/scenes.md``) comes from the schema (``solver.scene.key_table``), the
 material table (``docs/getting-started.md``) from the materials' own declarations
-(``solver.materials.material_table``).
+(``solver.physics.materials.material_table``).
 
 Usage: ``python scripts/scene_keys.py`` (``make keys``). ``tests/test_scene.py`` fails when the
 pages' tables differ from the code.
@@ -10,7 +10,7 @@ pages' tables differ from the code.
 
 from pathlib import Path
 
-from solver.materials import material_table
+from solver.physics.materials import material_table
 from solver.scene import key_table
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"

@@ -9,7 +9,7 @@ on g). The public surface is small:
 * :func:`solver.simulation.run` runs it and writes ``summary.json``, ``steps.csv`` and XDMF;
 * :func:`solver.fem.build` and :class:`solver.timeloop.Stepper` build and step a model by
   hand (loads no scene can declare, studies);
-* :mod:`solver.materials` holds the strain-energy densities ``psi(F)``.
+* :mod:`solver.physics.materials` holds the strain-energy densities ``psi(F)``.
 """
 
 import logging

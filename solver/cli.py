@@ -5,7 +5,7 @@
   reporting every problem at once;
 * ``info``: versions of dolfinx, PETSc, MPI, and the PETSc external packages available;
 * ``plot DIR``: energy and probe histories of ``DIR/steps.csv`` to ``DIR/steps.png``.
-* ``render DIR``: PNG pictures of the fields, drawn by ParaView (:mod:`solver.render`).
+* ``render DIR``: PNG pictures of the fields, drawn by ParaView (:mod:`solver.io.render`).
 
 Runs the same under ``mpirun -n K``. Bad input gives exit code 2 and one line
 ``error: <message>`` printed by rank 0 (every rank reaches the same decision, so none hangs);
@@ -30,7 +30,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from solver import interrupt
-from solver.presets import DEFAULT_PREFIX, PRESET_NAMES, parse_petsc_args
+from solver.nonlinear.presets import DEFAULT_PREFIX, PRESET_NAMES, parse_petsc_args
 
 __all__ = ["EXTERNAL_PACKAGES", "SOLVER_OPTION_STARTS", "main", "split_petsc_options"]
 
@@ -148,11 +148,11 @@ def _max_cells(ns: argparse.Namespace) -> int:
 
 
 def _run(ns: argparse.Namespace, extra: list[str], comm: MPI.Comm) -> int:
-    from solver.console import format_summary, say
+    from solver.io.console import format_summary, say
+    from solver.io.output import OutputError
     from solver.meshes import MeshError
-    from solver.output import OutputError
-    from solver.overrides import parse_sets
     from solver.scene import SceneError, load_scene, with_changes, with_overrides
+    from solver.scene.overrides import parse_sets
     from solver.simulation import RestartError, RunOptions, run
 
     try:
@@ -206,7 +206,7 @@ def _info(ns: argparse.Namespace, comm: MPI.Comm) -> int:
     import petsc4py
 
     from solver import _compat
-    from solver.output import versions
+    from solver.io.output import versions
 
     report = {
         **versions(comm),
@@ -238,8 +238,8 @@ def _validate(ns: argparse.Namespace, comm: MPI.Comm) -> int:
     from pathlib import Path
 
     from solver.meshes import check_mesh
-    from solver.overrides import parse_sets
     from solver.scene import SceneError, apply_changes, read_toml, scene_problems
+    from solver.scene.overrides import parse_sets
 
     path = Path(ns.scene)
     try:
@@ -265,7 +265,7 @@ def _validate(ns: argparse.Namespace, comm: MPI.Comm) -> int:
 def _plot(ns: argparse.Namespace, comm: MPI.Comm) -> int:
     from pathlib import Path
 
-    from solver.plot import plot_steps
+    from solver.io.plot import plot_steps
 
     steps = Path(ns.dir) / "steps.csv"
     if not steps.is_file():
@@ -284,7 +284,7 @@ def _plot(ns: argparse.Namespace, comm: MPI.Comm) -> int:
 def _render(ns: argparse.Namespace, comm: MPI.Comm) -> int:
     from pathlib import Path
 
-    from solver.render import RenderError, RenderRequest, render
+    from solver.io.render import RenderError, RenderRequest, render
 
     if not all(16 <= n <= 8192 for n in ns.size):
         return _error(comm, f"--size must be two numbers of pixels in [16, 8192], got {ns.size}")

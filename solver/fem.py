@@ -21,16 +21,18 @@ import dolfinx.fem
 import numpy as np
 import ufl
 
-from solver import _compat, contact, contact_terms, meshes
-from solver.auto import StepSolver, make_solver
-from solver.cell_fields import CELL_FIELDS, CellFields
-from solver.damping import RayleighDamping
-from solver.diagnostics import Diagnostics, all_finite, bounding_box
-from solver.fem_terms import assemble_scalar
-from solver.fields import FieldWriter, Probes
-from solver.integrators import State
-from solver.problem import Body, Loads, Problem
-from solver.reactions import (
+from solver import _compat, meshes
+from solver.contact import dof_terms as contact_terms
+from solver.contact import rigid as contact
+from solver.io.cell_fields import CELL_FIELDS, CellFields
+from solver.io.fields import FieldWriter, Probes
+from solver.nonlinear.auto import StepSolver, make_solver
+from solver.nonlinear.solve_result import SolveResult
+from solver.physics.damping import RayleighDamping
+from solver.physics.diagnostics import Diagnostics, all_finite, bounding_box
+from solver.physics.fem_terms import assemble_scalar
+from solver.physics.integrators import State
+from solver.physics.reactions import (
     ReactionGroup,
     Reactions,
     components,
@@ -38,8 +40,8 @@ from solver.reactions import (
     group_names,
     rotation_centre,
 )
-from solver.solve_result import SolveResult
-from solver.terms import solve_lagged
+from solver.physics.terms import solve_lagged
+from solver.problem import Body, Loads, Problem
 
 __all__ = ["FemModel", "build", "compiled", "reaction_forces", "surface_terms"]
 
@@ -53,7 +55,7 @@ class FemModel:
         probes: the probe points (``None``: none).
         contact: the contact points (for the summary's time), if the scene has obstacles.
         lagging: refreshes of lagged terms per step and their tolerance
-            (:func:`solver.terms.solve_lagged`).
+            (:func:`solver.physics.terms.solve_lagged`).
         reactions: the reaction columns of the Dirichlet groups (``None``: none).
     """
 
@@ -111,7 +113,7 @@ class FemModel:
         return math.isfinite(self.problem.objective(None, x))
 
     def safe_start(self, u: PETSc.Vec, x: PETSc.Vec) -> bool:
-        """``x = u + a (x - u)`` with the terms' :meth:`solver.terms.Terms.start_fraction`.
+        """``x = u + a (x - u)`` with the terms' :meth:`solver.physics.terms.Terms.start_fraction`.
 
         Returns ``False`` where even that path is not free (a moving obstacle crosses the
         body within the step whatever the body does).
@@ -329,7 +331,7 @@ def _contact(spec: Any, youngs_modulus: float, obstacles: Any, mesh_data: meshes
 
 def reaction_forces(problem: Problem, mesh_data: meshes.MeshData,
                     specs: Any) -> Reactions:
-    """The reaction columns of the Dirichlet groups of ``specs`` (:mod:`solver.reactions`)."""
+    """The reaction columns of the Dirichlet groups of ``specs`` (:mod:`.reactions`)."""
     names = group_names(specs)
     if not names:
         return Reactions.none()
@@ -375,15 +377,15 @@ def surface_terms(spec: Any, youngs_modulus: float, problem: Problem,
                   meshed: Any = (), mesh_data: meshes.MeshData | None = None) -> list[Any]:
     """The terms of the mesh's surface touching itself and the mesh obstacles.
 
-    :mod:`solver.surface_contact`: ``[contact] self`` and each ``(index, obstacle)`` of
+    :mod:`solver.contact.surface`: ``[contact] self`` and each ``(index, obstacle)`` of
     ``meshed`` give a barrier, with friction where ``self_friction`` or the obstacle's
     ``friction`` is positive. ``d_hat`` and ``kappa`` follow the obstacles' rule
-    (:func:`solver.contact.settings_for`); the surface barrier's stiffness is ``kappa d_hat``.
+    (:func:`solver.contact.rigid.settings_for`); the surface barrier's stiffness is ``kappa d_hat``.
 
     Raises:
         SurfaceIntersects: if a surface intersects or touches another at the start.
     """
-    from solver.surface_contact import (
+    from solver.contact.surface import (
         Surface,
         SurfaceContact,
         SurfaceFriction,

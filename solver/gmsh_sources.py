@@ -18,7 +18,7 @@ import numpy as np
 
 from solver import interrupt
 from solver.errors import MeshError
-from solver.trust import check_geo
+from solver.trust.policy import check_geo
 
 __all__ = ["BOX_FACES", "MAX_CELLS", "MeshError", "RawMesh", "builder", "check_model",
            "describe_groups", "estimated_cells", "gmsh_session", "is_geo", "node_grid",
@@ -142,7 +142,7 @@ _GEO_TO_MSH = """
 import sys
 from pathlib import Path
 import gmsh
-from solver.confine import confine
+from solver.trust.confine import confine
 geo, msh, h, max_cells = sys.argv[1], sys.argv[2], float(sys.argv[3]), float(sys.argv[4])
 parent, cpu_s, memory = int(sys.argv[5]), int(sys.argv[6]), int(sys.argv[7])
 confine(Path(msh).parent, parent, cpu_s, memory, landlock=sys.argv[8] == "1")
@@ -175,7 +175,7 @@ except Exception as err:
 finally:
     gmsh.finalize()
 """
-"""Meshes a ``.geo`` in a process of its own, confined by :func:`solver.confine.confine`
+"""Meshes a ``.geo`` in a process of its own, confined by :func:`solver.trust.confine.confine`
 (no programs, writes only in its temporary folder, killed with its parent, CPU and memory
 limits): gmsh's script parser keeps its error state for the life of a process (gmsh 4.8:
 after one syntax error every later script fails), and a script stays apart from the
@@ -281,7 +281,7 @@ def closed_surface(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
         MeshError: for an unreadable file, an open surface (an edge not shared by exactly two
             triangles) or one that intersects itself.
     """
-    from solver.obstacles import read_surface
+    from solver.contact.obstacles import read_surface
 
     try:
         points, triangles = read_surface(str(path))

@@ -46,7 +46,7 @@ def install() -> None:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, _handler)
     # PETSc's handler turns SIGPIPE (a reader gone: --log | head) into MPI_Abort; ignored,
-    # a closed stdout is an error Python reports (solver.console.say stops printing)
+    # a closed stdout is an error Python reports (solver.io.console.say stops printing)
     signal.signal(signal.SIGPIPE, signal.SIG_IGN)
     _installed[:] = [True]
 

@@ -18,8 +18,8 @@ vertex of each loaded triangle).
 
 The model satisfies the time loop's :class:`solver.timeloop.Model` protocol, so it runs
 through the same loop as the FEM (integrators, cutbacks, checkpoints, output); the implicit
-schemes minimise the same incremental potential with :func:`solver.linesearch.newton` (Newton
-with the energy line search, the seed's Algorithm 2): the exact Hessian's direction where it
+schemes minimise the same incremental potential with :func:`solver.nonlinear.linesearch.newton`
+(Newton with the energy line search, the seed's Algorithm 2): the exact Hessian's direction where it
 descends, else that of the Hessian made positive semi-definite by clamping the springs'
 compressive term ``(1 - l0/l)`` at zero. Assembly is vectorised NumPy/SciPy (no Python loop
 over springs or vertices); the model is serial (under ``mpirun`` rank 0 computes it).
@@ -39,13 +39,22 @@ import numpy as np
 import scipy.sparse
 import scipy.sparse.linalg
 
-from solver import contact, linesearch, motion
-from solver.diagnostics import Diagnostics, bounding_box
+from solver.contact import rigid as contact
 from solver.gmsh_sources import RawMesh
-from solver.integrators import State
-from solver.reactions import ReactionGroup, Reactions, disjoint, group_names, rotation_centre
-from solver.solve_result import CONVERGED_ROUNDOFF, SolveResult
-from solver.spring_terms import (
+from solver.io.xdmf import VertexFieldWriter
+from solver.nonlinear import linesearch
+from solver.nonlinear.solve_result import CONVERGED_ROUNDOFF, SolveResult
+from solver.physics import motion
+from solver.physics.diagnostics import Diagnostics, bounding_box
+from solver.physics.integrators import State
+from solver.physics.reactions import (
+    ReactionGroup,
+    Reactions,
+    disjoint,
+    group_names,
+    rotation_centre,
+)
+from solver.physics.spring_terms import (
     DashpotTerm,
     NodalInertia,
     NodalLoad,
@@ -55,8 +64,7 @@ from solver.spring_terms import (
     Springs,
     SpringTerm,
 )
-from solver.terms import Step, Terms, solve_lagged
-from solver.xdmf import VertexFieldWriter
+from solver.physics.terms import Step, Terms, solve_lagged
 
 __all__ = ["MassSpringModel", "barycentric_cells", "boundary_triangles", "lumped_masses",
            "spring_network", "tet_volumes"]
@@ -119,7 +127,7 @@ _REASONS = {
     "max_it": int(PETSc.SNES.ConvergedReason.DIVERGED_MAX_IT),
     "line_search": int(PETSc.SNES.ConvergedReason.DIVERGED_LINE_SEARCH),
 }
-"""The SNES reason each end of :func:`solver.linesearch.newton` is reported as."""
+"""The SNES reason each end of :func:`solver.nonlinear.linesearch.newton` is reported as."""
 
 
 def _vec(arr: np.ndarray) -> PETSc.Vec:
@@ -177,7 +185,7 @@ class MassSpringModel:
         return _from_scene(cls, scene, raw)
 
     def terms(self, u: np.ndarray) -> dict[str, float]:
-        """The terms of ``g(u)`` by name (:meth:`solver.terms.Terms.values`)."""
+        """The terms of ``g(u)`` by name (:meth:`solver.physics.terms.Terms.values`)."""
         return self.parts.values(u)
 
     def objective(self, u: np.ndarray) -> float:
@@ -289,7 +297,7 @@ class MassSpringModel:
                             *self.lagging)
 
     def _newton(self, x: PETSc.Vec) -> SolveResult:
-        """:func:`solver.linesearch.newton` from ``x``: one direct solve per iteration."""
+        """:func:`solver.nonlinear.linesearch.newton` from ``x``: one direct solve per iteration."""
         t0 = time.perf_counter()
         out = linesearch.newton(self, x.array, rtol=self.rtol)
         return SolveResult(_REASONS[out.stop], out.iterations, out.iterations,
@@ -386,7 +394,7 @@ def _loads_and_constraints(model: MassSpringModel, scene: Any, raw: RawMesh) -> 
 
 
 def _reactions(model: MassSpringModel, specs: Any, raw: RawMesh) -> Reactions:
-    """The reaction columns of the Dirichlet groups (:mod:`solver.reactions`)."""
+    """The reaction columns of the Dirichlet groups (:mod:`solver.physics.reactions`)."""
     names = group_names(specs)
     found = [np.concatenate([dofs for d, _, _, dofs in model.constraints if d.group == name])
              for name in names]
@@ -429,4 +437,4 @@ def _from_scene(cls: type[MassSpringModel], scene: Any, raw: RawMesh) -> MassSpr
         _set_contact(model, scene, raw)
     return model
 
-# -- the energy (solver.linesearch.Energy) ----------------------------------------------
+# -- the energy (solver.nonlinear.linesearch.Energy) ----------------------------------------------

@@ -33,7 +33,7 @@ from solver.gmsh_sources import (
     raw_from_spec,
 )
 from solver.parallel import on_rank0
-from solver.trust import check_geo
+from solver.trust.policy import check_geo
 
 __all__ = ["BOX_FACES", "MAX_CELLS", "MeshData", "MeshError", "RawMesh", "box", "check_mesh",
            "from_spec", "locate_points", "node_grid", "raw_from_spec", "read_msh"]
@@ -289,14 +289,14 @@ def check_mesh(parts: dict[str, Any], comm: MPI.Comm = MPI.COMM_WORLD,
                  f"{mesh_data.describe_groups()}" for i, g in enumerate(parts.get("bodies", ()))
                  if mesh_data.groups.get(g, (-1,))[0] != mesh_data.mesh.topology.dim]
     if parts.get("obstacles"):
-        from solver.contact_terms import contact_problems
+        from solver.contact.dof_terms import contact_problems
 
         analytic = [ob for ob in parts["obstacles"] if ob.shape != "mesh"]
         if analytic:
             problems += contact_problems(mesh_data, analytic, parts["contact"].groups)
     meshed = [(k, ob) for k, ob in enumerate(parts.get("obstacles", ())) if ob.shape == "mesh"]
     if parts.get("self_contact") or meshed:
-        from solver.surface_contact import surface_problems
+        from solver.contact.surface import surface_problems
 
         problems += surface_problems(mesh_data, bool(parts.get("self_contact")), meshed)
     mesh = mesh_data.mesh
@@ -313,7 +313,7 @@ def _sphere_notes(mesh_data: MeshData, obstacles: Any) -> list[str]:
     if not spheres:
         return []
     from solver import _compat
-    from solver.surface_contact import Surface
+    from solver.contact.surface import Surface
 
     surface = Surface(_compat.vector_function_space(mesh_data.mesh, "Lagrange", 1),
                       np.zeros(0, dtype=np.int32))

@@ -11,8 +11,8 @@ tractions ``int t.v ds``, each present only if the scene declares it) and ``s`` 
 :class:`Problem` gives value, gradient and Hessian of ``g`` for the nonlinear solver; the
 Dirichlet rows are handled the dolfinx way (identity rows, residual ``x - x_D``). Terms a
 scene declares beyond these (contact, friction, damping) are added with :meth:`Problem.add_term`
-as :class:`solver.terms.Term` parts; inertia, elasticity and loads are terms too
-(:mod:`solver.fem_terms`), and :class:`solver.terms.Terms` is their one sum.
+as :class:`solver.physics.terms.Term` parts; inertia, elasticity and loads are terms too
+(:mod:`solver.physics.fem_terms`), and :class:`solver.physics.terms.Terms` is their one sum.
 """
 
 from __future__ import annotations
@@ -30,8 +30,10 @@ import dolfinx.mesh
 import numpy as np
 import ufl
 
-from solver import _compat, motion
-from solver.fem_terms import (
+from solver import _compat
+from solver.meshes import MeshData
+from solver.physics import motion
+from solver.physics.fem_terms import (
     ConsistentMass,
     ElasticTerm,
     InertiaTerm,
@@ -42,9 +44,13 @@ from solver.fem_terms import (
     copy_into,
     elastic_forms,
 )
-from solver.materials import Material, default_quadrature_degree, parameters, with_parameters
-from solver.meshes import MeshData
-from solver.terms import Step, Term, Terms
+from solver.physics.materials import (
+    Material,
+    default_quadrature_degree,
+    parameters,
+    with_parameters,
+)
+from solver.physics.terms import Step, Term, Terms
 
 __all__ = ["Body", "ConsistentMass", "Loads", "LumpedMass", "Problem", "rigid_body_modes"]
 
@@ -102,7 +108,7 @@ class Problem:
         degree: the Lagrange degree of ``u``.
         mass: ``"consistent"`` or ``"lumped"``.
         quadrature_degree: of the elastic forms (``None``: the documented default).
-        dirichlet: prescribed displacements (:class:`solver.scene.Dirichlet` records).
+        dirichlet: prescribed displacements (:class:`solver.scene.records.Dirichlet` records).
         loads: the declared loads.
 
     Attributes:
@@ -221,7 +227,7 @@ class Problem:
             predictor: ``y``, copied (needed when ``weight != 0``).
             h: the step's size.
             u_start: the displacement the step starts from.
-            velocity: the scheme's velocity map ``(c, base)`` (:class:`solver.terms.Step`).
+            velocity: the scheme's velocity map ``(c, base)`` (:class:`solver.physics.terms.Step`).
         """
         for update in self._bc_values:
             update(t, load_factor)
@@ -239,7 +245,10 @@ class Problem:
     # -- energy terms -------------------------------------------------------------------------
 
     def terms(self, x: PETSc.Vec) -> dict[str, float]:
-        """Return the separate terms of ``g(x)`` by name (:meth:`solver.terms.Terms.values`)."""
+        """Return the separate terms of ``g(x)`` by name.
+
+        See :meth:`solver.physics.terms.Terms.values`.
+        """
         return self.parts.values(x)
 
     def objective(self, snes: Any, x: PETSc.Vec) -> float:

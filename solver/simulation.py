@@ -25,13 +25,10 @@ from mpi4py import MPI
 import numpy as np
 
 from solver import fem, interrupt, meshes
-from solver.checkpoint import Checkpoints, RestartError, comparable, restore_outputs
-from solver.console import ProgressBar, say
-from solver.diagnostics import bounding_box
-from solver.integrators import ImplicitScheme, State, make_integrator
-from solver.mass_spring import MassSpringModel
-from solver.obstacles import surface
-from solver.output import (
+from solver.contact.obstacles import surface
+from solver.io.checkpoint import Checkpoints, RestartError, comparable, restore_outputs
+from solver.io.console import ProgressBar, say
+from solver.io.output import (
     DirectoryLock,
     StepLog,
     iteration_stats,
@@ -40,12 +37,15 @@ from solver.output import (
     versions,
     write_summary,
 )
+from solver.io.recorder import Recorder
+from solver.io.xdmf import write_obstacles
+from solver.mass_spring import MassSpringModel
 from solver.parallel import on_rank0
+from solver.physics.diagnostics import bounding_box
+from solver.physics.integrators import ImplicitScheme, State, make_integrator
 from solver.profiling import ASSEMBLY_PHASES, Timers
-from solver.recorder import Recorder
 from solver.scene import Scene
 from solver.timeloop import RunStats, StepControl, Stepper, run_steps
-from solver.xdmf import write_obstacles
 
 __all__ = ["RestartError", "RunOptions", "RunResult", "run"]
 
@@ -74,7 +74,7 @@ class RunOptions:
     Attributes:
         petsc_options: options without prefix (``{"snes_rtol": "1e-10"}``), over the preset
             and the scene's ``[solver] options``.
-        merit: ``"energy"`` or ``"residual"``, see :class:`solver.nonlinear.NonlinearSolver`.
+        merit: ``"energy"`` or ``"residual"``, see :class:`solver.nonlinear.snes.NonlinearSolver`.
         log: print one line per step (and every cutback) on rank 0.
         checkpoint_every: write a checkpoint every N steps (0: never).
         restart: continue from the checkpoint in this output folder (same scene, any number

@@ -38,7 +38,13 @@ from petsc4py import PETSc
 
 import numpy as np
 
-from solver.integrators import ExplicitScheme, ImplicitScheme, Scheme, State, update_velocity
+from solver.physics.integrators import (
+    ExplicitScheme,
+    ImplicitScheme,
+    Scheme,
+    State,
+    update_velocity,
+)
 
 __all__ = ["BLOWUP_FACTOR", "GROW_AFTER", "SMALLEST_STEP", "Model", "Outcome", "Recorder",
            "RunStats", "Solved", "StepControl", "Stepper", "in_steps", "run_steps"]
@@ -112,7 +118,10 @@ class RunStats:
 
 
 class Solved(Protocol):
-    """What a model's implicit solve returns (:class:`solver.solve_result.SolveResult`)."""
+    """What a model's implicit solve returns.
+
+    The solvers' :class:`solver.nonlinear.solve_result.SolveResult` is one.
+    """
 
     newton_its: int
     ksp_its: int
@@ -302,7 +311,7 @@ class Stepper:
 
 
 class Recorder(Protocol):
-    """Where the rows and fields of accepted steps go (:class:`solver.recorder.Recorder`)."""
+    """Where the rows and fields of accepted steps go (:class:`solver.io.recorder.Recorder`)."""
 
     def record(self, row: dict[str, float], u: PETSc.Vec, v: PETSc.Vec,
                energies: dict[str, float] | None = None) -> None:

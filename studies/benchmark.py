@@ -3,7 +3,7 @@ r"""Benchmark: where the time of an implicit-Euler step goes, on the demo cantil
 Run with ``mpirun -n 2 python studies/benchmark.py --resolution 0.025 --out out/bench``
 (``make bench``). It runs the demo cantilever's scene (``demos/scenes/cantilever.toml``,
 neo-Hookean, dt = 1/60 s) on a mesh of size ``--resolution`` for ``--steps`` steps with the
-solver ``--preset`` (default ``auto``: see ``solver.presets.auto_plan``) and prints, and
+solver ``--preset`` (default ``auto``: see ``solver.nonlinear.presets.auto_plan``) and prints, and
 writes to ``benchmark.json``:
 
 * cells, dofs, ranks, the preset used;

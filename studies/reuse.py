@@ -19,7 +19,7 @@ import argparse
 import json
 from pathlib import Path
 
-from solver.presets import AUTO_LU_MAX_DOFS
+from solver.nonlinear.presets import AUTO_LU_MAX_DOFS
 
 from study_tools import (
     beam_dofs,

@@ -1,7 +1,7 @@
 r"""The solver families on the same time steps: which preset for which scene.
 
 Run with ``mpirun -n 2 python studies/solvers.py --out out/solvers`` (``make solvers``).
-Every preset of ``[solver] preset`` (see ``solver.presets.PRESETS``) solves the same
+Every preset of ``[solver] preset`` (see ``solver.nonlinear.presets.PRESETS``) solves the same
 implicit-Euler minimisation ``g(u) = 1/(2h^2) ||u - y||_M^2 + Pi(u)`` on the same steps:
 
 * ``cantilever``: the demo beam (1 x 0.1 x 0.1 m, neo-Hookean, E = 0.5 MPa, nu = 0.35,
@@ -28,7 +28,7 @@ from mpi4py import MPI
 
 import numpy as np
 
-from solver.presets import PRESETS
+from solver.nonlinear.presets import PRESETS
 from solver.simulation import run
 
 from study_tools import (

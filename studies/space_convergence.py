@@ -29,8 +29,9 @@ import dolfinx.fem
 import numpy as np
 import ufl
 
-from solver import _compat, fem, kinematics
-from solver.integrators import ImplicitEuler
+from solver import _compat, fem
+from solver.physics import kinematics
+from solver.physics.integrators import ImplicitEuler
 from solver.scene import parse_scene
 from solver.timeloop import Stepper
 

@@ -26,7 +26,7 @@ import dolfinx.fem
 import numpy as np
 import ufl
 
-from solver import kinematics
+from solver.physics import kinematics
 from solver.simulation import run
 
 from study_tools import beam, markdown_table, publish, write_csv

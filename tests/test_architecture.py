@@ -16,21 +16,36 @@ SOLVER = Path(__file__).resolve().parents[1] / "solver"
 MAX_FUNCTION_LINES = 60
 
 
-def _imports(path: Path) -> set[str]:
+def module_names() -> dict[str, Path]:
+    """Every module of the package by its dotted name below ``solver`` (a package by its own)."""
+    names = {}
+    for path in SOLVER.rglob("*.py"):
+        parts = path.relative_to(SOLVER).with_suffix("").parts
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        if parts:
+            names[".".join(parts)] = path
+    return names
+
+
+def _imports(path: Path, modules: dict[str, Path]) -> set[str]:
     """The ``solver`` modules ``path`` imports, at module level or inside functions."""
     found = set()
     for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("solver"):
-            parts = node.module.split(".")
-            found |= {parts[1]} if len(parts) > 1 else {a.name for a in node.names}
+            base = node.module.split(".", 1)[1] if "." in node.module else ""
+            for alias in node.names:
+                name = f"{base}.{alias.name}" if base else alias.name
+                found.add(name if name in modules else base)
         elif isinstance(node, ast.Import):
-            found |= {a.name.split(".")[1] for a in node.names if a.name.startswith("solver.")}
-    return found
+            found |= {a.name.split(".", 1)[1] for a in node.names if a.name.startswith("solver.")}
+    return found - {""}
 
 
 def import_graph() -> dict[str, set[str]]:
-    modules = {p.stem: p for p in SOLVER.glob("*.py")}
-    return {m: {d for d in _imports(p) if d in modules and d != m} for m, p in modules.items()}
+    modules = module_names()
+    return {m: {d for d in _imports(p, modules) if d in modules and d != m}
+            for m, p in modules.items()}
 
 
 def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
@@ -63,21 +78,32 @@ def test_the_cycle_finder_finds_a_cycle():
 
 def test_no_import_cycle_in_the_package():
     graph = import_graph()
-    assert {"timeloop", "linesearch", "nonlinear", "mass_spring", "fem"} <= set(graph)
+    assert {"timeloop", "nonlinear.linesearch", "mass_spring", "fem", "scene.load"} <= set(graph)
     cycle = find_cycle(graph)
     assert cycle is None, f"import cycle: {' -> '.join(cycle or [])}"
 
 
+MAX_TOP_LEVEL_MODULES = 15
+PACKAGES = {"scene", "physics", "contact", "nonlinear", "io", "trust"}
+
+
+def test_the_package_is_laid_out_by_concept():
+    top = sorted(p.name for p in SOLVER.glob("*.py"))
+    assert len(top) <= MAX_TOP_LEVEL_MODULES, f"{len(top)} top-level modules: {top}"
+    subpackages = {p.parent.name for p in SOLVER.glob("*/__init__.py")}
+    assert subpackages == PACKAGES, sorted(subpackages)
+
+
 def test_the_physics_free_modules_stay_free_of_physics():
     graph = import_graph()
-    assert graph["linesearch"] == set(), "the line-search policy imports no solver module"
-    assert graph["integrators"] == set(), "the integrators combine vectors only"
-    assert graph["timeloop"] == {"integrators"}, graph["timeloop"]
+    assert graph["nonlinear.linesearch"] == set(), "the line-search policy imports no solver module"
+    assert graph["physics.integrators"] == set(), "the integrators combine vectors only"
+    assert graph["timeloop"] == {"physics.integrators"}, graph["timeloop"]
 
 
 def test_no_function_in_the_package_is_longer_than_a_screen():
     long = []
-    for path in SOLVER.glob("*.py"):
+    for path in SOLVER.rglob("*.py"):
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
                 lines = node.end_lineno - node.lineno + 1
@@ -92,7 +118,7 @@ MAX_MODULE_LINES = 500
 
 def test_no_class_over_200_lines_and_no_module_over_500():
     big = []
-    for path in SOLVER.glob("*.py"):
+    for path in SOLVER.rglob("*.py"):
         text = path.read_text()
         if len(text.splitlines()) > MAX_MODULE_LINES:
             big.append(f"{path.name} ({len(text.splitlines())} lines)")
@@ -122,7 +148,7 @@ def test_the_scene_loads_no_physics_and_the_mass_spring_model_no_dolfinx():
 
 
 def test_every_public_module_declares_its_surface():
-    missing = [p.name for p in SOLVER.glob("*.py")
+    missing = [p.name for p in SOLVER.rglob("*.py")
                if not p.name.startswith("_") and p.name != "__main__.py"
                and "__all__" not in p.read_text()]
     assert not missing, f"modules without __all__: {', '.join(sorted(missing))}"

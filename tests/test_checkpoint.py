@@ -15,7 +15,7 @@ import meshio
 import pytest
 from conftest import ROOT, beam_scene, make_scene, mpi_env, write_scene
 
-from solver.output import parse_steps
+from solver.io.output import parse_steps
 from solver.scene import with_overrides
 from solver.simulation import RestartError, run
 

@@ -10,7 +10,7 @@ import pytest
 from conftest import ROOT, SCENES, beam_scene, run_cli, write_scene
 
 from solver.cli import split_petsc_options
-from solver.presets import parse_petsc_args
+from solver.nonlinear.presets import parse_petsc_args
 
 
 def bad(**changes):

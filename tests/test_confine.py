@@ -1,4 +1,4 @@
-"""The meshing child's confinement (:mod:`solver.confine`): what slips through still fails.
+"""The meshing child's confinement (:mod:`solver.trust.confine`): what slips through still fails.
 
 A ``.geo`` passed with ``--trust-scene`` (so past the allow-list) tries to run a program and to
 write outside its folder: neither happens. A child meshing an endless loop dies with its
@@ -16,10 +16,10 @@ from pathlib import Path
 import pytest
 from conftest import ROOT
 
-from solver.confine import landlock_abi
 from solver.errors import MeshError
 from solver.gmsh_sources import raw_from_spec
 from solver.scene import parse_scene
+from solver.trust.confine import landlock_abi
 
 pytestmark = pytest.mark.serial  # they start interpreters and signal them
 
@@ -69,7 +69,7 @@ def _children(pid: int) -> list[int]:
             cmdline = (proc / "cmdline").read_bytes()
         except (OSError, ValueError, IndexError):
             continue
-        if ppid == pid and b"solver.confine" in cmdline:
+        if ppid == pid and b"solver.trust.confine" in cmdline:
             found.append(int(proc.name))
     return found
 

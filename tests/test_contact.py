@@ -16,13 +16,13 @@ import numpy as np
 import pytest
 from conftest import ROOT, run_cli
 
-from solver import contact
-from solver.contact import ContactPoints, barrier, contact_parts, mollifier
-from solver.obstacles import Plane, Sphere
-from solver.presets import PRESET_NAMES
+from solver.contact import rigid as contact
+from solver.contact.obstacles import Plane, Sphere
+from solver.contact.rigid import ContactPoints, barrier, contact_parts, mollifier
+from solver.nonlinear.presets import PRESET_NAMES
+from solver.physics.terms import Step, Terms
 from solver.scene import load_scene, parse_scene, with_changes
 from solver.simulation import run
-from solver.terms import Step, Terms
 
 D_HAT = 1e-3
 
@@ -237,7 +237,7 @@ def test_the_fem_step_potential_with_contact_friction_and_damping_is_consistent(
     or 2 ranks.
     """
     from solver import fem
-    from solver.integrators import BDF2, State
+    from solver.physics.integrators import BDF2, State
 
     scene = block_scene(**{"obstacle.point": [0.0, 0.0, -2e-4], "obstacle.friction": 0.5,
                            "obstacle.velocity": [0.01, 0.0, 0.0],
@@ -326,7 +326,7 @@ def test_a_sphere_pressed_into_a_p2_slab_follows_hertz_without_cutbacks(tmp_path
 @pytest.mark.serial
 def test_one_and_two_ranks_give_the_same_contact_history(tmp_path):
     """Contact points on the partition boundary are counted once: the rows agree to round-off."""
-    from solver.output import parse_steps
+    from solver.io.output import parse_steps
 
     columns = ("contact_force_z", "min_distance", "com_z", "newton_its")
     rows = {}

@@ -17,7 +17,7 @@ import scipy.linalg
 from conftest import ROOT
 
 from solver import fem
-from solver.integrators import BDF2
+from solver.physics.integrators import BDF2
 from solver.scene import parse_scene
 from solver.timeloop import Stepper
 

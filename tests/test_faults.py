@@ -16,7 +16,7 @@ import time
 import pytest
 from conftest import ROOT, beam_scene, mpi_env, run_cli, write_scene
 
-from solver.output import parse_steps
+from solver.io.output import parse_steps
 
 
 def start(scene, out, *args, np_=1):

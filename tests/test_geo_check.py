@@ -1,4 +1,4 @@
-r"""The ``.geo`` trust check (:mod:`solver.geo_check`): gmsh's lexical rules, the allow-list.
+r"""The ``.geo`` trust check (:mod:`solver.trust.geo_check`): gmsh's lexical rules, the allow-list.
 
 Every way around the previous check (comments stripped before strings, ``\"`` read as an
 escape, line by line, any second ``Include`` on a line with a literal one, included files
@@ -11,8 +11,8 @@ import pytest
 from conftest import ROOT
 
 from solver.errors import MeshError
-from solver.geo_check import GMSH_KEYWORDS, KEYWORDS, tokens
-from solver.trust import check_geo
+from solver.trust.geo_check import GMSH_KEYWORDS, KEYWORDS, tokens
+from solver.trust.policy import check_geo
 
 HEAD = 'SetFactory("OpenCASCADE");\nBox(1) = {0, 0, 0, 1, 1, 1};\n'
 

@@ -10,7 +10,7 @@ import pytest
 import ufl
 from conftest import make_scene
 
-from solver import kinematics
+from solver.physics import kinematics
 from solver.simulation import run
 
 BEAM = {"generator": "box", "size": [1.0, 0.1, 0.1], "resolution": 0.1}
@@ -242,7 +242,7 @@ def test_bdf2_reproduces_a_quadratic_motion_exactly():
 
     Started from the exact history it is exact for quadratics.
     """
-    from solver.integrators import BDF2
+    from solver.physics.integrators import BDF2
     from solver.timeloop import Stepper
 
     h, t0 = 0.1, 0.3
@@ -263,7 +263,7 @@ def test_bdf2_reproduces_a_quadratic_motion_exactly():
 
 
 def test_implicit_euler_is_not_exact_for_the_same_motion():
-    from solver.integrators import ImplicitEuler
+    from solver.physics.integrators import ImplicitEuler
     from solver.timeloop import Stepper
 
     stepper = Stepper(Spring1D(k=0.0, f=2.0), ImplicitEuler(), t_end=1.0)
@@ -274,7 +274,7 @@ def test_implicit_euler_is_not_exact_for_the_same_motion():
 
 def test_quasi_static_ramps_the_load_and_has_no_inertia():
     """A spring k = 4 under f = 2 ramped to t_end = 1: u(t) = (t / t_end) f / k, v = 0."""
-    from solver.integrators import QuasiStatic
+    from solver.physics.integrators import QuasiStatic
     from solver.timeloop import Stepper
 
     stepper = Stepper(Spring1D(k=4.0, f=2.0), QuasiStatic(), t_end=1.0)

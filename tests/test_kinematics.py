@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 import ufl
 
-from solver import _compat, kinematics, motion
+from solver import _compat
+from solver.physics import kinematics, motion
 
 
 def average(expr, mesh):

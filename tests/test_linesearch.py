@@ -12,8 +12,8 @@ import math
 import numpy as np
 import pytest
 
-from solver import linesearch
-from solver.linesearch import EnergyPolicy, backtrack, newton, oriented, polish, shorten
+from solver.nonlinear import linesearch
+from solver.nonlinear.linesearch import EnergyPolicy, backtrack, newton, oriented, polish, shorten
 
 
 class Energy1D:
@@ -204,7 +204,7 @@ class FallingPoint(Energy1D):
     limits_steps = True
 
     def __init__(self, d_hat=0.01, kappa=1e3):
-        from solver.contact import barrier
+        from solver.contact.rigid import barrier
 
         def b(x, k):
             return barrier(np.array([x]), d_hat)[k][0]

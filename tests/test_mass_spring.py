@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from conftest import beam_scene, make_scene, run_cli, write_scene
 
-from solver.integrators import ExplicitEuler, ImplicitEuler, State, SymplecticEuler
 from solver.mass_spring import MassSpringModel, SpringEnergy, Springs, spring_network
+from solver.physics.integrators import ExplicitEuler, ImplicitEuler, State, SymplecticEuler
 from solver.simulation import run
 from solver.timeloop import Stepper
 

@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 import ufl
 
-from solver import _compat, kinematics
-from solver.materials import (
+from solver import _compat
+from solver.physics import kinematics
+from solver.physics.materials import (
     MATERIALS,
     Linear,
     NeoHookean,

@@ -124,7 +124,7 @@ def test_a_ball_brought_as_a_surface_has_its_volume(tmp_path, suffix):
     path = write_scene(tmp_path / "s.toml", data)
     proc = run_cli("run", str(path), "--out", str(tmp_path / "o"))
     assert proc.returncode == 0, proc.stderr
-    from solver.output import parse_steps
+    from solver.io.output import parse_steps
 
     volume = parse_steps(tmp_path / "o" / "steps.csv")[0]["momentum_x"] / RHO
     # the facets of the 6 mm surface triangles, remeshed at 1 cm, cut 1.7% off the sphere
@@ -191,7 +191,7 @@ def test_a_rising_meshed_plane_pushes_a_block_at_rest_without_passing_it(shared_
 
 
 def test_a_meshed_obstacle_turns_about_its_axis():
-    from solver.obstacles import MeshObstacle
+    from solver.contact.obstacles import MeshObstacle
 
     ob = MeshObstacle("unused.stl", velocity=(0.0, 0.0, 1.0),
                       rotation=((0.0, 0.0, 1.0), (1.0, 0.0, 0.0), math.pi / 2))

@@ -6,9 +6,8 @@ import numpy as np
 import pytest
 from conftest import make_problem, make_scene
 
-from solver import presets
-from solver.nonlinear import CONVERGED_ROUNDOFF, NonlinearSolver, reason_name
-from solver.presets import PRESET_NAMES, PRESETS, resolve_plan
+from solver.nonlinear.presets import PRESET_NAMES, PRESETS, resolve_plan
+from solver.nonlinear.snes import CONVERGED_ROUNDOFF, NonlinearSolver, presets, reason_name
 from solver.scene import SceneError, with_changes, with_overrides
 from solver.simulation import run
 
@@ -205,7 +204,7 @@ def test_a_step_whose_linear_solve_fails_is_solved_again_before_a_cutback(monkey
     """``newton-lu`` whose factorisation breaks down at every pivot (a fault injected).
 
     Every linear solve fails (``DIVERGED_LINEAR_SOLVE``); the step is solved again by
-    :data:`solver.presets.LINEAR_FALLBACK`'s preset, another kind of linear solver: no
+    :data:`solver.nonlinear.presets.LINEAR_FALLBACK`'s preset, another kind of linear solver: no
     cutback, the solution of a run without the fault, and the retries counted in
     ``summary.json``.
     """

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from conftest import make_scene
 
-from solver.fields import Probes
-from solver.output import STEP_COLUMNS, parse_steps
+from solver.io.fields import Probes
+from solver.io.output import STEP_COLUMNS, parse_steps
 from solver.simulation import run
 
 CORNER = [1.0, 0.1, 0.1]
@@ -104,7 +104,7 @@ def test_p2_fields_go_to_vtx_where_dolfinx_has_adios2(result):
 
 
 def _prepare(out, overwrite=False):
-    from solver.output import prepare_directory
+    from solver.io.output import prepare_directory
 
     return prepare_directory(out, MPI.COMM_SELF, overwrite=overwrite)
 
@@ -112,7 +112,7 @@ def _prepare(out, overwrite=False):
 @pytest.mark.parametrize("name", [".lock", "summary.json.tmp", "displacement.h5",
                                   "checkpoint/meta.json", "obstacles"])
 def test_a_planted_link_in_the_run_folder_is_refused_and_its_target_untouched(name, tmp_path):
-    from solver.output import OutputError
+    from solver.io.output import OutputError
 
     out, target = tmp_path / "out", tmp_path / "victim"
     target.write_text("precious")
@@ -125,7 +125,7 @@ def test_a_planted_link_in_the_run_folder_is_refused_and_its_target_untouched(na
 
 
 def test_overwrite_removes_only_what_a_run_writes(tmp_path):
-    from solver.output import OutputError
+    from solver.io.output import OutputError
 
     out = tmp_path / "out"
     (out / "checkpoint").mkdir(parents=True)
@@ -145,7 +145,7 @@ def test_overwrite_removes_only_what_a_run_writes(tmp_path):
 
 @pytest.mark.parametrize("marker", ["pyproject.toml", ".git"])
 def test_a_source_tree_is_refused_as_the_run_folder(marker, tmp_path):
-    from solver.output import OutputError
+    from solver.io.output import OutputError
 
     (tmp_path / marker).mkdir() if marker == ".git" else (tmp_path / marker).write_text("")
     with pytest.raises(OutputError, match=f"is a source tree \\(it holds {marker}\\)"):

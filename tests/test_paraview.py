@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from conftest import ROOT, beam_scene, run_script, write_scene
 
-from solver.output import parse_steps
+from solver.io.output import parse_steps
 
 PVPYTHON = shutil.which("pvpython")
 if PVPYTHON is None and os.environ.get("SOLVER_REQUIRE_PARAVIEW") == "1":

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from conftest import make_problem, make_scene
 
-from solver.materials import MATERIALS
+from solver.physics.materials import MATERIALS
 from solver.problem import Problem
 
 EPS = [1e-1, 5e-2, 2.5e-2, 1.25e-2]

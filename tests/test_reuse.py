@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from conftest import make_scene
 
-from solver.reuse import RefreshRule
+from solver.nonlinear.reuse import RefreshRule
 from solver.scene import with_changes
 from solver.simulation import run
 

@@ -221,8 +221,8 @@ def test_the_typed_records_name_the_schema_s_keys():
     """A record's fields are its section's keys: a key renamed in one place fails here."""
     import dataclasses
 
-    from solver import scene_types
     from solver.scene import SECTIONS
+    from solver.scene import records as scene_types
 
     records = {"discretization": scene_types.Discretization, "solver": scene_types.SolverSpec,
                "contact": scene_types.ContactSpec, "damping": scene_types.DampingSpec,

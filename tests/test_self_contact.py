@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from conftest import ROOT, run_cli, write_scene
 
-from solver.output import parse_steps
+from solver.io.output import parse_steps
 from solver.scene import parse_scene
 from solver.simulation import run
 

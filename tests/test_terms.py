@@ -15,7 +15,7 @@ import pytest
 from conftest import make_problem, make_scene
 from test_problem import orders, random_vec, taylor_remainders
 
-from solver.terms import EnergyTerm, Step, Terms
+from solver.physics.terms import EnergyTerm, Step, Terms
 
 
 class Tether(EnergyTerm):

@@ -10,8 +10,8 @@ from petsc4py import PETSc
 import numpy as np
 import pytest
 
-from solver.integrators import ImplicitEuler
 from solver.parallel import on_rank0
+from solver.physics.integrators import ImplicitEuler
 from solver.timeloop import GROW_AFTER, RunStats, StepControl, Stepper, run_steps
 
 

@@ -1,0 +1,1 @@
+"""Contact: rigid and meshed obstacles, the IPC barrier and friction, the surface contact."""

@@ -1,0 +1,471 @@
+"""Contact of the mesh's boundary surface with itself: bodies touching each other and themselves.
+
+The surface is every boundary triangle of the (P1) mesh, with its edges and vertices; the IPC
+Toolkit (``ipctk``) finds the pairs of surface primitives closer than ``d_hat`` that share no
+vertex (point-triangle, edge-edge), and gives the barrier, its gradient and its Hessian:
+
+    B_s(x) = kappa_s sum_k w_k b(d_k^2) / d_hat^3,   b(y) = -(y - d_hat^2)^2 ln(y / d_hat^2),
+
+``w_k`` the pair's area weight (``use_area_weighting``), ``d_k`` its distance, ``b`` the IPC
+barrier in squared distances (``ipctk.BarrierPotential`` with its physical scaling ``1/d_hat^3``,
+so that ``kappa_s`` is a pressure); ``kappa_s = kappa d_hat`` with the obstacles' ``kappa``
+(``[contact] stiffness``, default ``E / d_hat``), so the default is ``kappa_s = E``. The step
+filter is the Toolkit's continuous collision detection over the whole step (``AdditiveCCD``,
+which keeps a fraction of every gap): no trial state of the line search ever intersects.
+
+In parallel the surface is gathered on every rank once (its triangles in the global numbering
+of the vertex dofs); each evaluation gathers the surface positions (one ``Allreduce`` of
+``3 n_s`` numbers), every rank computes the same pairs, and each adds the rows of the
+vertices it owns. Hessian entries enter the assembled matrix as new nonzeros where a pair
+appears (PETSc keeps them once allocated).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from typing import Any
+
+from mpi4py import MPI
+from petsc4py import PETSc
+
+import numpy as np
+
+from solver import _compat
+from solver.physics.terms import EnergyTerm, Step
+
+__all__ = ["DISTANCE_RANGE", "FORCE_COLUMNS", "Surface", "SurfaceContact", "SurfaceFriction",
+           "SurfaceIntersects", "check_start", "surface_problems", "volume_names"]
+
+DISTANCE_RANGE = 2.0
+"""``min_distance`` looks for pairs within this many ``d_hat`` (beyond: ``inf``)."""
+
+FORCE_COLUMNS = ("contact_force_x", "contact_force_y", "contact_force_z")
+"""The obstacles' force on the body (the points' contact reports the same columns)."""
+
+
+class SurfaceIntersects(ValueError):
+    """The surface intersects itself (at the start, or a surface brought by a user)."""
+
+
+class Surface:
+    """The boundary triangles of a P1 mesh, gathered on every rank, and the maps to the dofs.
+
+    Attributes:
+        faces: the triangles, as indices into the surface vertices.
+        X: the surface vertices' reference positions, ``(n_s, 3)``, on every rank.
+        free: 1 where a surface vertex's component is free, 0 where it is constrained.
+        owned: ``(positions in the surface, local blocks)`` of the vertices this rank owns.
+    """
+
+    def __init__(self, V: Any, constrained_dofs: np.ndarray, cell_tags: Any = None):
+        import dolfinx.mesh
+
+        mesh, self.comm = V.mesh, V.mesh.comm
+        tdim = mesh.topology.dim
+        for a, b in ((tdim - 1, tdim), (tdim - 1, 0), (tdim, 0)):
+            mesh.topology.create_connectivity(a, b)
+        facets = dolfinx.mesh.exterior_facet_indices(mesh.topology)
+        facets = facets[facets < mesh.topology.index_map(tdim - 1).size_local]
+        local, cells = _triangles(mesh, _compat.cell_dofs(V), facets)
+        imap = V.dofmap.index_map
+        glob = np.asarray(imap.local_to_global(local.ravel().astype(np.int32)),
+                          dtype=np.int64).reshape(-1, 3)
+        every = np.concatenate(self.comm.allgather(glob))
+        labels = np.full(mesh.topology.index_map(tdim).size_local
+                         + mesh.topology.index_map(tdim).num_ghosts, -1)
+        if cell_tags is not None:
+            labels[cell_tags.indices] = cell_tags.values
+        self.face_labels = np.concatenate(self.comm.allgather(labels[cells]))
+        """The cell tag (volume group) of each triangle's cell (-1: none)."""
+        self.vertices = np.unique(every)  # global blocks
+        self.faces = np.searchsorted(self.vertices, every).astype(np.int32)
+        start, end = imap.local_range
+        mine = np.flatnonzero((self.vertices >= start) & (self.vertices < end))
+        self.owned = (mine, (self.vertices[mine] - start).astype(np.int64))
+        coords = V.tabulate_dof_coordinates()
+        self.X = self.gather(coords[: imap.size_local])
+        free = np.ones(3 * imap.size_local)
+        free[constrained_dofs] = 0.0
+        self.free = self.gather(free.reshape(-1, 3))
+        self.global_dofs = (3 * self.vertices[:, None] + np.arange(3)).ravel()
+
+    def gather(self, local: np.ndarray) -> np.ndarray:
+        """Per surface vertex, the rows of ``local`` (owned blocks) of their owners."""
+        out = np.zeros((len(self.vertices), 3))
+        pos, blocks = self.owned
+        out[pos] = local.reshape(-1, 3)[blocks]
+        total = np.zeros_like(out)
+        self.comm.Allreduce(out, total, op=MPI.SUM)
+        return total
+
+    def scatter_add(self, values: np.ndarray, local: np.ndarray) -> None:
+        """Add the owned vertices' rows of ``values`` (free components) to ``local``."""
+        pos, blocks = self.owned
+        local.reshape(-1, 3)[blocks] += (values.reshape(-1, 3) * self.free)[pos]
+
+
+def _triangles(mesh: Any, cell_dofs: np.ndarray,
+               facets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The vertex dofs (local blocks) of each facet, through its cell; and that cell."""
+    tdim = mesh.topology.dim
+    f2c = mesh.topology.connectivity(tdim - 1, tdim)
+    f2v = mesh.topology.connectivity(tdim - 1, 0)
+    c2v = mesh.topology.connectivity(tdim, 0)
+    out = np.zeros((len(facets), 3), dtype=np.int64)
+    cells = np.zeros(len(facets), dtype=np.int64)
+    for k, f in enumerate(facets):
+        c = cells[k] = f2c.links(f)[0]
+        where = {v: i for i, v in enumerate(c2v.links(c))}
+        out[k] = [cell_dofs[c][where[v]] for v in f2v.links(f)]
+    return out, cells
+
+
+class SurfaceContact(EnergyTerm):
+    """The barrier ``B_s`` between surface primitives, its CCD filter and its columns.
+
+    Without ``obstacle`` the pairs are the body surface's with itself (``[contact] self``);
+    with a :class:`solver.contact.obstacles.MeshObstacle` they are those between the body surface
+    and the obstacle's triangles (appended to the collision mesh, placed at the step's times;
+    ipctk's patch filter keeps the body's and the obstacle's own pairs out).
+
+    Args:
+        surface: the gathered surface.
+        d_hat: the activation distance (m).
+        kappa: ``kappa_s`` (Pa).
+        obstacle: ``(index, obstacle)`` of a mesh obstacle.
+    """
+
+    limits_steps = True
+    can_be_infinite = True
+
+    def __init__(self, surface: Surface, d_hat: float, kappa: float,
+                 obstacle: tuple[int, Any] | None = None):
+        import ipctk
+
+        ipctk.set_num_threads(1)  # one thread per rank: the same pairs in the same order
+        self.ipc, self.s, self.d_hat, self.kappa = ipctk, surface, d_hat, kappa
+        self.obstacle, self.t, self.t0 = obstacle, 0.0, 0.0
+        X, faces, n_o = surface.X, surface.faces, 0
+        if obstacle is not None:
+            self._P, tris = obstacle[1].surface()
+            n_o = len(self._P)
+            X = np.vstack([X, self._P])
+            faces = np.vstack([faces, tris + len(surface.X)])
+        faces = np.asfortranarray(faces.astype(np.int32))
+        self.mesh = ipctk.CollisionMesh(np.asfortranarray(X), ipctk.edges(faces), faces)
+        if obstacle is not None:
+            patches = np.r_[np.zeros(len(surface.X)), np.ones(n_o)].astype(np.int32)
+            self.mesh.can_collide = ipctk.make_vertex_patches_filter(patches)
+        self.name = "self_contact" if obstacle is None else f"obstacle_{obstacle[0]}_contact"
+        self.barrier = ipctk.BarrierPotential(d_hat, kappa, True)
+        self.ccd = ipctk.AdditiveCCD()
+        self.seconds = 0.0
+        self._cache: tuple[bytes, Any] | None = None
+        self._free = np.r_[surface.free.ravel(), np.zeros(3 * n_o)]
+        self._n = 3 * len(surface.X)
+        self.info: dict[str, Any] = {}
+
+    def begin_step(self, step: Step) -> None:
+        """The obstacle stands at the step's end ``t`` (and at ``t - h`` at its start)."""
+        self.t, self.t0 = step.t, step.t - step.h
+
+    def positions(self, x: Any, t: float | None = None) -> np.ndarray:
+        """The collision mesh's current positions (Fortran order, as ipctk wants them)."""
+        V = self.s.X + self.s.gather(x.getArray(readonly=True))
+        if self.obstacle is not None:
+            V = np.vstack([V, self.obstacle[1].positions(self._P, self.t if t is None else t)])
+        return np.asfortranarray(V)
+
+    def _moved(self, V: np.ndarray, dx: Any) -> np.ndarray:
+        """``V`` with the body's vertices moved by ``dx``."""
+        W = V.copy()
+        W[: len(self.s.X)] += self.s.gather(dx.getArray(readonly=True))
+        return np.asfortranarray(W)
+
+    def collisions(self, V: np.ndarray, d_hat: float | None = None) -> Any:
+        """The pairs closer than ``d_hat`` at the positions ``V`` (the last set kept)."""
+        d = self.d_hat if d_hat is None else d_hat
+        key = V.tobytes() + np.float64(d).tobytes()
+        if self._cache is None or self._cache[0] != key:
+            c = self.ipc.NormalCollisions()
+            c.use_area_weighting = True
+            c.build(self.mesh, V, d)
+            self._cache = (key, c)
+        return self._cache[1]
+
+    def intersecting(self, x: Any) -> bool:
+        """Whether the surfaces intersect at the state ``x``."""
+        hit = bool(self.ipc.has_intersections(self.mesh, self.positions(x)))
+        return bool(self.s.comm.bcast(hit, root=0))
+
+    def terms(self, x: Any) -> dict[str, float]:
+        """``{name: B_s(x)}``."""
+        t0 = time.perf_counter()
+        V = self.positions(x)
+        value = float(self.barrier(self.collisions(V), self.mesh, V))
+        self.seconds += time.perf_counter() - t0
+        return {self.name: self.s.comm.bcast(value, root=0)}  # every rank decides alike
+
+    def add_gradient(self, x: Any, g: Any) -> None:
+        """``g += dB_s/dx`` at the owned surface vertices (free components)."""
+        t0 = time.perf_counter()
+        V = self.positions(x)
+        self.add_rows(np.asarray(self.barrier.gradient(self.collisions(V), self.mesh, V)), g)
+        self.seconds += time.perf_counter() - t0
+
+    def add_rows(self, grad: np.ndarray, g: Any) -> None:
+        """Add the body's rows of a collision-mesh gradient to ``g`` (owned, free entries)."""
+        self.s.scatter_add(grad[: self._n], g.getArray())
+
+    def add_hessian(self, x: Any, H: Any) -> None:
+        """``H += d2B_s/dx2`` (projected to be positive semi-definite), owned rows, assembled."""
+        t0 = time.perf_counter()
+        V = self.positions(x)
+        c = self.collisions(V)
+        if len(c):
+            hess = self.barrier.hessian(c, self.mesh, V, self.ipc.PSDProjectionMethod.CLAMP)
+            self.insert(hess.tocsr(), H)
+        H.assemble()
+        self.seconds += time.perf_counter() - t0
+
+    def insert(self, hess: Any, H: Any) -> None:
+        """Add the owned, free rows and free columns of ``hess`` to ``H``.
+
+        The entries go into a matrix of their own (one CSR build) that is added to ``H``:
+        inserting them into ``H`` one by one, where they are new nonzeros, makes PETSc
+        reallocate ``H`` for each (seconds at 1e4 surface vertices); the addition merges the
+        two patterns once.
+        """
+        import scipy.sparse
+
+        rows = (3 * self.s.owned[0][:, None] + np.arange(3)).ravel()
+        rows = rows[self._free[rows] > 0]
+        sub = hess[rows].tocoo()
+        keep = (self._free[sub.col] > 0) & (sub.data != 0.0)
+        start, end = H.getOwnershipRange()
+        n = H.getSize()[1]
+        local = scipy.sparse.csr_matrix(
+            (sub.data[keep], (self.s.global_dofs[rows[sub.row[keep]]] - start,
+                              self.s.global_dofs[sub.col[keep]])), shape=(end - start, n))
+        local.sort_indices()
+        C = PETSc.Mat().createAIJ(size=H.getSizes(), comm=H.getComm(), csr=(
+            local.indptr.astype(PETSc.IntType), local.indices.astype(PETSc.IntType),
+            local.data))
+        C.assemble()
+        H.axpy(1.0, C, structure=PETSc.Mat.Structure.DIFFERENT_NONZERO_PATTERN)
+        C.destroy()
+
+    def _step(self, V0: np.ndarray, V1: np.ndarray) -> float:
+        t0 = time.perf_counter()
+        alpha = float(self.ipc.compute_collision_free_stepsize(self.mesh, V0, V1, 0.0, None,
+                                                               self.ccd))
+        self.seconds += time.perf_counter() - t0
+        return min(1.0, float(self.s.comm.allreduce(alpha, op=MPI.MIN)))
+
+    def max_step(self, x: Any, dx: Any) -> float:
+        """The largest fraction of ``dx`` whose whole path is intersection-free (CCD)."""
+        V0 = self.positions(x)
+        return self._step(V0, self._moved(V0, dx))
+
+    def start_fraction(self, u: Any, dx: Any) -> float:
+        """:meth:`max_step` from the step's start ``u`` to its first guess ``u + dx``.
+
+        The predictor may carry a surface through another one within one step; a moving
+        obstacle goes from its place at the step's start to its place at the end.
+        """
+        V0 = self.positions(u, self.t0)
+        V1 = self._moved(self.positions(u), dx)
+        return self._step(V0, V1)
+
+    def force(self, x: Any, grad: np.ndarray | None = None) -> np.ndarray:
+        """The force of the obstacle on the body: ``sum`` of ``dB/dx`` over its vertices."""
+        if grad is None:
+            V = self.positions(x)
+            grad = np.asarray(self.barrier.gradient(self.collisions(V), self.mesh, V))
+        return grad[self._n:].reshape(-1, 3).sum(axis=0)
+
+    def columns(self, x: Any) -> dict[str, float]:
+        """The smallest gap, the barrier energy; active pairs, or the obstacle's force."""
+        V = self.positions(x)
+        near = self.collisions(V, DISTANCE_RANGE * self.d_hat)
+        gap = float(np.sqrt(near.compute_minimum_distance(self.mesh, V))) if len(near) \
+            else float("inf")
+        out = {"min_distance": gap, "contact_energy": self.terms(x)[self.name]}
+        if self.obstacle is None:
+            out["self_contacts"] = float(len(self.collisions(V)))
+        else:
+            out.update(zip(FORCE_COLUMNS, map(float, self.force(x)), strict=True))
+        return self.s.comm.bcast(out, root=0)
+
+    def column_names(self) -> list[str]:
+        """``min_distance``, ``contact_energy`` and ``self_contacts`` or the force."""
+        extra = ["self_contacts"] if self.obstacle is None else list(FORCE_COLUMNS)
+        return ["min_distance", "contact_energy", *extra]
+
+    def summary(self) -> dict[str, Any] | None:
+        """``{"self_contact": settings}`` (nothing for an obstacle's term)."""
+        if self.obstacle is not None:
+            return None
+        return {"self_contact": {**self.info, "distance": self.d_hat, "stiffness": self.kappa,
+                                 "surface_vertices": len(self.s.vertices),
+                                 "surface_triangles": len(self.s.faces),
+                                 "wall_s": self.seconds}}
+
+
+class SurfaceFriction(EnergyTerm):
+    """Lagged Coulomb friction between the surface's primitives (``[contact] self_friction``).
+
+    ``D(x) = sum_k mu lambda_k f0(|T_k^T (u - u_n)|)`` over the pairs of the lagged set, with
+    the normal forces ``lambda_k`` and tangent bases ``T_k`` of the barrier taken at the
+    step's start (or at ``x`` by :meth:`update_lagging`) and IPC's smoothed ``f0`` at the slip
+    ``eps_v h`` (``ipctk.FrictionPotential`` of the slips): the obstacles' scheme.
+    """
+
+    def __init__(self, contact: SurfaceContact, mu: float, friction_velocity: float):
+        self.c, self.mu, self.eps_v = contact, mu, friction_velocity
+        self._start = np.asfortranarray(contact.mesh.rest_positions)
+        self._pairs: Any = None
+        self._forces = np.zeros(0)
+        self._potential: Any = None
+
+    def begin_step(self, step: Step) -> None:
+        """Lag at the start ``step.u_start``; the smoothing's slip is ``eps_v h``."""
+        self._potential = self.c.ipc.FrictionPotential(self.eps_v * step.h)
+        if step.u_start is not None:
+            self._start = self.c.positions(step.u_start, step.t - step.h)
+            self._lag(self._start)
+
+    def _lag(self, V: np.ndarray) -> None:
+        ipc, c = self.c.ipc, self.c
+        pairs = ipc.TangentialCollisions()
+        pairs.build(c.mesh, V, c.collisions(V), c.barrier, self.mu)
+        self._pairs = pairs
+        self._forces = np.array([p.normal_force_magnitude for p in _every(pairs)])
+
+    def update_lagging(self, x: Any) -> float:
+        """Normal forces and tangents at ``x``; the largest change relative to the largest."""
+        before = self._forces
+        self._lag(self.c.positions(x))
+        change = 1.0
+        if len(before) == len(self._forces):
+            scale = float(np.abs(self._forces).max(initial=0.0))
+            change = float(np.abs(self._forces - before).max(initial=0.0)) / scale if scale else 0.0
+        return float(self.c.s.comm.bcast(change, root=0))
+
+    def _slip(self, x: Any) -> np.ndarray:
+        return np.asfortranarray(self.c.positions(x) - self._start)
+
+    def terms(self, x: Any) -> dict[str, float]:
+        """``{"self_friction": D(x)}`` (``obstacle_<k>_friction`` for an obstacle)."""
+        name = self.c.name.replace("contact", "friction")
+        if self._pairs is None or self._pairs.empty():
+            return {name: 0.0}
+        value = float(self._potential(self._pairs, self.c.mesh, self._slip(x)))
+        return {name: self.c.s.comm.bcast(value, root=0)}
+
+    def add_gradient(self, x: Any, g: Any) -> None:
+        """``g += dD/dx`` at the owned surface vertices."""
+        if self._pairs is not None and not self._pairs.empty():
+            grad = self._potential.gradient(self._pairs, self.c.mesh, self._slip(x))
+            self.c.add_rows(np.asarray(grad), g)
+
+    def columns(self, x: Any) -> dict[str, float]:
+        """An obstacle's friction force on the body (added to its normal force)."""
+        if self.c.obstacle is None or self._pairs is None or self._pairs.empty():
+            return dict.fromkeys(self.column_names(), 0.0)
+        grad = np.asarray(self._potential.gradient(self._pairs, self.c.mesh, self._slip(x)))
+        return dict(zip(FORCE_COLUMNS, map(float, self.c.force(x, grad)), strict=True))
+
+    def column_names(self) -> list[str]:
+        """The force columns, for an obstacle's friction."""
+        return [] if self.c.obstacle is None else list(FORCE_COLUMNS)
+
+    def add_hessian(self, x: Any, H: Any) -> None:
+        """``H += d2D/dx2`` (projected to be positive semi-definite), assembled."""
+        if self._pairs is not None and not self._pairs.empty():
+            hess = self._potential.hessian(self._pairs, self.c.mesh, self._slip(x),
+                                           self.c.ipc.PSDProjectionMethod.CLAMP)
+            self.c.insert(hess.tocsr(), H)
+        H.assemble()
+
+
+def _every(pairs: Any) -> list[Any]:
+    """The pairs of a collision set, of every kind."""
+    return [*pairs.vv_collisions, *pairs.ev_collisions, *pairs.ee_collisions,
+            *pairs.fv_collisions]
+
+
+def check_start(term: SurfaceContact, rest: Any, names: dict[int, str] | None = None) -> None:
+    """Refuse a surface that intersects or touches itself at the state ``rest``.
+
+    ``names``: the volume groups by cell tag, to say which bodies overlap.
+
+    Raises:
+        SurfaceIntersects: naming what is wrong.
+    """
+    what = "the mesh's surface intersects itself at the start: its bodies overlap " \
+        "(contact.self needs them apart)"
+    if term.obstacle is not None:
+        what = f"the body intersects obstacle[{term.obstacle[0]}] at the start (its mesh)"
+    if term.intersecting(rest):
+        if term.obstacle is None:
+            what += _which(term, term.positions(rest), names or {})
+        raise SurfaceIntersects(what)
+    if term.columns(rest)["min_distance"] <= 0.0:
+        raise SurfaceIntersects(what.replace("intersects", "touches").replace(
+            "touches itself", "touches itself (gap 0)"))
+
+
+def surface_problems(mesh_data: Any, self_contact: bool,
+                     obstacles: Sequence[tuple[int, Any]]) -> list[str]:
+    """The problems of a mesh's surface at the start, for ``validate``.
+
+    The surface meeting itself (``contact.self``) or a mesh obstacle ``(index, obstacle)``.
+    """
+    import dolfinx.fem
+
+    from solver import _compat
+
+    V = _compat.vector_function_space(mesh_data.mesh, "Lagrange", 1)
+    surface = Surface(V, np.zeros(0, dtype=np.int32), mesh_data.cell_tags)
+    names = volume_names(mesh_data)
+    u = dolfinx.fem.Function(V)  # alive while its Vec is read (0.9: the Vec views it)
+    rest = _compat.petsc_vec(u).copy()
+    tiny = 1e-9 * float(np.linalg.norm(np.ptp(surface.X, axis=0)))  # touching pairs only
+    terms = [SurfaceContact(surface, tiny, 1.0)] if self_contact else []
+    problems = []
+    for k, ob in obstacles:
+        try:
+            terms.append(SurfaceContact(surface, tiny, 1.0, (k, ob)))
+        except ValueError as err:
+            problems.append(f"obstacle[{k}].file: {err}")
+    for term in terms:
+        try:
+            check_start(term, rest, names)
+        except SurfaceIntersects as err:
+            problems.append(str(err))
+    return problems
+
+
+def _which(term: SurfaceContact, V: np.ndarray, names: dict[int, str]) -> str:
+    """``": a and b"``: the bodies (volume groups) whose surfaces intersect, if they are known."""
+    ipc, labels, faces = term.ipc, term.s.face_labels, term.s.faces
+    tags = sorted(set(labels.tolist()) - {-1})
+    pairs = []
+    for i, a in enumerate(tags):
+        for b in tags[i:]:
+            sub = faces[(labels == a) | (labels == b)]
+            used, inverse = np.unique(sub, return_inverse=True)
+            F = np.asfortranarray(inverse.reshape(-1, 3).astype(np.int32))
+            W = np.asfortranarray(V[used])
+            if ipc.has_intersections(ipc.CollisionMesh(W, ipc.edges(F), F), W):
+                pairs.append(names.get(a, str(a)) if a == b else
+                             f"{names.get(a, str(a))} and {names.get(b, str(b))}")
+    return f": {'; '.join(pairs)}" if pairs else ""
+
+
+def volume_names(mesh_data: Any) -> dict[int, str]:
+    """The volume groups of a mesh by their cell tag."""
+    dim = mesh_data.mesh.topology.dim
+    return {tag: name for name, (d, tag) in mesh_data.groups.items() if d == dim}

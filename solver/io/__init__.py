@@ -1,0 +1,1 @@
+"""What a run reads and writes: the run folder, XDMF, checkpoints, plots and renders."""

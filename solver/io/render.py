@@ -1,0 +1,132 @@
+"""``python -m solver render OUT``: PNG pictures of a run, drawn by ParaView.
+
+The arguments are checked here against the run's ``displacement.xdmf`` (its stored times and
+fields, read as XML); the drawing is ``scripts/pv_render.py`` under ``pvpython`` (through
+``xvfb-run`` when there is no display): the deformed body coloured by a field, the obstacles of
+``obstacles.pvd``, the camera fitted to the body's bounds.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+__all__ = ["RenderError", "RenderRequest", "command", "render", "stored_fields"]
+
+SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "pv_render.py"
+"""The pvpython script that draws."""
+
+_COMPONENTS = {"x": 0, "y": 1, "z": 2, "magnitude": -1}
+
+
+class RenderError(ValueError):
+    """A request that cannot be drawn (no such folder, time or field); one line."""
+
+
+@dataclass(frozen=True)
+class RenderRequest:
+    """What to draw: the run folder, the times, the field and component, the picture.
+
+    ``times``: ``None`` draws the last stored time, ``"all"`` every one, a list the stored
+    times nearest its values.
+    """
+
+    out: Path
+    times: list[float] | str | None = None
+    field: str | None = None
+    component: str = "magnitude"
+    png: Path | None = None
+    size: tuple[int, int] = (1200, 800)
+
+
+def stored_fields(xdmf: Path) -> tuple[list[float], dict[str, tuple[str, str]]]:
+    """The times of ``xdmf`` and its fields ``name -> (AttributeType, Center)``."""
+    try:
+        root = ET.parse(xdmf).getroot()
+    except (OSError, ET.ParseError) as err:
+        raise RenderError(f"{xdmf}: not a readable XDMF file ({err})") from None
+    grids = [g for g in root.iter("Grid") if g.find("Time") is not None]
+    if not grids:
+        raise RenderError(f"{xdmf}: no time step written yet")
+    times = [float(g.find("Time").get("Value", "nan")) for g in grids]  # type: ignore[union-attr]
+    fields = {a.get("Name", ""): (a.get("AttributeType", ""), a.get("Center", ""))
+              for a in grids[0].iter("Attribute")}
+    return times, fields
+
+
+def _times(request: RenderRequest, stored: list[float]) -> list[float]:
+    if request.times is None:
+        return [stored[-1]]
+    if request.times == "all":
+        return stored
+    assert isinstance(request.times, list)
+    tol = 1e-9 * max(abs(stored[-1]), abs(stored[0]), 1e-300)
+    for t in request.times:
+        if not stored[0] - tol <= t <= stored[-1] + tol:
+            raise RenderError(f"--time {t:g} is outside the stored times "
+                              f"[{stored[0]:g}, {stored[-1]:g}] s")
+    return [min(stored, key=lambda s: abs(s - t)) for t in request.times]  # the nearest
+
+
+def command(request: RenderRequest) -> list[str]:
+    """The pvpython command line that draws ``request`` (checked against the files)."""
+    xdmf = request.out / "displacement.xdmf"
+    if not xdmf.is_file():
+        raise RenderError(f"no displacement.xdmf in {str(request.out)!r}: give the output "
+                          "folder of a run that wrote fields ([output] xdmf = true)")
+    stored, fields = stored_fields(xdmf)
+    if "displacement" not in fields:
+        raise RenderError(f"{xdmf} has no displacement field to deform the mesh by: run with "
+                          '"displacement" in [output] fields')
+    field = request.field or ("velocity" if "velocity" in fields else "displacement")
+    if field not in fields:
+        raise RenderError(f"--field {field!r} is not in {xdmf.name}; it has "
+                          f"{', '.join(fields)}")
+    kind = fields[field][0]
+    if request.component not in _COMPONENTS:
+        raise RenderError(f"--component must be one of {', '.join(_COMPONENTS)}, got "
+                          f"{request.component!r}")
+    component = _COMPONENTS[request.component]
+    if kind == "Scalar":
+        component = 0
+    elif kind != "Vector" and component >= 0:
+        raise RenderError(f"--component {request.component} is for vector fields; "
+                          f"{field} is a {kind.lower()}: use magnitude")
+    png = request.png or request.out / "render.png"
+    cmd = [str(SCRIPT.name), str(xdmf.resolve()), "--png", str(Path(png).resolve()),
+           "--field", field, "--component", str(component),
+           "--size", *map(str, request.size)]
+    for t in _times(request, stored):
+        cmd += ["--time", repr(t)]
+    obstacles = request.out / "obstacles.pvd"
+    if obstacles.is_file():
+        cmd += ["--obstacles", str(obstacles.resolve())]
+    return cmd
+
+
+def render(request: RenderRequest, timeout: float = 900) -> str:
+    """Draw ``request``; returns what the drawing printed (a line per picture).
+
+    Raises:
+        RenderError: for a request that does not fit the run, or without ParaView.
+        RuntimeError: if ParaView failed (its last error lines).
+    """
+    cmd = command(request)
+    pvpython = shutil.which("pvpython")
+    if pvpython is None:
+        raise RenderError("render needs ParaView's pvpython: apt-get install paraview "
+                          "python3-paraview xvfb (scripts/setup-paraview.sh)")
+    cmd = [pvpython, *cmd]
+    if not os.environ.get("DISPLAY"):
+        xvfb = shutil.which("xvfb-run")
+        cmd = [xvfb, "-a", *cmd] if xvfb else [cmd[0], "--force-offscreen-rendering", *cmd[1:]]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout,
+                          cwd=SCRIPT.parent, check=False)
+    if proc.returncode != 0:
+        tail = " ".join(proc.stderr.strip().splitlines()[-3:])
+        raise RuntimeError(f"ParaView failed (exit {proc.returncode}): {tail}")
+    return proc.stdout

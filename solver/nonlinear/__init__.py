@@ -1,0 +1,1 @@
+"""The step's nonlinear solve: PETSc SNES, the energy line search, presets, reuse, auto."""

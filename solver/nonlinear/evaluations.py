@@ -1,0 +1,85 @@
+"""The step potential ``g`` of a problem as SNES callbacks: counted, timed, and ``g`` cached.
+
+SNES asks for ``g`` at the same iterate twice (the line-search pre-check, then ``bt``); the
+terms of ``g(x)`` are kept for the iterate ``x`` until it changes or a new solve starts. Every
+evaluation is counted in :attr:`solver.nonlinear.solve_result.SolverStats.evaluations` and timed by
+the run's phase timer (``objective``, ``residual``, ``jacobian``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+from petsc4py import PETSc
+
+from solver.nonlinear.solve_result import SolverStats
+from solver.profiling import timed
+
+__all__ = ["Evaluations"]
+
+Timer = Callable[[str, float], None]
+
+
+class Evaluations:
+    """Counted, timed callbacks of ``problem``: ``terms``, ``objective``, gradient, Hessian.
+
+    Args:
+        problem: an object with ``terms(x)``, ``objective(snes, x)``, ``residual(snes, x, b)``
+            and ``jacobian(snes, x, J, P)``.
+        stats: the counters to add to.
+        timer: ``timer(phase, seconds)``.
+
+    Attributes:
+        on_jacobian: called after every Jacobian (preconditioner reuse decides there).
+    """
+
+    def __init__(self, problem: Any, stats: SolverStats, timer: Timer | None = None):
+        self.problem, self.stats = problem, stats
+        timer = timer or (lambda phase, s: None)
+        self.timer = timer
+        self.residual = timed(timer, "residual", self._counted("gradient", problem.residual))
+        self.jacobian = timed(timer, "jacobian", self._counted("hessian", self._hessian))
+        self.objective = timed(timer, "objective", self._objective)
+        self.on_jacobian: Callable[[], None] | None = None
+        self._key: tuple[int, int, int] | None = None
+        self._terms: dict[str, float] = {}
+
+    def _counted(self, kind: str, fn: Callable[..., Any]) -> Callable[..., Any]:
+        def wrapper(*args: Any) -> Any:
+            self.stats.evaluations[kind] += 1
+            return fn(*args)
+
+        return wrapper
+
+    def _hessian(self, snes: Any, x: PETSc.Vec, J: PETSc.Mat, P: PETSc.Mat) -> None:
+        before = _nonzeros(J)
+        self.problem.jacobian(snes, x, J, P)
+        if _nonzeros(J) != before and snes is not None:
+            # a term added entries beyond the pattern (surface contact pairs): the factors of
+            # the old pattern must go (PETSc 3.22 kept them and MUMPS failed in its solve)
+            snes.getKSP().getPC().reset()
+        if self.on_jacobian is not None:
+            self.on_jacobian()
+
+    def terms(self, x: PETSc.Vec) -> dict[str, float]:
+        """The terms of ``g(x)``, remembered for the current iterate (pre-check and ``bt``)."""
+        key = (x.handle, x.stateGet(), self.stats.solves)
+        if key != self._key:
+            self.stats.evaluations["objective"] += 1
+            self._terms, self._key = self.problem.terms(x), key
+        return self._terms
+
+    def _objective(self, snes: Any, x: PETSc.Vec) -> float:
+        return float(sum(self.terms(x).values()))
+
+    def finite_at(self, x: PETSc.Vec) -> bool:
+        """Whether ``g(x)`` is finite (an evaluation of its own, not cached)."""
+        self.stats.evaluations["objective"] += 1
+        return math.isfinite(self.problem.objective(None, x))
+
+
+def _nonzeros(J: PETSc.Mat) -> float:
+    """The nonzeros of ``J``, over every rank."""
+    return float(J.getInfo(PETSc.Mat.InfoType.GLOBAL_SUM)["nz_allocated"])

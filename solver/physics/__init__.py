@@ -1,0 +1,1 @@
+"""The physics of a step: materials, kinematics, energy terms, integrators, damping."""

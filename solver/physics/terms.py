@@ -1,0 +1,277 @@
+"""Energy terms of the step's potential: one protocol, one sum (PolyFEM's forms are the model).
+
+A time step minimises ``g(x) = sum_k g_k(x)``: inertia, elasticity (or springs), loads, and the
+terms a scene declares (barrier, friction, damping, dashpots). Each term is a part with
+
+* ``terms(x)``: its values by name (``{"contact": B, "friction": D}``: the energies
+  ``steps.csv`` and the line search see);
+* ``add_gradient(x, g)``, ``add_hessian(x, H)``: its first and second derivative, added to
+  the model's vector and matrix (PETSc for the FEM, NumPy/SciPy for the mass-spring model);
+* ``begin_step(step)``: the per-step hook (the step's :class:`Step`: ``t``, ``h``, the state
+  it starts from, the scheme's velocity map);
+* ``update_lagging(x)``: refresh lagged quantities (friction's normal forces) at ``x``;
+* ``max_step(x, dx)``: the largest fraction of ``dx`` every trial point may take (the step
+  filter; ``limits_steps`` says whether the term ever limits); ``start_fraction(u, dx)``:
+  how far along the path from the step's start to its first guess the term allows;
+* ``can_be_infinite`` and ``repair(x)``: whether ``g_k`` is undefined somewhere, and how a
+  first iterate is moved to where it is defined (contact points pushed out of obstacles);
+* ``columns(x)`` and ``summary()``: what it adds to ``steps.csv`` and ``summary.json``.
+
+:class:`EnergyTerm` gives the defaults, so a term writes only what it has. :class:`Terms` is the
+one place where a model sums its terms; no model or loop names a term. Pure Python.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import Any, Protocol, TypeVar
+
+__all__ = ["EnergyTerm", "Step", "Term", "Terms", "solve_lagged"]
+
+
+@dataclass(frozen=True)
+class Step:
+    """What a term may need to know of the step it is part of.
+
+    Attributes:
+        t: the time at the end of the step; ``h`` its size.
+        load_factor: ``s``, scaling loads and prescribed displacements.
+        weight: the inertia weight ``w`` (0: no inertia).
+        u_start: the displacement the step starts from (``u_n``).
+        predictor: ``y`` (``None`` for explicit schemes).
+        velocity: ``(c, base)``: the scheme's ``v_{n+1} = c/h (u_{n+1} - base)`` (``None`` for
+            explicit schemes).
+    """
+
+    t: float
+    h: float
+    load_factor: float = 1.0
+    weight: float = 0.0
+    u_start: Any = None
+    predictor: Any = None
+    velocity: tuple[float, Any] | None = None
+
+
+class Term(Protocol):
+    """One energy term ``g_k`` of the step's potential."""
+
+    can_be_infinite: bool
+    limits_steps: bool
+
+    def begin_step(self, step: Step) -> None:
+        """Fix the term for ``step``."""
+        ...
+
+    def update_lagging(self, x: Any) -> float:
+        """Refresh the lagged quantities at ``x``; return their largest relative change."""
+        ...
+
+    def terms(self, x: Any) -> dict[str, float]:
+        """The term's values by name."""
+        ...
+
+    def add_gradient(self, x: Any, g: Any) -> None:
+        """Add ``dg_k/dx`` to ``g``."""
+        ...
+
+    def add_hessian(self, x: Any, H: Any) -> None:
+        """Add ``d2g_k/dx2`` to ``H``."""
+        ...
+
+    def max_step(self, x: Any, dx: Any) -> float:
+        """The largest step fraction ``a <= 1`` along ``dx`` that keeps ``g_k`` defined."""
+        ...
+
+    def start_fraction(self, u: Any, dx: Any) -> float:
+        """The fraction ``a <= 1`` of the path from the step's start ``u`` to ``u + dx``.
+
+        The path to the step's first guess must stay admissible (continuous collision
+        detection); the first guess is pulled back to ``u + a dx``.
+        """
+        ...
+
+    def repair(self, x: Any) -> int:
+        """Move ``x`` to where ``g_k`` is defined; return how many entries moved."""
+        ...
+
+    def columns(self, x: Any) -> dict[str, float]:
+        """The ``steps.csv`` columns of the state ``x``."""
+        ...
+
+    def column_names(self) -> list[str]:
+        """The names :meth:`columns` gives, in order."""
+        ...
+
+    def summary(self) -> dict[str, Any] | None:
+        """The term's part of ``summary.json`` (``None``: nothing)."""
+        ...
+
+
+class EnergyTerm:
+    """The defaults of :class:`Term`: defined everywhere, no limit, no lag, no outputs."""
+
+    can_be_infinite = False
+    limits_steps = False
+
+    def begin_step(self, step: Step) -> None:
+        """Nothing to fix."""
+
+    def update_lagging(self, x: Any) -> float:
+        """Nothing lagged."""
+        return 0.0
+
+    def add_hessian(self, x: Any, H: Any) -> None:
+        """Linear terms have none."""
+
+    def max_step(self, x: Any, dx: Any) -> float:
+        """No limit."""
+        return 1.0
+
+    def start_fraction(self, u: Any, dx: Any) -> float:
+        """Any first guess."""
+        return 1.0
+
+    def repair(self, x: Any) -> int:
+        """Defined everywhere."""
+        return 0
+
+    def columns(self, x: Any) -> dict[str, float]:
+        """No columns."""
+        return {}
+
+    def column_names(self) -> list[str]:
+        """No columns."""
+        return []
+
+    def summary(self) -> dict[str, Any] | None:
+        """Nothing to report."""
+        return None
+
+
+S = TypeVar("S", bound="Solved")
+
+
+class Solved(Protocol):
+    """A solve's outcome that another can follow.
+
+    The solvers' :class:`solver.nonlinear.solve_result.SolveResult` is one.
+    """
+
+    @property
+    def converged(self) -> bool:
+        """True if the solve converged."""
+        ...
+
+    def then(self: S, again: S) -> S:
+        """This outcome followed by ``again`` (counts added)."""
+        ...
+
+
+def solve_lagged(solve: Callable[[], S], terms: Terms, x: Any, refreshes: int,
+                 tolerance: float) -> S:
+    """``solve()``, then refresh the lagged quantities at the solution and solve again.
+
+    At most ``refreshes`` times, while the lagged quantities at the solution ``x`` change by
+    more than ``tolerance`` (relative) from those the solve used. Friction lagged at the step's
+    start has no normal force in the step a contact begins; refreshing it at the solution gives
+    that step its friction (PolyFEM's friction iterations).
+    """
+    result = solve()
+    for _ in range(refreshes):
+        if not result.converged or terms.update_lagging(x) <= tolerance:
+            break
+        result = result.then(solve())
+    return result
+
+
+COMBINED: dict[str, Callable[[float, float], float]] = {
+    "min_distance": min,
+    **dict.fromkeys(("contact_energy", "contact_force_x", "contact_force_y", "contact_force_z"),
+                    lambda a, b: a + b),
+}
+"""How a ``steps.csv`` column that several terms report is combined."""
+
+
+class Terms:
+    """The sum ``g = sum_k g_k`` of a model's terms, in the order they were added."""
+
+    def __init__(self, terms: Iterable[Term] = ()):
+        self.items: list[Term] = list(terms)
+
+    def add(self, term: Term) -> None:
+        """Add ``term`` to the sum."""
+        self.items.append(term)
+
+    def begin_step(self, step: Step) -> None:
+        """Every term's per-step hook."""
+        for term in self.items:
+            term.begin_step(step)
+
+    def update_lagging(self, x: Any) -> float:
+        """Every term's lagged quantities at ``x``; the largest relative change."""
+        return max((term.update_lagging(x) for term in self.items), default=0.0)
+
+    def values(self, x: Any) -> dict[str, float]:
+        """Every term's values by name (``g(x)`` is their sum)."""
+        out: dict[str, float] = {}
+        for term in self.items:
+            out.update(term.terms(x))
+        return out
+
+    def add_gradient(self, x: Any, g: Any) -> None:
+        """Add every term's gradient to ``g``."""
+        for term in self.items:
+            term.add_gradient(x, g)
+
+    def add_hessian(self, x: Any, H: Any) -> None:
+        """Add every term's Hessian to ``H``."""
+        for term in self.items:
+            term.add_hessian(x, H)
+
+    @property
+    def limits_steps(self) -> bool:
+        """Some term limits the line search's steps."""
+        return any(term.limits_steps for term in self.items)
+
+    @property
+    def can_be_infinite(self) -> bool:
+        """Some term is undefined somewhere (``ln J``, points inside obstacles)."""
+        return any(term.can_be_infinite for term in self.items)
+
+    def max_step(self, x: Any, dx: Any) -> float:
+        """The largest step fraction along ``dx`` every term allows (1: no limit)."""
+        return min((t.max_step(x, dx) for t in self.items if t.limits_steps), default=1.0)
+
+    def start_fraction(self, u: Any, dx: Any) -> float:
+        """The fraction of the path from ``u`` to the first guess ``u + dx`` every term allows."""
+        return min((t.start_fraction(u, dx) for t in self.items), default=1.0)
+
+    def repair(self, x: Any) -> int:
+        """Move ``x`` to where every term is defined; return how many entries moved."""
+        return sum(term.repair(x) for term in self.items)
+
+    def columns(self, x: Any) -> dict[str, float]:
+        """Every term's ``steps.csv`` columns of the state ``x``.
+
+        A column that several terms report is combined by :data:`COMBINED` (the smallest gap
+        of all, the sum of the contact energies).
+        """
+        out: dict[str, float] = {}
+        for term in self.items:
+            for name, value in term.columns(x).items():
+                out[name] = COMBINED[name](out[name], value) if name in out else value
+        return out
+
+    def column_names(self) -> list[str]:
+        """The names of :meth:`columns`, in order (each once)."""
+        return list(dict.fromkeys(name for term in self.items for name in term.column_names()))
+
+    def summary(self) -> dict[str, Any]:
+        """The terms' parts of ``summary.json`` by key."""
+        out: dict[str, Any] = {}
+        for term in self.items:
+            part = term.summary()
+            if part:
+                out.update(part)
+        return out

@@ -1,0 +1,490 @@
+"""The declarative scene: one schema, from which parsing, validation, echo and overrides follow.
+
+:data:`SCHEMA` declares every section and key once (kind, default, units, check, help); the
+choices come from the registries (materials, integrators, presets). From it:
+
+* :func:`parse_scene` / :func:`load_scene`: the first problem, as a :class:`SceneError`;
+* :func:`scene_problems`: every problem at once (``validate``), and the parts that are valid;
+* :meth:`Scene.to_dict`: the validated scene as a TOML-like dict, defaults filled in (what
+  ``summary.json`` echoes and checkpoints compare);
+* :func:`with_changes`: a validated override, ``with_changes(scene, {"time.steps": 8})``;
+* :func:`key_table`: the table of keys (docs/scenes.md).
+
+Checks across keys are the named :data:`RULES`. Every message is one line naming the key
+(``section.key``, ``dirichlet[0].group``), the value or the file. Unknown sections and keys are
+errors, so a typo never silently falls back to a default.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import re
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from solver.contact.obstacles import SHAPES, make_obstacle
+from solver.nonlinear.presets import PRESET_NAMES
+from solver.physics.integrators import EXPLICIT_INTEGRATORS, INTEGRATORS
+from solver.physics.materials import MATERIALS
+from solver.scene.records import (
+    OUTPUT_FIELDS,
+    MeshSpec,
+    Scene,
+    contact_spec,
+    dirichlet_spec,
+    mesh_spec,
+    output_spec,
+    traction_spec,
+)
+from solver.scene.rules import RULES, material_keys
+from solver.scene.schema import (
+    AT_LEAST_ONE,
+    COMPONENTS,
+    MAX_QUADRATURE_DEGREE,
+    MAX_STEPS,
+    NON_NEGATIVE,
+    NONZERO,
+    POSITIVE,
+    REQUIRED,
+    Key,
+    SceneError,
+    Section,
+    convert_table,
+)
+from solver.scene.schema import key_table as _key_table
+from solver.trust.policy import resolve_paths
+
+__all__ = ["SCHEMA", "MeshSpec", "Scene", "SceneError", "apply_changes", "key_table", "load_scene",
+           "parse_scene", "read_toml", "scene_problems", "with_changes", "with_overrides"]
+
+
+FRICTION_ITERATIONS = 1
+"""Refreshes of the lagged friction per step (measured: see the docs' Contact page)."""
+
+FRICTION_TOLERANCE = 1e-2
+"""Relative change of the normal forces under which no further refresh is made."""
+
+BODY_PARAMETERS = ("youngs_modulus", "poisson_ratio")
+"""The material parameters a ``[[body]]`` may set (the others come from ``[material]``)."""
+
+
+SCHEMA: tuple[Section, ...] = (
+    Section("mesh", (
+        Key("file", "path", help="a gmsh `.msh` (tetrahedra, named physical groups) or `.geo` "
+            "(meshed by gmsh at `resolution`), relative to the scene file"),
+        Key("generator", "choice", choices=lambda: ("box",),
+            help='`"box"`: `[0,Lx]x[0,Ly]x[0,Lz]`, faces `xmin xmax ymin ymax zmin zmax`, '
+            "volume `body`"),
+        Key("size", "vector", default=lambda s: [1.0, 1.0, 1.0] if "generator" in s else None,
+            check=(lambda v: min(v) > 0, "must be positive"), units="m",
+            help="`[Lx, Ly, Lz]` of the box"),
+        Key("resolution", "number", check=POSITIVE, units="m",
+            default=lambda s: min(s["size"]) / 4 if "generator" in s and "size" in s else None,
+            help="element size (box: default `min(size)/4`; `.geo`: default the file's own)"),
+    ), required=True),
+    Section("material", (
+        Key("model", "choice", REQUIRED, choices=lambda: tuple(MATERIALS),
+            help="the strain-energy density (see the material table)"),
+        *material_keys(),
+        Key("density", "number", REQUIRED, POSITIVE, units="kg/m^3", help="`rho`"),
+    ), required=True),
+    Section("body", (
+        Key("group", "text", REQUIRED, help="a volume group of the mesh"),
+        Key("model", "choice", choices=lambda: tuple(MATERIALS),
+            help="its material (default `[material] model`)"),
+        *(k for k in material_keys() if k.name in BODY_PARAMETERS),
+        Key("density", "number", check=POSITIVE, units="kg/m^3", help="`rho`"),
+        Key("velocity", "vector", units="m/s", help="its `v_0` (default `[initial] velocity`)"),
+        Key("angular_velocity", "vector", units="rad/s",
+            help="its spin `v_0 += omega x (X - center)` (default `[initial]`'s)"),
+        Key("center", "vector", units="m", help="of its spin (default `[initial] center`)"),
+    ), array=True, help="bodies of several materials and initial motions in one mesh: each "
+        "takes the keys it does not set from `[material]` and `[initial]` (FEM only)"),
+    Section("time", (
+        Key("integrator", "choice", "implicit-euler", choices=lambda: tuple(INTEGRATORS),
+            help='`"implicit-euler"`, `"bdf2"` (second order), `"quasi-static"` (no inertia, '
+            'loads ramped by `t/end`), `"explicit-euler"`, `"symplectic-euler"` (lumped mass, '
+            "no solve)"),
+        Key("dt", "number", REQUIRED, POSITIVE, units="s", help="the (largest) step"),
+        Key("end", "number", check=POSITIVE, units="s",
+            help="the final time, a whole number of steps (or give `steps`)"),
+        Key("steps", "integer", check=(lambda v: 1 <= v <= MAX_STEPS,
+                                       f"must be in [1, {MAX_STEPS}]"),
+            help="the number of steps (or give `end`)"),
+        Key("max_cutbacks", "integer", 8, (lambda v: 0 <= v <= 40, "must be in [0, 40]"),
+            help="halvings of a failed step before the run stops"),
+    ), required=True),
+    Section("discretization", (
+        Key("method", "choice", "fem", choices=lambda: ("fem", "mass-spring"),
+            help='`"fem"` or `"mass-spring"` (the reference model: degree 1, lumped mass)'),
+        Key("degree", "integer", 1, (lambda v: v in (1, 2), "must be 1 or 2"),
+            help="Lagrange degree"),
+        Key("mass", "choice", lambda s: None, choices=lambda: ("consistent", "lumped"),
+            help='`"consistent"` or `"lumped"` (HRZ diagonal); default `"lumped"` for explicit '
+            'integrators and the mass-spring model, else `"consistent"`'),
+        Key("quadrature_degree", "integer",
+            check=(lambda v: 0 <= v <= MAX_QUADRATURE_DEGREE,
+                   f"must be in [0, {MAX_QUADRATURE_DEGREE}]"),
+            help="of the elastic forms (default P1: 1; P2: `linear` 2, others 4)"),
+        Key("spring_damping", "number", 0.0, NON_NEGATIVE, units="N s/m",
+            help="dashpots along the springs (mass-spring only)"),
+    ), always=True),
+    Section("gravity", (
+        Key("acceleration", "vector", REQUIRED, units="m/s^2", help="body force `rho g`"),
+    ), help="absent: no gravity"),
+    Section("dirichlet", (
+        Key("group", "text", REQUIRED, help="a facet group"),
+        Key("displacement", "numbers", help="prescribed displacement, one value per component "
+            "(default 0)", units="m"),
+        Key("components", "components", help='e.g. `["x", "z"]` (default all)'),
+        Key("ramp", "number", 0.0, NON_NEGATIVE, units="s",
+            help="the displacement grows linearly to its value over `ramp` s (0: at once); "
+            "a quasi-static run also scales it by the load factor `t/end`"),
+        Key("rotation", "table", keys=(
+            Key("axis", "vector", REQUIRED, (lambda v: math.hypot(*v) > 0, "must not be zero")),
+            Key("center", "vector", REQUIRED, units="m"),
+            Key("rate", "number", REQUIRED, units="rad/s"),
+        ), help="`{ axis, center, rate }`: the group turns rigidly by the angle `rate t` "
+            "about `axis` through `center` (instead of `displacement`); never ramped, in "
+            "quasi-static runs too"),
+    ), array=True, help="absent: no prescribed displacement"),
+    Section("traction", (
+        Key("group", "text", REQUIRED, help="a facet group"),
+        Key("value", "vector", REQUIRED, units="Pa", help="force per reference area"),
+    ), array=True, help="absent: no traction"),
+    Section("initial", (
+        Key("velocity", "vector", units="m/s", help="`v_0` (constrained dofs start at rest)"),
+        Key("angular_velocity", "vector", units="rad/s",
+            help="`omega`: `v_0 += omega x (X - center)`"),
+        Key("center", "vector", lambda s: [0.0, 0.0, 0.0] if "angular_velocity" in s else None,
+            units="m", help="of the initial rotation"),
+        Key("reflect", "table", keys=(
+            Key("point", "vector", REQUIRED, units="m"),
+            Key("normal", "vector", REQUIRED, (lambda v: math.hypot(*v) > 0, "must not be zero")),
+        ), help="`{ point, normal }`: start mirrored through a plane (every element inverted)"),
+    ), help="absent: at rest"),
+    Section("output", (
+        Key("every", "integer", 1, AT_LEAST_ONE, help="XDMF every N steps (and the last)"),
+        Key("xdmf", "bool", True, help="write `displacement.xdmf`"),
+        Key("fields", "subset", ["displacement", "velocity"], choices=lambda: tuple(OUTPUT_FIELDS),
+            units="m, m/s, Pa, Pa, 1",
+            help="the XDMF fields: P1 vertex values of `displacement`, `velocity`; cell "
+            "averages of the Cauchy stress `cauchy_stress` (3x3), `von_mises`, `J = det F` "
+            "(FEM only)"),
+        Key("probes", "points", {}, units="m", help="`{ name = [x, y, z] }`: columns of "
+            "`steps.csv`; a point outside the mesh by at most 1% of its bounding-box diagonal "
+            "moves onto it, with a warning"),
+    ), always=True),
+    Section("solver", (
+        Key("preset", "choice", "auto", choices=lambda: PRESET_NAMES,
+            help="a named PETSc option set"),
+        Key("options", "options", {}, help="PETSc options without prefix, over the preset"),
+    )),
+    Section("obstacle", (
+        Key("shape", "choice", REQUIRED, choices=lambda: SHAPES,
+            help='`"plane"` (`point`, `normal`), `"sphere"` (`center`, `radius`) or `"mesh"` '
+            "(`file`)"),
+        Key("file", "path", help="mesh: a `.stl`, `.obj` or `.msh` surface (its triangles), "
+            "relative to the scene"),
+        Key("rotation", "table", keys=(
+            Key("axis", "vector", REQUIRED, NONZERO),
+            Key("center", "vector", REQUIRED, units="m"),
+            Key("rate", "number", REQUIRED, units="rad/s"),
+        ), help="mesh: `{ axis, center, rate }`: it turns by `rate t` about `axis` through "
+            "`center` (and translates by `velocity t`)"),
+        Key("point", "vector", units="m", help="plane: a point on it"),
+        Key("normal", "vector", check=NONZERO,
+            help="plane: towards the side the body stays on (normalised)"),
+        Key("center", "vector", units="m", help="sphere: its centre"),
+        Key("radius", "number", check=(lambda v: 0 < v <= 1e6, "must be > 0 and at most 1e6 "
+                                       "(a larger sphere is a plane to double precision)"),
+            units="m", help="sphere: bodies stay outside"),
+        Key("velocity", "vector", [0.0, 0.0, 0.0], units="m/s",
+            help="rigid translation: position = start + velocity t"),
+        Key("friction", "number", 0.0, NON_NEGATIVE, help="Coulomb coefficient `mu`"),
+    ), array=True, help="rigid obstacles (absent: no contact term)"),
+    Section("contact", (
+        Key("distance", "number", check=POSITIVE, units="m",
+            help="`d_hat`: the barrier acts below this gap (default 1e-3 of the mesh's "
+            "bounding-box diagonal)"),
+        Key("stiffness", "number", 0.0, NON_NEGATIVE, units="Pa/m",
+            help="barrier stiffness `kappa` (0: `E / d_hat`)"),
+        Key("friction_velocity", "number", 1e-3,
+            (lambda v: 1e-12 <= v <= 1e6, "must be in [1e-12, 1e6]"), units="m/s",
+            help="`eps_v`: slip speed below which friction is smoothed"),
+        Key("groups", "names", help="facet groups that may touch (default the whole boundary)"),
+        Key("friction_iterations", "integer", FRICTION_ITERATIONS,
+            (lambda v: 0 <= v <= 20, "must be in [0, 20]"),
+            help="times per step the friction's normal forces and tangents are refreshed at "
+            "the solution and the step solved again (0: lagged at the step's start only)"),
+        Key("friction_tolerance", "number", FRICTION_TOLERANCE, NON_NEGATIVE,
+            help="no refresh once the normal forces change by less than this (relative)"),
+        Key("self", "bool", False,
+            help="the mesh's boundary touches itself: its bodies each other and themselves "
+            "(IPC Toolkit; P1 FEM only)"),
+        Key("self_friction", "number", 0.0, NON_NEGATIVE,
+            help="Coulomb coefficient between the mesh's own surfaces (with `self`)"),
+    ), help="the contact with `[[obstacle]]` and, with `self`, of the mesh with itself"),
+    Section("damping", (
+        Key("mass", "number", 0.0, NON_NEGATIVE, units="1/s", help="Rayleigh `alpha`"),
+        Key("stiffness", "number", 0.0, NON_NEGATIVE, units="s",
+            help="Rayleigh `beta` (times the small-strain stiffness `K_0`)"),
+    ), help="Rayleigh damping, a dissipation potential of the step (absent: none)"),
+)
+"""Every section and key of a scene file (the one declaration)."""
+
+SECTIONS: dict[str, Section] = {s.name: s for s in SCHEMA}
+
+
+
+
+
+def _sections(data: Mapping[str, Any], problems: list[str]) -> dict[str, Any]:
+    """Convert every section of ``data`` (defaults filled); collect the problems."""
+    values: dict[str, Any] = {}
+    for name in data:
+        if name not in SECTIONS:
+            problems.append(f"unknown section [{name}]; known sections: "
+                            f"{', '.join(sorted(SECTIONS))}")
+    for section in SCHEMA:
+        if section.name not in data and not section.always:
+            if section.required:
+                problems.append(f"[{section.name}] is missing")
+            continue
+        content = data.get(section.name, {})
+        if section.array and not isinstance(content, list):
+            problems.append(f"[{section.name}] must be an array of tables: write "
+                            f"[[{section.name}]]")
+            continue
+        if not section.array and not isinstance(content, dict):
+            problems.append(f"[{section.name}] must be a table")
+            continue
+        tables = content if section.array else [content]
+        converted = []
+        for i, table in enumerate(tables):
+            where = f"{section.name}[{i}]" if section.array else section.name
+            try:
+                converted.append(convert_table(section.keys, table, where, problems))
+            except SceneError as err:
+                problems.append(str(err))
+        values[section.name] = converted if section.array else converted[0]
+    return values
+
+
+def _canonical(values: dict[str, Any]) -> dict[str, Any]:
+    """Fill the defaults that depend on other sections; ``end`` becomes ``steps``."""
+    time = values.get("time", {})
+    if "end" in time and "dt" in time and "steps" not in time:
+        ratio = time["end"] / time["dt"]
+        if math.isfinite(ratio) and ratio <= MAX_STEPS:
+            time["steps"] = round(ratio)
+            time.pop("end")
+    disc = values.get("discretization")
+    if disc is not None and disc.get("mass") is None:
+        explicit = time.get("integrator") in EXPLICIT_INTEGRATORS
+        disc["mass"] = "lumped" if explicit or disc.get("method") == "mass-spring" else "consistent"
+    for ob in values.get("obstacle", []):
+        if "normal" in ob and math.hypot(*ob["normal"]) > 0:
+            norm = math.hypot(*ob["normal"])
+            ob["normal"] = [c / norm for c in ob["normal"]]
+    for d in values.get("dirichlet", []):
+        if "rotation" not in d:
+            comps = d.setdefault("components", list(COMPONENTS))
+            disp = d.get("displacement", [0.0] * len(comps))
+            if len(disp) == len(comps) and len(comps) < 3:
+                full = [0.0, 0.0, 0.0]
+                for c, v in zip(comps, disp, strict=True):
+                    full[COMPONENTS.index(c)] = v
+                disp = full
+            d["displacement"] = disp
+    return values
+
+
+def _validated(data: Mapping[str, Any], base: Path) -> tuple[list[str], dict[str, Any]]:
+    """Every problem of ``data`` and its canonical values (valid where no problem names them)."""
+    problems: list[str] = []
+    values = _sections(data, problems)
+    resolve_paths(values, base, problems)
+    for rule in RULES:
+        problems += [p for p in rule.check(values)
+                     if p not in problems and not _named_already(p, problems)]
+    return problems, _canonical(values)
+
+
+def _named_already(problem: str, problems: list[str]) -> bool:
+    """A rule's problem about a key whose given value was reported already (a follow-on).
+
+    ``time.steps = 3.5`` is reported as not an integer; that the scene then gives neither
+    ``time.end`` nor ``time.steps`` follows from it and is not reported again.
+    """
+    keys = re.findall(r"\b[a-z_]+(?:\[\d+\])?\.[a-z_]+\b", problem)
+    return any(p.startswith(f"{key} ") for key in keys for p in problems)
+
+
+def _defaults(section: str) -> dict[str, Any]:
+    """The default table of ``section`` (its keys' defaults, as a file without it gets)."""
+    return convert_table(SECTIONS[section].keys, {}, section)
+
+
+def _build(values: dict[str, Any], path: Path | None) -> Scene:
+    """The typed :class:`Scene` of canonical, valid ``values``."""
+    return Scene(path, values, _defaults)
+
+
+def parse_scene(data: Mapping[str, Any], base: Path, path: Path | None = None) -> Scene:
+    """Validate a scene given as a TOML-like dictionary.
+
+    Args:
+        data: the parsed TOML document.
+        base: the folder that relative paths (``mesh.file``) are taken from.
+        path: the scene file, if any, for messages and the summary.
+
+    Raises:
+        SceneError: naming the first offending key or value (:func:`scene_problems` lists
+            them all).
+    """
+    problems, values = _validated(data, base)
+    if problems:
+        raise SceneError(problems[0])
+    return _build(values, path)
+
+
+def scene_problems(data: Mapping[str, Any], base: Path) -> tuple[list[str], dict[str, Any]]:
+    """Return every problem of a scene dictionary, and the parts that are valid.
+
+    The parts (``mesh``, ``dirichlet``, ``traction``, ``output``) are typed specs of the
+    sections that no problem names, for checking them against the mesh
+    (:func:`solver.meshes.check_mesh`).
+    """
+    problems, values = _validated(data, base)
+
+    def named(section: str) -> bool:
+        """True if a problem other than an unknown key (the rest is still checked) names it."""
+        return any(not p.startswith("unknown key") and (
+            p.startswith((f"{section}.", f"{section}[", f"[{section}]")) or f" {section}." in p)
+            for p in problems)
+
+    parts: dict[str, Any] = {}
+    if "mesh" in values and not named("mesh"):
+        parts["mesh"] = mesh_spec(values["mesh"])
+    if not named("dirichlet"):
+        parts["dirichlet"] = tuple(dirichlet_spec(d) for d in values.get("dirichlet", []))
+    if not named("traction"):
+        parts["traction"] = tuple(traction_spec(t) for t in values.get("traction", []))
+    if values.get("obstacle") and not named("obstacle") and not named("contact"):
+        parts["obstacles"] = tuple(make_obstacle(ob) for ob in values["obstacle"])
+        parts["contact"] = contact_spec(values.get("contact") or _defaults("contact"))
+    if "output" in values and not named("output"):
+        parts["output"] = output_spec(values["output"])
+    if not named("body"):
+        parts["bodies"] = tuple(b.get("group") for b in values.get("body", []))
+    contact = values.get("contact") or {}
+    if contact.get("self") and not named("contact") and not named("discretization"):
+        parts["self_contact"] = True
+    return problems, parts
+
+
+def load_scene(path: str | Path) -> Scene:
+    """Read and validate the scene file at ``path``.
+
+    Raises:
+        SceneError: for a missing or unreadable file, TOML syntax errors and invalid values.
+    """
+    return parse_scene(read_toml(path), Path(path).parent, Path(path))
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """The TOML document at ``path``, or a one-line :class:`SceneError`."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as err:
+        raise SceneError(f"cannot read scene file {str(path)!r}: {err.strerror}") from None
+    except UnicodeDecodeError:
+        raise SceneError(f"{path}: not a UTF-8 text file") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise SceneError(f"{path}: invalid TOML: {err}") from None
+    except RecursionError:
+        raise SceneError(f"{path}: invalid TOML: nested too deeply") from None
+
+
+_EXCLUSIVE = {("time", "end"): "steps", ("time", "steps"): "end",
+              ("mesh", "file"): "generator", ("mesh", "generator"): "file"}
+"""Setting one key of a pair removes the other (:func:`with_changes`)."""
+
+
+def with_changes(scene: Scene, changes: Mapping[str, Any]) -> Scene:
+    """Return ``scene`` with ``changes`` applied (:func:`apply_changes`) and validated again.
+
+    Raises:
+        SceneError: for a change that makes the scene invalid, naming the key.
+    """
+    data = apply_changes(scene.to_dict(), changes)
+    base = scene.path.parent if scene.path is not None else Path.cwd()
+    return parse_scene(data, base, scene.path)
+
+
+def apply_changes(data: dict[str, Any], changes: Mapping[str, Any]) -> dict[str, Any]:
+    """Apply ``changes`` to a scene's TOML tables ``data`` (in place; returned).
+
+    ``changes`` maps ``"section.key"`` (``"dirichlet[0].group"`` for arrays) to a value;
+    ``None`` removes a key, ``{"section": None}`` a section; e.g.
+    ``{"mesh.resolution": 0.025, "time.steps": 8}``. Setting one key of an exclusive pair
+    (``time.end``/``time.steps``, ``mesh.file``/``mesh.generator``) removes the other.
+    """
+    for dotted, value in changes.items():
+        section, _, key = dotted.partition(".")
+        index = None
+        if section.endswith("]"):
+            section, _, idx = section[:-1].partition("[")
+            index = int(idx)
+        if not key:
+            if value is None:
+                data.pop(section, None)
+            else:
+                data[section] = copy.deepcopy(value)
+            continue
+        table = data.setdefault(section, [] if SECTIONS.get(section, Section("", ())).array
+                                else {})
+        if isinstance(table, list) and len(table) <= (index or 0):
+            raise SceneError(f"{dotted}: [[{section}]] has {len(table)} entries")
+        target = table[index or 0] if isinstance(table, list) else table
+        if value is None:
+            target.pop(key, None)
+            continue
+        target[key] = copy.deepcopy(value)
+        target.pop(_EXCLUSIVE.get((section, key), ""), None)
+        if (section, key) == ("mesh", "file"):
+            target.pop("size", None)
+            target.pop("resolution", None)
+    return data
+
+
+def with_overrides(scene: Scene, steps: int | None = None, preset: str | None = None) -> Scene:
+    """Return ``scene`` with ``--steps`` or ``--preset`` applied (``None`` keeps the scene's)."""
+    if steps is not None:
+        if steps < 1:
+            raise SceneError(f"--steps must be >= 1, got {steps}")
+        if steps > MAX_STEPS:
+            raise SceneError(f"--steps must be at most {MAX_STEPS}, got {steps}")
+        scene = with_changes(scene, {"time.steps": steps})
+    if preset is not None:
+        if scene.discretization.method == "mass-spring":
+            raise SceneError("--preset does not apply to the mass-spring model (it has its own "
+                             "Newton solver)")
+        if preset not in PRESET_NAMES:
+            raise SceneError(f"--preset {preset!r} is not known; choose one of "
+                             f"{', '.join(PRESET_NAMES)}")
+        scene = with_changes(scene, {"solver.preset": preset})
+    return scene
+
+
+
+def key_table() -> str:
+    """The Markdown table of every key (docs/scenes.md)."""
+    return _key_table(SCHEMA)

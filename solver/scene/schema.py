@@ -1,0 +1,294 @@
+"""The machinery of a declarative schema: keys, sections, typed conversion, the key table.
+
+A :class:`Key` declares one key of a ``[section]`` once: kind, default, check, units and help.
+:func:`convert_table` turns a TOML table into canonical values by its keys (defaults filled),
+with every problem as one line naming the key; :func:`key_table` writes the Markdown table of a
+schema. Pure Python: :mod:`solver.scene` declares the scene's schema with it.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from solver.trust.policy import scene_option_problem
+
+__all__ = ["AT_LEAST_ONE", "COMPONENTS", "MAX_QUADRATURE_DEGREE", "MAX_STEPS", "MIN_DT",
+           "NONZERO", "NON_NEGATIVE", "POSITIVE", "REQUIRED", "Key", "SceneError", "Section",
+           "convert_table", "key_table"]
+
+
+class SceneError(ValueError):
+    """A scene file that cannot be run; the message is one line naming the key or file."""
+
+
+
+REQUIRED = object()
+"""The default of a key that must be given."""
+
+COMPONENTS = ("x", "y", "z")
+
+
+@dataclass(frozen=True)
+class Key:
+    """One key of a section.
+
+    Attributes:
+        name: the key.
+        kind: ``number``, ``integer``, ``bool``, ``text``, ``choice``, ``vector``,
+            ``numbers`` (1 to 3), ``components``, ``path``, ``points`` (name -> vector),
+            ``options`` (name -> scalar) or ``table`` (the sub-keys ``keys``).
+        default: a value, :data:`REQUIRED`, ``None`` (absent: not used), or a callable of the
+            section's converted values so far.
+        check: ``(predicate, requirement)``, e.g. ``(lambda v: v > 0, "must be > 0")``.
+        choices: for ``choice``: the allowed values (a callable reads a registry).
+        units: for the key table.
+        help: for the key table.
+        keys: the sub-keys of a ``table``.
+    """
+
+    name: str
+    kind: str
+    default: Any = None
+    check: tuple[Callable[[Any], bool], str] | None = None
+    choices: Callable[[], Sequence[str]] | None = None
+    units: str = ""
+    help: str = ""
+    keys: tuple[Key, ...] = ()
+
+
+@dataclass(frozen=True)
+class Section:
+    """A ``[section]`` (or an array of tables ``[[section]]``) and its keys."""
+
+    name: str
+    keys: tuple[Key, ...]
+    array: bool = False
+    required: bool = False
+    always: bool = False
+    """Present with its defaults when the file has no such section."""
+    help: str = ""
+
+
+
+MAX_STEPS = 10_000_000
+"""The most steps a scene may ask for."""
+
+MAX_QUADRATURE_DEGREE = 12
+"""The highest quadrature degree (degree 50 takes 50 s and 2.6 GB to compile)."""
+
+MIN_DT = 1e-100
+"""The smallest step: ``1/dt^2`` (and that of 40 cutbacks) stays a finite number."""
+
+
+def _positive(v: float) -> bool:
+    return v > 0
+
+
+POSITIVE = (_positive, "must be > 0")
+NON_NEGATIVE = (lambda v: v >= 0, "must be >= 0")
+NONZERO = (lambda v: math.hypot(*v) > 0, "must not be zero")
+AT_LEAST_ONE = (lambda v: v >= 1, "must be >= 1")
+
+
+
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+def _number(v: Any, where: str) -> float:
+    if not _is_number(v):
+        raise SceneError(f"{where} must be a number, got {v!r}")
+    if not math.isfinite(v):
+        raise SceneError(f"{where} must be finite, got {v!r}")
+    return float(v)
+
+
+def _numbers(v: Any, where: str, n: Sequence[int]) -> list[float]:
+    if not isinstance(v, list) or len(v) not in n or not all(_is_number(x) for x in v):
+        count = " or ".join(str(k) for k in n)
+        raise SceneError(f"{where} must be a list of {count} numbers, got {v!r}")
+    if not all(math.isfinite(x) for x in v):
+        raise SceneError(f"{where} must be finite, got {v!r}")
+    return [float(x) for x in v]
+
+
+def _components(v: Any, where: str) -> list[str]:
+    if (not isinstance(v, list) or not v or any(c not in COMPONENTS for c in v)
+            or len(set(v)) != len(v)):
+        raise SceneError(f'{where} must be a subset of ["x", "y", "z"], got {v!r}')
+    return list(v)
+
+
+def _subset(v: Any, choices: tuple[str, ...], where: str) -> list[str]:
+    if (not isinstance(v, list) or not v or any(c not in choices for c in v)
+            or len(set(v)) != len(v)):
+        raise SceneError(f"{where} must be a list of distinct names among "
+                         f"{', '.join(choices)}; got {v!r}")
+    return list(v)
+
+
+def _points(v: Any, where: str) -> dict[str, list[float]]:
+    if not isinstance(v, dict):
+        raise SceneError(f"{where} must be a table of name = [x, y, z]")
+    out = {}
+    for name, point in v.items():
+        if not name.replace("_", "").isalnum():
+            raise SceneError(f"{where}: name {name!r} must be letters, digits or _")
+        out[name] = _numbers(point, f"{where}.{name}", (3,))
+    return out
+
+
+def _names(v: Any, where: str) -> list[str]:
+    if (not isinstance(v, list) or not v or not all(isinstance(x, str) and x for x in v)
+            or len(set(v)) != len(v)):
+        raise SceneError(f"{where} must be a list of distinct group names, got {v!r}")
+    return list(v)
+
+
+def _options(v: Any, where: str) -> dict[str, str]:
+    if not isinstance(v, dict) or any(isinstance(x, dict | list) for x in v.values()):
+        raise SceneError(f"{where} must be a table of PETSc option = value")
+    out = {str(k).lstrip("-"): str(x).lower() if isinstance(x, bool) else str(x)
+           for k, x in v.items()}
+    for name, value in out.items():
+        problem = scene_option_problem(name, value)
+        if problem is not None:
+            raise SceneError(f"{where}.{name} {problem}")
+    return out
+
+
+def _scalar(kind: str, v: Any, where: str) -> Any:
+    if kind == "number":
+        return _number(v, where)
+    if kind == "integer":
+        if not isinstance(v, int) or isinstance(v, bool):
+            raise SceneError(f"{where} must be an integer, got {v!r}")
+        return v
+    if kind == "bool":
+        if not isinstance(v, bool):
+            raise SceneError(f"{where} must be true or false, got {v!r}")
+        return v
+    if kind in ("text", "path"):
+        if not isinstance(v, str) or not v:
+            raise SceneError(f"{where} must be a {'file name' if kind == 'path' else 'name'}, "
+                             f"got {v!r}")
+        return v
+    raise AssertionError(kind)
+
+
+_LISTS: dict[str, Callable[[Any, str], Any]] = {
+    "vector": lambda v, where: _numbers(v, where, (3,)),
+    "numbers": lambda v, where: _numbers(v, where, (1, 2, 3)),
+    "components": _components,
+    "names": _names,
+    "points": _points,
+    "options": _options,
+}
+"""The converters of the kinds that are lists and tables of values."""
+
+
+def _convert(key: Key, v: Any, where: str) -> Any:
+    """The value of ``key`` as the canonical TOML-like value; raises a :class:`SceneError`."""
+    if key.kind == "choice":
+        assert key.choices is not None
+        choices = tuple(key.choices())
+        if v not in choices:
+            raise SceneError(f"{where} = {v!r} is not known; choose one of {', '.join(choices)}")
+        out: Any = v
+    elif key.kind == "subset":
+        assert key.choices is not None
+        out = _subset(v, tuple(key.choices()), where)
+    elif key.kind in _LISTS:
+        out = _LISTS[key.kind](v, where)
+    elif key.kind == "table":
+        out = convert_table(key.keys, v, where)
+    else:
+        out = _scalar(key.kind, v, where)
+    if key.check is not None and not key.check[0](out):
+        raise SceneError(f"{where} {key.check[1]}, got {v!r}")
+    return out
+
+
+def convert_table(keys: Sequence[Key], table: Any, where: str,
+           problems: list[str] | None = None) -> dict[str, Any]:
+    """Convert a table by its keys (defaults filled); collect or raise the problems."""
+    if not isinstance(table, dict):
+        raise SceneError(f"{where} must be a table")
+    known = {k.name for k in keys}
+    unknown = [k for k in table if k not in known]
+    errors: list[str] = [f"unknown key {where}.{k}; known keys: {', '.join(sorted(known))}"
+                         for k in unknown]
+    out: dict[str, Any] = {}
+    for key in keys:
+        try:
+            value = _value(key, table, out, where)
+        except SceneError as err:
+            errors.append(str(err))
+            continue
+        if value is not None:
+            out[key.name] = value
+    if problems is None and errors:
+        raise SceneError(errors[0])
+    if problems is not None:
+        problems.extend(errors)
+    return out
+
+
+def _value(key: Key, table: dict[str, Any], done: dict[str, Any], where: str) -> Any:
+    if key.name in table:
+        return _convert(key, table[key.name], f"{where}.{key.name}")
+    default = key.default(done) if callable(key.default) else key.default
+    if default is REQUIRED:
+        raise SceneError(f"{where}.{key.name} is missing")
+    return copy.deepcopy(default)
+
+
+
+def key_table(schema: Sequence[Section]) -> str:
+    """The Markdown table of every key (docs/scenes.md)."""
+    rows = ["| key | kind | default | units | meaning |", "|---|---|---|---|---|"]
+    for section in schema:
+        head = f"[[{section.name}]]" if section.array else f"[{section.name}]"
+        if section.help:
+            rows.append(f"| `{head}` | section | | | {section.help} |")
+        for key in section.keys:
+            rows.append(f"| `{head} {key.name}` | {_kind(key)} | {_default(key)} | "
+                        f"{_units(key)} | {key.help} |")
+    return "\n".join(rows) + "\n"
+
+
+def _kind(key: Key) -> str:
+    if key.kind == "choice" and key.choices is not None:
+        return "one of " + ", ".join(f"`{c}`" for c in key.choices())
+    if key.kind == "subset" and key.choices is not None:
+        return "list of " + ", ".join(f"`{c}`" for c in key.choices())
+    if key.kind == "table":
+        return "table of " + ", ".join(f"`{k.name}`" for k in key.keys)
+    return {"vector": "`[x, y, z]`", "numbers": "1 to 3 numbers", "points": "table of vectors",
+            "options": "table", "components": "list of `x`, `y`, `z`",
+            "names": "list of names"}.get(key.kind, key.kind)
+
+
+def _units(key: Key) -> str:
+    if key.kind == "table" and not key.units:
+        return ", ".join(f"`{k.name}` {k.units}" for k in key.keys if k.units)
+    return key.units
+
+
+def _default(key: Key) -> str:
+    if key.default is REQUIRED:
+        return "required"
+    if key.default is None or callable(key.default):
+        return "see meaning" if callable(key.default) else ""
+    if isinstance(key.default, bool):
+        return f"`{str(key.default).lower()}`"
+    if isinstance(key.default, str):
+        return f'`"{key.default}"`'
+    return f"`{key.default}`"
+

@@ -1,0 +1,1 @@
+"""Input from strangers: the ``.geo`` allow-list, the option allow-list, confinement."""
