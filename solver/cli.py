@@ -312,8 +312,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ns, extra = _parser().parse_known_args(args)
     try:
         if ns.command == "run":
-            interrupt.install()  # from the start; the run installs them again after set-up
-            return _run(ns, extra, comm)
+            with interrupt.handling():  # from the start; the run's own block nests in it
+                return _run(ns, extra, comm)
         if extra:
             return _error(comm, f"unrecognized arguments: {' '.join(extra)}")
         return _COMMANDS[ns.command](ns, comm)

@@ -1,24 +1,32 @@
 """SIGINT and SIGTERM as a request to stop at the end of the current step.
 
-:func:`install` (the command line calls it) makes the first SIGINT or SIGTERM set a flag that
-the time loop reads after every step, collectively (:func:`stop_requested`), so every rank
-stops at the same step, writes ``summary.json`` with the status ``interrupted`` and the last
-complete step in ``steps.csv``; the command exits with ``128 + signal``. A second SIGINT
-interrupts at once (``KeyboardInterrupt``).
+:func:`handling` (a run enters it, the command line around the whole ``run``) makes the first
+SIGINT or SIGTERM set a flag that the time loop reads after every step, collectively
+(:func:`stop_requested`), so every rank stops at the same step, writes ``summary.json`` with the
+status ``interrupted`` and the last complete step in ``steps.csv``; the command exits with
+``128 + signal``. A second SIGINT interrupts at once (``KeyboardInterrupt``). The handlers and
+the flag belong to the run: entering clears the flag, leaving puts back the handlers that were
+there before and clears it again, so a second run in the same process (a notebook, a test
+session) starts with no stop request and a signal after the run acts as it did before it.
 """
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import threading
+from collections.abc import Callable, Iterator
 from types import FrameType
+from typing import Any
 
 from mpi4py import MPI
 
-__all__ = ["Interrupted", "install", "received", "reinstate", "signal_name",
+__all__ = ["Interrupted", "active", "handling", "received", "reinstate", "signal_name",
            "stop_requested"]
 
+_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGPIPE)
 _received: list[int] = []
+_depth: list[int] = [0]
 
 
 class Interrupted(Exception):
@@ -38,23 +46,54 @@ def _handler(signum: int, frame: FrameType | None) -> None:
     _received.append(signum)
 
 
-_installed: list[bool] = []
-
-
-def install() -> None:
-    """Handle SIGINT and SIGTERM by a stop request (main thread only)."""
+def _install() -> None:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, _handler)
     # PETSc's handler turns SIGPIPE (a reader gone: --log | head) into MPI_Abort; ignored,
     # a closed stdout is an error Python reports (solver.io.console.say stops printing)
     signal.signal(signal.SIGPIPE, signal.SIG_IGN)
-    _installed[:] = [True]
+
+
+def _on_main_thread() -> bool:
+    return threading.current_thread() is threading.main_thread()
+
+
+@contextlib.contextmanager
+def handling() -> Iterator[None]:
+    """Handle SIGINT and SIGTERM by a stop request for the duration of the block.
+
+    Off the main thread, where Python cannot set handlers, the block runs unhandled. Nested
+    blocks share the outer one's handlers and flag.
+    """
+    if not _on_main_thread():
+        yield
+        return
+    outer = _depth[0] == 0
+    before: dict[int, Callable[..., Any] | int | None] = {}
+    if outer:
+        before = {sig: signal.getsignal(sig) for sig in _SIGNALS}
+        _received.clear()
+    _depth[0] += 1
+    _install()
+    try:
+        yield
+    finally:
+        _depth[0] -= 1
+        if outer:
+            for sig, handler in before.items():
+                signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
+            _received.clear()
+
+
+def active() -> bool:
+    """Whether a :func:`handling` block is open in this process."""
+    return _depth[0] > 0
 
 
 def reinstate() -> None:
-    """Install the handlers again if :func:`install` did (a library reset them: gmsh)."""
-    if _installed and threading.current_thread() is threading.main_thread():
-        install()
+    """Install the handlers again inside :func:`handling` (a library reset them: gmsh)."""
+    if active() and _on_main_thread():
+        _install()
 
 
 def stop_requested(comm: MPI.Comm) -> int:

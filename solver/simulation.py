@@ -12,6 +12,7 @@ Nothing non-finite is ever written to the XDMF file.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import time
 import uuid
@@ -276,11 +277,16 @@ class _Run:
             write_summary(self.out / "summary.json", self.summary("running"), self.comm)
 
     def execute(self) -> RunResult:
-        """Run to the end (or the first failure); write ``summary.json`` in every case."""
+        """Run to the end (or the first failure); write ``summary.json`` in every case.
+
+        With ``handle_signals`` the stop handlers are this run's only (:func:`interrupt.handling`).
+        """
+        with interrupt.handling() if self.opts.handle_signals else contextlib.nullcontext():
+            return self._execute()
+
+    def _execute(self) -> RunResult:
         recorder = self.recorder = self._recorder(self._start())
         stepper = self.stepper
-        if self.opts.handle_signals:
-            interrupt.install()
         try:
             if self.opts.restart is None:
                 recorder.record({"step": 0, "t": 0.0, "dt": 0.0, "newton_its": 0, "ksp_its": 0,

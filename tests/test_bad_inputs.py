@@ -11,7 +11,6 @@ case's own folder. A subset runs under ``mpirun -n 2`` (one line, printed once, 
 from __future__ import annotations
 
 import copy
-import signal
 
 import pytest
 from conftest import ROOT, beam_scene, run_cli, write_gmsh_box, write_scene
@@ -252,14 +251,6 @@ SCENE_CASES = {
     "starts inside": (changed(obstacle=[{**PLANE, "point": [0.0, 0.0, 0.05]}]),
                       "obstacle[0] (plane): the body starts inside it"),
 }
-
-
-@pytest.fixture(autouse=True)
-def _keep_signal_handlers():
-    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
-    yield
-    for s, handler in saved.items():
-        signal.signal(s, handler)
 
 
 def one_error_line(capsys, code, needle):

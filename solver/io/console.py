@@ -12,7 +12,7 @@ def say(line: str) -> None:
     """Print ``line`` to stdout; once the reader has gone (``--log | head``), print nothing.
 
     A closed pipe is no failure of the run: stdout is pointed at ``/dev/null`` and the run goes
-    on to write its files (SIGPIPE is ignored, :func:`solver.interrupt.install`).
+    on to write its files (SIGPIPE is ignored, :func:`solver.interrupt.handling`).
     """
     import os
 
