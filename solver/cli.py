@@ -31,6 +31,7 @@ from petsc4py import PETSc
 
 from solver import interrupt
 from solver.nonlinear.presets import DEFAULT_PREFIX, PRESET_NAMES, parse_petsc_args
+from solver.trust.policy import CHECKED, VOUCHED, Trust
 
 __all__ = ["EXTERNAL_PACKAGES", "SOLVER_OPTION_STARTS", "main", "split_petsc_options"]
 
@@ -141,6 +142,11 @@ def _error(comm: MPI.Comm, message: str, code: int = 2) -> int:
     return code
 
 
+def _trust(ns: argparse.Namespace) -> Trust:
+    """The one trust decision of a command: ``--trust-scene`` vouches, else checked."""
+    return VOUCHED if ns.trust_scene else CHECKED
+
+
 def _max_cells(ns: argparse.Namespace) -> int:
     from solver.meshes import MAX_CELLS
 
@@ -171,7 +177,7 @@ def _run(ns: argparse.Namespace, extra: list[str], comm: MPI.Comm) -> int:
     try:
         result = run(scene, ns.out, comm, RunOptions(
             petsc_options=solver_opts, log=ns.log, checkpoint_every=ns.checkpoint_every,
-            restart=ns.restart, progress=progress, trust_scene=ns.trust_scene,
+            restart=ns.restart, progress=progress, trust=_trust(ns),
             overwrite=ns.overwrite, max_cells=_max_cells(ns), handle_signals=True))
     except (SceneError, MeshError, OutputError, RestartError, ValueError) as err:
         return _error(comm, str(err))
@@ -249,7 +255,7 @@ def _validate(ns: argparse.Namespace, comm: MPI.Comm) -> int:
     problems, parts = scene_problems(data, path.parent)
     summary = ""
     if "mesh" in parts:
-        mesh_problems, summary = check_mesh(parts, comm, trust=ns.trust_scene,
+        mesh_problems, summary = check_mesh(parts, comm, trust=_trust(ns),
                                             max_cells=_max_cells(ns))
         problems += mesh_problems
     if comm.rank == 0:

@@ -18,10 +18,11 @@ import numpy as np
 
 from solver import interrupt
 from solver.errors import MeshError
-from solver.trust.policy import check_geo
+from solver.trust.policy import CHECKED, Trust, check_geo
 
 __all__ = ["BOX_FACES", "MAX_CELLS", "MeshError", "RawMesh", "builder", "check_model",
-           "describe_groups", "estimated_cells", "gmsh_session", "is_geo", "node_grid",
+           "check_source", "describe_groups", "estimated_cells", "gmsh_session", "is_geo",
+           "node_grid",
            "physical_groups", "raw_from_spec"]
 
 GMSH_TETRAHEDRON = 4
@@ -138,50 +139,6 @@ def _too_many(source: str, estimate: float, max_cells: int) -> MeshError:
                      f"limit of {max_cells}; use a larger resolution or raise --max-cells")
 
 
-_GEO_TO_MSH = """
-import sys
-from pathlib import Path
-import gmsh
-from solver.trust.confine import confine
-geo, msh, h, max_cells = sys.argv[1], sys.argv[2], float(sys.argv[3]), float(sys.argv[4])
-parent, cpu_s, memory = int(sys.argv[5]), int(sys.argv[6]), int(sys.argv[7])
-confine(Path(msh).parent, parent, cpu_s, memory, landlock=sys.argv[8] == "1")
-gmsh.initialize()
-gmsh.option.setNumber("General.Terminal", 0)
-too_many = ("mesh.resolution gives about {:.3g} cells, more than the limit of {:.0f}; use a "
-            "larger resolution or raise --max-cells")
-try:
-    gmsh.merge(geo)
-    x0, y0, z0, x1, y1, z1 = gmsh.model.getBoundingBox(-1, -1)
-    estimate = 6.0 * (x1 - x0) * (y1 - y0) * (z1 - z0) / h**3 if h > 0 else 0.0
-    if estimate > max_cells:
-        print(too_many.format(estimate, max_cells), file=sys.stderr)
-        sys.exit(1)
-    if h > 0:
-        gmsh.option.setNumber("Mesh.CharacteristicLengthMin", h)
-        gmsh.option.setNumber("Mesh.CharacteristicLengthMax", h)
-    if len(gmsh.model.mesh.getElements(dim=3)[0]) == 0:
-        gmsh.model.mesh.generate(3)
-    cells = sum(len(t) for t in gmsh.model.mesh.getElements(dim=3)[1])
-    if cells > max_cells:
-        print(f"the .geo gives {cells} cells, more than the limit of {max_cells:.0f}; use a "
-              "larger resolution or raise --max-cells", file=sys.stderr)
-        sys.exit(1)
-    gmsh.option.setNumber("Mesh.Binary", 1)
-    gmsh.write(msh)
-except Exception as err:
-    print(str(err).splitlines()[0] if str(err) else type(err).__name__, file=sys.stderr)
-    sys.exit(1)
-finally:
-    gmsh.finalize()
-"""
-"""Meshes a ``.geo`` in a process of its own, confined by :func:`solver.trust.confine.confine`
-(no programs, writes only in its temporary folder, killed with its parent, CPU and memory
-limits): gmsh's script parser keeps its error state for the life of a process (gmsh 4.8:
-after one syntax error every later script fails), and a script stays apart from the
-solver. Without ``resolution`` the cells are counted after meshing (the limits bound the
-meshing itself)."""
-
 GEO_TIMEOUT_S = 600.0
 """The longest a ``.geo`` may take to mesh (wall time; also its CPU-time limit)."""
 
@@ -219,7 +176,8 @@ def _wait(proc: Any) -> tuple[int, str]:
 
 
 def _geo_builder(path: Path, resolution: float | None, max_cells: int = MAX_CELLS,
-                 confined: bool = True) -> tuple[Any, str]:
+                 landlock: bool = True) -> tuple[Any, str]:
+    """Mesh ``path`` in the confined child :mod:`solver.trust.geo_child` (Landlock if asked)."""
     if not path.is_file():
         raise MeshError(f"mesh file {str(path)!r} does not exist")
 
@@ -232,9 +190,9 @@ def _geo_builder(path: Path, resolution: float | None, max_cells: int = MAX_CELL
         with tempfile.TemporaryDirectory(prefix="solver-geo-") as tmp:
             msh = Path(tmp) / "mesh.msh"
             proc = subprocess.Popen(
-                [sys.executable, "-c", _GEO_TO_MSH, str(path), str(msh),
+                [sys.executable, "-m", "solver.trust.geo_child", str(path), str(msh),
                  str(resolution or 0.0), str(max_cells), str(os.getpid()),
-                 str(int(GEO_TIMEOUT_S)), str(_child_memory()), "1" if confined else "0"],
+                 str(int(GEO_TIMEOUT_S)), str(_child_memory()), "1" if landlock else "0"],
                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                 env={**os.environ, "TMPDIR": tmp})
             code, err = _wait(proc)
@@ -349,16 +307,27 @@ def is_geo(spec: Any) -> bool:
     return spec.file is not None and Path(spec.file).suffix == ".geo"
 
 
-def builder(spec: Any, trust: bool = False, max_cells: int = MAX_CELLS) -> tuple[Any, str]:
-    """How to build the mesh of ``spec`` in gmsh; a ``.geo`` is checked unless ``trust``.
+def check_source(spec: Any, trust: Trust) -> None:
+    """Hold the ``.geo`` of ``spec`` to the allow-list if ``trust`` asks it (else nothing).
 
     Raises:
-        MeshError: for a refused ``.geo`` or a box of more than about ``max_cells`` cells.
+        MeshError: naming the file, the line and the word refused.
+    """
+    if is_geo(spec) and trust.allow_list:
+        check_geo(Path(spec.file))
+
+
+def builder(spec: Any, trust: Trust = CHECKED,
+            max_cells: int = MAX_CELLS) -> tuple[Any, str]:
+    """How to build the mesh of ``spec`` in gmsh (a ``.geo`` confined as ``trust`` says).
+
+    The allow-list is :func:`check_source`'s, called once by each entry point before this.
+
+    Raises:
+        MeshError: for a box of more than about ``max_cells`` cells.
     """
     if is_geo(spec):
-        if not trust:
-            check_geo(Path(spec.file))
-        return _geo_builder(Path(spec.file), spec.resolution, max_cells, confined=not trust)
+        return _geo_builder(Path(spec.file), spec.resolution, max_cells, trust.landlock)
     if spec.file is not None and Path(spec.file).suffix.lower() in (".stl", ".obj"):
         return _surface_builder(Path(spec.file), spec.resolution, max_cells)
     if spec.file is not None:
@@ -397,12 +366,13 @@ class RawMesh:
         return np.unique(self.facets[name])
 
 
-def raw_from_spec(spec: Any, trust: bool = False, max_cells: int = MAX_CELLS) -> RawMesh:
+def raw_from_spec(spec: Any, trust: Trust = CHECKED, max_cells: int = MAX_CELLS) -> RawMesh:
     """Mesh a :class:`solver.scene.MeshSpec` with gmsh in this process and return the arrays.
 
     Raises:
         MeshError: as :func:`from_spec`.
     """
+    check_source(spec, trust)
     build, source = builder(spec, trust, max_cells)
     with gmsh_session() as gmsh:
         try:

@@ -25,15 +25,15 @@ from solver.gmsh_sources import (
     RawMesh,
     builder,
     check_model,
+    check_source,
     describe_groups,
     gmsh_session,
-    is_geo,
     node_grid,
     physical_groups,
     raw_from_spec,
 )
 from solver.parallel import on_rank0
-from solver.trust.policy import check_geo
+from solver.trust.policy import CHECKED, Trust
 
 __all__ = ["BOX_FACES", "MAX_CELLS", "MeshData", "MeshError", "RawMesh", "box", "check_mesh",
            "from_spec", "locate_points", "node_grid", "raw_from_spec", "read_msh"]
@@ -140,19 +140,18 @@ def box(
     return _to_dolfinx(comm, *builder(_BoxSpec(size, resolution)))
 
 
-def from_spec(spec: Any, comm: MPI.Comm = MPI.COMM_WORLD, trust: bool = False,
+def from_spec(spec: Any, comm: MPI.Comm = MPI.COMM_WORLD, trust: Trust = CHECKED,
               max_cells: int = MAX_CELLS) -> MeshData:
     """Return the mesh that a :class:`solver.scene.MeshSpec` describes.
 
-    A ``.geo`` file is meshed by gmsh at the spec's resolution, after :func:`check_geo`
-    unless ``trust`` (``--trust-scene``).
+    A ``.geo`` file is meshed by gmsh at the spec's resolution in the confined child, after
+    the allow-list (checked on rank 0), as ``trust`` says (:class:`solver.trust.policy.Trust`).
 
     Raises:
         MeshError: on every rank, for a missing, refused or unusable mesh.
     """
-    if is_geo(spec) and not trust:
-        on_rank0(comm, lambda: check_geo(Path(spec.file)))
-    return _to_dolfinx(comm, *builder(spec, trust=True, max_cells=max_cells))
+    on_rank0(comm, lambda: check_source(spec, trust))
+    return _to_dolfinx(comm, *builder(spec, trust, max_cells))
 
 
 PROBE_SNAP = 1e-2
@@ -253,7 +252,7 @@ def _owners(mesh: Any, names: list[str], pts: np.ndarray) -> tuple[list[int], np
 
 
 def check_mesh(parts: dict[str, Any], comm: MPI.Comm = MPI.COMM_WORLD,
-               trust: bool = False, max_cells: int = MAX_CELLS) -> tuple[list[str], str]:
+               trust: Trust = CHECKED, max_cells: int = MAX_CELLS) -> tuple[list[str], str]:
     """Build a scene's mesh and check what the scene asks of it, without running.
 
     Args:
@@ -261,7 +260,7 @@ def check_mesh(parts: dict[str, Any], comm: MPI.Comm = MPI.COMM_WORLD,
             and, where valid, ``dirichlet``, ``traction``, ``output``, ``obstacles`` and
             ``contact``.
         comm: the communicator the mesh is built on.
-        trust: skip the ``.geo`` check (``--trust-scene``).
+        trust: the scene's trust (:data:`solver.trust.policy.VOUCHED` for ``--trust-scene``).
         max_cells: the size limit (``--max-cells``).
 
     Returns:

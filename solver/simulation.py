@@ -47,6 +47,7 @@ from solver.physics.integrators import ImplicitScheme, State, make_integrator
 from solver.profiling import ASSEMBLY_PHASES, Timers
 from solver.scene import Scene
 from solver.timeloop import RunStats, StepControl, Stepper, run_steps
+from solver.trust.policy import CHECKED, Trust
 
 __all__ = ["RestartError", "RunOptions", "RunResult", "run"]
 
@@ -81,8 +82,9 @@ class RunOptions:
         restart: continue from the checkpoint in this output folder (same scene, any number
             of ranks); ``steps.csv`` then continues row for row.
         progress: draw a progress bar on rank 0.
-        trust_scene: mesh a ``.geo`` without refusing the commands that reach the system or
-            other files (:func:`solver.meshes.check_geo`): the user vouches for the scene.
+        trust: how a ``.geo`` is meshed (:class:`solver.trust.policy.Trust`): checked and
+            confined by default; ``VOUCHED`` (``--trust-scene``) lifts the allow-list and
+            Landlock, never the limits.
         overwrite: remove an earlier run's files from ``out`` (``False``: refuse to start;
             the command line's default, ``--overwrite`` to allow).
         max_cells: refuse a mesh of more cells (estimated before meshing).
@@ -97,7 +99,7 @@ class RunOptions:
     checkpoint_every: int = 0
     restart: str | Path | None = None
     progress: bool = False
-    trust_scene: bool = False
+    trust: Trust = CHECKED
     overwrite: bool = True
     max_cells: int = meshes.MAX_CELLS
     handle_signals: bool = False
@@ -186,12 +188,12 @@ def _build_model(scene: Scene, comm: MPI.Comm, implicit: bool, opts: RunOptions,
     """The scene's model: the FEM on ``comm``, or the mass-spring network (serial)."""
     if scene.discretization.method == "mass-spring":
         with timers.phase("mesh"):
-            raw = meshes.raw_from_spec(scene.mesh, trust=opts.trust_scene,
+            raw = meshes.raw_from_spec(scene.mesh, trust=opts.trust,
                                        max_cells=opts.max_cells)
         with timers.phase("compile"):
             return MassSpringModel.from_scene(scene, raw)
     with timers.phase("mesh"):
-        mesh_data = meshes.from_spec(scene.mesh, comm, trust=opts.trust_scene,
+        mesh_data = meshes.from_spec(scene.mesh, comm, trust=opts.trust,
                                      max_cells=opts.max_cells)
     with timers.phase("compile"):
         return fem.build(scene, comm, implicit, opts.petsc_options, opts.merit, timers.add,

@@ -7,6 +7,8 @@ parent, and a SIGTERM to the solver while it meshes ends the run at once (exit 1
 
 from __future__ import annotations
 
+import os
+import re
 import signal
 import subprocess
 import sys
@@ -14,12 +16,13 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import ROOT
+from conftest import ROOT, mpi_env
 
 from solver.errors import MeshError
 from solver.gmsh_sources import raw_from_spec
 from solver.scene import parse_scene
 from solver.trust.confine import landlock_abi
+from solver.trust.policy import VOUCHED
 
 pytestmark = pytest.mark.serial  # they start interpreters and signal them
 
@@ -56,7 +59,7 @@ def test_a_geo_that_slips_through_can_neither_run_a_program_nor_write_outside(mo
     assert len(raw_from_spec(_scene(geo, tmp_path).mesh).tets) > 0
     # --trust-scene: the user vouches for the script, which may then run its commands
     geo.write_text(BOX + f'SystemCall "touch {owned}";\n')
-    assert len(raw_from_spec(_scene(geo, tmp_path).mesh, trust=True).tets) > 0
+    assert len(raw_from_spec(_scene(geo, tmp_path).mesh, trust=VOUCHED).tets) > 0
     assert owned.exists()
 
 
@@ -69,7 +72,7 @@ def _children(pid: int) -> list[int]:
             cmdline = (proc / "cmdline").read_bytes()
         except (OSError, ValueError, IndexError):
             continue
-        if ppid == pid and b"solver.trust.confine" in cmdline:
+        if ppid == pid and b"solver.trust.geo_child" in cmdline:
             found.append(int(proc.name))
     return found
 
@@ -92,17 +95,90 @@ def _meshing_child(parent: subprocess.Popen, seconds: float = 30.0) -> int:
     raise AssertionError("no meshing child started")
 
 
-def _start(tmp_path: Path) -> subprocess.Popen:
-    """``python -m solver run`` on a scene whose ``.geo`` loops for ever."""
+def _scene_file(tmp_path: Path, more: str = "") -> Path:
+    """A scene whose ``.geo`` loops for ever (the allow-list passes it)."""
     geo = tmp_path / "endless.geo"
     geo.write_text(ENDLESS)
     scene = tmp_path / "scene.toml"
     scene.write_text(f'[mesh]\nfile = "{geo}"\n[material]\nmodel = "linear"\n'
                      'youngs_modulus = 1e6\npoisson_ratio = 0.3\ndensity = 1000.0\n'
-                     '[time]\nintegrator = "quasi-static"\ndt = 1.0\nsteps = 1\n')
+                     '[time]\nintegrator = "quasi-static"\ndt = 1.0\nsteps = 1\n' + more)
+    return scene
+
+
+def _start(tmp_path: Path) -> subprocess.Popen:
+    """``python -m solver run`` on a scene whose ``.geo`` loops for ever."""
+    scene = _scene_file(tmp_path)
     return subprocess.Popen([sys.executable, "-m", "solver", "run", str(scene), "--out",
                              str(tmp_path / "out")], cwd=ROOT, stderr=subprocess.PIPE,
                             text=True)
+
+
+def _descendants(pid: int) -> list[int]:
+    """Every process below ``pid`` (mpirun's ranks and their children too)."""
+    parents: dict[int, int] = {}
+    for proc in Path("/proc").iterdir():
+        try:
+            parents[int(proc.name)] = int((proc / "stat").read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+    found, todo = [], [pid]
+    while todo:
+        kids = [c for c, p in parents.items() if p == todo[-1]]
+        todo.pop()
+        found += kids
+        todo += kids
+    return found
+
+
+def _status(pid: int, field: str) -> str:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith(field + ":"):
+            return line.split(":", 1)[1].strip()
+    raise AssertionError(f"no {field} in /proc/{pid}/status")
+
+
+PATHS = {  # (command, discretization, ranks)
+    "run fem": ("run", "fem", 1), "run mass-spring": ("run", "mass-spring", 1),
+    "validate fem": ("validate", "fem", 1), "validate mass-spring": ("validate", "mass-spring", 1),
+    "run fem, mpirun -n 2": ("run", "fem", 2), "validate fem, mpirun -n 2": ("validate", "fem", 2),
+}
+
+
+@pytest.mark.skipif(not landlock_abi(), reason="the kernel has no Landlock")
+@pytest.mark.parametrize("path", list(PATHS))
+def test_every_path_meshes_a_geo_in_a_confined_child(path, tmp_path):
+    """No new privileges (Landlock's precondition, set only with it) and the CPU limit."""
+    command, method, ranks = PATHS[path]
+    scene = _scene_file(tmp_path, f'[discretization]\nmethod = "{method}"\n')
+    cmd = [sys.executable, "-m", "solver", command, str(scene)]
+    cmd += ["--out", str(tmp_path / "out")] if command == "run" else []
+    if ranks > 1:
+        cmd = ["mpirun", "-n", str(ranks), *cmd]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, **mpi_env()}, start_new_session=True)
+    try:
+        end, children = time.monotonic() + 60, []
+        while not children and time.monotonic() < end and proc.poll() is None:
+            time.sleep(0.2)
+            children = [c for c in _descendants(proc.pid)
+                        if b"solver.trust.geo_child" in _cmdline(c)]
+        assert children, f"no meshing child started: {proc.poll()} {path}"
+        time.sleep(0.5)  # it confines itself before gmsh starts
+        for child in children:
+            assert _status(child, "NoNewPrivs") == "1", f"{path}: not under Landlock"
+            limits = Path(f"/proc/{child}/limits").read_text()
+            assert re.search(r"Max cpu time\s+600\s+600", limits), limits
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate()
+
+
+def _cmdline(pid: int) -> bytes:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return b""
 
 
 def test_the_meshing_child_dies_with_its_parent(tmp_path):

@@ -11,14 +11,48 @@ from __future__ import annotations
 
 import math
 import re
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from solver.errors import MeshError
 from solver.trust.geo_check import check_geo_script
 
-__all__ = ["MESH_SUFFIXES", "SURFACE_SUFFIXES", "check_geo", "resolve_paths",
-           "scene_option_problem"]
+__all__ = ["CHECKED", "MESH_SUFFIXES", "SURFACE_SUFFIXES", "VOUCHED", "Trust", "check_geo",
+           "resolve_paths", "scene_option_problem"]
+
+
+@dataclass(frozen=True)
+class Trust:
+    """How far a scene's own commands are trusted: one decision, made once and passed down.
+
+    By default (:data:`CHECKED`) a ``.geo`` is held to the allow-list and meshed in a confined
+    child: Landlock and no new privileges, resource limits, death with its parent.
+    ``--trust-scene`` (:data:`VOUCHED`: the user vouches for the scene) lifts the allow-list and
+    Landlock; the limits stay whatever the trust.
+
+    Attributes:
+        vouched: the user vouches for the scene's commands (``--trust-scene``).
+    """
+
+    vouched: bool = False
+
+    @property
+    def allow_list(self) -> bool:
+        """Whether a ``.geo`` must pass the allow-list of :mod:`solver.trust.geo_check`."""
+        return not self.vouched
+
+    @property
+    def landlock(self) -> bool:
+        """Whether the meshing child runs under Landlock with no new privileges."""
+        return not self.vouched
+
+
+CHECKED = Trust()
+"""A stranger's scene: checked and confined (the default)."""
+
+VOUCHED = Trust(vouched=True)
+"""A scene the user vouches for (``--trust-scene``): no allow-list, no Landlock; the limits."""
 
 MESH_SUFFIXES = (".msh", ".geo", ".stl", ".obj")
 """The files ``[mesh] file`` reads (a ``.stl`` or ``.obj`` closed surface is tetrahedralised)."""
