@@ -199,7 +199,8 @@ class FemModel:
         cells = None
         if enabled and set(fields) & set(CELL_FIELDS):
             cells = compiled(lambda: CellFields(problem.u, problem.material,
-                                                problem.quadrature_degree))
+                                                problem.quadrature_degree, problem.regions,
+                                                problem.markers))
         return _Fields(self, FieldWriter(path, problem.V, degree, enabled, append=append,
                                          fields=fields, cells=cells))
 

@@ -134,12 +134,13 @@ class Problem:
         everyone = [material, *(b.material for b in bodies)]
         self.quadrature_degree = (max(default_quadrature_degree(m, degree) for m in everyone)
                                   if quadrature_degree is None else quadrature_degree)
-        regions: list[tuple[Material, int]] = []
-        markers = None
+        self.regions: list[tuple[Material, int]] = []
+        """The bodies' ``(material, marker)`` pairs over :attr:`markers` (none: one material)."""
+        self.markers: Any = None
         if bodies:
-            regions, markers, self.rho = _regions(mesh, bodies, density)
-        self.forms = elastic_forms(self.u, self.material, self.quadrature_degree, regions,
-                                   markers)
+            self.regions, self.markers, self.rho = _regions(mesh, bodies, density)
+        self.forms = elastic_forms(self.u, self.material, self.quadrature_degree, self.regions,
+                                   self.markers)
         self.bcs, self._bc_values = _dirichlet(self.V, mesh_data, dirichlet)
         self.constrained_dofs = _owned_bc_dofs(self.u, self.bcs)
         self.J = dolfinx.fem.petsc.create_matrix(self.forms.jacobian)

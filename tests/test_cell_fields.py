@@ -59,3 +59,55 @@ def test_stress_and_volume_ratio_of_a_uniaxial_stretch(shared_tmp, model, degree
     assert np.abs(others).max() < 1e-6 * scale
     assert np.allclose(cells["von_mises"].ravel(), scale, rtol=2e-4)
     assert np.allclose(cells["J"].ravel(), 1 + (1 - 2 * NU) * EPS, rtol=0, atol=1e-8)
+
+
+SIDE_BY_SIDE = """SetFactory("OpenCASCADE");
+Box(1) = {0, 0, 0, 1, 0.1, 0.2};
+Box(2) = {0, 0.1, 0, 1, 0.1, 0.2};
+BooleanFragments{ Volume{1}; Delete; }{ Volume{2}; Delete; }
+e = 1e-6;
+Physical Surface("xmin") = Surface In BoundingBox {-e, -e, -e, e, 0.2 + e, 0.2 + e};
+Physical Surface("xmax") = Surface In BoundingBox {1 - e, -e, -e, 1 + e, 0.2 + e, 0.2 + e};
+Physical Surface("ymin") = Surface In BoundingBox {-e, -e, -e, 1 + e, e, 0.2 + e};
+Physical Surface("zmin") = Surface In BoundingBox {-e, -e, -e, 1 + e, 0.2 + e, e};
+Physical Volume("soft") = Volume In BoundingBox {-e, -e, -e, 1 + e, 0.1 + e, 0.2 + e};
+Physical Volume("stiff") = Volume In BoundingBox {-e, 0.1 - e, -e, 1 + e, 0.2 + e, 0.2 + e};
+"""
+
+
+def test_each_body_stresses_by_its_own_material(shared_tmp):
+    """Two bars side by side, ``nu = 0``, stretched 1%: ``sigma_xx = E_i eps`` in each body.
+
+    ``[material]`` (1 MPa) is the soft bar's, a ``[[body]]`` (3 MPa) the stiff one's; linear
+    elasticity makes it exact, and the reaction is ``(E_1 + E_2) eps A_i``.
+    """
+    eps, soft, stiff = 1e-2, 1e6, 3e6
+    geo = shared_tmp / "bars.geo"
+    if MPI.COMM_WORLD.rank == 0:
+        geo.write_text(SIDE_BY_SIDE)
+    MPI.COMM_WORLD.barrier()
+    scene = parse_scene({
+        "mesh": {"file": str(geo), "resolution": 0.1},
+        "material": {"model": "linear", "youngs_modulus": soft, "poisson_ratio": 0.0,
+                     "density": 1000.0},
+        "body": [{"group": "stiff", "youngs_modulus": stiff}],
+        "time": {"integrator": "quasi-static", "dt": 1.0, "steps": 1},
+        "dirichlet": [{"group": "xmin", "components": ["x"]},
+                      {"group": "ymin", "components": ["y"]},
+                      {"group": "zmin", "components": ["z"]},
+                      {"group": "xmax", "displacement": [eps, 0.0, 0.0], "components": ["x"]}],
+        "output": {"fields": ["displacement", "cauchy_stress", "von_mises"]}}, ROOT)
+    result = run(scene, shared_tmp / "out")
+    assert result.rows[-1]["reaction_xmax_x"] == pytest.approx((soft + stiff) * eps * 0.02,
+                                                               rel=1e-9)
+    if MPI.COMM_WORLD.rank != 0:
+        return
+    with meshio.xdmf.TimeSeriesReader(str(shared_tmp / "out" / "displacement.xdmf")) as reader:
+        points, cells = reader.read_points_cells()
+        _, _, cell_data = reader.read_data(reader.num_steps - 1)
+    centre_y = points[cells[0].data].mean(axis=1)[:, 1]
+    expected = np.where(centre_y > 0.1, stiff, soft) * eps
+    sigma = np.asarray(cell_data["cauchy_stress"][0]).reshape(-1, 3, 3)
+    assert np.allclose(sigma[:, 0, 0], expected, rtol=1e-8), (sigma[:, 0, 0].min(),
+                                                              sigma[:, 0, 0].max())
+    assert np.allclose(np.asarray(cell_data["von_mises"][0]).ravel(), expected, rtol=1e-8)

@@ -7,7 +7,8 @@ For the displacement ``u`` with ``F = I + grad u``, ``J = det F`` and the first 
 
 each written as its average over the cell, ``(1/|K|) int_K . dx`` (one assembly of all eleven
 components over a DG0 space, at the elastic forms' quadrature degree). For P1 and materials of
-``F`` alone, sigma is constant in a cell and the average is its value.
+``F`` alone, sigma is constant in a cell and the average is its value. With bodies of their own
+materials (``[[body]]``) each cell's ``P`` is that of its body's ``psi``.
 """
 
 from __future__ import annotations
@@ -34,27 +35,41 @@ CELL_FIELDS = ("cauchy_stress", "von_mises", "J")
 _SLICES = {"cauchy_stress": slice(0, 9), "von_mises": slice(9, 10), "J": slice(10, 11)}
 
 
+def _values(material: Any, F: Any) -> Any:
+    """The eleven components ``(sigma_ij, sigma_vm, J)`` of ``material`` at ``F``."""
+    J = ufl.det(F)
+    sigma = first_piola(material.psi, F) * F.T / J
+    s = ufl.dev(sigma)
+    vm = ufl.sqrt(1.5 * ufl.inner(s, s))
+    return ufl.as_vector([sigma[i, j] for i in range(3) for j in range(3)] + [vm, J])
+
+
 class CellFields:
     """Cell averages of the Cauchy stress, von Mises stress and ``J`` of a displacement.
 
     Args:
         u: the displacement function (its current values are used).
-        material: the material (``psi(F)``).
+        material: the material (``psi(F)``) of the cells marked 0, or of all without regions.
         quadrature_degree: of the averages.
+        regions: ``(material, marker)`` pairs of the bodies (``Problem.regions``).
+        markers: the cell markers of ``regions``.
     """
 
-    def __init__(self, u: Any, material: Any, quadrature_degree: int):
+    def __init__(self, u: Any, material: Any, quadrature_degree: int,
+                 regions: Sequence[tuple[Any, int]] = (), markers: Any = None):
         mesh = u.function_space.mesh
         self.W = _compat.vector_function_space(mesh, "DG", 0, dim=11)
         w = ufl.TestFunction(self.W)
-        dx = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": quadrature_degree})
+        dx = ufl.Measure("dx", domain=mesh, subdomain_data=markers,
+                         metadata={"quadrature_degree": quadrature_degree})
         F = deformation_gradient(u)
-        J = ufl.det(F)
-        sigma = first_piola(material.psi, F) * F.T / J
-        s = ufl.dev(sigma)
-        vm = ufl.sqrt(1.5 * ufl.inner(s, s))
-        values = ufl.as_vector([sigma[i, j] for i in range(3) for j in range(3)] + [vm, J])
-        self._form = dolfinx.fem.form(ufl.inner(values, w) * dx)
+        if regions:
+            form = ufl.inner(_values(material, F), w) * dx(0)
+            for other, marker in regions:
+                form += ufl.inner(_values(other, F), w) * dx(marker)
+        else:
+            form = ufl.inner(_values(material, F), w) * dx
+        self._form = dolfinx.fem.form(form)
         one = ufl.as_vector([1.0] * 11)
         volume = dolfinx.fem.petsc.assemble_vector(dolfinx.fem.form(ufl.inner(one, w) * dx))
         self._volume = volume.getArray(readonly=True).copy()
