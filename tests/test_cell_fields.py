@@ -111,3 +111,25 @@ def test_each_body_stresses_by_its_own_material(shared_tmp):
     assert np.allclose(sigma[:, 0, 0], expected, rtol=1e-8), (sigma[:, 0, 0].min(),
                                                               sigma[:, 0, 0].max())
     assert np.allclose(np.asarray(cell_data["von_mises"][0]).ravel(), expected, rtol=1e-8)
+
+
+def test_a_mooney_rivlin_body_stresses_by_its_own_parameters(shared_tmp):
+    """A ``[[body]]`` of another model with that model's own parameters (``c10, c01, K``).
+
+    Its small-strain limit is ``mu = 2 (c10 + c01)``, ``E = 9 K mu / (3 K + mu)``: the
+    uniaxial stretch gives ``sigma_xx = E eps`` to ``O(eps)``, not ``[material]``'s 1 MPa.
+    """
+    c10, c01, bulk = 1e5, 5e4, 1e6
+    mu = 2 * (c10 + c01)
+    expected = 9 * bulk * mu / (3 * bulk + mu) * EPS
+    data = stretched("linear", 1, ["displacement", "cauchy_stress", "von_mises"]).to_dict()
+    data["body"] = [{"group": "body", "model": "mooney-rivlin", "c10": c10, "c01": c01,
+                     "bulk_modulus": bulk}]
+    result = run(parse_scene(data, ROOT), shared_tmp)
+    assert result.rows[-1]["reaction_xmax_x"] == pytest.approx(expected * 0.04, rel=1e-3)
+    if MPI.COMM_WORLD.rank != 0:
+        return
+    _, cells, _ = last_fields(shared_tmp / "displacement.xdmf")
+    sigma = cells["cauchy_stress"].reshape(-1, 3, 3)
+    assert np.allclose(sigma[:, 0, 0], expected, rtol=1e-3)
+    assert np.allclose(cells["von_mises"].ravel(), expected, rtol=1e-3)

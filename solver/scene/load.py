@@ -67,9 +67,6 @@ FRICTION_ITERATIONS = 1
 FRICTION_TOLERANCE = 1e-2
 """Relative change of the normal forces under which no further refresh is made."""
 
-BODY_PARAMETERS = ("youngs_modulus", "poisson_ratio")
-"""The material parameters a ``[[body]]`` may set (the others come from ``[material]``)."""
-
 
 SCHEMA: tuple[Section, ...] = (
     Section("mesh", (
@@ -95,7 +92,7 @@ SCHEMA: tuple[Section, ...] = (
         Key("group", "text", REQUIRED, help="a volume group of the mesh"),
         Key("model", "choice", choices=lambda: tuple(MATERIALS),
             help="its material (default `[material] model`)"),
-        *(k for k in material_keys() if k.name in BODY_PARAMETERS),
+        *material_keys(),
         Key("density", "number", check=POSITIVE, units="kg/m^3", help="`rho`"),
         Key("velocity", "vector", units="m/s", help="its `v_0` (default `[initial] velocity`)"),
         Key("angular_velocity", "vector", units="rad/s",

@@ -133,10 +133,9 @@ def _material_parameters(values: dict[str, Any]) -> list[str]:
         merged = body_material(body, m)
         problems += [p.replace("material.", f"body[{i}].", 1)
                      for p in _parameters_of(merged, f"body[{i}]")]
-        if "model" in body:
-            own = {p.name for p in MATERIALS[merged["model"]].PARAMETERS}
-            problems += [f"body[{i}].{k} does not apply to model {merged['model']!r}"
-                         for k in body if k in {k.name for k in material_keys()} - own]
+        own = {p.name for p in MATERIALS[merged["model"]].PARAMETERS}
+        problems += [f"body[{i}].{k} does not apply to model {merged['model']!r}"
+                     for k in body if k in {k.name for k in material_keys()} - own]
     return problems
 
 
