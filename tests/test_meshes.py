@@ -11,6 +11,7 @@ import ufl
 from conftest import ROOT, make_scene, write_gmsh_box
 
 from solver import meshes
+from solver.trust.policy import check_geo
 
 
 def global_sum(mesh, form):
@@ -114,7 +115,7 @@ def test_a_geo_that_reaches_the_system_or_other_files_is_refused(tmp_path, text)
     geo = tmp_path / "bad.geo"
     geo.write_text(f'SetFactory("OpenCASCADE");\nBox(1) = {{0, 0, 0, 1, 1, 1}};\n{text}\n')
     with pytest.raises(meshes.MeshError, match=r"bad\.geo:3: .*--trust-scene") as err:
-        meshes.check_geo(geo)
+        check_geo(geo)
     assert "\n" not in str(err.value)
 
 
@@ -123,10 +124,10 @@ def test_comments_strings_and_local_includes_are_allowed(tmp_path):
     geo = tmp_path / "ok.geo"
     geo.write_text('SetFactory("OpenCASCADE"); // SystemCall "rm -rf /" in a comment\n'
                    '/* OnelabRun */ Include "part.geo";\nPhysical Volume("SystemCall") = {1};\n')
-    meshes.check_geo(geo)
+    check_geo(geo)
     (tmp_path / "part.geo").write_text('SystemCall "echo x";\n')
     with pytest.raises(meshes.MeshError, match=r"part\.geo:1"):
-        meshes.check_geo(geo)
+        check_geo(geo)
 
 
 def test_a_probe_on_a_curved_surface_moves_onto_the_faceted_mesh(capsys):
