@@ -46,8 +46,9 @@ from mpi4py import MPI
 
 import numpy as np
 
-from solver import fem, meshes
+from solver import fem
 from solver.io.console import format_summary
+from solver.mesh.distribute import from_spec
 from solver.physics.integrators import ImplicitEuler
 from solver.scene import load_scene, with_changes
 from solver.simulation import run
@@ -79,7 +80,7 @@ if args.steps is not None:
 # `dolfinx.fem.Constant`) and a `NonlinearSolver` (SNES with the options prefix `elasto_`; the
 # preset `auto` is MUMPS LU at this size).
 
-mesh_data = meshes.from_spec(scene.mesh, comm)
+mesh_data = from_spec(scene.mesh, comm)
 model = fem.build(scene, comm, implicit=True, petsc_options={}, mesh_data=mesh_data)
 problem = model.problem
 if comm.rank == 0:

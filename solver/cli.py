@@ -148,7 +148,7 @@ def _trust(ns: argparse.Namespace) -> Trust:
 
 
 def _max_cells(ns: argparse.Namespace) -> int:
-    from solver.meshes import MAX_CELLS
+    from solver.mesh.distribute import MAX_CELLS
 
     return MAX_CELLS if ns.max_cells is None else ns.max_cells
 
@@ -156,7 +156,7 @@ def _max_cells(ns: argparse.Namespace) -> int:
 def _run(ns: argparse.Namespace, extra: list[str], comm: MPI.Comm) -> int:
     from solver.io.console import format_summary, say
     from solver.io.output import OutputError
-    from solver.meshes import MeshError
+    from solver.mesh.distribute import MeshError
     from solver.scene import SceneError, load_scene, with_changes, with_overrides
     from solver.scene.overrides import parse_sets
     from solver.simulation import RestartError, RunOptions, run
@@ -243,7 +243,7 @@ def _info(ns: argparse.Namespace, comm: MPI.Comm) -> int:
 def _validate(ns: argparse.Namespace, comm: MPI.Comm) -> int:
     from pathlib import Path
 
-    from solver.meshes import check_mesh
+    from solver.mesh.distribute import check_mesh
     from solver.scene import SceneError, apply_changes, read_toml, scene_problems
     from solver.scene.overrides import parse_sets
 

@@ -21,11 +21,12 @@ import dolfinx.fem
 import numpy as np
 import ufl
 
-from solver import _compat, meshes
+from solver import _compat
 from solver.contact import dof_terms as contact_terms
 from solver.contact import rigid as contact
 from solver.io.cell_fields import CELL_FIELDS, CellFields
 from solver.io.fields import FieldWriter, Probes
+from solver.mesh import distribute as meshes
 from solver.nonlinear.auto import StepSolver, make_solver
 from solver.nonlinear.solve_result import SolveResult
 from solver.physics.damping import RayleighDamping

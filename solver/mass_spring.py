@@ -40,8 +40,8 @@ import scipy.sparse
 import scipy.sparse.linalg
 
 from solver.contact import rigid as contact
-from solver.gmsh_sources import RawMesh
 from solver.io.xdmf import VertexFieldWriter
+from solver.mesh.gmsh_sources import RawMesh
 from solver.nonlinear import linesearch
 from solver.nonlinear.solve_result import CONVERGED_ROUNDOFF, SolveResult
 from solver.physics import motion

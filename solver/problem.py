@@ -31,7 +31,7 @@ import numpy as np
 import ufl
 
 from solver import _compat
-from solver.meshes import MeshData
+from solver.mesh.distribute import MeshData
 from solver.physics import motion
 from solver.physics.fem_terms import (
     ConsistentMass,

@@ -25,7 +25,7 @@ from mpi4py import MPI
 
 import numpy as np
 
-from solver import fem, interrupt, meshes
+from solver import fem, interrupt
 from solver.contact.obstacles import surface
 from solver.io.checkpoint import Checkpoints, RestartError, comparable, restore_outputs
 from solver.io.console import ProgressBar, say
@@ -41,6 +41,7 @@ from solver.io.output import (
 from solver.io.recorder import Recorder
 from solver.io.xdmf import write_obstacles
 from solver.mass_spring import MassSpringModel
+from solver.mesh import distribute as meshes
 from solver.parallel import on_rank0
 from solver.physics.diagnostics import bounding_box
 from solver.physics.integrators import ImplicitScheme, State, make_integrator

@@ -113,9 +113,9 @@ def nodal_values(u: Any) -> np.ndarray:
     The rows are ordered by the node coordinates (lexicographically), not by the dof
     numbering, so that two runs of the same mesh compare row by row even when their
     partitions differ: ``nodal_values(u1) - nodal_values(u2)``. Coordinates are compared on
-    the grid of :func:`solver.meshes.node_grid`, as checkpoints are.
+    the grid of :func:`solver.mesh.distribute.node_grid`, as checkpoints are.
     """
-    from solver.meshes import node_grid
+    from solver.mesh.distribute import node_grid
 
     V = u.function_space
     imap, bs = V.dofmap.index_map, V.dofmap.index_map_bs

@@ -84,7 +84,7 @@ def test_no_import_cycle_in_the_package():
 
 
 MAX_TOP_LEVEL_MODULES = 15
-PACKAGES = {"scene", "physics", "contact", "nonlinear", "io", "trust"}
+PACKAGES = {"scene", "mesh", "physics", "contact", "nonlinear", "io", "trust"}
 
 
 def test_the_package_is_laid_out_by_concept():

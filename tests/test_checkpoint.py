@@ -164,7 +164,7 @@ def _fields_by_node(path):
     """``{t: displacement}`` of an XDMF file, the rows in the order of the nodes' coordinates."""
     import numpy as np
 
-    from solver.gmsh_sources import node_grid
+    from solver.mesh.gmsh_sources import node_grid
 
     with meshio.xdmf.TimeSeriesReader(str(path)) as reader:
         points, _ = reader.read_points_cells()
@@ -180,7 +180,7 @@ def _cells_by_centre(path):
     """``{t: von_mises}`` of an XDMF file, the cells in the order of their centres."""
     import numpy as np
 
-    from solver.gmsh_sources import node_grid
+    from solver.mesh.gmsh_sources import node_grid
 
     with meshio.xdmf.TimeSeriesReader(str(path)) as reader:
         points, cells = reader.read_points_cells()

@@ -9,7 +9,8 @@ import dolfinx.fem
 import dolfinx.mesh
 import numpy as np
 
-from solver import _compat, meshes
+from solver import _compat
+from solver.mesh import distribute as meshes
 
 
 def test_version_tuple_matches_dolfinx():

@@ -19,7 +19,7 @@ import pytest
 from conftest import ROOT, mpi_env
 
 from solver.errors import MeshError
-from solver.gmsh_sources import raw_from_spec
+from solver.mesh.gmsh_sources import raw_from_spec
 from solver.scene import parse_scene
 from solver.trust.confine import landlock_abi
 from solver.trust.policy import VOUCHED
@@ -42,9 +42,9 @@ def _scene(geo: Path, tmp_path: Path, resolution: float | None = 0.5):
 def test_a_geo_that_slips_through_can_neither_run_a_program_nor_write_outside(monkeypatch,
                                                                               tmp_path):
     """The allow-list bypassed (as a flaw in it would): the child's confinement still holds."""
-    import solver.gmsh_sources
+    import solver.mesh.gmsh_sources
 
-    monkeypatch.setattr(solver.gmsh_sources, "check_geo", lambda path: None)
+    monkeypatch.setattr(solver.mesh.gmsh_sources, "check_geo", lambda path: None)
     owned, printed = tmp_path / "owned", tmp_path / "printed"
     geo = tmp_path / "slipped.geo"
     geo.write_text(BOX + f'SystemCall "touch {owned}";\n')

@@ -10,7 +10,7 @@ import pytest
 import ufl
 from conftest import ROOT, make_scene, write_gmsh_box
 
-from solver import meshes
+from solver.mesh import distribute as meshes
 from solver.trust.policy import check_geo
 
 

@@ -29,7 +29,8 @@ def test_nodal_values_are_ordered_by_coordinates_on_every_rank():
     import dolfinx.fem
     from conftest import make_scene
 
-    from solver import _compat, meshes
+    from solver import _compat
+    from solver.mesh import distribute as meshes
 
     mesh = meshes.from_spec(make_scene().mesh).mesh
     V = _compat.vector_function_space(mesh, "Lagrange", 1)

@@ -72,7 +72,7 @@ def contact_problems(mesh_data: Any, obstacles: Sequence[Obstacle],
     V = _compat.vector_function_space(mesh_data.mesh, "Lagrange", 1)
     try:
         weights = surface_weights(V, mesh_data, groups)
-    except ValueError as err:  # solver.meshes.MeshError, naming the groups
+    except ValueError as err:  # solver.mesh.distribute.MeshError, naming the groups
         return [f"contact.groups: {err}"]
     term = fem_contact(V, weights, obstacles, ContactSettings(1.0, 1.0, 1.0),
                        np.zeros(0, dtype=np.int32))

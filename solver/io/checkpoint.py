@@ -19,7 +19,7 @@ import numpy as np
 
 from solver.io.output import parse_steps, replace_file
 from solver.io.xdmf import trim_xdmf
-from solver.meshes import node_grid
+from solver.mesh.distribute import node_grid
 from solver.parallel import on_rank0
 from solver.physics.integrators import State
 

@@ -19,7 +19,7 @@ import numpy as np
 
 from solver import _compat
 from solver.io.xdmf import XDMF_NOTE, VertexFieldWriter
-from solver.meshes import locate_points
+from solver.mesh.distribute import locate_points
 from solver.parallel import on_rank0
 
 __all__ = ["FieldWriter", "Probes"]

@@ -207,7 +207,7 @@ def stored_order(stored: np.ndarray, points: np.ndarray) -> np.ndarray | None:
     Raises:
         ValueError: if the two sets of vertices differ (another mesh).
     """
-    from solver.gmsh_sources import node_grid
+    from solver.mesh.gmsh_sources import node_grid
 
     points = np.asarray(points, dtype=float)
     if stored.shape == points.shape and np.array_equal(stored, points):

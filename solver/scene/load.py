@@ -354,7 +354,7 @@ def scene_problems(data: Mapping[str, Any], base: Path) -> tuple[list[str], dict
 
     The parts (``mesh``, ``dirichlet``, ``traction``, ``output``) are typed specs of the
     sections that no problem names, for checking them against the mesh
-    (:func:`solver.meshes.check_mesh`).
+    (:func:`solver.mesh.distribute.check_mesh`).
     """
     problems, values = _validated(data, base)
 

@@ -1,6 +1,6 @@
 """Tetrahedral meshes in dolfinx: a gmsh model distributed, with its named physical groups.
 
-gmsh runs on rank 0 only (the builders of :mod:`solver.gmsh_sources`); the mesh is distributed
+gmsh runs on rank 0 only (the builders of :mod:`solver.mesh.gmsh_sources`); the mesh is distributed
 by dolfinx and the physical-group names are broadcast, so every rank sees the same
 :class:`MeshData` and makes the same decisions (an invalid mesh raises :class:`MeshError` on
 every rank, never on one rank only).
@@ -19,7 +19,7 @@ import numpy as np
 
 from solver import _compat, interrupt
 from solver.errors import MeshError
-from solver.gmsh_sources import (
+from solver.mesh.gmsh_sources import (
     BOX_FACES,
     MAX_CELLS,
     RawMesh,

@@ -2,8 +2,8 @@
 
 A *builder* is a function ``build(gmsh)`` that fills gmsh's model: the ``box`` generator, a
 ``.msh`` file merged, or a ``.geo`` script meshed in a process of its own. The FEM mesh
-(:mod:`solver.meshes`) distributes the model with dolfinx; the mass-spring model reads it here as
-arrays (:func:`raw_from_spec`), so the NumPy reference never loads dolfinx.
+(:mod:`solver.mesh.distribute`) distributes the model with dolfinx; the mass-spring model reads it
+here as arrays (:func:`raw_from_spec`), so the NumPy reference never loads dolfinx.
 """
 
 from __future__ import annotations

@@ -1,0 +1,1 @@
+"""Meshes: gmsh as the source of every mesh a scene names, distributed by dolfinx."""
