@@ -24,11 +24,13 @@ import ufl
 from solver import _compat
 from solver.contact import dof_terms as contact_terms
 from solver.contact import rigid as contact
+from solver.contact.obstacles import describe
 from solver.io.cell_fields import CELL_FIELDS, CellFields
 from solver.io.fields import FieldWriter, Probes
 from solver.mesh import distribute as meshes
 from solver.nonlinear.auto import StepSolver, make_solver
 from solver.nonlinear.solve_result import SolveResult
+from solver.physics.bodies import BodyColumns, BodySet
 from solver.physics.damping import RayleighDamping
 from solver.physics.diagnostics import Diagnostics, all_finite, bounding_box
 from solver.physics.fem_terms import assemble_scalar
@@ -41,7 +43,7 @@ from solver.physics.reactions import (
     group_names,
     rotation_centre,
 )
-from solver.physics.terms import solve_lagged
+from solver.physics.terms import Terms, solve_lagged
 from solver.problem import Body, Loads, Problem
 
 __all__ = ["FemModel", "build", "compiled", "reaction_forces", "surface_terms"]
@@ -58,15 +60,18 @@ class FemModel:
         lagging: refreshes of lagged terms per step and their tolerance
             (:func:`solver.physics.terms.solve_lagged`).
         reactions: the reaction columns of the Dirichlet groups (``None``: none).
+        bodies: the ``[[body]]`` (their columns and ``summary.json`` ``bodies``).
     """
 
     def __init__(self, problem: Problem, solver: StepSolver | None = None,
                  probes: Probes | None = None, contact: contact.ContactPoints | None = None,
                  lagging: tuple[int, float] = (0, 0.0),
-                 reactions: Reactions | None = None):
+                 reactions: Reactions | None = None, bodies: BodySet | None = None):
         self.problem, self.solver, self.probes = problem, solver, probes
         self.reactions = reactions or Reactions.none()
-        self.bodies: list[tuple[np.ndarray, Any]] = []
+        self.body_set = bodies
+        self.bodies: list[tuple[np.ndarray, Any]] = [] if bodies is None else list(
+            zip(bodies.blocks, bodies.specs, strict=True))
         """The owned dof nodes of each ``[[body]]`` and its spec (its initial motion)."""
         self.contact = contact
         self.lagging = lagging
@@ -80,6 +85,8 @@ class FemModel:
         self.diagnostics = Diagnostics(
             self.comm, _compat.petsc_vec(X).copy(), problem.mass.mult, problem.elastic_energy,
             problem.potential_energy, 0.0 if load is None else load.norm(PETSc.NormType.NORM_1))
+        self.body_columns = None if bodies is None else BodyColumns(
+            self.comm, bodies, self.diagnostics.X, problem.mass.mult)
         mesh = problem.V.mesh
         self.cells = mesh.topology.index_map(mesh.topology.dim).size_global
         self.dofs = problem.V.dofmap.index_map.size_global * problem.V.dofmap.index_map_bs
@@ -143,12 +150,14 @@ class FemModel:
         return {**self.problem.parts.columns(u), **reactions}
 
     def column_names(self) -> list[str]:
-        """The terms' ``steps.csv`` column names, then the reactions'."""
-        return self.problem.parts.column_names() + self.reactions.column_names()
+        """The terms' ``steps.csv`` column names, the reactions', then the bodies'."""
+        bodies = [] if self.body_columns is None else self.body_columns.column_names()
+        return self.problem.parts.column_names() + self.reactions.column_names() + bodies
 
     def term_summary(self) -> dict[str, Any]:
-        """The terms' parts of ``summary.json``."""
-        return self.problem.parts.summary()
+        """The terms' parts of ``summary.json`` (and the bodies')."""
+        bodies = {} if self.body_set is None else self.body_set.summary()
+        return {**self.problem.parts.summary(), **bodies}
 
     def solve(self, x: PETSc.Vec) -> SolveResult:
         """Minimise ``g`` from ``x`` with the SNES (again after each lagging refresh)."""
@@ -172,8 +181,9 @@ class FemModel:
         return all_finite(vecs, self.comm)
 
     def energies(self, u: PETSc.Vec, v: PETSc.Vec) -> dict[str, float]:
-        """The energy, momentum and centre-of-mass columns of ``(u, v)``."""
-        return self.diagnostics.record(u, v)
+        """The energy, momentum and centre-of-mass columns of ``(u, v)`` (and each body's)."""
+        bodies = {} if self.body_columns is None else self.body_columns.record(u, v)
+        return {**self.diagnostics.record(u, v), **bodies}
 
     def reference_energy(self, first: dict[str, float]) -> float:
         """``E_ref = K_0 + |Psi_0| + ||f||_1 * diameter``."""
@@ -266,14 +276,18 @@ def build(scene: Any, comm: MPI.Comm, implicit: bool, petsc_options: dict[str, s
         loads=Loads(scene.gravity, tuple((t.group, t.value) for t in scene.traction)),
         bodies=bodies))
     contact_term = None
+    between: list[Any] = []
+    obstacles: list[Any] = []
     analytic = tuple(ob for ob in scene.obstacles if ob.shape != "mesh")
     if analytic:
         contact_term = _contact(scene.contact, m.youngs_modulus, analytic, mesh_data, problem)
+        obstacles.append(contact_term)
     meshed = [(k, ob) for k, ob in enumerate(scene.obstacles) if ob.shape == "mesh"]
     if scene.contact.self or meshed:
         softest = min([m.youngs_modulus, *(b.material.youngs_modulus for b in scene.bodies)])
-        for term in surface_terms(scene.contact, softest, problem, meshed, mesh_data):
+        for term, other in surface_terms(scene.contact, softest, problem, meshed, mesh_data):
             problem.add_term(term)
+            (obstacles if other else between).append(term)
     if scene.damping is not None:
         problem.add_term(RayleighDamping(problem, scene.damping.mass, scene.damping.stiffness))
     solver = None
@@ -287,10 +301,20 @@ def build(scene: Any, comm: MPI.Comm, implicit: bool, petsc_options: dict[str, s
                      lagging=(scene.contact.friction_iterations,
                               scene.contact.friction_tolerance),
                      reactions=compiled(lambda: reaction_forces(problem, mesh_data,
-                                                                scene.dirichlet)))
-    model.bodies = [(_owned_nodes(problem.V, body.cells), spec)
-                    for body, spec in zip(bodies, scene.bodies, strict=True)]
+                                                                scene.dirichlet)),
+                     bodies=_body_set(scene, mesh_data, problem, bodies, between, obstacles))
     return model
+
+
+def _body_set(scene: Any, mesh_data: meshes.MeshData, problem: Problem, bodies: list[Body],
+              between: list[Any], obstacles: list[Any]) -> BodySet | None:
+    """The ``[[body]]`` of ``scene`` with their dof nodes, sizes and contact terms."""
+    if not bodies:
+        return None
+    names = tuple(b.group for b in scene.bodies)
+    return BodySet(names, tuple(_owned_nodes(problem.V, b.cells) for b in bodies),
+                   tuple(scene.bodies), tuple(meshes.body_table(mesh_data, scene.bodies)),
+                   Terms(between) if between else None, Terms(obstacles) if obstacles else None)
 
 
 def body_cells(mesh_data: meshes.MeshData, group: str, index: int) -> np.ndarray:
@@ -376,8 +400,11 @@ def _facet_centroid(mesh_data: meshes.MeshData, name: str) -> np.ndarray:
 
 
 def surface_terms(spec: Any, youngs_modulus: float, problem: Problem,
-                  meshed: Any = (), mesh_data: meshes.MeshData | None = None) -> list[Any]:
+                  meshed: Any = (), mesh_data: meshes.MeshData | None = None
+                  ) -> list[tuple[Any, bool]]:
     """The terms of the mesh's surface touching itself and the mesh obstacles.
+
+    Each with whether it is an obstacle's (else between the mesh's own surfaces).
 
     :mod:`solver.contact.surface`: ``[contact] self`` and each ``(index, obstacle)`` of
     ``meshed`` give a barrier, with friction where ``self_friction`` or the obstacle's
@@ -406,15 +433,18 @@ def surface_terms(spec: Any, youngs_modulus: float, problem: Problem,
     rest.set(0.0)
     plan = ([(None, spec.self_friction)] if spec.self else []) + [
         ((k, ob), ob.friction) for k, ob in meshed]
-    terms: list[Any] = []
+    terms: list[tuple[Any, bool]] = []
     for obstacle, mu in plan:
         try:
             term = SurfaceContact(surface, settings.distance, kappa, obstacle)
         except ValueError as err:  # an unreadable surface file
             raise ValueError(f"obstacle[{obstacle[0] if obstacle else 0}].file: {err}") from None
         term.info = {"stiffness_rule": f"{info['stiffness_rule']}, times d_hat"}
+        if obstacle is not None:
+            term.info = {**info, "obstacles": [describe(obstacle[1])]}
         check_start(term, rest, names)
-        terms.append(term)
+        terms.append((term, obstacle is not None))
         if mu > 0:
-            terms.append(SurfaceFriction(term, mu, settings.friction_velocity))
+            terms.append((SurfaceFriction(term, mu, settings.friction_velocity),
+                          obstacle is not None))
     return terms

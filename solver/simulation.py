@@ -184,6 +184,20 @@ def _motion(X: np.ndarray, velocity: Any, spin: Any) -> np.ndarray:
     return v
 
 
+def _contact_summary(info: dict[str, Any] | None, model: Any,
+                    rows: Sequence[dict[str, Any]]) -> dict[str, Any] | None:
+    """The contact settings used and the smallest gap of the run (``None``: no obstacles)."""
+    if info is None:
+        return None
+    gaps = [row["min_distance"] for row in rows if "min_distance" in row]
+    nls = getattr(model, "solver", None)
+    term = getattr(model, "contact", None)
+    return {**info, "min_distance": min(gaps, default=None),
+            "filtered_directions": None if nls is None else nls.stats.filtered,
+            "wall_s": {"assembly": getattr(term, "seconds", None),
+                       "filter": None if nls is None else nls.stats.filter_s}}
+
+
 def _build_model(scene: Scene, comm: MPI.Comm, implicit: bool, opts: RunOptions,
                  timers: Timers) -> Any:
     """The scene's model: the FEM on ``comm``, or the mass-spring network (serial)."""
@@ -348,23 +362,16 @@ class _Run:
             "ksp_its": iteration_stats(stats.krylov),
             "probes": {name: [float(c) for c in probes[i]]
                        for i, name in enumerate(scene.output.probes)},
-            "contact": self._contact_summary(),
-            "self_contact": self.model.term_summary().get("self_contact"),
+            "self_contact": None,
+            **self._term_summary(),
             "files": self.files,
         }
 
-    def _contact_summary(self) -> dict[str, Any] | None:
-        """The contact settings used and the smallest gap of the run (``None``: no obstacles)."""
-        info = self.model.term_summary().get("contact")
-        if info is None:
-            return None
-        gaps = [row["min_distance"] for row in self.rows() if "min_distance" in row]
-        nls = getattr(self.model, "solver", None)
-        term = getattr(self.model, "contact", None)
-        return {**info, "min_distance": min(gaps, default=None),
-                "filtered_directions": None if nls is None else nls.stats.filtered,
-                "wall_s": {"assembly": getattr(term, "seconds", None),
-                           "filter": None if nls is None else nls.stats.filter_s}}
+    def _term_summary(self) -> dict[str, Any]:
+        """Every term's part of ``summary.json`` under its own key; ``contact`` with the run's."""
+        parts = self.model.term_summary()
+        return {**parts, "contact": _contact_summary(parts.get("contact"), self.model,
+                                                    self.rows())}
 
     def _write_obstacles(self) -> None:
         """The obstacles at the XDMF output times, for ParaView (``obstacles.pvd``)."""

@@ -79,6 +79,10 @@ def test_a_block_rests_on_a_meshed_plane_with_its_weight(shared_tmp, comm):
     assert last["contact_force_z"] == pytest.approx(RHO * 0.008 * G, rel=1e-4)
     assert all(r["min_distance"] > 0 for r in result.rows)
     assert (shared_tmp / "out" / "obstacles.pvd").is_file()
+    contact = result.summary["contact"]  # a scene of meshed obstacles only has its settings
+    assert contact["distance"] == 1e-3 and contact["stiffness"] > 0
+    assert contact["min_distance"] == min(r["min_distance"] for r in result.rows)
+    assert [ob["shape"] for ob in contact["obstacles"]] == ["mesh"]
 
 
 @pytest.mark.parametrize("mu", [0.2])

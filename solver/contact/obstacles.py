@@ -13,6 +13,8 @@ from typing import Any
 
 import numpy as np
 
+from solver.physics.motion import placement_of
+
 __all__ = ["SHAPES", "AnyObstacle", "MeshObstacle", "Obstacle", "Plane", "Sphere", "describe",
            "make_obstacle", "read_surface", "surface"]
 
@@ -94,19 +96,23 @@ class Sphere:
 class MeshObstacle:
     """A rigid triangulated surface (``.stl``, ``.obj`` or ``.msh``) that translates and turns.
 
-    Its points at time ``t`` are ``R(rate t) (X - center) + center + velocity t``. Its contact
-    is the IPC Toolkit's, between its triangles and the body's (:mod:`solver.contact.surface`).
+    Its points at time ``t`` are ``R(rate t) (X - center) + center + velocity t``, ``X`` the
+    file's points placed by ``placement`` (:class:`solver.physics.motion.Placement`). Its
+    contact is the IPC Toolkit's, between its triangles and the body's
+    (:mod:`solver.contact.surface`).
     """
 
     file: str
     velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
     friction: float = 0.0
     rotation: tuple[tuple[float, float, float], tuple[float, float, float], float] | None = None
+    placement: Any = None
     shape = "mesh"
 
     def surface(self) -> tuple[np.ndarray, np.ndarray]:
-        """Its points and triangles at rest (:func:`read_surface`)."""
-        return read_surface(self.file)
+        """Its points (placed) and triangles at rest (:func:`read_surface`)."""
+        points, triangles = read_surface(self.file)
+        return (points if self.placement is None else self.placement.apply(points)), triangles
 
     def positions(self, X: np.ndarray, t: float) -> np.ndarray:
         """The points ``X`` of the surface at time ``t``."""
@@ -167,7 +173,9 @@ def make_obstacle(spec: dict[str, Any]) -> AnyObstacle:
         rot = spec.get("rotation")
         rotation = None if rot is None else (tuple(rot["axis"]), tuple(rot["center"]),
                                              float(rot["rate"]))
-        return MeshObstacle(spec["file"], velocity, mu, rotation)  # type: ignore[arg-type]
+        placed = {"translate", "rotate", "scale"} & set(spec)
+        return MeshObstacle(spec["file"], velocity, mu, rotation,  # type: ignore[arg-type]
+                            placement_of(spec) if placed else None)
     return Sphere(tuple(spec["center"]), float(spec["radius"]), velocity, mu)  # type: ignore[arg-type]
 
 
@@ -180,6 +188,8 @@ def describe(obstacle: AnyObstacle) -> dict[str, Any]:
         out.update(file=obstacle.file, rotation=None if obstacle.rotation is None else {
             "axis": list(obstacle.rotation[0]), "center": list(obstacle.rotation[1]),
             "rate": obstacle.rotation[2]})
+        if obstacle.placement is not None:
+            out.update(obstacle.placement.to_dict())
     else:
         out.update(center=list(obstacle.center), radius=obstacle.radius)
     out.update(velocity=list(obstacle.velocity), friction=obstacle.friction)

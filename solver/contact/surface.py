@@ -304,9 +304,9 @@ class SurfaceContact(EnergyTerm):
         return ["min_distance", "contact_energy", *extra]
 
     def summary(self) -> dict[str, Any] | None:
-        """``{"self_contact": settings}`` (nothing for an obstacle's term)."""
+        """``{"self_contact": settings}``, or an obstacle's ``{"contact": settings}``."""
         if self.obstacle is not None:
-            return None
+            return {"contact": {**self.info, "surface_stiffness": self.kappa}}
         return {"self_contact": {**self.info, "distance": self.d_hat, "stiffness": self.kappa,
                                  "surface_vertices": len(self.s.vertices),
                                  "surface_triangles": len(self.s.faces),

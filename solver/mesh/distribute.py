@@ -35,8 +35,9 @@ from solver.mesh.gmsh_sources import (
 from solver.parallel import on_rank0
 from solver.trust.policy import CHECKED, Trust
 
-__all__ = ["BOX_FACES", "MAX_CELLS", "MeshData", "MeshError", "RawMesh", "box", "check_mesh",
-           "from_spec", "locate_points", "node_grid", "raw_from_spec", "read_msh"]
+__all__ = ["BOX_FACES", "MAX_CELLS", "MeshData", "MeshError", "RawMesh", "body_table", "box",
+           "check_mesh", "describe_bodies", "from_spec", "group_sizes", "locate_points",
+           "node_grid", "raw_from_spec", "read_msh"]
 
 
 @dataclass
@@ -83,6 +84,8 @@ def _to_dolfinx(comm: MPI.Comm, build: Any, source: str) -> MeshData:
                 error = check_model(gmsh, source)
             except interrupt.Interrupted as stop:  # raised on every rank below
                 error = stop
+            except MeshError as err:  # its own message, one line
+                error = str(err)
             except Exception as err:  # gmsh reports parse errors as plain Exceptions
                 error = f"{source}: gmsh could not read it ({str(err).splitlines()[0]})"
             if error is None:
@@ -251,6 +254,45 @@ def _owners(mesh: Any, names: list[str], pts: np.ndarray) -> tuple[list[int], np
     return local, np.array([cells[i] for i in local], dtype=np.int32), missing
 
 
+def group_sizes(mesh_data: MeshData, names: Any) -> list[tuple[int, float]]:
+    """``(cells, volume)`` of each volume group of ``names``, summed over the ranks."""
+    mesh = mesh_data.mesh
+    owned = mesh.topology.index_map(mesh.topology.dim).size_local
+    x = mesh.geometry.x[_compat.cell_nodes(mesh)[:owned, :4]]
+    volumes = np.abs(np.linalg.det(x[:, 1:] - x[:, :1])) / 6.0
+    tags = mesh_data.cell_tags
+    out = []
+    for name in names:
+        cells = tags.indices[(tags.values == mesh_data.groups[name][1]) & (tags.indices < owned)]
+        local = np.array([len(cells), volumes[cells].sum()])
+        total = mesh.comm.allreduce(local, op=MPI.SUM)
+        out.append((int(total[0]), float(total[1])))
+    return out
+
+
+def body_table(mesh_data: MeshData, bodies: Any) -> list[dict[str, Any]]:
+    """Each ``[[body]]``'s name, cells, volume (m^3), mass (kg) and material (``summary.json``).
+
+    ``bodies``: :class:`solver.scene.records.BodySpec` records (``group``, ``material``).
+    """
+    sizes = group_sizes(mesh_data, [b.group for b in bodies])
+    return [{"name": b.group, "cells": cells, "volume": volume,
+             "mass": b.material.density * volume,
+             "material": {"model": b.material.model, **b.material.parameters,
+                          "density": b.material.density}}
+            for b, (cells, volume) in zip(bodies, sizes, strict=True)]
+
+
+def describe_bodies(table: list[dict[str, Any]]) -> str:
+    """The lines of ``validate``'s body table (one per body, each starting with a newline)."""
+    def material(m: dict[str, Any]) -> str:
+        return ", ".join(f"{k} {v:g}" for k, v in m.items() if k != "model")
+
+    return "".join(f"\n  body {b['name']}: {b['cells']} cells, volume {b['volume']:.6g} m^3, "
+                   f"mass {b['mass']:.6g} kg, {b['material']['model']} "
+                   f"({material(b['material'])})" for b in table)
+
+
 def check_mesh(parts: dict[str, Any], comm: MPI.Comm = MPI.COMM_WORLD,
                trust: Trust = CHECKED, max_cells: int = MAX_CELLS) -> tuple[list[str], str]:
     """Build a scene's mesh and check what the scene asks of it, without running.
@@ -284,9 +326,11 @@ def check_mesh(parts: dict[str, Any], comm: MPI.Comm = MPI.COMM_WORLD,
             locate_points(mesh_data.mesh, parts["output"].probes)
         except MeshError as err:
             problems.append(str(err))
-    problems += [f"body[{i}].group: the mesh has no volume group {g!r}; "
-                 f"{mesh_data.describe_groups()}" for i, g in enumerate(parts.get("bodies", ()))
-                 if mesh_data.groups.get(g, (-1,))[0] != mesh_data.mesh.topology.dim]
+    bodies = parts.get("bodies", ())
+    missing = [f"body[{i}].group: the mesh has no volume group {b.group!r}; "
+               f"{mesh_data.describe_groups()}" for i, b in enumerate(bodies)
+               if mesh_data.groups.get(b.group, (-1,))[0] != mesh_data.mesh.topology.dim]
+    problems += missing
     if parts.get("obstacles"):
         from solver.contact.dof_terms import contact_problems
 
@@ -303,7 +347,8 @@ def check_mesh(parts: dict[str, Any], comm: MPI.Comm = MPI.COMM_WORLD,
     vertices = mesh.topology.index_map(0).size_global
     groups = ", ".join(sorted(mesh_data.groups))
     notes = "".join(f"; note: {n}" for n in _sphere_notes(mesh_data, parts.get("obstacles", ())))
-    return problems, f"{cells} cells, {vertices} vertices, groups: {groups}{notes}"
+    table = "" if missing else describe_bodies(body_table(mesh_data, bodies))
+    return problems, f"{cells} cells, {vertices} vertices, groups: {groups}{notes}{table}"
 
 
 def _sphere_notes(mesh_data: MeshData, obstacles: Any) -> list[str]:

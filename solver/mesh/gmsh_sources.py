@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +17,8 @@ import numpy as np
 
 from solver import interrupt
 from solver.errors import MeshError
+from solver.mesh.arrays import RawMesh, describe_groups, model_arrays, physical_groups
+from solver.mesh.parts import parts_builder
 from solver.trust.policy import CHECKED, Trust, check_geo
 
 __all__ = ["BOX_FACES", "MAX_CELLS", "MeshError", "RawMesh", "builder", "check_model",
@@ -30,15 +31,6 @@ GMSH_TETRAHEDRON = 4
 
 BOX_FACES = ("xmin", "xmax", "ymin", "ymax", "zmin", "zmax")
 """The facet groups that the box generator tags, besides the volume group ``body``."""
-
-
-def describe_groups(groups: dict[str, tuple[int, int]]) -> str:
-    """Return a one-line list of the groups, e.g. ``groups: body (volume), xmin (facets)``."""
-    kinds = {3: "volume", 2: "facets", 1: "edges", 0: "points"}
-    if not groups:
-        return "it has no physical groups"
-    items = ", ".join(f"{n} ({kinds.get(d, d)})" for n, (d, _) in sorted(groups.items()))
-    return f"its groups are: {items}"
 
 
 @contextlib.contextmanager
@@ -59,15 +51,6 @@ def gmsh_session() -> Iterator[Any]:
     finally:
         gmsh.finalize()
         interrupt.reinstate()
-
-
-def physical_groups(gmsh: Any) -> dict[str, tuple[int, int]]:
-    """``name -> (dim, tag)`` of the model's physical groups (unnamed ones as ``dim:tag``)."""
-    groups = {}
-    for dim, tag in gmsh.model.getPhysicalGroups():
-        name = gmsh.model.getPhysicalName(dim, tag) or f"{dim}:{tag}"
-        groups[name] = (int(dim), int(tag))
-    return groups
 
 
 def check_model(gmsh: Any, source: str) -> str | None:
@@ -313,6 +296,8 @@ def check_source(spec: Any, trust: Trust) -> None:
     Raises:
         MeshError: naming the file, the line and the word refused.
     """
+    for part in getattr(spec, "parts", ()):
+        check_source(part.mesh, trust)
     if is_geo(spec) and trust.allow_list:
         check_geo(Path(spec.file))
 
@@ -326,6 +311,9 @@ def builder(spec: Any, trust: Trust = CHECKED,
     Raises:
         MeshError: for a box of more than about ``max_cells`` cells.
     """
+    if getattr(spec, "parts", ()):
+        return parts_builder(spec.parts, lambda part: builder(part, trust, max_cells),
+                             check_model, max_cells)
     if is_geo(spec):
         return _geo_builder(Path(spec.file), spec.resolution, max_cells, trust.landlock)
     if spec.file is not None and Path(spec.file).suffix.lower() in (".stl", ".obj"):
@@ -336,34 +324,6 @@ def builder(spec: Any, trust: Trust = CHECKED,
     if estimate > max_cells:
         raise _too_many("box generator", estimate, max_cells)
     return _box_builder(spec.size, spec.resolution)
-
-
-@dataclass
-class RawMesh:
-    """The gmsh mesh itself, serial, as arrays (for the mass-spring model).
-
-    Attributes:
-        points: vertex coordinates, shape ``(n, 3)``.
-        tets: vertex indices of the tetrahedra, shape ``(m, 4)``.
-        facets: triangles (vertex indices, shape ``(k, 3)``) of every facet group by name.
-        groups: ``name -> (dim, tag)`` as in :class:`MeshData`.
-    """
-
-    points: np.ndarray
-    tets: np.ndarray
-    facets: dict[str, np.ndarray]
-    groups: dict[str, tuple[int, int]]
-
-    def facet_vertices(self, name: str) -> np.ndarray:
-        """Return the vertices of the facet group ``name``.
-
-        Raises:
-            MeshError: if there is no facet group of that name (the message lists the groups).
-        """
-        if name not in self.facets:
-            info = describe_groups(self.groups)
-            raise MeshError(f"the mesh has no facet group {name!r}; {info}")
-        return np.unique(self.facets[name])
 
 
 def raw_from_spec(spec: Any, trust: Trust = CHECKED, max_cells: int = MAX_CELLS) -> RawMesh:
@@ -380,40 +340,13 @@ def raw_from_spec(spec: Any, trust: Trust = CHECKED, max_cells: int = MAX_CELLS)
             error = check_model(gmsh, source)
         except interrupt.Interrupted:
             raise
+        except MeshError as err:
+            error = str(err)
         except Exception as err:
             error = f"{source}: gmsh could not read it ({str(err).splitlines()[0]})"
         if error is not None:
             raise MeshError(error)
-        tags, coords, _ = gmsh.model.mesh.getNodes()
-        index = np.full(int(tags.max()) + 1, -1, dtype=np.int64)
-        index[tags.astype(np.int64)] = np.arange(len(tags))
-        points = np.asarray(coords, dtype=float).reshape(-1, 3)
-        groups = physical_groups(gmsh)
-        tets = []
-        for dim, tag in gmsh.model.getPhysicalGroups(3):
-            for entity in gmsh.model.getEntitiesForPhysicalGroup(dim, tag):
-                _, _, nodes = gmsh.model.mesh.getElements(3, entity)
-                tets.append(index[np.asarray(nodes[0], dtype=np.int64)].reshape(-1, 4))
-        facets = {}
-        for name, (dim, tag) in groups.items():
-            if dim != 2:
-                continue
-            tris = []
-            for entity in gmsh.model.getEntitiesForPhysicalGroup(dim, tag):
-                _, _, nodes = gmsh.model.mesh.getElements(2, entity)
-                tris.append(index[np.asarray(nodes[0], dtype=np.int64)].reshape(-1, 3))
-            facets[name] = np.concatenate(tris) if tris else np.empty((0, 3), dtype=np.int64)
-    used = np.unique(np.concatenate(tets))
-    return RawMesh(points, np.concatenate(tets), facets, groups) if len(used) == len(
-        points) else _compress(points, np.concatenate(tets), facets, groups, used)
-
-
-def _compress(points: np.ndarray, tets: np.ndarray, facets: dict[str, np.ndarray],
-              groups: dict[str, tuple[int, int]], used: np.ndarray) -> RawMesh:
-    """Drop nodes that no tetrahedron uses (gmsh keeps geometry points of lower dimension)."""
-    new = np.full(len(points), -1, dtype=np.int64)
-    new[used] = np.arange(len(used))
-    return RawMesh(points[used], new[tets], {k: new[v] for k, v in facets.items()}, groups)
+        return model_arrays(gmsh)
 
 
 def node_grid(coords: np.ndarray, scale: float) -> np.ndarray:

@@ -268,10 +268,17 @@ class Terms:
         return list(dict.fromkeys(name for term in self.items for name in term.column_names()))
 
     def summary(self) -> dict[str, Any]:
-        """The terms' parts of ``summary.json`` by key."""
+        """The terms' parts of ``summary.json`` by key.
+
+        Two terms that report the same key (the contact of several kinds of obstacle) share
+        it: the first term's entries stand, lists (the obstacles) are joined.
+        """
         out: dict[str, Any] = {}
         for term in self.items:
-            part = term.summary()
-            if part:
-                out.update(part)
+            for key, value in (term.summary() or {}).items():
+                if isinstance(out.get(key), dict) and isinstance(value, dict):
+                    value = {**value, **out[key], **{k: out[key][k] + v for k, v in value.items()
+                                                     if isinstance(v, list)
+                                                     and isinstance(out[key].get(k), list)}}
+                out[key] = value
         return out

@@ -29,17 +29,20 @@ from solver.contact.obstacles import SHAPES, make_obstacle
 from solver.nonlinear.presets import PRESET_NAMES
 from solver.physics.integrators import EXPLICIT_INTEGRATORS, INTEGRATORS
 from solver.physics.materials import MATERIALS
+from solver.scene.parts import BODY, PLACEMENT, body_name, has_parts, material_keys
 from solver.scene.records import (
     OUTPUT_FIELDS,
     MeshSpec,
     Scene,
+    body_spec,
     contact_spec,
     dirichlet_spec,
     mesh_spec,
     output_spec,
+    scene_mesh_spec,
     traction_spec,
 )
-from solver.scene.rules import RULES, material_keys
+from solver.scene.rules import RULES
 from solver.scene.schema import (
     AT_LEAST_ONE,
     COMPONENTS,
@@ -81,25 +84,15 @@ SCHEMA: tuple[Section, ...] = (
         Key("resolution", "number", check=POSITIVE, units="m",
             default=lambda s: min(s["size"]) / 4 if "generator" in s and "size" in s else None,
             help="element size (box: default `min(size)/4`; `.geo`: default the file's own)"),
-    ), required=True),
+    ), required=lambda data: not has_parts(data),
+        help="the mesh (absent where every `[[body]]` brings its own)"),
     Section("material", (
         Key("model", "choice", REQUIRED, choices=lambda: tuple(MATERIALS),
             help="the strain-energy density (see the material table)"),
         *material_keys(),
         Key("density", "number", REQUIRED, POSITIVE, units="kg/m^3", help="`rho`"),
     ), required=True),
-    Section("body", (
-        Key("group", "text", REQUIRED, help="a volume group of the mesh"),
-        Key("model", "choice", choices=lambda: tuple(MATERIALS),
-            help="its material (default `[material] model`)"),
-        *material_keys(),
-        Key("density", "number", check=POSITIVE, units="kg/m^3", help="`rho`"),
-        Key("velocity", "vector", units="m/s", help="its `v_0` (default `[initial] velocity`)"),
-        Key("angular_velocity", "vector", units="rad/s",
-            help="its spin `v_0 += omega x (X - center)` (default `[initial]`'s)"),
-        Key("center", "vector", units="m", help="of its spin (default `[initial] center`)"),
-    ), array=True, help="bodies of several materials and initial motions in one mesh: each "
-        "takes the keys it does not set from `[material]` and `[initial]` (FEM only)"),
+    BODY,
     Section("time", (
         Key("integrator", "choice", "implicit-euler", choices=lambda: tuple(INTEGRATORS),
             help='`"implicit-euler"`, `"bdf2"` (second order), `"quasi-static"` (no inertia, '
@@ -202,6 +195,7 @@ SCHEMA: tuple[Section, ...] = (
         Key("velocity", "vector", [0.0, 0.0, 0.0], units="m/s",
             help="rigid translation: position = start + velocity t"),
         Key("friction", "number", 0.0, NON_NEGATIVE, help="Coulomb coefficient `mu`"),
+        *PLACEMENT,
     ), array=True, help="rigid obstacles (absent: no contact term)"),
     Section("contact", (
         Key("distance", "number", check=POSITIVE, units="m",
@@ -248,7 +242,8 @@ def _sections(data: Mapping[str, Any], problems: list[str]) -> dict[str, Any]:
                             f"{', '.join(sorted(SECTIONS))}")
     for section in SCHEMA:
         if section.name not in data and not section.always:
-            if section.required:
+            required = section.required
+            if required(data) if callable(required) else required:
                 problems.append(f"[{section.name}] is missing")
             continue
         content = data.get(section.name, {})
@@ -361,12 +356,15 @@ def scene_problems(data: Mapping[str, Any], base: Path) -> tuple[list[str], dict
     def named(section: str) -> bool:
         """True if a problem other than an unknown key (the rest is still checked) names it."""
         return any(not p.startswith("unknown key") and (
-            p.startswith((f"{section}.", f"{section}[", f"[{section}]")) or f" {section}." in p)
+            p.startswith((f"{section}.", f"{section}[", f"[{section}]", f"[[{section}]]"))
+            or f" {section}." in p)
             for p in problems)
 
     parts: dict[str, Any] = {}
     if "mesh" in values and not named("mesh"):
         parts["mesh"] = mesh_spec(values["mesh"])
+    elif has_parts(values) and not named("body"):
+        parts["mesh"] = scene_mesh_spec(values)
     if not named("dirichlet"):
         parts["dirichlet"] = tuple(dirichlet_spec(d) for d in values.get("dirichlet", []))
     if not named("traction"):
@@ -376,8 +374,9 @@ def scene_problems(data: Mapping[str, Any], base: Path) -> tuple[list[str], dict
         parts["contact"] = contact_spec(values.get("contact") or _defaults("contact"))
     if "output" in values and not named("output"):
         parts["output"] = output_spec(values["output"])
-    if not named("body"):
-        parts["bodies"] = tuple(b.get("group") for b in values.get("body", []))
+    if not named("body") and not named("material"):
+        parts["bodies"] = tuple(body_spec(b, values["material"], body_name(b, i))
+                                for i, b in enumerate(values.get("body", [])))
     contact = values.get("contact") or {}
     if contact.get("self") and not named("contact") and not named("discretization"):
         parts["self_contact"] = True

@@ -17,6 +17,8 @@ from typing import Any
 
 from solver.contact.obstacles import Obstacle, make_obstacle
 from solver.physics.materials import make_material, small_strain_moduli
+from solver.physics.motion import Placement, placement_of
+from solver.scene.parts import body_name, is_part
 
 __all__ = [
     "OUTPUT_FIELDS",
@@ -28,6 +30,7 @@ __all__ = [
     "MaterialSpec",
     "MeshSpec",
     "OutputSpec",
+    "PartSpec",
     "Reflection",
     "Rotation",
     "Scene",
@@ -40,6 +43,7 @@ __all__ = [
     "dirichlet_spec",
     "mesh_spec",
     "output_spec",
+    "scene_mesh_spec",
     "traction_spec",
     "typed_parts",
 ]
@@ -47,14 +51,31 @@ __all__ = [
 
 
 @dataclass(frozen=True)
+class PartSpec:
+    """A body's own mesh (:class:`MeshSpec` without parts) and where it is placed.
+
+    Attributes:
+        name: its volume group and the prefix of its facet groups (``name.face``).
+        mesh: its source.
+        placement: from the source's coordinates to the scene's.
+    """
+
+    name: str
+    mesh: MeshSpec
+    placement: Placement
+
+
+@dataclass(frozen=True)
 class MeshSpec:
-    """Where the mesh comes from: a ``.msh`` or ``.geo`` file, or the ``box`` generator."""
+    """Where the mesh comes from: a file, the ``box`` generator, or bodies placed from parts."""
 
     file: Path | None = None
     generator: str | None = None
     size: tuple[float, float, float] | None = None
     resolution: float | None = None
     """The element size of the generator or of a ``.geo`` file (``None``: the file's own)."""
+    parts: tuple[PartSpec, ...] = ()
+    """The bodies' own meshes, placed and merged into one (``[[body]]`` with ``file``)."""
 
 
 @dataclass(frozen=True)
@@ -114,14 +135,13 @@ def body_material(body: dict[str, Any], material: dict[str, Any]) -> dict[str, A
     return table
 
 
-def body_spec(body: dict[str, Any], material: dict[str, Any]) -> BodySpec:
-    """The typed ``[[body]]`` of its table, over ``[material]``."""
+def body_spec(body: dict[str, Any], material: dict[str, Any], group: str) -> BodySpec:
+    """The typed ``[[body]]`` of its table, over ``[material]``; ``group`` its volume group."""
     spin = None
     if "angular_velocity" in body:
         spin = (_vec(body["angular_velocity"]), _vec(body.get("center", (0.0, 0.0, 0.0))))
     velocity = _vec(body["velocity"]) if "velocity" in body else None
-    return BodySpec(body["group"], _material_spec(body_material(body, material)), velocity,
-                    spin)
+    return BodySpec(group, _material_spec(body_material(body, material)), velocity, spin)
 
 
 @dataclass(frozen=True)
@@ -302,10 +322,20 @@ def _vec(v: Sequence[float]) -> tuple[float, float, float]:
 
 
 def mesh_spec(m: dict[str, Any]) -> MeshSpec:
-    """The ``[mesh]`` spec of canonical values."""
+    """The ``[mesh]`` spec of canonical values (or of a part's ``[[body]]``)."""
     if "file" in m:
         return MeshSpec(file=Path(m["file"]), resolution=m.get("resolution"))
-    return MeshSpec(generator=m["generator"], size=_vec(m["size"]), resolution=m["resolution"])
+    size = m.get("size", [1.0, 1.0, 1.0])
+    return MeshSpec(generator=m["generator"], size=_vec(size),
+                    resolution=m.get("resolution", min(size) / 4))
+
+
+def scene_mesh_spec(values: dict[str, Any]) -> MeshSpec:
+    """``[mesh]``'s spec, or that of the parts the bodies bring (then there is no ``[mesh]``)."""
+    if "mesh" in values:
+        return mesh_spec(values["mesh"])
+    return MeshSpec(parts=tuple(PartSpec(body_name(b, i), mesh_spec(b), placement_of(b))
+                                for i, b in enumerate(values.get("body", [])) if is_part(b)))
 
 
 def dirichlet_spec(d: dict[str, Any]) -> Dirichlet:
@@ -365,13 +395,14 @@ def typed_parts(values: dict[str, Any], defaults: Defaults) -> dict[str, Any]:
         return values[name] if name in values else defaults(name)
 
     return {
-        "mesh": mesh_spec(values["mesh"]),
+        "mesh": scene_mesh_spec(values),
         "material": _material_spec(values["material"]),
         "discretization": _spec(Discretization, values["discretization"]),
         "time": _spec(TimeSpec, values["time"]),
         "gravity": _vec(values["gravity"]["acceleration"]) if "gravity" in values else None,
         "dirichlet": tuple(dirichlet_spec(d) for d in values.get("dirichlet", [])),
-        "bodies": tuple(body_spec(b, values["material"]) for b in values.get("body", [])),
+        "bodies": tuple(body_spec(b, values["material"], body_name(b, i))
+                        for i, b in enumerate(values.get("body", []))),
         "traction": tuple(traction_spec(t) for t in values.get("traction", [])),
         **_initial(values.get("initial", {})),
         "output": output_spec(values["output"]),

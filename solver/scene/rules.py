@@ -9,24 +9,11 @@ from typing import Any
 
 from solver.physics.integrators import EXPLICIT_INTEGRATORS
 from solver.physics.materials import MATERIALS, lame_parameters
+from solver.scene.parts import material_keys, part_problems
 from solver.scene.records import body_material
-from solver.scene.schema import COMPONENTS, MAX_STEPS, MIN_DT, Key
+from solver.scene.schema import COMPONENTS, MAX_STEPS, MIN_DT
 
-__all__ = ["RULES", "Rule", "material_keys"]
-
-
-def material_keys() -> tuple[Key, ...]:
-    """The keys of every material's parameters, once each (their models in the help)."""
-    keys: dict[str, tuple[Any, list[str]]] = {}
-    for name, cls in MATERIALS.items():
-        for p in cls.PARAMETERS:
-            keys.setdefault(p.name, (p, []))[1].append(f"`{name}`")
-    return tuple(Key(p.name, "number", None, p.check, units=p.units,
-                     help=f"{p.help}; for {', '.join(models)}")
-                 for p, models in keys.values())
-
-
-
+__all__ = ["RULES", "Rule"]
 
 
 @dataclass(frozen=True)
@@ -157,7 +144,7 @@ def _parameters_of(m: dict[str, Any], where: str) -> list[str]:
 def _bodies(values: dict[str, Any]) -> list[str]:
     groups = [b.get("group") for b in values.get("body", [])]
     problems = [f"body[{i}].group = {g!r} is named by an earlier [[body]] too"
-                for i, g in enumerate(groups) if g in groups[:i]]
+                for i, g in enumerate(groups) if g is not None and g in groups[:i]]
     problems += [f"body[{i}].center needs body[{i}].angular_velocity"
                  for i, b in enumerate(values.get("body", []))
                  if "center" in b and "angular_velocity" not in b]
@@ -184,7 +171,7 @@ def _small_dt(values: dict[str, Any]) -> list[str]:
 
 _SHAPE_KEYS = {"plane": ("point", "normal"), "sphere": ("center", "radius"),
                "mesh": ("file",)}
-_MESH_ONLY = ("rotation",)
+_MESH_ONLY = ("rotation", "translate", "rotate", "scale")
 
 
 def _obstacle_keys(values: dict[str, Any]) -> list[str]:
@@ -266,6 +253,7 @@ RULES: tuple[Rule, ...] = (
     Rule("material: the parameters of its model", _material_parameters),
     Rule("material: finite Lame parameters", _lame_finite),
     Rule("body: one spec per group, a centre with a spin", _bodies),
+    Rule("body: groups of [mesh], or parts with their own meshes", part_problems),
     Rule("obstacle: the keys of its shape", _obstacle_keys),
     Rule("obstacle, contact, damping: where they apply", _contact_use),
 )

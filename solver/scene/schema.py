@@ -67,7 +67,8 @@ class Section:
     name: str
     keys: tuple[Key, ...]
     array: bool = False
-    required: bool = False
+    required: bool | Callable[[Any], bool] = False
+    """Whether a file must have it (a callable: of the whole document, e.g. ``[mesh]``)."""
     always: bool = False
     """Present with its defaults when the file has no such section."""
     help: str = ""

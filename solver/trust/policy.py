@@ -164,6 +164,7 @@ def resolve_paths(values: dict[str, Any], base: Path, problems: list[str]) -> No
                                                        MESH_SUFFIXES)]
     tables += [(f"obstacle[{i}]", ob, SURFACE_SUFFIXES)
                for i, ob in enumerate(values.get("obstacle", []))]
+    tables += [(f"body[{i}]", body, MESH_SUFFIXES) for i, body in enumerate(values.get("body", []))]
     for where, table, suffixes in tables:
         if "file" not in table:
             continue
