@@ -2,12 +2,15 @@
 
 Usage (normally through ``python -m solver render OUT``, which checks the arguments first):
 ``xvfb-run -a pvpython scripts/pv_render.py RESULT.xdmf --png PICTURE.png [--time T ...]
-[--field NAME] [--component K] [--obstacles OBSTACLES.pvd]``. Shows the mesh deformed by
+[--field NAME] [--component K] [--title TEXT] [--obstacles OBSTACLES.pvd]
+[--camera x|y|z|iso] [--zoom F]``. Shows the mesh deformed by
 ``displacement`` (``Warp By Vector``, scale 1) over its undeformed outline, coloured by the
 field (point or cell data; ``--component -1``: the magnitude; one colour scale over all stored
 times), with the obstacles as grey
 translucent surfaces; the camera is fitted to the deformed body's bounds over all the times
-drawn and kept for each picture. Several times give ``PICTURE_0000.png``, ... in order.
+drawn and kept for each picture, looking along ``--camera`` (from +x, -y, +z, or from above at
+an angle) from ``1/zoom`` times the fitted distance. Several times give ``PICTURE_0000.png``,
+... in order.
 """
 
 import argparse
@@ -36,6 +39,10 @@ parser.add_argument("--field", default="displacement", help="the array to colour
 parser.add_argument("--component", type=int, default=-1, help="its component (-1: magnitude)")
 parser.add_argument("--obstacles", default=None, help="obstacles.pvd of the run")
 parser.add_argument("--size", type=int, nargs=2, default=[1200, 800], help="pixels")
+parser.add_argument("--title", default=None, help="of the colour bar (default the field)")
+parser.add_argument("--camera", default="iso", choices=["x", "y", "z", "iso"],
+                    help="along an axis, or from above at an angle")
+parser.add_argument("--zoom", type=float, default=1.0, help="closer (> 1) than fitted")
 args = parser.parse_args()
 
 reader, grid = open_displacement(args.xdmf)
@@ -66,8 +73,7 @@ else:
     ColorBy(shown, (where, args.field, str(args.component)))
 shown.SetScalarBarVisibility(view, True)
 bar = GetScalarBar(shown.LookupTable, view)
-which = "magnitude" if args.component < 0 else f"component {args.component}"
-bar.Title = f"{args.field} ({which})"
+bar.Title = args.title or args.field
 bar.ComponentTitle = ""
 bar.TitleColor = bar.LabelColor = [0.1, 0.1, 0.1]
 Hide3DWidgets(proxy=warp)
@@ -78,12 +84,14 @@ if args.obstacles:
 
 centre = [(bounds[2 * i] + bounds[2 * i + 1]) / 2 for i in range(3)]
 radius = max(0.5 * math.dist(bounds[0::2], bounds[1::2]), 1e-12)
-direction = [1.0, -1.6, 0.9]
+direction, up = {"x": ([1.0, 0.0, 0.0], [0.0, 0.0, 1.0]), "y": ([0.0, -1.0, 0.0], [0.0, 0.0, 1.0]),
+                 "z": ([0.0, 0.0, 1.0], [0.0, 1.0, 0.0]),
+                 "iso": ([1.0, -1.6, 0.9], [0.0, 0.0, 1.0])}[args.camera]
 norm = math.hypot(*direction)
-distance = 1.15 * radius / math.sin(math.radians(view.CameraViewAngle / 2))
+distance = 1.15 * radius / math.sin(math.radians(view.CameraViewAngle / 2)) / args.zoom
 view.CameraFocalPoint = centre
 view.CameraPosition = [c + distance * d / norm for c, d in zip(centre, direction, strict=True)]
-view.CameraViewUp = [0.0, 0.0, 1.0]
+view.CameraViewUp = up
 
 view.ViewTime = times[-1]
 shown.RescaleTransferFunctionToDataRangeOverTime()  # one colour scale for every picture

@@ -123,6 +123,11 @@ def _render_parser(sub: Any) -> None:
     rd.add_argument("--png", default=None, help="the picture (numbered for several times)")
     rd.add_argument("--size", type=int, nargs=2, default=[1200, 800], metavar=("W", "H"),
                     help="pixels (default 1200 800)")
+    rd.add_argument("--camera", default="iso", choices=["x", "y", "z", "iso"],
+                    help="look along an axis at the body (from +x, -y, +z) or from above at "
+                    "an angle (default iso)")
+    rd.add_argument("--zoom", type=float, default=1.0,
+                    help="closer (> 1) or farther (< 1) than the fitted camera (default 1)")
 
 
 def split_petsc_options(args: Sequence[str]) -> tuple[dict[str, str], dict[str, str]]:
@@ -154,17 +159,23 @@ def _max_cells(ns: argparse.Namespace) -> int:
 
 
 def _run(ns: argparse.Namespace, extra: list[str], comm: MPI.Comm) -> int:
+    from pathlib import Path
+
     from solver.io.console import format_summary, say
     from solver.io.output import OutputError
     from solver.mesh.distribute import MeshError
-    from solver.scene import SceneError, load_scene, with_changes, with_overrides
-    from solver.scene.overrides import parse_sets
+    from solver.scene import SceneError, parse_scene, read_toml, with_changes, with_overrides
+    from solver.scene.overrides import keeping_end, parse_sets
     from solver.simulation import RestartError, RunOptions, run
 
     try:
         solver_opts, global_opts = split_petsc_options(extra)
-        scene, sets = load_scene(ns.scene), parse_sets(ns.set)
+        data = read_toml(ns.scene)
+        sets, note = keeping_end(data, parse_sets(ns.set))
+        scene = parse_scene(data, Path(ns.scene).parent, Path(ns.scene))
         scene = with_overrides(with_changes(scene, sets) if sets else scene, ns.steps, ns.preset)
+        if note and ns.steps is None and comm.rank == 0:
+            print(f"note: {note}", file=sys.stderr, flush=True)
         # under mpirun the ranks' stdout is a pty even when mpirun's output goes to a file
         under_mpirun = any(k in os.environ for k in ("OMPI_COMM_WORLD_SIZE", "PMI_SIZE"))
         progress = {"on": True, "off": False}.get(
@@ -245,11 +256,12 @@ def _validate(ns: argparse.Namespace, comm: MPI.Comm) -> int:
 
     from solver.mesh.distribute import check_mesh
     from solver.scene import SceneError, apply_changes, read_toml, scene_problems
-    from solver.scene.overrides import parse_sets
+    from solver.scene.overrides import keeping_end, parse_sets
 
     path = Path(ns.scene)
     try:
-        data = apply_changes(read_toml(path), parse_sets(ns.set))
+        data = read_toml(path)
+        data = apply_changes(data, keeping_end(data, parse_sets(ns.set))[0])
     except SceneError as err:
         return _error(comm, str(err))
     problems, parts = scene_problems(data, path.parent)
@@ -294,8 +306,11 @@ def _render(ns: argparse.Namespace, comm: MPI.Comm) -> int:
 
     if not all(16 <= n <= 8192 for n in ns.size):
         return _error(comm, f"--size must be two numbers of pixels in [16, 8192], got {ns.size}")
+    if not 1e-3 <= ns.zoom <= 1e3:
+        return _error(comm, f"--zoom must be in [0.001, 1000], got {ns.zoom:g}")
     request = RenderRequest(Path(ns.dir), "all" if ns.frames else ns.time, ns.field,
-                            ns.component, Path(ns.png) if ns.png else None, tuple(ns.size))
+                            ns.component, Path(ns.png) if ns.png else None, tuple(ns.size),
+                            ns.camera, ns.zoom)
     if comm.rank != 0:
         return EXIT_OK
     try:

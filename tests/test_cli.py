@@ -394,3 +394,44 @@ def test_a_bad_set_is_one_line_naming_it(item, message, capsys):
         err = capsys.readouterr().err
         assert code == 2, (command, err)
         assert re.search(message, err.splitlines()[0]), err
+
+
+@pytest.mark.serial  # the command line, in this process
+def test_set_time_dt_keeps_the_end_a_scene_gives_and_says_when_it_keeps_the_steps(tmp_path,
+                                                                                  capsys):
+    from solver.cli import main
+
+    ends = beam_scene(time={"integrator": "implicit-euler", "dt": 0.02, "end": 0.06})
+    assert main(["run", str(write_scene(tmp_path / "end.toml", ends)), "--out",
+                 str(tmp_path / "a"), "--quiet", "--set", "time.dt=0.01"]) == 0
+    summary = json.loads((tmp_path / "a" / "summary.json").read_text())
+    assert summary["steps"] == 6 and summary["t"] == pytest.approx(0.06), "the end is kept"
+    assert "note:" not in capsys.readouterr().err
+    steps = beam_scene(time={"integrator": "implicit-euler", "dt": 0.02, "steps": 3})
+    assert main(["run", str(write_scene(tmp_path / "steps.toml", steps)), "--out",
+                 str(tmp_path / "b"), "--quiet", "--set", "time.dt=0.01"]) == 0
+    summary = json.loads((tmp_path / "b" / "summary.json").read_text())
+    assert summary["steps"] == 3 and summary["t"] == pytest.approx(0.03)
+    assert capsys.readouterr().err == ("note: time.steps = 3 kept: with time.dt = 0.01 the run "
+                                       "ends at t = 0.03 s, not 0.06 s (--set time.end=... "
+                                       "keeps the end instead)\n")
+
+
+def test_plot_draws_the_forces_and_gaps_a_run_has(tmp_path):
+    """A panel each: energies; contact and reaction forces (not zero); the gap (log scale)."""
+    import matplotlib.image
+
+    from solver.io.plot import plot_steps
+
+    out = tmp_path / "drop"
+    proc = run_cli("run", str(SCENES / "drop.toml"), "--out", str(out), "--steps", "30",
+                   "--set", "output.xdmf=false")
+    assert proc.returncode == 0, proc.stderr
+    height = matplotlib.image.imread(str(plot_steps(out / "steps.csv", tmp_path / "a.png")))
+    assert height.shape[0] == 4 * 320, "energies, the probe, forces, gap"
+    plain = run_cli("run", str(write_scene(tmp_path / "s.toml", beam_scene())), "--out",
+                    str(tmp_path / "beam"), "--steps", "2")
+    assert plain.returncode == 0, plain.stderr
+    image = matplotlib.image.imread(str(plot_steps(tmp_path / "beam" / "steps.csv",
+                                                   tmp_path / "b.png")))
+    assert image.shape[0] == 3 * 320, "energies, the tip probe, the clamp's reaction"

@@ -214,3 +214,13 @@ def test_a_geo_without_resolution_is_held_to_the_cell_limit(tmp_path):
     assert cells > 100
     with pytest.raises(MeshError, match=rf"gives {cells} cells, more than the limit of 100"):
         raw_from_spec(spec, max_cells=100)
+
+
+def test_a_geo_too_fine_for_the_cell_limit_says_so(tmp_path):
+    """Refused by the limit, not unreadable: the message names the resolution, not gmsh."""
+    geo = tmp_path / "box.geo"
+    geo.write_text(BOX)
+    with pytest.raises(MeshError) as err:
+        raw_from_spec(_scene(geo, tmp_path, resolution=0.01).mesh, max_cells=1000)
+    assert str(err.value) == (f"{geo}: mesh.resolution gives about 6e+06 cells, more than the "
+                              "limit of 1000; use a larger resolution or raise --max-cells")

@@ -72,6 +72,9 @@ def collision(out, stdout):
         r"momentum drift (\S+) kg m/s \(\|p_0\| = (\S+)\)", stdout).groups())
     assert drift < 1e-9 * p0, stdout
     assert float(re.search(r"smallest gap (\S+) m", stdout).group(1)) > 0
+    push, unbalanced = (float(v) for v in re.search(
+        r"largest push (\S+) N, the pair's forces differ by at most (\S+) N", stdout).groups())
+    assert push > 1.0 and unbalanced < 1e-9 * push, stdout
     left, right, e = (float(v) for v in re.search(
         r"left (\S+) m/s, right (\S+) m/s, restitution (\S+)", stdout).groups())
     assert left < 0 and left < right and 0 < e < 1, stdout

@@ -107,3 +107,23 @@ def test_the_readme_is_a_front_page_whose_scene_runs(tmp_path):
     assert (tmp_path / "out" / "displacement.xdmf").read_text().count('Name="von_mises"') == 3
     for page in re.findall(r"\]\((docs/[^)#]+)\)", readme):
         assert (ROOT / page).is_file(), page
+
+
+def test_the_scenes_page_example_of_parts_runs(tmp_path):
+    """The two balls placed from one ``.geo``: two bodies, two materials, as printed."""
+    import re
+    import tomllib
+
+    from solver.scene import parse_scene
+    from solver.simulation import run
+
+    page = (ROOT / "docs" / "scenes.md").read_text()
+    data = tomllib.loads(re.search(r"## Scenes from parts.*?```toml\n(.*?)```", page, re.S)[1])
+    data["time"]["steps"] = 2
+    data["output"] = {"xdmf": False}
+    result = run(parse_scene(data, ROOT), tmp_path / "out")
+    assert result.status == "ok"
+    bodies = result.summary["bodies"]
+    assert [b["material"]["model"] for b in bodies] == ["neo-hookean", "mooney-rivlin"]
+    assert bodies[0]["volume"] == pytest.approx(bodies[1]["volume"], rel=1e-12)
+    assert result.rows[0]["right_com_x"] == pytest.approx(0.06, abs=1e-3)

@@ -154,3 +154,9 @@ def test_a_probe_on_a_curved_surface_moves_onto_the_faceted_mesh(capsys):
         assert warnings[0].startswith("warning: output.probes.p")
     with pytest.raises(meshes.MeshError, match="far lie"):
         meshes.locate_points(mesh, {"far": [0.0, 0.0, 0.3]})
+
+
+def test_the_meshes_readme_lists_every_shipped_mesh():
+    listed = (ROOT / "meshes" / "README.md").read_text()
+    shipped = sorted(p.name for p in (ROOT / "meshes").iterdir() if p.suffix in (".geo", ".msh"))
+    assert shipped and all(f"`{name}`" in listed for name in shipped), shipped

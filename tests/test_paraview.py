@@ -152,3 +152,30 @@ def test_render_draws_the_demo_by_a_chosen_field(tmp_path):
     assert data[:8] == b"\x89PNG\r\n\x1a\n"
     _, drawn, _ = _picture(tmp_path / "render.png")
     assert drawn > 0.05
+
+
+def test_render_looks_along_the_chosen_axis_and_zooms(tmp_path):
+    """Along z, x and zoomed in, and the colour bar's title.
+
+    The cantilever (1 x 0.1 x 0.1 m along x) from +z fills a wide strip, from +x a square; a
+    zoom of 2 fills more of the picture. The colour bar names the field and component.
+    """
+    from conftest import run_cli
+
+    from solver.io.render import RenderRequest, command
+
+    proc = run_script("demos/cantilever.py", tmp_path, 1, "--steps", "2")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    drawn = {}
+    for camera, zoom in (("z", "1"), ("x", "1"), ("z", "2")):
+        png = tmp_path / f"{camera}{zoom}.png"
+        proc = run_cli("render", str(tmp_path), "--camera", camera, "--zoom", zoom,
+                       "--png", str(png))
+        assert proc.returncode == 0, proc.stderr
+        _, drawn[camera + zoom], _ = _picture(png)
+    assert drawn["z1"] > 2 * drawn["x1"], drawn
+    assert drawn["z2"] > 1.5 * drawn["z1"], drawn
+    cmd = command(RenderRequest(tmp_path, field="displacement", component="z"))
+    assert cmd[cmd.index("--title") + 1] == "displacement (z)"
+    bad = run_cli("render", str(tmp_path), "--zoom", "0")
+    assert bad.returncode == 2 and "--zoom must be in [0.001, 1000]" in bad.stderr

@@ -41,6 +41,9 @@ class RenderRequest:
     component: str = "magnitude"
     png: Path | None = None
     size: tuple[int, int] = (1200, 800)
+    camera: str = "iso"
+    """``x``, ``y``, ``z`` (along that axis) or ``iso``."""
+    zoom: float = 1.0
 
 
 def stored_fields(xdmf: Path) -> tuple[list[float], dict[str, tuple[str, str]]]:
@@ -97,9 +100,11 @@ def command(request: RenderRequest) -> list[str]:
         raise RenderError(f"--component {request.component} is for vector fields; "
                           f"{field} is a {kind.lower()}: use magnitude")
     png = request.png or request.out / "render.png"
+    title = field if kind != "Vector" else f"{field} ({request.component})"
     cmd = [str(SCRIPT.name), str(xdmf.resolve()), "--png", str(Path(png).resolve()),
-           "--field", field, "--component", str(component),
-           "--size", *map(str, request.size)]
+           "--field", field, "--component", str(component), "--title", title,
+           "--size", *map(str, request.size), "--camera", request.camera,
+           "--zoom", repr(request.zoom)]
     for t in _times(request, stored):
         cmd += ["--time", repr(t)]
     obstacles = request.out / "obstacles.pvd"

@@ -19,6 +19,7 @@ from solver import interrupt
 from solver.errors import MeshError
 from solver.mesh.arrays import RawMesh, describe_groups, model_arrays, physical_groups
 from solver.mesh.parts import parts_builder
+from solver.trust.geo_child import REFUSED
 from solver.trust.policy import CHECKED, Trust, check_geo
 
 __all__ = ["BOX_FACES", "MAX_CELLS", "MeshError", "RawMesh", "builder", "check_model",
@@ -179,8 +180,11 @@ def _geo_builder(path: Path, resolution: float | None, max_cells: int = MAX_CELL
                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                 env={**os.environ, "TMPDIR": tmp})
             code, err = _wait(proc)
+            line = (err.strip().splitlines() or ["gmsh failed"])[-1]
+            if code == REFUSED:
+                raise MeshError(f"{path}: {line}")
             if code != 0:
-                raise RuntimeError((err.strip().splitlines() or ["gmsh failed"])[-1])
+                raise RuntimeError(line)
             gmsh.merge(str(msh))
 
     return build, str(path)

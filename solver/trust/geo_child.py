@@ -5,7 +5,8 @@ confines itself first (:func:`solver.trust.confine.confine`: death with its pare
 and file-size limits, and with ``LANDLOCK = 1`` no programs and no writes outside the folder of
 ``MSH``), then merges ``GEO`` into gmsh, refuses more than ``MAX_CELLS`` cells (estimated from
 the bounding box at ``RESOLUTION`` before meshing, counted after), meshes it in 3-D and writes
-``MSH``. It exits 0 on success, else 1 with one line on stderr. A process of its own: gmsh's
+``MSH``. It exits 0 on success, else with one line on stderr: :data:`REFUSED` where the
+limits refuse the mesh, 1 where gmsh fails. A process of its own: gmsh's
 script parser keeps its error state for the life of a process (gmsh 4.8: after one syntax
 error every later script fails), and a script stays apart from the solver.
 """
@@ -17,7 +18,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["main", "mesh_geo"]
+__all__ = ["REFUSED", "main", "mesh_geo"]
+
+REFUSED = 3
+"""The exit code of a mesh the cell limit refuses (gmsh read it: not a broken file)."""
 
 _TOO_MANY = ("mesh.resolution gives about {:.3g} cells, more than the limit of {:.0f}; use a "
              "larger resolution or raise --max-cells")
@@ -64,6 +68,9 @@ def main(argv: Sequence[str]) -> int:
     gmsh.option.setNumber("General.Terminal", 0)
     try:
         mesh_geo(gmsh, geo, msh, h, max_cells)
+    except _Refused as err:
+        print(err, file=sys.stderr)
+        return REFUSED
     except Exception as err:
         print(str(err).splitlines()[0] if str(err) else type(err).__name__, file=sys.stderr)
         return 1
