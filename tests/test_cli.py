@@ -435,3 +435,15 @@ def test_plot_draws_the_forces_and_gaps_a_run_has(tmp_path):
     image = matplotlib.image.imread(str(plot_steps(tmp_path / "beam" / "steps.csv",
                                                    tmp_path / "b.png")))
     assert image.shape[0] == 3 * 320, "energies, the tip probe, the clamp's reaction"
+
+
+@pytest.mark.serial  # the command line, in this process
+def test_validate_reports_the_probes_whatever_else_output_gets_wrong(tmp_path, capsys):
+    from solver.cli import main
+
+    scene = beam_scene(output={"every": 0, "probes": {"out": [5.0, 0.0, 0.0],
+                                                      "in": [0.5, 0.05, 0.05]}})
+    assert main(["validate", str(write_scene(tmp_path / "s.toml", scene))]) == 2
+    errors = [line for line in capsys.readouterr().err.splitlines() if line.startswith("error")]
+    assert errors == ["error: output.every must be >= 1, got 0",
+                      "error: output.probes: out lie(s) outside the mesh (at [[5.0, 0.0, 0.0]])"]

@@ -100,7 +100,9 @@ def test_the_readme_is_a_front_page_whose_scene_runs(tmp_path):
     assert "make demo" in readme.splitlines()[3] and "make test" in readme.splitlines()[4]
     text = re.search(r"```toml\n(.*?)```", readme, re.S).group(1)
     data = tomllib.loads(text)
+    assert data["time"]["end"] == 0.5, "--set time.dt keeps the simulated time of the example"
     data["time"]["steps"] = 2
+    del data["time"]["end"]
     result = run(parse_scene(data, ROOT), tmp_path / "out")
     assert result.status == "ok"
     assert result.rows[-1]["reaction_xmin_z"] > 0 and result.rows[-1]["tip_uz"] < 0

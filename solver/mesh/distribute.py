@@ -299,8 +299,8 @@ def check_mesh(parts: dict[str, Any], comm: MPI.Comm = MPI.COMM_WORLD,
 
     Args:
         parts: the valid parts of a scene (:func:`solver.scene.scene_problems`): ``mesh``
-            and, where valid, ``dirichlet``, ``traction``, ``output``, ``obstacles`` and
-            ``contact``.
+            and, where valid, ``dirichlet``, ``traction``, ``probes``, ``bodies``,
+            ``obstacles`` and ``contact``.
         comm: the communicator the mesh is built on.
         trust: the scene's trust (:data:`solver.trust.policy.VOUCHED` for ``--trust-scene``).
         max_cells: the size limit (``--max-cells``).
@@ -321,9 +321,9 @@ def check_mesh(parts: dict[str, Any], comm: MPI.Comm = MPI.COMM_WORLD,
             mesh_data.facets(group)
         except MeshError as err:
             problems.append(f"{where}: {err}")
-    if "output" in parts:
+    if parts.get("probes"):
         try:
-            locate_points(mesh_data.mesh, parts["output"].probes)
+            locate_points(mesh_data.mesh, parts["probes"])
         except MeshError as err:
             problems.append(str(err))
     bodies = parts.get("bodies", ())

@@ -38,7 +38,6 @@ from solver.scene.records import (
     contact_spec,
     dirichlet_spec,
     mesh_spec,
-    output_spec,
     scene_mesh_spec,
     traction_spec,
 )
@@ -347,8 +346,9 @@ def parse_scene(data: Mapping[str, Any], base: Path, path: Path | None = None) -
 def scene_problems(data: Mapping[str, Any], base: Path) -> tuple[list[str], dict[str, Any]]:
     """Return every problem of a scene dictionary, and the parts that are valid.
 
-    The parts (``mesh``, ``dirichlet``, ``traction``, ``output``) are typed specs of the
-    sections that no problem names, for checking them against the mesh
+    The parts (``mesh``, ``dirichlet``, ``traction``, ``bodies``, ``obstacles``, ``contact``)
+    are typed specs of the sections that no problem names, and ``probes`` the probe points
+    where that key is valid, for checking them against the mesh
     (:func:`solver.mesh.distribute.check_mesh`).
     """
     problems, values = _validated(data, base)
@@ -372,8 +372,9 @@ def scene_problems(data: Mapping[str, Any], base: Path) -> tuple[list[str], dict
     if values.get("obstacle") and not named("obstacle") and not named("contact"):
         parts["obstacles"] = tuple(make_obstacle(ob) for ob in values["obstacle"])
         parts["contact"] = contact_spec(values.get("contact") or _defaults("contact"))
-    if "output" in values and not named("output"):
-        parts["output"] = output_spec(values["output"])
+    probes = values.get("output", {}).get("probes")
+    if probes and not any(p.startswith("output.probes") for p in problems):
+        parts["probes"] = probes  # checked against the mesh whatever else [output] gets wrong
     if not named("body") and not named("material"):
         parts["bodies"] = tuple(body_spec(b, values["material"], body_name(b, i))
                                 for i, b in enumerate(values.get("body", [])))
