@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 from conftest import make_problem, make_scene
 
+from solver.nonlinear import presets
 from solver.nonlinear.presets import PRESET_NAMES, PRESETS, resolve_plan
-from solver.nonlinear.snes import CONVERGED_ROUNDOFF, NonlinearSolver, presets, reason_name
+from solver.nonlinear.snes import CONVERGED_ROUNDOFF, NonlinearSolver, reason_name
 from solver.scene import SceneError, with_changes, with_overrides
 from solver.simulation import run
 
