@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.solver-installed
 NP ?= 2
 
-.PHONY: setup demo test docs lint keys output-cost contact surface stress compare solvers bench scaling studies time-convergence \
+.PHONY: setup demo test test-full docs lint keys output-cost contact surface stress compare solvers bench scaling studies time-convergence \
 	space-convergence verification speed-vs-error pictures test-debian13 clean
 
 setup: $(STAMP)
@@ -20,9 +20,14 @@ $(STAMP): pyproject.toml scripts/setup.sh scripts/debian-packages.txt scripts/do
 demo: $(STAMP)
 	mpirun -n $(NP) $(PY) demos/cantilever.py --out out/cantilever
 
-## make test: lint, then the test suite serially and under mpirun -n 2
+## make test: lint, then the test suite serially and under mpirun -n 2 (about ten minutes;
+## the long verification and the studies' runs are make test-full)
 test: $(STAMP) lint
-	scripts/run-tests.sh $(PY)
+	scripts/run-tests.sh $(PY) quick
+
+## make test-full: the tests make test leaves out (marked full), serially and under mpirun -n 2
+test-full: $(STAMP)
+	scripts/run-tests.sh $(PY) full
 
 ## make docs: the documentation site in docs/_build/html (warnings are errors; every internal
 ## link checked)

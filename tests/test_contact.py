@@ -303,6 +303,7 @@ def test_a_sphere_pressed_into_a_slab_follows_hertz(tmp_path):
     assert min(r["min_distance"] for r in rows) > 0
 
 
+@pytest.mark.full  # a minute: 48690 P2 dofs
 def test_a_sphere_pressed_into_a_p2_slab_follows_hertz_without_cutbacks(tmp_path):
     """The same indentation with P2 elements (48690 dofs), the default preset, two steps.
 
@@ -404,7 +405,8 @@ START_CASES = {
 }
 
 
-@pytest.mark.parametrize("preset", PRESET_NAMES)
+@pytest.mark.parametrize("preset", [pytest.param(p, marks=pytest.mark.full) if p == "ncg" else p
+                                    for p in PRESET_NAMES])  # ncg: a minute a case
 @pytest.mark.parametrize("case", list(START_CASES))
 def test_every_preset_survives_steps_without_iterations_followed_by_a_contact(case, preset,
                                                                               tmp_path):

@@ -188,3 +188,18 @@ def test_a_signal_in_a_long_step_ends_it_at_the_next_newton_iteration(ranks, tmp
     assert len(parse_steps(out / "steps.csv")) == summary["steps"] + 1
     if ranks == 1:  # mpirun may take a while to forward the signal: then step 2 ends first
         assert summary["steps"] == 1 and proc.returncode == 143, (summary["steps"], err)
+
+
+@pytest.mark.serial  # it runs the suite's own script
+def test_a_test_pass_past_its_time_limit_ends_with_a_clear_failure(tmp_path):
+    """scripts/run-tests.sh stops a pass that runs too long and says which; pytest dies."""
+    (tmp_path / "test_hangs.py").write_text("import time\n\ndef test_hangs():\n"
+                                            "    time.sleep(120)\n")
+    t0 = time.monotonic()
+    proc = subprocess.run(["scripts/run-tests.sh", sys.executable, "quick",
+                           str(tmp_path / "test_hangs.py"), "-p", "no:cacheprovider"],
+                          cwd=ROOT, capture_output=True, text=True, timeout=120,
+                          env={**os.environ, "SOLVER_SERIAL_LIMIT_S": "5"})
+    assert proc.returncode == 124, (proc.returncode, proc.stderr)
+    assert "error: the serial pass ran past its limit of 5 s and was stopped" in proc.stderr
+    assert time.monotonic() - t0 < 30, "SIGTERM ended pytest (no handler kept it running)"

@@ -14,6 +14,8 @@ import math
 import pytest
 from conftest import run_script
 
+pytestmark = pytest.mark.full  # minutes of studies: make test-full
+
 
 def read_rows(path):
     with open(path) as f:
