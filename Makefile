@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.solver-installed
 NP ?= 2
 
-.PHONY: setup demo test test-full docs lint keys output-cost contact surface stress compare solvers bench scaling studies time-convergence \
+.PHONY: setup demo test test-full docs lint keys architecture output-cost contact surface stress compare solvers bench scaling studies time-convergence \
 	space-convergence verification speed-vs-error pictures test-debian13 clean
 
 setup: $(STAMP)
@@ -42,6 +42,10 @@ lint: $(STAMP)
 ## make keys: the tables of scene keys and materials in docs/, from the code
 keys: $(STAMP)
 	$(PY) scripts/scene_keys.py
+
+## make architecture: the package's parts and their imports (docs/architecture.md, package.png)
+architecture: $(STAMP)
+	$(PY) scripts/package_map.py
 
 ## make contact: contact verification and hard cases (studies/contact.py), friction refreshes
 ## (studies/friction.py): docs/contact.md

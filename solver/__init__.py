@@ -12,21 +12,4 @@ on g). The public surface is small:
 * :mod:`solver.physics.materials` holds the strain-energy densities ``psi(F)``.
 """
 
-import logging
-
-
-def _not_a_form_build(record: logging.LogRecord) -> bool:
-    """False for the INFO lines of FFCx's form builds, True for every other record.
-
-    setuptools logs each build step on the root logger, whose level the build sets to INFO: a
-    first run would print a dozen compiler lines.
-    """
-    if record.levelno > logging.INFO:
-        return True
-    message = record.getMessage()
-    return not (message == "running build_ext" or "libffcx_" in message)
-
-
-logging.getLogger().addFilter(_not_a_form_build)
-
 __version__ = "0.1.0"

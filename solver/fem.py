@@ -7,9 +7,11 @@ picks the concrete solver preset (``auto`` by the number of dofs).
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import math
 import re
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -46,7 +48,8 @@ from solver.physics.reactions import (
 from solver.physics.terms import Terms, solve_lagged
 from solver.problem import Body, Loads, Problem
 
-__all__ = ["FemModel", "build", "compiled", "reaction_forces", "surface_terms"]
+__all__ = ["FemModel", "build", "compiled", "quiet_form_builds", "reaction_forces",
+           "surface_terms"]
 
 
 class FemModel:
@@ -235,6 +238,29 @@ class _Fields:
 _STALE_BUILD = re.compile(r"remove (\S+\.c)\b")
 
 
+def _not_a_form_build(record: logging.LogRecord) -> bool:
+    """False for the INFO lines of FFCx's form builds (setuptools on the root logger)."""
+    if record.levelno > logging.INFO:
+        return True
+    message = record.getMessage()
+    return not (message == "running build_ext" or "libffcx_" in message)
+
+
+@contextlib.contextmanager
+def quiet_form_builds() -> Iterator[None]:
+    """Drop the build lines of FFCx's form compilation within the block.
+
+    setuptools logs each build step on the root logger, whose level the build sets to INFO: a
+    first run would print a dozen compiler lines. The filter is the block's, removed after it.
+    """
+    root = logging.getLogger()
+    root.addFilter(_not_a_form_build)
+    try:
+        yield
+    finally:
+        root.removeFilter(_not_a_form_build)
+
+
 def compiled(make: Callable[[], Any]) -> Any:
     """``make()``, once more after removing an unfinished FFCx build it waited for in vain.
 
@@ -243,7 +269,8 @@ def compiled(make: Callable[[], Any]) -> Any:
     ``TimeoutError`` naming the file. The file is removed and the forms built again.
     """
     try:
-        return make()
+        with quiet_form_builds():
+            return make()
     except Exception as err:
         stale = _STALE_BUILD.search(str(err))
         if "timed out" not in str(err):
@@ -251,7 +278,8 @@ def compiled(make: Callable[[], Any]) -> Any:
         if stale:
             Path(stale.group(1)).unlink(missing_ok=True)
         try:
-            return make()
+            with quiet_form_builds():
+                return make()
         except Exception as again:
             if "timed out" in str(again):
                 where = stale.group(1) if stale else "the FFCx cache (~/.cache/fenics)"
@@ -264,6 +292,13 @@ def build(scene: Any, comm: MPI.Comm, implicit: bool, petsc_options: dict[str, s
           merit: str = "energy", timer: Callable[[str, float], None] | None = None,
           mesh_data: meshes.MeshData | None = None) -> FemModel:
     """Map ``scene`` onto a :class:`FemModel` (mesh built unless ``mesh_data`` is given)."""
+    with quiet_form_builds():
+        return _build(scene, comm, implicit, petsc_options, merit, timer, mesh_data)
+
+
+def _build(scene: Any, comm: MPI.Comm, implicit: bool, petsc_options: dict[str, str],
+           merit: str, timer: Callable[[str, float], None] | None,
+           mesh_data: meshes.MeshData | None) -> FemModel:
     if mesh_data is None:
         mesh_data = meshes.from_spec(scene.mesh, comm)
     m, d = scene.material, scene.discretization

@@ -152,3 +152,17 @@ def test_every_public_module_declares_its_surface():
                if not p.name.startswith("_") and p.name != "__main__.py"
                and "__all__" not in p.read_text()]
     assert not missing, f"modules without __all__: {', '.join(sorted(missing))}"
+
+
+def test_the_architecture_page_shows_the_package_as_it_is():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("package_map",
+                                                  SOLVER.parent / "scripts" / "package_map.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    page = module.PAGE.read_text()
+    assert module.replace(page) == page, "docs/architecture.md's package map is stale: " \
+        "make architecture"
+    assert all(f"`solver/{p}/`" in page for p in PACKAGES)
+    assert (SOLVER.parent / "docs" / "package.png").is_file()

@@ -12,7 +12,6 @@ import shutil
 import subprocess
 import sys
 
-import numpy as np
 import pytest
 from conftest import ROOT
 
@@ -68,7 +67,7 @@ def _browser(*args):
 
 
 @pytest.mark.skipif(CHROMIUM is None, reason="chromium not installed")
-def test_a_browser_shows_the_index_with_its_theme_and_renders_the_math(site, tmp_path):
+def test_a_browser_shows_the_index_with_its_navigation_and_renders_the_math(site, tmp_path):
     import matplotlib.image
 
     shot = tmp_path / "index.png"
@@ -78,9 +77,10 @@ def test_a_browser_shows_the_index_with_its_theme_and_renders_the_math(site, tmp
     rgb = matplotlib.image.imread(str(shot))[..., :3]
     assert rgb.shape[:2] == (900, 1280)
     sidebar, page = rgb[300:800, 20:300], rgb[300:800, 500:1100]
-    tint = sidebar.reshape(-1, 3).mean(axis=0)
-    assert np.all(tint < 0.995) and np.ptp(tint) < 0.03, "furo's grey sidebar (its CSS loaded)"
+    assert (sidebar.min(axis=-1) < 0.5).mean() > 0.002, "the navigation's text in the sidebar"
     assert (page.min(axis=-1) < 0.3).mean() > 0.01, "text on the page"
+    index = _browser("--dump-dom", (site / "index.html").as_uri()).stdout
+    assert 'class="sidebar-drawer"' in index and "Scene files" in index, "the theme's navigation"
     dom = _browser("--dump-dom", (site / "demos" / "contact.html").as_uri()).stdout
     if (ROOT / "docs" / "conf.py").read_text().count("_LOCAL_MATHJAX") and \
             os.path.isfile("/usr/share/javascript/mathjax/MathJax.js"):

@@ -106,8 +106,6 @@ class VertexFieldWriter:
             return
         self.h5_path = self.path.with_suffix(".h5")
         self.n_points, self.n_cells = len(points), len(tets)
-        # a failed write (a full disk) makes every HDF5 object freed later report it again
-        sys.unraisablehook = _quiet_after_a_failed_write
         _check_space(self.path, np.asarray(points).nbytes + np.asarray(tets).nbytes)
         self.h5 = h5py.File(self.h5_path, "a" if append and self.h5_path.is_file() else "w")
         self._order: dict[str, np.ndarray | None] = {"Node": None, "Cell": None}
@@ -180,6 +178,8 @@ class VertexFieldWriter:
                 self.h5[f"Function/{name}/{key}"] = array if order is None else array[order]
             self.h5.flush()
         except (OSError, RuntimeError) as err:  # a full disk
+            # every HDF5 object freed from now on reports the failure again: say it once
+            sys.unraisablehook = _quiet_after_a_failed_write
             raise OSError(f"{self.h5_path}: {str(err).split('(')[0].strip()}") from None
         grid = self._grid(t).encode()
         with open(self.path, "r+b") as f:
