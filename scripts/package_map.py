@@ -45,7 +45,8 @@ def parts() -> dict[str, tuple[list[str], set[str]]]:
     """``part -> (its modules, the other parts it imports)``; ``__init__`` and ``__main__`` out."""
     out: dict[str, tuple[list[str], set[str]]] = {}
     for path in sorted(SOLVER.rglob("*.py")):
-        if path.stem in ("__main__", "__init__") and path.parent == SOLVER:
+        if (path.stem in ("__main__", "__init__") and path.parent == SOLVER) or \
+                "pvpython" in path.parts:  # ParaView's scripts, shipped as data
             continue
         modules, uses = out.setdefault(part_of(path), ([], set()))
         if path.stem != "__init__":

@@ -13,13 +13,19 @@ from pathlib import Path
 import pytest
 
 SOLVER = Path(__file__).resolve().parents[1] / "solver"
+PVPYTHON = SOLVER / "io" / "pvpython"  # ParaView's scripts, package data, not modules
+
+
+def package_files() -> list[Path]:
+    """The package's modules (not the pvpython scripts it ships)."""
+    return [p for p in SOLVER.rglob("*.py") if PVPYTHON not in p.parents]
 MAX_FUNCTION_LINES = 60
 
 
 def module_names() -> dict[str, Path]:
     """Every module of the package by its dotted name below ``solver`` (a package by its own)."""
     names = {}
-    for path in SOLVER.rglob("*.py"):
+    for path in package_files():
         parts = path.relative_to(SOLVER).with_suffix("").parts
         if parts[-1] == "__init__":
             parts = parts[:-1]
@@ -103,7 +109,7 @@ def test_the_physics_free_modules_stay_free_of_physics():
 
 def test_no_function_in_the_package_is_longer_than_a_screen():
     long = []
-    for path in SOLVER.rglob("*.py"):
+    for path in package_files():
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
                 lines = node.end_lineno - node.lineno + 1
@@ -118,7 +124,7 @@ MAX_MODULE_LINES = 500
 
 def test_no_class_over_200_lines_and_no_module_over_500():
     big = []
-    for path in SOLVER.rglob("*.py"):
+    for path in package_files():
         text = path.read_text()
         if len(text.splitlines()) > MAX_MODULE_LINES:
             big.append(f"{path.name} ({len(text.splitlines())} lines)")
@@ -148,7 +154,7 @@ def test_the_scene_loads_no_physics_and_the_mass_spring_model_no_dolfinx():
 
 
 def test_every_public_module_declares_its_surface():
-    missing = [p.name for p in SOLVER.rglob("*.py")
+    missing = [p.name for p in package_files()
                if not p.name.startswith("_") and p.name != "__main__.py"
                and "__all__" not in p.read_text()]
     assert not missing, f"modules without __all__: {', '.join(sorted(missing))}"

@@ -27,9 +27,10 @@ pytestmark = [pytest.mark.serial,
 
 
 def pvpython(script, *args):
-    cmd = ["xvfb-run", "-a", PVPYTHON, str(ROOT / "scripts" / script), *map(str, args)]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300,
-                          cwd=ROOT / "scripts", check=False)
+    folder = ROOT / "solver" / "io" / "pvpython"
+    cmd = ["xvfb-run", "-a", PVPYTHON, str(folder / script), *map(str, args)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=folder,
+                          check=False)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return proc
 

@@ -1,7 +1,7 @@
 """``python -m solver render OUT``: PNG pictures of a run, drawn by ParaView.
 
 The arguments are checked here against the run's ``displacement.xdmf`` (its stored times and
-fields, read as XML); the drawing is ``scripts/pv_render.py`` under ``pvpython`` (through
+fields, read as XML); the drawing is ``solver/io/pvpython/pv_render.py`` under ``pvpython`` (through
 ``xvfb-run`` when there is no display): the deformed body coloured by a field, the obstacles of
 ``obstacles.pvd``, the camera fitted to the body's bounds.
 """
@@ -17,8 +17,8 @@ from pathlib import Path
 
 __all__ = ["RenderError", "RenderRequest", "command", "render", "stored_fields"]
 
-SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "pv_render.py"
-"""The pvpython script that draws."""
+SCRIPT = Path(__file__).resolve().parent / "pvpython" / "pv_render.py"
+"""The pvpython script that draws (package data: installed with the package)."""
 
 _COMPONENTS = {"x": 0, "y": 1, "z": 2, "magnitude": -1}
 
