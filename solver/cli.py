@@ -1,4 +1,4 @@
-"""Command line: ``python -m solver {run,validate,info,plot,render}``.
+"""Command line: ``python -m solver {run,validate,info,plot,render,status}``.
 
 * ``run SCENE.toml --out DIR [--steps N] [--preset NAME] [PETSc options...]``: run a scene;
 * ``validate SCENE.toml``: check a scene and its mesh groups and probes without running,
@@ -6,6 +6,7 @@
 * ``info``: versions of dolfinx, PETSc, MPI, and the PETSc external packages available;
 * ``plot DIR``: energy and probe histories of ``DIR/steps.csv`` to ``DIR/steps.png``.
 * ``render DIR``: PNG pictures of the fields, drawn by ParaView (:mod:`solver.io.render`).
+* ``status DIR``: how the run in ``DIR`` ended (finished, running, killed after step N, ...).
 
 Runs the same under ``mpirun -n K``. Bad input gives exit code 2 and one line
 ``error: <message>`` printed by rank 0 (every rank reaches the same decision, so none hangs);
@@ -100,7 +101,17 @@ def _parser() -> argparse.ArgumentParser:
     pl.add_argument("dir", help="an output folder of `run`")
     pl.add_argument("--output", default=None, help="the PNG file")
     _render_parser(sub)
+    _status_parser(sub)
     return p
+
+
+def _status_parser(sub: Any) -> None:
+    """The ``status`` command's arguments."""
+    st = sub.add_parser("status", help="how the run in a folder ended",
+                        description="One line: finished, running, killed after step N (its "
+                        "summary says running, its process is gone), or the run's status. "
+                        "Exit code 0: finished, 1: otherwise, 2: no run there.")
+    st.add_argument("dir", help="an output folder of `run`")
 
 
 def _render_parser(sub: Any) -> None:
@@ -185,6 +196,8 @@ def _run(ns: argparse.Namespace, extra: list[str], comm: MPI.Comm) -> int:
     opts = PETSc.Options()
     for key, value in global_opts.items():
         opts.setValue(key, value)
+    if ns.restart is not None:
+        _note_unfinished(ns.restart, comm)  # continuing a killed run: say how it ended
     try:
         result = run(scene, ns.out, comm, RunOptions(
             petsc_options=solver_opts, log=ns.log, checkpoint_every=ns.checkpoint_every,
@@ -296,6 +309,7 @@ def _plot(ns: argparse.Namespace, comm: MPI.Comm) -> int:
             print(f"error: {err}", file=sys.stderr, flush=True)
             return EXIT_BAD_INPUT
         print(f"written to {out}", flush=True)
+    _note_unfinished(ns.dir, comm)
     return EXIT_OK
 
 
@@ -319,10 +333,36 @@ def _render(ns: argparse.Namespace, comm: MPI.Comm) -> int:
         return _error(comm, str(err))
     except (RuntimeError, subprocess.TimeoutExpired) as err:
         return _error(comm, str(err), EXIT_FAILED_RUN)
+    _note_unfinished(ns.dir, comm)
     return EXIT_OK
 
 
-_COMMANDS = {"validate": _validate, "info": _info, "plot": _plot, "render": _render}
+def _status(ns: argparse.Namespace, comm: MPI.Comm) -> int:
+    from solver.io.run_state import read_state
+
+    try:
+        state = read_state(ns.dir)
+    except ValueError as err:
+        return _error(comm, str(err))
+    if comm.rank == 0:
+        print(state.line, flush=True)
+    return EXIT_OK if state.finished else EXIT_FAILED_RUN
+
+
+def _note_unfinished(folder: str, comm: MPI.Comm) -> None:
+    """A line on stderr where the run in ``folder`` did not finish (plot, render, restart)."""
+    from solver.io.run_state import read_state
+
+    try:
+        state = read_state(folder)
+    except ValueError:
+        return
+    if not state.finished and comm.rank == 0:
+        print(f"note: {state.line}", file=sys.stderr, flush=True)
+
+
+_COMMANDS = {"validate": _validate, "info": _info, "plot": _plot, "render": _render,
+             "status": _status}
 """The commands other than ``run``, by name."""
 
 

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import os
+import socket
 import time
 import uuid
 from collections.abc import Sequence
@@ -280,6 +282,12 @@ class _Run:
         self.interrupted_by = interrupt.signal_name(signum)
         return "interrupted"
 
+    def _after_step(self) -> None:
+        """A due checkpoint; ``summary.json`` of the step (:mod:`solver.io.run_state`)."""
+        self._checkpoint()
+        with self.timers.phase("output"):
+            write_summary(self.out / "summary.json", self.summary("running"), self.comm)
+
     def _checkpoint(self) -> None:
         n, every = self.stepper.n, self.opts.checkpoint_every
         if not every or n % every:
@@ -291,7 +299,6 @@ class _Run:
                     "scene": comparable(self.scene.to_dict()), "stats": self.stats.to_dict(),
                     "run_id": self.run_id}
             self.checkpoints.write(meta, self.stepper.state)
-            write_summary(self.out / "summary.json", self.summary("running"), self.comm)
 
     def execute(self) -> RunResult:
         """Run to the end (or the first failure); write ``summary.json`` in every case.
@@ -311,8 +318,9 @@ class _Run:
             else:  # the probes at the restored state (a restart may take no step at all)
                 recorder.probe_values = self.model.probe_values(stepper.state.u)
             stepper.watch_energy(recorder.steps.rows[0])
+            write_summary(self.out / "summary.json", self.summary("running"), self.comm)
             self.status = run_steps(stepper, self.control, self.stats, recorder, self._say,
-                                    self._checkpoint, self._stop)
+                                    self._after_step, self._stop)
             if self.status == "interrupted" and self.interrupted_by is None:
                 self._stop()  # a Newton iteration ended by the request: which signal
         except KeyboardInterrupt:
@@ -342,6 +350,8 @@ class _Run:
         probes = self.probe_values
         return {
             "run_id": self.run_id,
+            "pid": os.getpid(),  # rank 0's: the summary is its
+            "host": socket.gethostname(),
             "interrupted_by": self.interrupted_by,
             "scene": {"path": scene.path, **scene.to_dict()},
             "versions": {**versions(self.comm), "mpi_ranks": self.ranks},

@@ -145,11 +145,23 @@ def test_a_killed_run_keeps_valid_files_and_restarts(tmp_path):
     assert killed_at < 60, "the run was killed before it finished"
     rows = parse_steps(out / "steps.csv")
     assert len(rows) >= killed_at + 1
-    assert json.loads((out / "summary.json").read_text())["status"] == "running"
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "running" and summary["pid"] == proc.pid
+    assert summary["steps"] in (len(rows) - 1, len(rows) - 2), "the last complete step"
     with meshio.xdmf.TimeSeriesReader(str(out / "displacement.xdmf")) as r:
         r.read_points_cells()
         assert r.num_steps >= killed_at + 1
         r.read_data(r.num_steps - 1)
+    # the folder tells how its run ended: killed, with the checkpoint to continue from
+    told = subprocess.run([sys.executable, "-m", "solver", "status", str(out)], env=env,
+                          cwd=ROOT, capture_output=True, text=True)
+    assert told.returncode == 1, told.stderr
+    assert told.stdout == (f"{out}: killed after step {summary['steps']} (t = "
+                           f"{summary['t']:g} s): its process {proc.pid} is gone; its last "
+                           f"checkpoint is step {killed_at}: --restart {out} continues it\n")
+    plotted = subprocess.run([sys.executable, "-m", "solver", "plot", str(out)], env=env,
+                             cwd=ROOT, capture_output=True, text=True)
+    assert plotted.returncode == 0 and f"note: {out}: killed after step" in plotted.stderr
 
     subprocess.run([sys.executable, "-m", "solver", "run", str(path), "--out", str(out),
                     "--restart", str(out)], env=env, cwd=ROOT, check=True,
@@ -158,6 +170,9 @@ def test_a_killed_run_keeps_valid_files_and_restarts(tmp_path):
                     str(tmp_path / "full")], env=env, cwd=ROOT, check=True, capture_output=True)
     same_rows(parse_steps(out / "steps.csv"), parse_steps(tmp_path / "full" / "steps.csv"))
     assert json.loads((out / "summary.json").read_text())["status"] == "ok"
+    told = subprocess.run([sys.executable, "-m", "solver", "status", str(out)], env=env,
+                          cwd=ROOT, capture_output=True, text=True)
+    assert told.returncode == 0 and told.stdout == f"{out}: finished, 60 steps to t = 0.6 s\n"
 
 
 def _fields_by_node(path):

@@ -96,6 +96,13 @@ def test_missing_scene_file_and_unwritable_out(tmp_path):
     scene = write_scene(tmp_path / "s.toml", beam_scene())
     proc = run_cli("run", str(scene), "--out", str(blocker / "sub"))
     assert proc.returncode == 2 and "cannot be written" in proc.stderr, proc.stderr
+    proc = run_cli("run", str(scene), "--out", str(tmp_path / ("x" * 300)))
+    assert proc.returncode == 2 and "File name too long" in proc.stderr, proc.stderr
+    (tmp_path / "locked" / ".lock").mkdir(parents=True)
+    proc = run_cli("run", str(scene), "--out", str(tmp_path / "locked"))
+    assert proc.returncode == 2 and ".lock cannot be the run's lock file" in proc.stderr, \
+        proc.stderr
+    assert proc.stderr.count("\n") == 1, proc.stderr
 
 
 @pytest.mark.serial
@@ -417,6 +424,7 @@ def test_set_time_dt_keeps_the_end_a_scene_gives_and_says_when_it_keeps_the_step
                                        "keeps the end instead)\n")
 
 
+@pytest.mark.serial  # it starts the command line
 def test_plot_draws_the_forces_and_gaps_a_run_has(tmp_path):
     """A panel each: energies; contact and reaction forces (not zero); the gap (log scale)."""
     import matplotlib.image
@@ -447,3 +455,18 @@ def test_validate_reports_the_probes_whatever_else_output_gets_wrong(tmp_path, c
     errors = [line for line in capsys.readouterr().err.splitlines() if line.startswith("error")]
     assert errors == ["error: output.every must be >= 1, got 0",
                       "error: output.probes: out lie(s) outside the mesh (at [[5.0, 0.0, 0.0]])"]
+
+
+@pytest.mark.serial  # it starts the command line
+def test_plot_replaces_a_planted_link_instead_of_writing_through_it(tmp_path):
+    out = tmp_path / "o"
+    proc = run_cli("run", str(write_scene(tmp_path / "s.toml", beam_scene())), "--out",
+                   str(out), "--steps", "2")
+    assert proc.returncode == 0, proc.stderr
+    victim = tmp_path / "precious.png"
+    victim.write_bytes(b"mine")
+    (out / "steps.png").symlink_to(victim)
+    assert run_cli("plot", str(out)).returncode == 0
+    assert victim.read_bytes() == b"mine", "plot wrote through the link"
+    assert not (out / "steps.png").is_symlink()
+    assert (out / "steps.png").read_bytes()[:4] == b"\x89PNG"

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -203,3 +204,31 @@ def test_a_test_pass_past_its_time_limit_ends_with_a_clear_failure(tmp_path):
     assert proc.returncode == 124, (proc.returncode, proc.stderr)
     assert "error: the serial pass ran past its limit of 5 s and was stopped" in proc.stderr
     assert time.monotonic() - t0 < 30, "SIGTERM ended pytest (no handler kept it running)"
+
+
+@pytest.mark.serial  # it starts mpirun
+def test_a_rank_killed_under_mpirun_leaves_a_folder_that_says_how_the_run_ended(tmp_path):
+    """Rank 0 killed without warning (the out-of-memory killer): status says killed."""
+    data = beam_scene(time={"integrator": "implicit-euler", "dt": 0.01, "steps": 400})
+    path = write_scene(tmp_path / "s.toml", data)
+    out = tmp_path / "out"
+    env = {**os.environ, **mpi_env(), "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(["mpirun", "-n", "2", sys.executable, "-m", "solver", "run",
+                             str(path), "--out", str(out)], env=env, cwd=ROOT,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    summary: dict = {}
+    deadline = time.time() + 120
+    while time.time() < deadline and proc.poll() is None and summary.get("steps", 0) < 3:
+        try:
+            summary = json.loads((out / "summary.json").read_text())
+        except (OSError, ValueError):
+            pass
+        time.sleep(0.05)
+    assert summary.get("status") == "running", summary
+    os.kill(summary["pid"], signal.SIGKILL)
+    proc.wait(timeout=60)
+    told = run_cli("status", str(out))
+    assert told.returncode == 1, told.stderr
+    assert re.fullmatch(rf"{re.escape(str(out))}: killed after step \d+ \(t = \S+ s\): its "
+                        rf"process {summary['pid']} is gone\n", told.stdout), told.stdout
+    assert run_cli("status", str(tmp_path)).returncode == 2, "no run in that folder"

@@ -147,10 +147,18 @@ def test_bad_surfaces_are_one_line(tmp_path):
         np.vstack([m.points, o.points]),
         [("triangle", np.vstack([m.cells[0].data, o.cells[0].data + len(m.points)]))]))
     (tmp_path / "garbage.stl").write_bytes(b"\x00\x01 not a surface" * 20)
+    corners = "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\n"  # four coplanar points, closed
+    (tmp_path / "flat.obj").write_text(corners + "f 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\n")
+    (tmp_path / "zero.obj").write_text(corners + "f 0 1 2\nf 1 2 3\n")
+    (tmp_path / "huge.obj").write_text(corners + "f 1 2 99999999\n")
     cases = {
         ("mesh", "open.stl"): "is not closed",
         ("mesh", "twice.stl"): "intersects itself",
         ("mesh", "garbage.stl"): "garbage.stl",
+        ("mesh", "flat.obj"): "encloses no volume",
+        ("mesh", "zero.obj"): "a face names a vertex it does not have (vertices are numbered 1 "
+                              "to 4)",
+        ("obstacle", "huge.obj"): "a face names a vertex it does not have",
         ("obstacle", "missing.stl"): "obstacle[0].file: no such file",
         ("obstacle", "garbage.stl"): "obstacle[0].file: ",
     }
@@ -203,3 +211,35 @@ def test_a_meshed_obstacle_turns_about_its_axis():
     # a quarter turn about the z axis through (1, 0, 0) after 1 s, and 1 m up
     assert np.allclose(ob.positions(X, 1.0), [[1.0, 1.0, 1.0], [1.0, 0.0, 4.0]])
     assert ob.moves
+
+
+def paddle_file(folder):
+    """A plate 0.8 x 0.1 m in the plane x = 0.1, from y = -0.35 to y = -1.15, z in [0.05, 0.15]."""
+    pts = np.array([[0.1, -0.35, 0.05], [0.1, -1.15, 0.05], [0.1, -1.15, 0.15],
+                    [0.1, -0.35, 0.15]])
+    meshio.write(folder / "paddle.stl", meshio.Mesh(pts, [("triangle",
+                                                           np.array([[0, 1, 2], [0, 2, 3]]))]))
+    return folder / "paddle.stl"
+
+
+def test_a_paddle_turning_a_full_turn_per_step_does_not_pass_through_the_block(shared_tmp, comm):
+    """Its path is checked in pieces of at most 22.5 degrees, not from start to end.
+
+    A full turn per step about z through (0.1, -0.35, 0) sweeps the paddle through the block
+    at rest and brings it back where it started: checked from start to end it moved not at all
+    and passed through (status ok, no force). Now the step is cut back where the sweep meets
+    the block: the run either strikes the block (a force) or says it cannot (not ok), and no
+    gap ever closes.
+    """
+    on_rank0(comm, lambda: paddle_file(shared_tmp))
+    dt = 0.02
+    scene = block({"shape": "mesh", "file": str(shared_tmp / "paddle.stl"),
+                   "rotation": {"axis": [0.0, 0.0, 1.0], "center": [0.1, -0.35, 0.0],
+                                "rate": 2 * math.pi / dt}},
+                  gravity=(0.0, 0.0, 0.0), steps=1)
+    scene["time"]["dt"] = dt
+    result = run(parse_scene(scene, ROOT), shared_tmp / "out")
+    struck = max(math.hypot(r["contact_force_x"], r["contact_force_y"]) for r in result.rows)
+    assert result.status != "ok" or struck > 0, "the paddle passed through the block"
+    assert result.summary["cutbacks"] > 0
+    assert all(r["min_distance"] > 0 for r in result.rows)

@@ -180,3 +180,19 @@ def test_render_looks_along_the_chosen_axis_and_zooms(tmp_path):
     assert cmd[cmd.index("--title") + 1] == "displacement (z)"
     bad = run_cli("render", str(tmp_path), "--zoom", "0")
     assert bad.returncode == 2 and "--zoom must be in [0.001, 1000]" in bad.stderr
+
+
+def test_render_replaces_a_planted_link_instead_of_writing_through_it(tmp_path):
+    from conftest import run_cli
+
+    proc = run_script("demos/cantilever.py", tmp_path, 1, "--steps", "2")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    victim = tmp_path.parent / f"{tmp_path.name}-precious.png"
+    victim.write_bytes(b"mine")
+    (tmp_path / "render.png").symlink_to(victim)
+    proc = run_cli("render", str(tmp_path))
+    assert proc.returncode == 0, proc.stderr
+    assert victim.read_bytes() == b"mine", "render wrote through the link"
+    assert (tmp_path / "render.png").read_bytes()[:4] == b"\x89PNG"
+    assert str(tmp_path / "render.png") in proc.stdout, proc.stdout
+    assert not list(tmp_path.glob(".render-*")), "its temporary folder is gone"

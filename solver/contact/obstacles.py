@@ -146,6 +146,9 @@ def read_surface(path: str) -> tuple[np.ndarray, np.ndarray]:
     if not tris:
         raise ValueError(f"{path!r} has no triangles")
     triangles = np.concatenate(tris).astype(np.int64)
+    if triangles.min() < 0 or triangles.max() >= len(mesh.points):  # OBJ's 0, -1, a huge one
+        raise ValueError(f"{path!r}: a face names a vertex it does not have (vertices are "
+                         f"numbered 1 to {len(mesh.points)})")
     used, inverse = np.unique(triangles, return_inverse=True)
     points = np.asarray(mesh.points, dtype=float)[used]
     if points.shape[1] != 3 or not np.all(np.isfinite(points)):

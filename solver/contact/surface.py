@@ -22,8 +22,8 @@ appears (PETSc keeps them once allocated).
 
 from __future__ import annotations
 
+import math
 import time
-from collections.abc import Sequence
 from typing import Any
 
 from mpi4py import MPI
@@ -34,11 +34,17 @@ import numpy as np
 from solver import _compat
 from solver.physics.terms import EnergyTerm, Step
 
-__all__ = ["DISTANCE_RANGE", "FORCE_COLUMNS", "Surface", "SurfaceContact", "SurfaceFriction",
-           "SurfaceIntersects", "check_start", "surface_problems", "volume_names"]
+__all__ = ["DISTANCE_RANGE", "FORCE_COLUMNS", "MAX_PIECES", "MAX_TURN", "Surface",
+           "SurfaceContact", "SurfaceFriction", "SurfaceIntersects"]
 
 DISTANCE_RANGE = 2.0
 """``min_distance`` looks for pairs within this many ``d_hat`` (beyond: ``inf``)."""
+
+MAX_TURN = math.pi / 8
+"""The largest turn of an obstacle over one piece of a step's checked path (radians)."""
+
+MAX_PIECES = 4096
+"""The most pieces a step's path is checked in (a faster turn is cut back to fit)."""
 
 FORCE_COLUMNS = ("contact_force_x", "contact_force_y", "contact_force_z")
 """The obstacles' force on the body (the points' contact reports the same columns)."""
@@ -272,11 +278,20 @@ class SurfaceContact(EnergyTerm):
         """:meth:`max_step` from the step's start ``u`` to its first guess ``u + dx``.
 
         The predictor may carry a surface through another one within one step; a moving
-        obstacle goes from its place at the step's start to its place at the end.
+        obstacle goes from its place at the step's start to its place at the end. A turning
+        obstacle's path is no straight line: it is cut into pieces of at most
+        :data:`MAX_TURN` each (a full turn per step would otherwise look like no motion),
+        each piece checked in turn.
         """
-        V0 = self.positions(u, self.t0)
-        V1 = self._moved(self.positions(u), dx)
-        return self._step(V0, V1)
+        body0 = self.s.X + self.s.gather(u.getArray(readonly=True))
+        move = self.s.gather(dx.getArray(readonly=True))
+        ob = None if self.obstacle is None else self.obstacle[1]
+        path = _Path(ob, self._P if ob is not None else None, self.t0, self.t)
+        for a, b in path.pieces():
+            alpha = self._step(path.at(body0 + a * move, a), path.at(body0 + b * move, b))
+            if alpha < 1.0:
+                return a + alpha * (b - a)
+        return 1.0
 
     def force(self, x: Any, grad: np.ndarray | None = None) -> np.ndarray:
         """The force of the obstacle on the body: ``sum`` of ``dB/dx`` over its vertices."""
@@ -311,6 +326,28 @@ class SurfaceContact(EnergyTerm):
                                  "surface_vertices": len(self.s.vertices),
                                  "surface_triangles": len(self.s.faces),
                                  "wall_s": self.seconds}}
+
+
+class _Path:
+    """The path of a step from ``t0`` to ``t``: the body along its move, the obstacle in time."""
+
+    def __init__(self, obstacle: Any, points: np.ndarray | None, t0: float, t: float):
+        self.obstacle, self.points, self.t0, self.t = obstacle, points, t0, t
+
+    def pieces(self) -> list[tuple[float, float]]:
+        """``(a, b)`` fractions of the step, each turning the obstacle by at most MAX_TURN."""
+        turn = 0.0
+        if self.obstacle is not None and self.obstacle.rotation is not None:
+            turn = abs(self.obstacle.rotation[2]) * (self.t - self.t0)
+        n = max(1, min(MAX_PIECES, math.ceil(turn / MAX_TURN)))
+        return [(j / n, (j + 1) / n) for j in range(n)]
+
+    def at(self, body: np.ndarray, s: float) -> np.ndarray:
+        """The collision mesh's positions: the body's vertices ``body``, the obstacle at ``s``."""
+        if self.obstacle is None:
+            return np.asfortranarray(body)
+        t = self.t0 + s * (self.t - self.t0)
+        return np.asfortranarray(np.vstack([body, self.obstacle.positions(self.points, t)]))
 
 
 class SurfaceFriction(EnergyTerm):
@@ -394,78 +431,3 @@ def _every(pairs: Any) -> list[Any]:
     """The pairs of a collision set, of every kind."""
     return [*pairs.vv_collisions, *pairs.ev_collisions, *pairs.ee_collisions,
             *pairs.fv_collisions]
-
-
-def check_start(term: SurfaceContact, rest: Any, names: dict[int, str] | None = None) -> None:
-    """Refuse a surface that intersects or touches itself at the state ``rest``.
-
-    ``names``: the volume groups by cell tag, to say which bodies overlap.
-
-    Raises:
-        SurfaceIntersects: naming what is wrong.
-    """
-    what = "the mesh's surface intersects itself at the start: its bodies overlap " \
-        "(contact.self needs them apart)"
-    if term.obstacle is not None:
-        what = f"the body intersects obstacle[{term.obstacle[0]}] at the start (its mesh)"
-    if term.intersecting(rest):
-        if term.obstacle is None:
-            what += _which(term, term.positions(rest), names or {})
-        raise SurfaceIntersects(what)
-    if term.columns(rest)["min_distance"] <= 0.0:
-        raise SurfaceIntersects(what.replace("intersects", "touches").replace(
-            "touches itself", "touches itself (gap 0)"))
-
-
-def surface_problems(mesh_data: Any, self_contact: bool,
-                     obstacles: Sequence[tuple[int, Any]]) -> list[str]:
-    """The problems of a mesh's surface at the start, for ``validate``.
-
-    The surface meeting itself (``contact.self``) or a mesh obstacle ``(index, obstacle)``.
-    """
-    import dolfinx.fem
-
-    from solver import _compat
-
-    V = _compat.vector_function_space(mesh_data.mesh, "Lagrange", 1)
-    surface = Surface(V, np.zeros(0, dtype=np.int32), mesh_data.cell_tags)
-    names = volume_names(mesh_data)
-    u = dolfinx.fem.Function(V)  # alive while its Vec is read (0.9: the Vec views it)
-    rest = _compat.petsc_vec(u).copy()
-    tiny = 1e-9 * float(np.linalg.norm(np.ptp(surface.X, axis=0)))  # touching pairs only
-    terms = [SurfaceContact(surface, tiny, 1.0)] if self_contact else []
-    problems = []
-    for k, ob in obstacles:
-        try:
-            terms.append(SurfaceContact(surface, tiny, 1.0, (k, ob)))
-        except ValueError as err:
-            problems.append(f"obstacle[{k}].file: {err}")
-    for term in terms:
-        try:
-            check_start(term, rest, names)
-        except SurfaceIntersects as err:
-            problems.append(str(err))
-    return problems
-
-
-def _which(term: SurfaceContact, V: np.ndarray, names: dict[int, str]) -> str:
-    """``": a and b"``: the bodies (volume groups) whose surfaces intersect, if they are known."""
-    ipc, labels, faces = term.ipc, term.s.face_labels, term.s.faces
-    tags = sorted(set(labels.tolist()) - {-1})
-    pairs = []
-    for i, a in enumerate(tags):
-        for b in tags[i:]:
-            sub = faces[(labels == a) | (labels == b)]
-            used, inverse = np.unique(sub, return_inverse=True)
-            F = np.asfortranarray(inverse.reshape(-1, 3).astype(np.int32))
-            W = np.asfortranarray(V[used])
-            if ipc.has_intersections(ipc.CollisionMesh(W, ipc.edges(F), F), W):
-                pairs.append(names.get(a, str(a)) if a == b else
-                             f"{names.get(a, str(a))} and {names.get(b, str(b))}")
-    return f": {'; '.join(pairs)}" if pairs else ""
-
-
-def volume_names(mesh_data: Any) -> dict[int, str]:
-    """The volume groups of a mesh by their cell tag."""
-    dim = mesh_data.mesh.topology.dim
-    return {tag: name for name, (d, tag) in mesh_data.groups.items() if d == dim}

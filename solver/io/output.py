@@ -112,11 +112,11 @@ def _remove_run_files(out: Path, found: list[str]) -> None:
 
 
 def _check_directory(out: Path, overwrite: bool, keep: bool) -> None:
-    source = [n for n in ("pyproject.toml", ".git") if (out / n).exists()]
-    if source:
-        raise OutputError(f"--out {str(out)!r} is a source tree (it holds {source[0]}); "
-                          "choose a folder of its own for the run")
-    try:
+    try:  # every OSError of the folder's name (too long, ...) is a bad --out
+        source = [n for n in ("pyproject.toml", ".git") if (out / n).exists()]
+        if source:
+            raise OutputError(f"--out {str(out)!r} is a source tree (it holds {source[0]}); "
+                              "choose a folder of its own for the run")
         out.mkdir(parents=True, exist_ok=True)
         _refuse_links(out)
         probe = out / f".write-test.{os.getpid()}"  # one per process: starts cannot race
@@ -152,7 +152,11 @@ class DirectoryLock:
     def _acquire(self, out: Path) -> None:
         import fcntl
 
-        fd = os.open(out / ".lock", os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+        try:
+            fd = os.open(out / ".lock", os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+        except OSError as err:  # a folder, a link, no permission: not a lock file
+            raise OutputError(f"{out / '.lock'} cannot be the run's lock file: "
+                              f"{err.strerror or err}") from None
         f = os.fdopen(fd, "a+")  # closed in release()
         try:
             fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)

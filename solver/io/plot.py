@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from solver.io.output import parse_steps
+from solver.io.output import parse_steps, replace_file
 
 __all__ = ["plot_steps"]
 
@@ -61,7 +61,7 @@ def plot_steps(steps_csv: str | Path, png: str | Path) -> Path:
     axes[-1][0].set_xlabel("t (s)")
     fig.suptitle(f"{Path(steps_csv).parent.name}: {len(rows) - 1} steps to t = {t[-1]:.4g} s")
     fig.tight_layout()
-    png = Path(png)
-    fig.savefig(png, dpi=100)
+    png = Path(png)  # written whole and renamed into place: a link planted there is replaced
+    replace_file(png, lambda tmp: fig.savefig(tmp, dpi=100, format="png"))
     plt.close(fig)
     return png

@@ -8,9 +8,11 @@ fields, read as XML); the drawing is ``solver/io/pvpython/pv_render.py`` under `
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import shutil
 import subprocess
+import tempfile
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -120,7 +122,20 @@ def render(request: RenderRequest, timeout: float = 900) -> str:
         RenderError: for a request that does not fit the run, or without ParaView.
         RuntimeError: if ParaView failed (its last error lines).
     """
-    cmd = command(request)
+    command(request)  # the request checked against the run before anything is written
+    png = request.png or request.out / "render.png"
+    if not png.parent.is_dir():
+        raise RenderError(f"--png {str(png)!r}: no such folder")
+    with tempfile.TemporaryDirectory(dir=png.parent, prefix=".render-") as tmp:
+        # drawn in a folder of its own, then renamed into place: never through a planted link
+        out = _draw(command(dataclasses.replace(request, png=Path(tmp) / png.name)), timeout)
+        for picture in sorted(Path(tmp).glob(f"{png.stem}*.png")):
+            os.replace(picture, png.parent / picture.name)
+    return out.replace(str(Path(tmp).resolve()), str(png.parent.resolve()))
+
+
+def _draw(cmd: list[str], timeout: float) -> str:
+    """Run the pvpython command ``cmd``; what it printed."""
     pvpython = shutil.which("pvpython")
     if pvpython is None:
         raise RenderError("render needs ParaView's pvpython: apt-get install paraview "

@@ -339,7 +339,7 @@ def check_mesh(parts: dict[str, Any], comm: MPI.Comm = MPI.COMM_WORLD,
             problems += contact_problems(mesh_data, analytic, parts["contact"].groups)
     meshed = [(k, ob) for k, ob in enumerate(parts.get("obstacles", ())) if ob.shape == "mesh"]
     if parts.get("self_contact") or meshed:
-        from solver.contact.surface import surface_problems
+        from solver.contact.surface_checks import surface_problems
 
         problems += surface_problems(mesh_data, bool(parts.get("self_contact")), meshed)
     mesh = mesh_data.mesh

@@ -257,6 +257,8 @@ def _surface_builder(path: Path, resolution: float | None,
     points, triangles = closed_surface(path)
     x = points[triangles]
     volume = abs(float(np.einsum("ij,ij->i", x[:, 0], np.cross(x[:, 1], x[:, 2])).sum()) / 6)
+    if volume <= 1e-9 * float(np.ptp(points, axis=0).max()) ** 3:  # flat: gmsh would not end
+        raise MeshError(f"mesh.file: the surface {str(path)!r} encloses no volume")
     size = resolution or float(np.sqrt(np.linalg.norm(np.cross(x[:, 1] - x[:, 0],
                                                                  x[:, 2] - x[:, 0]), axis=1)
                                        .mean()))

@@ -102,20 +102,48 @@ def _is_number(v: Any) -> bool:
     return isinstance(v, int | float) and not isinstance(v, bool)
 
 
+MAX_MAGNITUDE = 1e20
+"""The largest magnitude of any number in a scene (beyond it, products of two overflow)."""
+
+MIN_MAGNITUDE = 1e-100
+"""The smallest nonzero magnitude (below it, quotients overflow and subnormals lose digits)."""
+
+
+def _magnitude_problem(v: float | int) -> str | None:
+    """Why ``v`` is no usable number (checked before any arithmetic on it), or ``None``."""
+    if isinstance(v, int):
+        big = abs(v) > MAX_MAGNITUDE
+    else:
+        if not math.isfinite(v):
+            return "must be finite"
+        big = abs(v) > MAX_MAGNITUDE
+        if 0 < abs(v) < MIN_MAGNITUDE:
+            return f"must be 0 or at least {MIN_MAGNITUDE:g} in magnitude"
+    return f"must be at most {MAX_MAGNITUDE:g} in magnitude" if big else None
+
+
+def _shown(v: Any) -> str:
+    """``v`` for a message (a 400-digit integer shortened)."""
+    text = repr(v)
+    return text if len(text) <= 40 else f"{text[:20]}... ({len(text)} characters)"
+
+
 def _number(v: Any, where: str) -> float:
     if not _is_number(v):
-        raise SceneError(f"{where} must be a number, got {v!r}")
-    if not math.isfinite(v):
-        raise SceneError(f"{where} must be finite, got {v!r}")
+        raise SceneError(f"{where} must be a number, got {_shown(v)}")
+    problem = _magnitude_problem(v)
+    if problem:
+        raise SceneError(f"{where} {problem}, got {_shown(v)}")
     return float(v)
 
 
 def _numbers(v: Any, where: str, n: Sequence[int]) -> list[float]:
     if not isinstance(v, list) or len(v) not in n or not all(_is_number(x) for x in v):
         count = " or ".join(str(k) for k in n)
-        raise SceneError(f"{where} must be a list of {count} numbers, got {v!r}")
-    if not all(math.isfinite(x) for x in v):
-        raise SceneError(f"{where} must be finite, got {v!r}")
+        raise SceneError(f"{where} must be a list of {count} numbers, got {_shown(v)}")
+    problem = next((p for p in map(_magnitude_problem, v) if p), None)
+    if problem:
+        raise SceneError(f"{where} {problem}, got {_shown(v)}")
     return [float(x) for x in v]
 
 

@@ -113,7 +113,18 @@ _INTEGERS: dict[str, tuple[int, int]] = {
 bound (``snes_qn_m = 999999999``: PETSc error 975) or fails the set-up."""
 _FLAGS = ("snes_lag_jacobian_persists", "snes_lag_preconditioner_persists",
           "ksp_initial_guess_nonzero", "pc_gamg_reuse_interpolation")
-_MUMPS = re.compile(r"mat_mumps_(icntl|cntl)_\d{1,2}")
+_MUMPS = re.compile(r"mat_mumps_(icntl|cntl)_(\d{1,2})")
+_MUMPS_ICNTL: dict[int, tuple[int, int]] = {
+    4: (0, 4), 6: (0, 7), 7: (0, 7), 8: (-2, 77), 10: (-100, 100), 11: (0, 2), 12: (0, 3),
+    13: (-1, 1), 14: (0, 1000), 23: (0, 10**6), 24: (0, 1), 28: (0, 2), 29: (0, 2),
+    33: (0, 1), 35: (0, 3), 36: (0, 1), 38: (0, 1000),
+}
+"""The MUMPS integer controls a scene may set, with their ranges: the numerical ones (print
+level, orderings, scaling, refinement, workspace, null pivots, BLR). Not the output streams
+ICNTL(1..3) (Fortran units: a number writes ``fort.N`` in the working folder, 5 is standard
+input), not out-of-core (22, 34: files), not what PETSc sets itself (5, 9, 18..21)."""
+_MUMPS_CNTL = (1, 2, 3, 4, 5, 7)
+"""The MUMPS real controls a scene may set (thresholds and tolerances)."""
 
 
 def scene_option_problem(name: str, value: str) -> str | None:
@@ -130,21 +141,39 @@ def scene_option_problem(name: str, value: str) -> str | None:
         if value not in _CHOICES[key]:
             return f"= {value!r} is not known; choose one of {', '.join(_CHOICES[key])}"
         return None
-    if key in _REALS or (_MUMPS.fullmatch(key) and key.startswith("mat_mumps_cntl")):
+    mumps = _MUMPS.fullmatch(key)
+    if mumps:
+        return _mumps_problem(mumps[1], int(mumps[2]), value)
+    if key in _REALS:
         return None if _is_real(value) else f"must be a number, got {value!r}"
     if key in _INTEGERS:
-        lo, hi = _INTEGERS[key]
-        if not _is_integer(value) or not lo <= int(value) <= hi:
-            return f"must be an integer from {lo} to {hi}, got {value!r}"
-        return None
-    if _MUMPS.fullmatch(key):
-        return None if _is_integer(value) else f"must be an integer, got {value!r}"
+        return _range_problem(value, *_INTEGERS[key])
     if key in _FLAGS:
         return None if value in ("", "true", "false", "1", "0") else \
             f"must be true or false, got {value!r}"
     return ("is not allowed in a scene file (monitors, viewers, Python types and option "
             "files can write files or run code; tolerances, limits and built-in types are "
             "allowed); pass it on the command line instead")
+
+
+def _range_problem(value: str, lo: int, hi: int) -> str | None:
+    if not _is_integer(value) or not lo <= int(value) <= hi:
+        return f"must be an integer from {lo} to {hi}, got {value!r}"
+    return None
+
+
+def _mumps_problem(kind: str, index: int, value: str) -> str | None:
+    """Why ``mat_mumps_<kind>_<index> = value`` may not be in a scene, or ``None``."""
+    if kind == "cntl":
+        if index not in _MUMPS_CNTL:
+            return (f"is not allowed in a scene file; the MUMPS real controls a scene may set "
+                    f"are cntl {', '.join(map(str, _MUMPS_CNTL))}")
+        return None if _is_real(value) else f"must be a number, got {value!r}"
+    if index not in _MUMPS_ICNTL:
+        return ("is not allowed in a scene file (MUMPS's output streams are Fortran units that "
+                "write files, out-of-core writes files, PETSc sets the rest); the MUMPS integer "
+                f"controls a scene may set are icntl {', '.join(map(str, _MUMPS_ICNTL))}")
+    return _range_problem(value, *_MUMPS_ICNTL[index])
 
 
 def _is_real(value: str) -> bool:

@@ -1,0 +1,88 @@
+"""How a run folder's run ended, read from its ``summary.json`` (``python -m solver status``).
+
+A run writes ``summary.json`` when it starts (``status`` ``running``, the ``pid`` and ``host``
+of rank 0) and replaces it after every step with the last complete one, then once more with
+the final status. A folder whose summary still says ``running`` while its process is gone
+(``SIGKILL``, the out-of-memory killer, a node failure) was *killed*: its ``steps.csv`` and
+``checkpoint/`` hold what it completed.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+__all__ = ["RunState", "read_state"]
+
+
+@dataclass(frozen=True)
+class RunState:
+    """What a folder says of its run.
+
+    Attributes:
+        word: ``finished``, ``running``, ``killed`` or the run's final status
+            (``interrupted``, ``diverged:...``, ``error``, ...).
+        line: one line for a person.
+        finished: whether the run ended as it should (``status`` ``ok``).
+    """
+
+    word: str
+    line: str
+    finished: bool
+
+
+def _alive(pid: Any, host: Any) -> bool | None:
+    """Whether the process ``pid`` on ``host`` exists (``None``: another host, unknown)."""
+    if host != socket.gethostname():
+        return None
+    if not isinstance(pid, int) or isinstance(pid, bool) or not 0 < pid <= 2**22:
+        return False  # no process of a run (0 and negatives would name process groups)
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process
+        return True
+    return True
+
+
+def _checkpoint(out: Path) -> str:
+    """`` (its last checkpoint: step N, --restart OUT continues it)``, or nothing."""
+    try:
+        meta = json.loads((out / "checkpoint" / "meta.json").read_text())
+        step = int(meta["step"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return ""
+    return f"; its last checkpoint is step {step}: --restart {out} continues it"
+
+
+def read_state(out: str | Path) -> RunState:
+    """The state of the run in ``out``.
+
+    Raises:
+        ValueError: for a folder without a readable ``summary.json``.
+    """
+    out = Path(out)
+    try:
+        summary = json.loads((out / "summary.json").read_text())
+        status, steps, t = str(summary["status"]), int(summary["steps"]), float(summary["t"])
+    except (OSError, ValueError, KeyError, TypeError):
+        raise ValueError(f"no readable summary.json in {str(out)!r}: give the output folder of "
+                         "a run") from None
+    where = f"{out}: "
+    if status == "ok":
+        return RunState("finished", f"{where}finished, {steps} steps to t = {t:g} s", True)
+    if status != "running":
+        return RunState(status, f"{where}{status} after step {steps} (t = {t:g} s)"
+                        f"{_checkpoint(out)}", False)
+    alive = _alive(summary.get("pid"), summary.get("host"))
+    if alive is False:
+        return RunState("killed", f"{where}killed after step {steps} (t = {t:g} s): its "
+                        f"process {summary.get('pid')} is gone{_checkpoint(out)}", False)
+    on = "" if alive else f" on {summary.get('host')}"
+    return RunState("running", f"{where}running (pid {summary.get('pid')}{on}), at step "
+                    f"{steps} (t = {t:g} s)", False)
