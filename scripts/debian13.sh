@@ -13,7 +13,7 @@ TREE=$(pwd)
 
 if grep -q '^VERSION_CODENAME=trixie' /etc/os-release 2>/dev/null; then
   echo "debian13: this machine runs Debian 13; running the suite directly"
-  exec make test
+  exec make test test-full
 fi
 if [ "$(id -u)" -ne 0 ]; then
   echo "debian13: needs root (debootstrap, chroot and mounts)" >&2
