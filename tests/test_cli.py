@@ -470,3 +470,32 @@ def test_plot_replaces_a_planted_link_instead_of_writing_through_it(tmp_path):
     assert victim.read_bytes() == b"mine", "plot wrote through the link"
     assert not (out / "steps.png").is_symlink()
     assert (out / "steps.png").read_bytes()[:4] == b"\x89PNG"
+
+
+@pytest.mark.serial  # the command line, in this process
+def test_a_set_into_a_section_that_is_no_table_is_one_line(tmp_path, capsys):
+    from solver.cli import main
+
+    path = tmp_path / "s.toml"
+    path.write_text('time = 5\n[mesh]\ngenerator = "box"\n[material]\nmodel = "linear"\n'
+                    "youngs_modulus = 1e6\npoisson_ratio = 0.3\ndensity = 1.0\n")
+    for args in (["validate", str(path)], ["run", str(path), "--out", str(tmp_path / "o")]):
+        assert main([*args, "--set", "time.dt=1"]) == 2
+        err = capsys.readouterr().err
+        lines = [line for line in err.splitlines() if line.startswith("error: ")]
+        assert len(lines) == 1 and "[time] must be a table" in lines[0], err
+        assert "Traceback" not in err
+
+
+@pytest.mark.serial  # it starts the command line
+def test_render_of_a_file_whose_time_is_no_number_is_one_line(tmp_path):
+    out = tmp_path / "o"
+    proc = run_cli("run", str(write_scene(tmp_path / "s.toml", beam_scene())), "--out",
+                   str(out), "--steps", "1", "--set", "output.xdmf=true")
+    assert proc.returncode == 0, proc.stderr
+    xdmf = out / "displacement.xdmf"
+    xdmf.write_text(re.sub(r'<Time Value="[^"]*"', '<Time Value="soon"', xdmf.read_text(),
+                           count=1))
+    proc = run_cli("render", str(out))
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr == f"error: {xdmf}: a time value is not a number; not a run's file\n"

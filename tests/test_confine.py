@@ -224,3 +224,27 @@ def test_a_geo_too_fine_for_the_cell_limit_says_so(tmp_path):
         raw_from_spec(_scene(geo, tmp_path, resolution=0.01).mesh, max_cells=1000)
     assert str(err.value) == (f"{geo}: mesh.resolution gives about 6e+06 cells, more than the "
                               "limit of 1000; use a larger resolution or raise --max-cells")
+
+
+def test_a_geo_meshes_under_the_limits_the_solver_already_has(tmp_path):
+    """Limits are only ever lowered.
+
+    Under ``ulimit -t``, ``-f`` and ``-v`` below the child's own (600 s, half the memory) the
+    meshing child keeps the smaller ones and meshes.
+    """
+    from solver.trust.confine import lowered
+
+    assert lowered((100, 200), 600) == (100, 200)
+    assert lowered((-1, -1), 600) == (600, 600)  # RLIM_INFINITY is -1
+    geo = tmp_path / "box.geo"
+    geo.write_text(BOX)
+    scene = tmp_path / "scene.toml"
+    scene.write_text(f'[mesh]\nfile = "{geo}"\nresolution = 0.5\n[material]\nmodel = "linear"\n'
+                     'youngs_modulus = 1e6\npoisson_ratio = 0.3\ndensity = 1000.0\n'
+                     '[time]\nintegrator = "quasi-static"\ndt = 1.0\nsteps = 1\n')
+    limits = "ulimit -t 300; ulimit -f 1000000; ulimit -v 6000000"  # 6 GB < half of 24 GB
+    proc = subprocess.run(["bash", "-c", f'{limits}; exec "$0" -m solver validate "$1"',
+                           sys.executable, str(scene)], cwd=ROOT, capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "valid;" in proc.stdout

@@ -160,3 +160,42 @@ def test_the_meshes_readme_lists_every_shipped_mesh():
     listed = (ROOT / "meshes" / "README.md").read_text()
     shipped = sorted(p.name for p in (ROOT / "meshes").iterdir() if p.suffix in (".geo", ".msh"))
     assert shipped and all(f"`{name}`" in listed for name in shipped), shipped
+
+
+def _two_boxes_msh(path, groups, clear_second=False):
+    """Two meshed unit boxes (volumes 1 and 2), with the volume groups ``name -> [tags]``."""
+    import gmsh
+
+    gmsh.initialize()
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        gmsh.model.occ.addBox(0, 0, 0, 1, 1, 1)
+        gmsh.model.occ.addBox(3, 0, 0, 1, 1, 1)
+        gmsh.model.occ.synchronize()
+        gmsh.option.setNumber("Mesh.CharacteristicLengthMax", 0.5)
+        gmsh.model.mesh.generate(3)
+        if clear_second:
+            gmsh.model.mesh.clear([(3, 2)])
+        for name, tags in groups.items():
+            gmsh.model.setPhysicalName(3, gmsh.model.addPhysicalGroup(3, tags), name)
+        gmsh.write(str(path))
+    finally:
+        gmsh.finalize()
+
+
+@pytest.mark.parametrize(("case", "needle"), [
+    ("twice", "cells are in two volume groups, 'a' and 'b'; give each cell one"),
+    ("empty", "the volume group 'b' has no cells"),
+])
+def test_a_msh_whose_volume_groups_overlap_or_are_empty_is_one_line(shared_tmp, case, needle):
+    """A cell in two groups corrupted dolfinx's heap; an empty group failed an assertion."""
+    path = shared_tmp / f"{case}.msh"
+    if MPI.COMM_WORLD.rank == 0:
+        if case == "twice":
+            _two_boxes_msh(path, {"a": [1, 2], "b": [2]})
+        else:
+            _two_boxes_msh(path, {"a": [1], "b": [2]}, clear_second=True)
+    MPI.COMM_WORLD.barrier()
+    with pytest.raises(meshes.MeshError) as err:
+        meshes.read_msh(path)
+    assert str(err.value) == f"{path}: {needle}"

@@ -135,9 +135,12 @@ def test_overwrite_removes_only_what_a_run_writes(tmp_path):
     (out / "obstacles" / "0_00001.vtu").write_text("x")
     (out / "obstacles" / "notes.txt").write_text("mine")
     (out / "steps.csv").write_text("step\n")
+    (out / "summary.json").write_text("{}")
     with pytest.raises(OutputError, match=r"obstacles holds files no run writes \(notes\.txt\)"):
         _prepare(out, overwrite=True)
     assert (out / "obstacles" / "notes.txt").read_text() == "mine"
+    assert (out / "summary.json").is_file() and (out / "checkpoint" / "meta.json").is_file(), \
+        "a refusal removes nothing"
     (out / "obstacles" / "notes.txt").unlink()
     _prepare(out, overwrite=True)
     assert sorted(p.name for p in out.iterdir()) == []

@@ -96,16 +96,22 @@ def _refuse_links(out: Path) -> None:
 
 
 def _remove_run_files(out: Path, found: list[str]) -> None:
-    """``--overwrite``: remove the run's files, and its folders only if nothing else is in them."""
+    """``--overwrite``: remove the run's files, and its folders only if nothing else is in them.
+
+    Every folder is looked at before anything is removed: a refusal leaves the folder whole.
+    """
+    folders = [name for name in found if name in _OWN_FILES]
+    for name in folders:
+        others = [f.name for f in (out / name).iterdir()
+                  if not _OWN_FILES[name].fullmatch(f.name)]
+        if others:
+            raise OutputError(f"--overwrite: {out / name} holds files no run writes "
+                              f"({', '.join(sorted(others)[:3])}); not removing anything")
     for name in found:
         path = out / name
         if name not in _OWN_FILES:
             path.unlink()
             continue
-        others = [f.name for f in path.iterdir() if not _OWN_FILES[name].fullmatch(f.name)]
-        if others:
-            raise OutputError(f"--overwrite: {path} holds files no run writes "
-                              f"({', '.join(sorted(others)[:3])}); not removing them")
         for f in path.iterdir():
             f.unlink()
         path.rmdir()

@@ -9,6 +9,7 @@ fields, read as XML); the drawing is ``solver/io/pvpython/pv_render.py`` under `
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import shutil
 import subprocess
@@ -57,7 +58,12 @@ def stored_fields(xdmf: Path) -> tuple[list[float], dict[str, tuple[str, str]]]:
     grids = [g for g in root.iter("Grid") if g.find("Time") is not None]
     if not grids:
         raise RenderError(f"{xdmf}: no time step written yet")
-    times = [float(g.find("Time").get("Value", "nan")) for g in grids]  # type: ignore[union-attr]
+    try:
+        times = [float(g.find("Time").get("Value", "nan")) for g in grids]  # type: ignore[union-attr]
+    except ValueError:
+        times = [math.nan]
+    if not all(math.isfinite(t) for t in times):
+        raise RenderError(f"{xdmf}: a time value is not a number; not a run's file")
     fields = {a.get("Name", ""): (a.get("AttributeType", ""), a.get("Center", ""))
               for a in grids[0].iter("Attribute")}
     return times, fields

@@ -65,6 +65,24 @@ def check_model(gmsh: Any, source: str) -> str | None:
     groups = physical_groups(gmsh)
     if not any(d == 3 for d, _ in groups.values()):
         return f"{source}: no volume physical group; tag the cells (e.g. 'body') and the faces"
+    return _volume_groups_problem(gmsh, source, groups)
+
+
+def _volume_groups_problem(gmsh: Any, source: str,
+                           groups: dict[str, tuple[int, int]]) -> str | None:
+    """A volume group without cells, or cells in two volume groups (a cell has one tag)."""
+    owner: dict[int, str] = {}
+    for name, (dim, tag) in sorted(groups.items()):
+        if dim != 3:
+            continue
+        entities = list(gmsh.model.getEntitiesForPhysicalGroup(dim, tag))
+        if not any(len(gmsh.model.mesh.getElements(3, e)[1]) for e in entities):
+            return f"{source}: the volume group {name!r} has no cells"
+        for e in entities:
+            if int(e) in owner:
+                return (f"{source}: cells are in two volume groups, {owner[int(e)]!r} and "
+                        f"{name!r}; give each cell one")
+            owner[int(e)] = name
     return None
 
 

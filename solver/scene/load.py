@@ -448,6 +448,8 @@ def apply_changes(data: dict[str, Any], changes: Mapping[str, Any]) -> dict[str,
             continue
         table = data.setdefault(section, [] if SECTIONS.get(section, Section("", ())).array
                                 else {})
+        if not isinstance(table, dict | list):
+            raise SceneError(f"{dotted}: [{section}] must be a table, got {table!r}")
         if isinstance(table, list) and len(table) <= (index or 0):
             raise SceneError(f"{dotted}: [[{section}]] has {len(table)} entries")
         target = table[index or 0] if isinstance(table, list) else table

@@ -27,7 +27,7 @@ import signal
 import struct
 from pathlib import Path
 
-__all__ = ["confine", "landlock_abi"]
+__all__ = ["confine", "landlock_abi", "lowered"]
 
 _PR_SET_PDEATHSIG = 1
 _PR_SET_NO_NEW_PRIVS = 38
@@ -88,6 +88,17 @@ def _landlock(folder: Path, abi: int) -> None:
         os.close(ruleset)
 
 
+def lowered(current: tuple[int, int], value: int) -> tuple[int, int]:
+    """``(soft, hard)`` limits of at most ``value`` and never above ``current``'s.
+
+    A process may only lower its hard limit: a limit the solver already runs under
+    (``ulimit -t``, ``-f``, ``-v``) stays the child's where it is the smaller.
+    """
+    soft, hard = current
+    cap = value if hard == resource.RLIM_INFINITY else min(value, hard)
+    return (cap if soft == resource.RLIM_INFINITY else min(cap, soft), cap)
+
+
 def confine(folder: Path, parent: int, cpu_s: int, memory_bytes: int,
             landlock: bool = True) -> bool:
     """Confine this process: die with ``parent``, limits, Landlock beneath ``folder``.
@@ -108,7 +119,7 @@ def confine(folder: Path, parent: int, cpu_s: int, memory_bytes: int,
         os._exit(1)
     for limit, value in ((resource.RLIMIT_CPU, cpu_s), (resource.RLIMIT_AS, memory_bytes),
                          (resource.RLIMIT_FSIZE, memory_bytes), (resource.RLIMIT_CORE, 0)):
-        resource.setrlimit(limit, (value, value))
+        resource.setrlimit(limit, lowered(resource.getrlimit(limit), value))
     abi = landlock_abi() if landlock else 0
     if abi:
         _landlock(folder, abi)
