@@ -213,11 +213,14 @@ def _run(ns: argparse.Namespace, extra: list[str], comm: MPI.Comm) -> int:
         _error(comm, f"interrupted by {name} after step {result.summary['steps']}; "
                      f"{ns.out}/summary.json says interrupted, steps.csv ends at that step")
         return 128 + int(getattr(signal.Signals, name))
-    unread = (result.summary.get("solver") or {}).get("unread_options") or []
+    unread = [f"-{DEFAULT_PREFIX}{name}" for name in
+              (result.summary.get("solver") or {}).get("unread_options") or []]
+    from solver import _compat
+
+    unread += [f"-{key}" for key in global_opts if _compat.option_used(key) is False]
     if unread and comm.rank == 0:
-        names = " ".join(f"-{DEFAULT_PREFIX}{name}" for name in unread)
-        print(f"warning: PETSc did not read {names} (misspelt, or for another solver type)",
-              file=sys.stderr, flush=True)
+        print(f"warning: PETSc did not read {' '.join(unread)} (misspelt, or for another "
+              "solver type)", file=sys.stderr, flush=True)
     if comm.rank == 0 and not ns.quiet:
         say(format_summary(result.summary))
         say(f"output      {ns.out}/summary.json, steps.csv, displacement.xdmf")

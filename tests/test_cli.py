@@ -499,3 +499,12 @@ def test_render_of_a_file_whose_time_is_no_number_is_one_line(tmp_path):
     proc = run_cli("render", str(out))
     assert proc.returncode == 2, proc.stderr
     assert proc.stderr == f"error: {xdmf}: a time value is not a number; not a run's file\n"
+
+
+@pytest.mark.serial  # it starts the command line
+def test_a_global_petsc_option_nobody_reads_is_named(tmp_path):
+    proc = run_cli("run", str(write_scene(tmp_path / "s.toml", beam_scene())), "--out",
+                   str(tmp_path / "o"), "--steps", "1", "--quiet", "-foo", "bar")
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr == ("warning: PETSc did not read -foo (misspelt, or for another solver "
+                           "type)\n"), proc.stderr
