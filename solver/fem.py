@@ -472,7 +472,7 @@ def surface_terms(spec: Any, youngs_modulus: float, problem: Problem,
         term.info = {"stiffness_rule": f"{info['stiffness_rule']}, times d_hat"}
         if obstacle is not None:
             term.info = {**info, "obstacles": [describe(obstacle[1])]}
-        check_start(term, rest, names)
+        check_start(term, rest, names, problem.V.mesh)
         terms.append((term, obstacle is not None))
         if mu > 0:
             terms.append((SurfaceFriction(term, mu, settings.friction_velocity),

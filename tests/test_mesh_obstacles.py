@@ -151,6 +151,10 @@ def test_bad_surfaces_are_one_line(tmp_path):
     (tmp_path / "flat.obj").write_text(corners + "f 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\n")
     (tmp_path / "zero.obj").write_text(corners + "f 0 1 2\nf 1 2 3\n")
     (tmp_path / "huge.obj").write_text(corners + "f 1 2 99999999\n")
+    cube = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)]) * 0.05 + 0.075
+    quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    meshio.write(tmp_path / "inner.stl", meshio.Mesh(cube.astype(float), [("triangle", np.array(
+        [t for a, b, c, d in quads for t in ((a, b, c), (a, c, d))]))]))
     cases = {
         ("mesh", "open.stl"): "is not closed",
         ("mesh", "twice.stl"): "intersects itself",
@@ -159,6 +163,7 @@ def test_bad_surfaces_are_one_line(tmp_path):
         ("mesh", "zero.obj"): "a face names a vertex it does not have (vertices are numbered 1 "
                               "to 4)",
         ("obstacle", "huge.obj"): "a face names a vertex it does not have",
+        ("obstacle", "inner.stl"): "obstacle[0] lies inside the body at the start",
         ("obstacle", "missing.stl"): "obstacle[0].file: no such file",
         ("obstacle", "garbage.stl"): "obstacle[0].file: ",
     }

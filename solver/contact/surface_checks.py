@@ -17,10 +17,13 @@ from solver.contact.surface import Surface, SurfaceContact, SurfaceIntersects
 __all__ = ["check_start", "surface_problems", "volume_names"]
 
 
-def check_start(term: SurfaceContact, rest: Any, names: dict[int, str] | None = None) -> None:
+def check_start(term: SurfaceContact, rest: Any, names: dict[int, str] | None = None,
+                mesh: Any = None) -> None:
     """Refuse a surface that intersects or touches itself at the state ``rest``.
 
-    ``names``: the volume groups by cell tag, to say which bodies overlap.
+    ``names``: the volume groups by cell tag, to say which bodies overlap. With the ``mesh``,
+    a meshed obstacle whose surface meets the body's nowhere but that lies inside it (a point
+    of its first triangle in a cell) is refused too: the body would hang on it.
 
     Raises:
         SurfaceIntersects: naming what is wrong.
@@ -36,6 +39,22 @@ def check_start(term: SurfaceContact, rest: Any, names: dict[int, str] | None = 
     if term.columns(rest)["min_distance"] <= 0.0:
         raise SurfaceIntersects(what.replace("intersects", "touches").replace(
             "touches itself", "touches itself (gap 0)"))
+    if term.obstacle is not None and mesh is not None and _inside(mesh, term):
+        raise SurfaceIntersects(f"obstacle[{term.obstacle[0]}] lies inside the body at the "
+                                "start (its mesh): place it outside")
+
+
+def _inside(mesh: Any, term: SurfaceContact) -> bool:
+    """Whether the centroid of the obstacle's first triangle lies in a cell of ``mesh``."""
+    from mpi4py import MPI
+
+    from solver import _compat
+
+    _, ob = term.obstacle  # type: ignore[misc]
+    points, triangles = ob.surface()
+    point = ob.positions(points[triangles[0]], 0.0).mean(axis=0).reshape(1, 3)
+    cells = _compat.colliding_cells(mesh, _compat.bounding_box_tree(mesh), point)
+    return bool(mesh.comm.allreduce(cells[0] >= 0, op=MPI.LOR))
 
 
 def surface_problems(mesh_data: Any, self_contact: bool,
@@ -63,7 +82,7 @@ def surface_problems(mesh_data: Any, self_contact: bool,
             problems.append(f"obstacle[{k}].file: {err}")
     for term in terms:
         try:
-            check_start(term, rest, names)
+            check_start(term, rest, names, mesh_data.mesh)
         except SurfaceIntersects as err:
             problems.append(str(err))
     return problems
