@@ -13,7 +13,7 @@ NP ?= 2
 setup: $(STAMP)
 
 $(STAMP): pyproject.toml scripts/setup.sh scripts/debian-packages.txt scripts/docs-packages.txt \
-		scripts/python-packages.txt
+		scripts/python-packages.txt scripts/python-packages-py313.txt
 	scripts/setup.sh $(VENV)
 
 ## make demo: the neo-Hookean cantilever under mpirun -n 2, output in out/cantilever/

@@ -23,7 +23,7 @@ fi
 ROOTFS=$(realpath -m "${DEBIAN13_ROOT:-.cache/debian13}")
 MIRROR=${DEBIAN13_MIRROR:-http://deb.debian.org/debian}
 mapfile -t PACKAGES < <(grep -v '^#' scripts/debian-packages.txt | grep -v '^$')
-mapfile -t PYPI < <(grep -v '^#' scripts/python-packages.txt | grep -v '^$')
+mapfile -t PYPI < <(grep -v '^#' scripts/python-packages-py313.txt | grep -v '^$')
 KEY=$(printf '%s\n' "${PACKAGES[@]}" "${PYPI[@]}" | sha256sum | cut -c1-12)
 HOST_PY=${HOST_PYTHON:-.venv/bin/python}  # downloads the PyPI wheels for the root's Python
 STAMP="$ROOTFS/.solver-ready-$KEY"

@@ -29,10 +29,15 @@ if [ ! -x "$VENV/bin/python" ]; then
 fi
 stamp="$VENV/.solver-installed"
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ scripts/debian-packages.txt -nt "$stamp" ] ||
-   [ scripts/docs-packages.txt -nt "$stamp" ] || [ scripts/python-packages.txt -nt "$stamp" ]; then
+   [ scripts/docs-packages.txt -nt "$stamp" ] || [ scripts/python-packages.txt -nt "$stamp" ] ||
+   [ scripts/python-packages-py313.txt -nt "$stamp" ]; then
   echo "setup: installing the project (editable) with ruff and mypy"
   "$VENV/bin/python" -m pip install -q --disable-pip-version-check --no-build-isolation -e ".[dev]"
-  grep -v '^#' scripts/python-packages.txt | grep -v '^$' |
+  pins=scripts/python-packages.txt  # Python 3.13 has its own (python-packages-py313.txt)
+  if "$VENV/bin/python" -c 'import sys; sys.exit(sys.version_info < (3, 13))'; then
+    pins=scripts/python-packages-py313.txt
+  fi
+  grep -v '^#' "$pins" | grep -v '^$' |
     xargs "$VENV/bin/python" -m pip install -q --disable-pip-version-check --no-deps
   touch "$stamp"
 fi

@@ -367,8 +367,9 @@ def body_cells(mesh_data: meshes.MeshData, group: str, index: int) -> np.ndarray
 
 
 def _owned_nodes(V: Any, cells: np.ndarray) -> np.ndarray:
-    """The owned dof nodes (blocks) of ``cells``."""
-    nodes = dolfinx.fem.locate_dofs_topological(V, V.mesh.topology.dim, cells)
+    """The owned dof nodes (blocks) of ``cells`` (from the cells' dofs: no connectivity)."""
+    nodes = np.unique(_compat.cell_dofs(V)[cells].ravel()) if len(cells) else \
+        np.zeros(0, dtype=np.int64)
     return nodes[nodes < V.dofmap.index_map.size_local]
 
 
