@@ -186,6 +186,10 @@ def _motion(X: np.ndarray, velocity: Any, spin: Any) -> np.ndarray:
     return v
 
 
+SUMMARY_EVERY_S = 1.0
+"""A running summary is replaced at most this often (wall seconds); steps.csv has every step."""
+
+
 def _contact_summary(info: dict[str, Any] | None, model: Any,
                     rows: Sequence[dict[str, Any]]) -> dict[str, Any] | None:
     """The contact settings used and the smallest gap of the run (``None``: no obstacles)."""
@@ -231,7 +235,7 @@ class _Run:
         self.control = StepControl(scene.time.dt, scene.time.max_cutbacks)
         self.stats = RunStats()
         self.checkpoints = Checkpoints(out, comm, self.model.diagnostics.X)
-        self.status = "running"
+        self.status, self.summary_written = "running", 0.0  # (wall time of the last summary)
         self.interrupted_by: str | None = None
         self.probe_values = np.zeros((len(scene.output.probes), 3))
         self.files: dict[str, Any] | None = None
@@ -283,10 +287,12 @@ class _Run:
         return "interrupted"
 
     def _after_step(self) -> None:
-        """A due checkpoint; ``summary.json`` of the step (:mod:`solver.io.run_state`)."""
+        """A due checkpoint; ``summary.json`` again once a second (:mod:`solver.io.run_state`)."""
         self._checkpoint()
-        with self.timers.phase("output"):
-            write_summary(self.out / "summary.json", self.summary("running"), self.comm)
+        if self.comm.bcast(time.perf_counter() - self.summary_written >= SUMMARY_EVERY_S):
+            with self.timers.phase("output"):
+                write_summary(self.out / "summary.json", self.summary("running"), self.comm)
+            self.summary_written = time.perf_counter()
 
     def _checkpoint(self) -> None:
         n, every = self.stepper.n, self.opts.checkpoint_every

@@ -147,7 +147,7 @@ def test_a_killed_run_keeps_valid_files_and_restarts(tmp_path):
     assert len(rows) >= killed_at + 1
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "running" and summary["pid"] == proc.pid
-    assert summary["steps"] in (len(rows) - 1, len(rows) - 2), "the last complete step"
+    assert summary["steps"] <= len(rows) - 1, "a complete step"
     with meshio.xdmf.TimeSeriesReader(str(out / "displacement.xdmf")) as r:
         r.read_points_cells()
         assert r.num_steps >= killed_at + 1
@@ -156,8 +156,9 @@ def test_a_killed_run_keeps_valid_files_and_restarts(tmp_path):
     told = subprocess.run([sys.executable, "-m", "solver", "status", str(out)], env=env,
                           cwd=ROOT, capture_output=True, text=True)
     assert told.returncode == 1, told.stderr
-    assert told.stdout == (f"{out}: killed after step {summary['steps']} (t = "
-                           f"{summary['t']:g} s): its process {proc.pid} is gone; its last "
+    last = rows[-1]  # steps.csv has every complete step; the summary is at most 1 s older
+    assert told.stdout == (f"{out}: killed after step {int(last['step'])} (t = "
+                           f"{last['t']:g} s): its process {proc.pid} is gone; its last "
                            f"checkpoint is step {killed_at}: --restart {out} continues it\n")
     plotted = subprocess.run([sys.executable, "-m", "solver", "plot", str(out)], env=env,
                              cwd=ROOT, capture_output=True, text=True)

@@ -1,10 +1,11 @@
 """How a run folder's run ended, read from its ``summary.json`` (``python -m solver status``).
 
 A run writes ``summary.json`` when it starts (``status`` ``running``, the ``pid`` and ``host``
-of rank 0) and replaces it after every step with the last complete one, then once more with
-the final status. A folder whose summary still says ``running`` while its process is gone
-(``SIGKILL``, the out-of-memory killer, a node failure) was *killed*: its ``steps.csv`` and
-``checkpoint/`` hold what it completed.
+of rank 0), replaces it at most once a second while it runs and once more with the final
+status; ``steps.csv`` has a row for every complete step and gives the last one. A folder whose
+summary still says ``running`` while its process is gone (``SIGKILL``, the out-of-memory
+killer, a node failure) was *killed*: its ``steps.csv`` and ``checkpoint/`` hold what it
+completed.
 """
 
 from __future__ import annotations
@@ -60,6 +61,19 @@ def _checkpoint(out: Path) -> str:
     return f"; its last checkpoint is step {step}: --restart {out} continues it"
 
 
+def _last_row(out: Path, steps: int, t: float) -> tuple[int, float]:
+    """The step and time of the last row of ``steps.csv`` (else the summary's)."""
+    try:
+        with open(out / "steps.csv", "rb") as f:
+            f.seek(0, os.SEEK_END)
+            f.seek(max(0, f.tell() - 65536))
+            rows = f.read().decode(errors="replace").strip().splitlines()
+        step, time_ = rows[-1].split(",")[:2]
+        return int(step), float(time_)
+    except (OSError, ValueError, IndexError):
+        return steps, t
+
+
 def read_state(out: str | Path) -> RunState:
     """The state of the run in ``out``.
 
@@ -74,6 +88,8 @@ def read_state(out: str | Path) -> RunState:
         raise ValueError(f"no readable summary.json in {str(out)!r}: give the output folder of "
                          "a run") from None
     where = f"{out}: "
+    if status == "running":
+        steps, t = _last_row(out, steps, t)
     if status == "ok":
         return RunState("finished", f"{where}finished, {steps} steps to t = {t:g} s", True)
     if status != "running":
