@@ -254,11 +254,13 @@ def quiet_form_builds() -> Iterator[None]:
     first run would print a dozen compiler lines. The filter is the block's, removed after it.
     """
     root = logging.getLogger()
+    outer = _not_a_form_build not in root.filters  # a nested block leaves it to the outer one
     root.addFilter(_not_a_form_build)
     try:
         yield
     finally:
-        root.removeFilter(_not_a_form_build)
+        if outer:
+            root.removeFilter(_not_a_form_build)
 
 
 def compiled(make: Callable[[], Any]) -> Any:

@@ -102,3 +102,18 @@ def test_quasi_static_linear_cantilever_matches_beam_theory(shared_tmp):
     half = -result.rows[1]["tip_uz"]
     assert half == pytest.approx(tip / 2, rel=1e-8), "linear: half the load, half the deflection"
     assert result.rows[-1]["kinetic"] == 0.0
+
+
+def test_the_form_build_filter_is_scoped_and_survives_nesting():
+    """No process-wide log filter outside form compilation; a nested block keeps the outer's."""
+    import logging
+
+    from solver.fem import _not_a_form_build, quiet_form_builds
+
+    root = logging.getLogger()
+    assert _not_a_form_build not in root.filters
+    with quiet_form_builds():
+        with quiet_form_builds():  # compiled() inside build()
+            pass
+        assert _not_a_form_build in root.filters, "the inner block removed the outer's filter"
+    assert _not_a_form_build not in root.filters
