@@ -164,14 +164,22 @@ def test_every_path_meshes_a_geo_in_a_confined_child(path, tmp_path):
             children = [c for c in _descendants(proc.pid)
                         if b"solver.trust.geo_child" in _cmdline(c)]
         assert children, f"no meshing child started: {proc.poll()} {path}"
-        time.sleep(0.5)  # it confines itself before gmsh starts
         for child in children:
-            assert _status(child, "NoNewPrivs") == "1", f"{path}: not under Landlock"
+            assert _confined(child, end), f"{path}: not under Landlock"
             limits = Path(f"/proc/{child}/limits").read_text()
             assert re.search(r"Max cpu time\s+600\s+600", limits), limits
     finally:
         os.killpg(proc.pid, signal.SIGKILL)
         proc.communicate()
+
+
+def _confined(child: int, end: float) -> bool:
+    """Whether ``child`` sets no-new-privileges before ``end`` (after importing gmsh and
+    before starting it, which takes a while on a loaded machine). The scene's ``.geo`` is endless,
+    so the child lives until it is killed."""
+    while _status(child, "NoNewPrivs") != "1" and time.monotonic() < end:
+        time.sleep(0.1)
+    return _status(child, "NoNewPrivs") == "1"
 
 
 def _cmdline(pid: int) -> bytes:

@@ -57,7 +57,7 @@ def mesh_geo(gmsh: Any, geo: str, msh: str, h: float, max_cells: float) -> None:
 
 def main(argv: Sequence[str]) -> int:
     """Confine this process, then mesh (see the module); the exit code."""
-    import gmsh
+    import gmsh  # before the confinement: finding libgmsh runs ldconfig, a program
 
     from solver.trust.confine import confine
 
