@@ -190,6 +190,15 @@ SUMMARY_EVERY_S = 1.0
 """A running summary is replaced at most this often (wall seconds); steps.csv has every step."""
 
 
+STEP_COUNTERS = ("t", "dt", "newton_its", "ksp_its", "wall_s", "cutbacks")
+"""A row's counters from the time loop (all 0 for the initial state)."""
+
+
+def _smallest_step(rows: list[dict[str, float]]) -> float | None:
+    """The smallest step taken (``None`` before the first)."""
+    return min((float(r["dt"]) for r in rows if r["step"] > 0), default=None)
+
+
 def _contact_summary(info: dict[str, Any] | None, model: Any,
                     rows: Sequence[dict[str, Any]]) -> dict[str, Any] | None:
     """The contact settings used and the smallest gap of the run (``None``: no obstacles)."""
@@ -232,7 +241,7 @@ class _Run:
         implicit = isinstance(scheme, ImplicitScheme)
         self.model = _build_model(scene, comm, implicit, opts, self.timers)
         self.stepper = Stepper(self.model, scheme, scene.time.end, timer=self.timers.add)
-        self.control = StepControl(scene.time.dt, scene.time.max_cutbacks)
+        self.control = StepControl(scene.time.dt, scene.time.max_cutbacks, scene.output.every)
         self.stats = RunStats()
         self.checkpoints = Checkpoints(out, comm, self.model.diagnostics.X)
         self.status, self.summary_written = "running", 0.0  # (wall time of the last summary)
@@ -257,7 +266,7 @@ class _Run:
         source = Path(self.opts.restart)
         meta = self.checkpoints.read(source, comparable(scene.to_dict()), self.model.dofs, state)
         self.stepper.t, self.stepper.n = meta["t"], meta["step"]
-        self.control.h, self.control.good = meta["h"], meta["good"]
+        self.control.restore(meta.get("control", {"h": meta["h"]}))
         self.stats = RunStats.from_dict(meta["stats"])
         self.run_id = meta.get("run_id", self.run_id)
         return restore_outputs(source, self.out, self.comm, meta["step"], meta["t"],
@@ -272,7 +281,7 @@ class _Run:
                                          fields=scene.output.fields)
         bar = ProgressBar(scene.time.end, self.opts.progress and self.comm.rank == 0)
         recorder = Recorder(self.model, StepLog(out / "steps.csv", self.comm, columns, prior),
-                            names, writer, scene.output.every, scene.time.end, bar,
+                            names, writer, bar,
                             self._say if self.opts.log else None,
                             lambda s: self.timers.add("output", s))
         recorder.cutbacks = self.stats.cutbacks
@@ -300,7 +309,7 @@ class _Run:
             return
         with self.timers.phase("output"):
             meta = {"step": n, "t": self.stepper.t, "h": self.control.h,
-                    "good": self.control.good, "h_prev": self.stepper.state.h_prev,
+                    "control": self.control.to_dict(), "h_prev": self.stepper.state.h_prev,
                     "ranks": self.ranks, "dofs": self.model.dofs,
                     "scene": comparable(self.scene.to_dict()), "stats": self.stats.to_dict(),
                     "run_id": self.run_id}
@@ -319,8 +328,8 @@ class _Run:
         stepper = self.stepper
         try:
             if self.opts.restart is None:
-                recorder.record({"step": 0, "t": 0.0, "dt": 0.0, "newton_its": 0, "ksp_its": 0,
-                                 "wall_s": 0.0, "cutbacks": 0}, stepper.state.u, stepper.state.v)
+                recorder.record({**dict.fromkeys(STEP_COUNTERS, 0), "step": 0, "output": True},
+                                stepper.state.u, stepper.state.v)
             else:  # the probes at the restored state (a restart may take no step at all)
                 recorder.probe_values = self.model.probe_values(stepper.state.u)
             stepper.watch_energy(recorder.steps.rows[0])
@@ -372,6 +381,7 @@ class _Run:
             "degree": scene.discretization.degree,
             "mass": scene.discretization.mass,
             "cutbacks": stats.cutbacks,
+            "smallest_dt": _smallest_step(self.rows()),
             **_model_summary(model, scene, stats),
             "wall_s": self._wall(),
             "newton_its": iteration_stats(stats.newton),
@@ -395,9 +405,8 @@ class _Run:
             return
         lo, hi = bounding_box(self.model.diagnostics.X.getArray(readonly=True).reshape(-1, 3),
                               self.comm)
-        every, end = self.scene.output.every, self.scene.time.end
-        times = [float(r["t"]) for r in self.rows()
-                 if int(r["step"]) % every == 0 or r["t"] >= end * (1 - 1e-12)]
+        end = self.scene.time.end
+        times = [float(r["t"]) for r in self.rows() if self.control.is_output_time(r["t"], end)]
         surfaces = []
         for k, ob in enumerate(self.scene.obstacles):
             moving = any(ob.velocity) or getattr(ob, "moves", False)

@@ -12,8 +12,11 @@ Per step ``n -> n+1`` of size ``h`` (:class:`Stepper`, no I/O):
    ``t = n dt`` (not a sum of rounded steps), cutbacks included, and no sliver step is ever
    taken at the end;
 3. a failed attempt (solver reason, non-finite values) leaves the state unchanged.
-   :class:`StepControl` retries it with ``h/2``, at most ``max_cutbacks`` times in a row, and
-   doubles ``h`` after :data:`GROW_AFTER` good steps, never beyond ``dt``. An explicit step
+   :class:`StepControl` retries it with ``h/2``, at most ``max_cutbacks`` times in a row; after
+   a success ``h`` doubles per good step, never beyond ``dt`` and never back to a size that
+   failed within the last :data:`HOLD_STEPS` steps (twice as many each time it fails again),
+   and every step is shortened to land on the next output time (``every`` steps of ``dt``),
+   so the output times are the scene's whatever happened between them. An explicit step
    fails as ``blew-up``: non-finite values, or a total energy above
    ``E_0 + BLOWUP_FACTOR * E_ref`` with ``E_ref = K_0 + |Psi_0| + ||f||_1 * diameter``; it is
    not retried.
@@ -46,33 +49,65 @@ from solver.physics.integrators import (
     update_velocity,
 )
 
-__all__ = ["BLOWUP_FACTOR", "GROW_AFTER", "SMALLEST_STEP", "Model", "Outcome", "Recorder",
+__all__ = ["BLOWUP_FACTOR", "HOLD_STEPS", "SMALLEST_STEP", "Model", "Outcome", "Recorder",
            "RunStats", "Solved", "StepControl", "Stepper", "in_steps", "run_steps"]
 
 BLOWUP_FACTOR = 1e3
 """Energy growth (in units of ``E_ref``) at which an explicit run counts as blown up."""
 
-GROW_AFTER = 2
-"""Successful steps after which a cut-back step size doubles again."""
+HOLD_STEPS = 4
+"""Good steps after a failure at ``h`` before ``h`` is tried again (doubled per repeat)."""
+
+LONGEST_HOLD = 16
+"""The most good steps a size that keeps failing is held off for."""
 
 
 class StepControl:
-    """Cutback and regrowth of the step size (pure Python).
+    """The step-size policy: cutbacks, regrowth without a sawtooth, landing on output times.
+
+    Sizes are in steps of ``dt`` (exact fractions, see :func:`in_steps`). A failure at ``h``
+    is retried at ``h/2``; after the step that worked, ``h`` is twice the step taken before it
+    (at most ``dt``) but stays
+    below the size that failed for ``hold`` good steps (:data:`HOLD_STEPS`, doubled up to
+    :data:`LONGEST_HOLD` each time that size fails again, reset once it succeeds).
 
     Args:
         dt: the largest step (the scene's ``dt``).
         max_cutbacks: halvings allowed in a row for one step.
-        h: the current step size (default ``dt``); ``good``: good steps since the last change.
+        every: output every ``every`` steps of ``dt``: no step crosses an output time.
     """
 
-    def __init__(self, dt: float, max_cutbacks: int, h: float | None = None, good: int = 0):
-        self.dt, self.max_cutbacks = dt, max_cutbacks
-        self.h = dt if h is None else h
-        self.good = good
+    def __init__(self, dt: float, max_cutbacks: int, every: int = 1):
+        self.dt, self.max_cutbacks, self.every = dt, max_cutbacks, every
+        self.h = dt
+        self.failed = float("inf")  # the size that failed last (inf: none since it worked)
+        self.hold, self.penalty = 0, HOLD_STEPS
 
-    def first_try(self, remaining: float) -> float:
-        """The first size to try for the next step (never past the end)."""
-        return min(self.h, remaining)
+    def to_dict(self) -> dict[str, float]:
+        """The policy's state (checkpoints)."""
+        return {"h": self.h, "failed": self.failed, "hold": self.hold, "penalty": self.penalty}
+
+    def restore(self, data: dict[str, float]) -> None:
+        """The inverse of :meth:`to_dict` (a checkpoint without the keys: the defaults)."""
+        self.h = float(data.get("h", self.dt))
+        self.failed = float(data.get("failed", float("inf")))
+        self.hold, self.penalty = int(data.get("hold", 0)), int(data.get("penalty", HOLD_STEPS))
+
+    def first_try(self, done: Fraction, end: Fraction) -> Fraction:
+        """The size of the next step from ``done`` (steps of ``dt``).
+
+        ``h``, never past the next output time or ``end``.
+        """
+        next_output = (done // self.every + 1) * self.every
+        return min(in_steps(self.h, self.dt), end - done, next_output - done)
+
+    def is_output(self, done: Fraction, end: Fraction) -> bool:
+        """Whether the state after ``done`` steps of ``dt`` is written (every ``every``, end)."""
+        return done % self.every == 0 or done >= end
+
+    def is_output_time(self, t: float, t_end: float) -> bool:
+        """:meth:`is_output` of the time ``t`` of a run ending at ``t_end``."""
+        return self.is_output(in_steps(t, self.dt), in_steps(t_end, self.dt))
 
     def may_retry(self, tries: int) -> bool:
         """True while a failed step may be halved once more."""
@@ -82,14 +117,23 @@ class StepControl:
         """The status of a run whose step failed ``max_cutbacks`` times in a row."""
         return failure if self.max_cutbacks == 0 else "cutback-limit"
 
+    def rejected(self, h: float) -> None:
+        """A step of size ``h`` failed (and is retried smaller)."""
+        if h >= self.failed:
+            self.penalty = min(2 * self.penalty, LONGEST_HOLD)
+        self.failed = h
+
     def accepted(self, h: float, tries: int) -> None:
-        """Record a successful step of size ``h`` after ``tries`` cutbacks."""
+        """A step of size ``h`` succeeded after ``tries`` cutbacks: the next size."""
         if tries:
-            self.h, self.good = h, 0
+            self.h, self.hold = h, self.penalty
             return
-        self.good += 1
-        if self.h < self.dt and self.good >= GROW_AFTER:
-            self.h, self.good = min(2.0 * self.h, self.dt), 0
+        if h >= self.failed:
+            self.failed, self.penalty = float("inf"), HOLD_STEPS
+        self.hold = max(self.hold - 1, 0)
+        grown = min(2.0 * h, self.dt)  # twice the step taken (shortened to land, or not)
+        if self.hold == 0 or grown < self.failed:
+            self.h = grown
 
 
 @dataclass
@@ -315,7 +359,10 @@ class Recorder(Protocol):
 
     def record(self, row: dict[str, float], u: PETSc.Vec, v: PETSc.Vec,
                energies: dict[str, float] | None = None) -> None:
-        """Record the state ``(u, v)`` with the step's counters in ``row``."""
+        """Record the state ``(u, v)`` with the step's counters in ``row``.
+
+        ``row["output"]``: an output time, whose fields are written.
+        """
         ...
 
 
@@ -354,7 +401,7 @@ def _step_with_cutbacks(stepper: Stepper, control: StepControl, stats: RunStats,
     reaches ``t = n dt`` whatever cutbacks came before, and a run never takes a sliver step.
     """
     dt = control.dt
-    units = min(in_steps(control.h, dt), end - done)
+    units = control.first_try(done, end)
     tries = 0
     while True:
         h = float(units) * dt
@@ -368,6 +415,7 @@ def _step_with_cutbacks(stepper: Stepper, control: StepControl, stats: RunStats,
             return _Try(units, outcome, tries, control.exhausted(outcome.failure))
         tries += 1
         stats.cutbacks += 1
+        control.rejected(h)
         log(f"step {stepper.n + 1:5d}  {outcome.failure}: retrying with dt = {h / 2:.4g}")
         units /= 2
 
@@ -399,7 +447,8 @@ def run_steps(stepper: Stepper, control: StepControl, stats: RunStats, recorder:
         wall = time.perf_counter() - t_step
         stats.wall.append(wall)
         row = {"step": stepper.n, "t": stepper.t, "dt": h, "newton_its": outcome.newton_its,
-               "ksp_its": outcome.ksp_its, "wall_s": wall, "cutbacks": tries}
+               "ksp_its": outcome.ksp_its, "wall_s": wall, "cutbacks": tries,
+               "output": control.is_output(done, end)}
         recorder.record(row, stepper.state.u, stepper.state.v, outcome.energies)
         after_step()
         status = stop()

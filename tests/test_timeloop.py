@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
+from fractions import Fraction
 
 from mpi4py import MPI
 from petsc4py import PETSc
@@ -12,19 +14,23 @@ import pytest
 
 from solver.parallel import on_rank0
 from solver.physics.integrators import ImplicitEuler
-from solver.timeloop import GROW_AFTER, RunStats, StepControl, Stepper, run_steps
+from solver.timeloop import HOLD_STEPS, RunStats, StepControl, Stepper, run_steps
 
 
 def test_step_control_halves_then_regrows_to_dt():
     control = StepControl(dt=1.0, max_cutbacks=3)
-    assert control.first_try(10.0) == 1.0 and control.first_try(0.25) == 0.25
+    assert control.first_try(Fraction(0), Fraction(10)) == 1
+    assert control.first_try(Fraction(0), Fraction(1, 4)) == Fraction(1, 4)
     assert control.may_retry(2) and not control.may_retry(3)
+    control.rejected(0.5)
     control.accepted(0.25, tries=2)
     assert control.h == 0.25, "the step that worked is kept"
-    for _ in range(GROW_AFTER):
+    for _ in range(HOLD_STEPS - 1):
         control.accepted(0.25, tries=0)
-    assert control.h == 0.5, f"doubles after {GROW_AFTER} good steps"
-    for _ in range(3 * GROW_AFTER):
+    assert control.h == 0.25, f"0.5 failed: not tried again within {HOLD_STEPS} steps"
+    control.accepted(0.25, tries=0)
+    assert control.h == 0.5, "then it doubles"
+    for _ in range(3):
         control.accepted(control.h, tries=0)
     assert control.h == 1.0, "never beyond dt"
     assert StepControl(1.0, 0).exhausted("diverged:X") == "diverged:X"
@@ -92,7 +98,7 @@ def test_the_loop_cuts_back_failed_steps_regrows_and_ends_on_time():
     stepper.state.v.array[:] = [1.0, 0.0, 0.0]
     control, stats, rows = StepControl(dt=1.0, max_cutbacks=4), RunStats(), Rows()
     assert run_steps(stepper, control, stats, rows) == "ok"
-    assert [r["dt"] for r in rows.rows] == [0.5, 0.5, 0.5, 0.5], "1 -> 0.5; back to 1 at t=1.5"
+    assert [r["dt"] for r in rows.rows] == [0.5, 0.5, 0.5, 0.5], "1 -> 0.5, held at 0.5"
     assert [r["cutbacks"] for r in rows.rows] == [1, 0, 0, 0]
     assert stats.cutbacks == 1 and stepper.t == pytest.approx(2.0) and stepper.n == 4
     assert rows.rows[-1]["x"] == pytest.approx(2.0), "x = v t: the failed attempts left no trace"
@@ -153,3 +159,67 @@ def test_halvings_accumulated_over_a_run_end_it_cleanly():
     status = run_steps(stepper, StepControl(dt=1.0, max_cutbacks=8), stats, Rows())
     assert status == "cutback-limit"
     assert stats.cutbacks >= 40 and 1.0 < stepper.t < 2.0
+
+
+class HardStretch(FreeParticle):
+    """Steps longer than ``limit`` fail while they start in ``[t0, t1)``.
+
+    Every attempt is logged as ``(start, h, converged)``.
+    """
+
+    def __init__(self, limit, t0, t1):
+        super().__init__(limit)
+        self.t0, self.t1, self.tries = t0, t1, []
+
+    def begin_step(self, t, h, load_factor, state, weight=0.0, predictor=None, velocity=None):
+        super().begin_step(t, h, load_factor, state, weight, predictor, velocity)
+        self.start = t - h
+
+    def solve(self, x):
+        self.y.copy(x)
+        ok = not (self.t0 <= self.start + 1e-12 < self.t1) or self.h <= self.limit
+        self.tries.append((self.start, self.h, ok))
+        return _Result(ok)
+
+
+def _refailures(tries, steps):
+    """The sizes that failed again fewer than ``steps`` accepted steps after failing."""
+    failed_at, accepted, found = {}, 0, []
+    for _, h, ok in tries:
+        if ok:
+            accepted += 1
+            continue
+        if h in failed_at and accepted - failed_at[h] < steps:
+            found.append(h)
+        failed_at[h] = accepted
+    return found
+
+
+def test_after_cutbacks_the_step_grows_back_twofold_at_most_without_failing_again_at_once():
+    """A hard stretch: steps over 0.3 fail for 2 <= t < 7.
+
+    No sawtooth of failures at one size, never more than twice the step before, back to
+    ``dt`` after it, and every output time hit.
+    """
+    model = HardStretch(limit=0.3, t0=2.0, t1=7.0)
+    stepper, rows = Stepper(model, ImplicitEuler(), t_end=14.0), Rows()
+    control = StepControl(dt=1.0, max_cutbacks=4, every=1)
+    assert run_steps(stepper, control, RunStats(), rows) == "ok"
+    dts = [r["dt"] for r in rows.rows]
+    assert all(b <= 2 * a for a, b in itertools.pairwise(dts)), dts
+    assert _refailures(model.tries, HOLD_STEPS) == [], model.tries
+    assert dts[-3:] == [1.0, 1.0, 1.0], "dt again after the stretch"
+    assert {float(k) for k in range(1, 15)} <= {r["t"] for r in rows.rows}, "every t = n dt hit"
+    assert all(r["output"] == (r["t"] == int(r["t"])) for r in rows.rows)
+    failures = sum(not ok for _, _, ok in model.tries)
+    assert failures <= 5, f"{failures} failed attempts for a 5 s stretch"
+
+
+def test_steps_land_on_output_times_every_few_steps():
+    """``every = 3``: the state is written at t = 3, 6, 9 and the end (10), not at step counts."""
+    model = HardStretch(limit=0.3, t0=1.0, t1=2.0)
+    stepper, rows = Stepper(model, ImplicitEuler(), t_end=10.0), Rows()
+    assert run_steps(stepper, StepControl(dt=1.0, max_cutbacks=4, every=3), RunStats(),
+                     rows) == "ok"
+    assert len(rows.rows) > 10, "cutbacks took more steps than the scene's"
+    assert [r["t"] for r in rows.rows if r["output"]] == [3.0, 6.0, 9.0, 10.0]

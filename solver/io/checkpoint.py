@@ -117,7 +117,7 @@ class Checkpoints:
         return meta
 
 
-META_KEYS = ("step", "t", "h", "good", "h_prev", "dofs", "scene", "stats", "scale",
+META_KEYS = ("step", "t", "h", "h_prev", "dofs", "scene", "stats", "scale",
              "steps_sha256", "state_sha256")
 """What ``meta.json`` must hold (the digests tie it to ``steps.csv`` and its state file)."""
 

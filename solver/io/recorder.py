@@ -2,8 +2,9 @@
 
 A row of ``steps.csv`` holds the step's counters, the energies, momentum and centre of mass of
 the state, the probe values and, with obstacles, the contact force and smallest gap; the
-fields go to the model's field writer every ``output.every`` steps and at the final time; the
-progress bar and the ``--log`` line follow.
+fields go to the model's field writer where the row says ``output`` (the time loop's output
+times: every ``output.every`` steps of ``dt`` and the final time); the progress bar and the
+``--log`` line follow.
 """
 
 from __future__ import annotations
@@ -58,19 +59,17 @@ class Recorder:
         steps: the ``steps.csv`` log.
         probe_names: the probes, in column order.
         writer: the field writer.
-        every: write the fields every ``every`` steps (and at ``t_end``).
-        t_end: the final time.
         bar: the progress display.
         log: prints one line (``--log``), or ``None``.
         timer: ``timer(seconds)`` of the output work.
     """
 
     def __init__(self, model: Observed, steps: StepLog, probe_names: Sequence[str],
-                 writer: FieldWriter, every: int, t_end: float, bar: ProgressBar,
+                 writer: FieldWriter, bar: ProgressBar,
                  log: Callable[[str], None] | None = None,
                  timer: Callable[[float], None] = lambda s: None):
         self.model, self.steps, self.names = model, steps, list(probe_names)
-        self.writer, self.every, self.t_end, self.bar = writer, every, t_end, bar
+        self.writer, self.bar = writer, bar
         self.log, self.timer = log, timer
         self.probe_values = np.zeros((len(self.names), 3))
         self.cutbacks = 0
@@ -90,7 +89,7 @@ class Recorder:
         full["cutbacks"] = row["cutbacks"]
         self.steps.append(full)
         step, t = int(row["step"]), float(row["t"])
-        if step % self.every == 0 or t >= self.t_end * (1 - 1e-12):
+        if row["output"]:
             self.writer.write(u, v, t)
         self.timer(time.perf_counter() - t0)
         self.cutbacks += int(row["cutbacks"])
