@@ -126,18 +126,22 @@ class FemModel:
     def safe_start(self, u: PETSc.Vec, x: PETSc.Vec) -> bool:
         """``x = u + a (x - u)`` with the terms' :meth:`solver.physics.terms.Terms.start_fraction`.
 
-        Returns ``False`` where even that path is not free (a moving obstacle crosses the
-        body within the step whatever the body does).
+        The whole path to the first guess free (``a = 1``, the body carried along by a
+        moving obstacle, say): ``x`` is kept. Otherwise it is pulled back, and the step is
+        safe only if the obstacles' own paths miss the body at rest; ``False`` where they do
+        not (a moving obstacle crosses it within the step whatever it does).
         """
         if not self.problem.limits_steps:
             return True
         dx = x.copy()
         dx.axpy(-1.0, u)
         a = self.problem.parts.start_fraction(u, dx)
-        if a < 1.0:
-            x.axpby(1.0 - a, a, u)
-            x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
-            self.apply_dirichlet(x)
+        if a >= 1.0:
+            dx.destroy()
+            return True
+        x.axpby(1.0 - a, a, u)
+        x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+        self.apply_dirichlet(x)
         dx.set(0.0)  # the body at rest: do the obstacles' own paths cross it?
         free = self.problem.parts.start_fraction(u, dx) >= 1.0
         dx.destroy()

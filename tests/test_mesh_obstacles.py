@@ -8,6 +8,7 @@ surface (its volume). Bad surfaces are one line.
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import meshio
@@ -17,6 +18,7 @@ from conftest import ROOT, run_cli, write_scene
 
 from solver.scene import parse_scene
 from solver.simulation import run
+from solver.timeloop import HOLD_STEPS
 
 RHO, G = 1000.0, 9.81
 MATERIAL = {"model": "neo-hookean", "youngs_modulus": 1e5, "poisson_ratio": 0.3,
@@ -205,6 +207,66 @@ def test_a_rising_meshed_plane_pushes_a_block_at_rest_without_passing_it(shared_
     # the plane rose 10 cm; the block was pushed above it (its bottom 0.1 m below its centre)
     assert rows[-1]["com_z"] > 0.1 + 0.1 - 0.01 - 0.005
     assert rows[-1]["contact_force_z"] >= 0
+
+
+def _refailed(rows, steps):
+    """The step sizes that failed again fewer than ``steps`` steps after failing.
+
+    A row of ``dt`` with ``c`` cutbacks failed at ``2 dt, ..., 2^c dt``.
+    """
+    failed_at, found = {}, []
+    for k, r in enumerate(rows[1:]):
+        for size in (r["dt"] * 2**j for j in range(1, int(r["cutbacks"]) + 1)):
+            if size in failed_at and k - failed_at[size] < steps:
+                found.append((r["t"], size))
+            failed_at[size] = k
+    return found
+
+
+def test_a_paddle_striking_a_block_cuts_back_grows_back_and_keeps_the_output_times(shared_tmp,
+                                                                                  comm):
+    """A paddle turning at 8.7 rad/s strikes a block at rest: many cutbacks.
+
+    Each step is at most twice the one before, no size fails again within the next few
+    steps (no sawtooth), and the XDMF frames are at the scene's output times, every 2 dt,
+    whatever the steps between them.
+    """
+    on_rank0(comm, lambda: paddle_file(shared_tmp))
+    scene = block({"shape": "mesh", "file": str(shared_tmp / "paddle.stl"),
+                   "rotation": {"axis": [0.0, 0.0, 1.0], "center": [0.1, -0.35, 0.0],
+                                "rate": 8.7}},
+                  gravity=(0.0, 0.0, 0.0), steps=20)
+    scene["output"] = {"every": 2}
+    result = run(parse_scene(scene, ROOT), shared_tmp / "out")
+    rows, summary = result.rows, result.summary
+    assert result.status == "ok" and summary["cutbacks"] > 10
+    assert max(abs(r["contact_force_x"]) for r in rows) > 100, "the paddle struck the block"
+    dts = [r["dt"] for r in rows[1:]]
+    assert all(b <= 2 * a for a, b in itertools.pairwise(dts))
+    assert _refailed(rows, HOLD_STEPS) == []
+    assert summary["steps"] == len(dts) and summary["smallest_dt"] == min(dts) < 0.02 / 16
+    with meshio.xdmf.TimeSeriesReader(str(shared_tmp / "out" / "displacement.xdmf")) as reader:
+        reader.read_points_cells()
+        times = [reader.read_data(k)[0] for k in range(reader.num_steps)]
+    assert times == pytest.approx([0.04 * k for k in range(11)], abs=1e-12)
+    assert all(r["min_distance"] > 0 for r in rows)
+
+
+def test_a_block_carried_by_a_rising_plane_is_not_cut_back(shared_tmp, comm):
+    """The block moves up with the plane (0.5 m/s, 1 cm per step, 1 cm below it).
+
+    At rest it would be crossed within every step, but its own path (the predictor) is free,
+    so no step is cut back (each was, when the body at rest decided), and it keeps the
+    plane's speed.
+    """
+    on_rank0(comm, lambda: plane_file(shared_tmp))
+    scene = block({"shape": "mesh", "file": str(shared_tmp / "plane.stl"),
+                   "velocity": [0.0, 0.0, 0.5]}, gravity=(0.0, 0.0, 0.0), steps=8,
+                  initial={"velocity": [0.0, 0.0, 0.5]})
+    result = run(parse_scene(scene, ROOT), shared_tmp / "out")
+    assert result.status == "ok" and result.summary["cutbacks"] == 0
+    assert result.rows[-1]["com_z"] == pytest.approx(0.1 + 0.5 * 8 * 0.02, rel=1e-3)
+    assert all(r["min_distance"] > 0 for r in result.rows)
 
 
 def test_a_meshed_obstacle_turns_about_its_axis():
