@@ -174,9 +174,11 @@ def test_every_path_meshes_a_geo_in_a_confined_child(path, tmp_path):
 
 
 def _confined(child: int, end: float) -> bool:
-    """Whether ``child`` sets no-new-privileges before ``end`` (after importing gmsh and
-    before starting it, which takes a while on a loaded machine). The scene's ``.geo`` is endless,
-    so the child lives until it is killed."""
+    """Whether ``child`` sets no-new-privileges before ``end``.
+
+    It does so after importing gmsh and before starting it, which takes a while on a loaded
+    machine. The scene's ``.geo`` is endless, so the child lives until it is killed.
+    """
     while _status(child, "NoNewPrivs") != "1" and time.monotonic() < end:
         time.sleep(0.1)
     return _status(child, "NoNewPrivs") == "1"
