@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import json
 
+from petsc4py import PETSc
+
 import numpy as np
 import pytest
 from conftest import ROOT, run_cli, write_scene
@@ -147,3 +149,50 @@ def test_a_block_slides_on_a_body_at_g_sin_minus_mu_cos_or_sticks(shared_tmp, mu
         assert a == pytest.approx(G * (np.sin(np.pi / 6) - mu * np.cos(np.pi / 6)), rel=1e-2)
     else:
         assert u[-1] - u[2] < 5e-4, "static friction holds it (creep at eps_v h per step)"
+
+
+def test_the_surface_barrier_gradient_is_its_derivative_and_its_hessian_definite(comm):
+    """The balls pushed to 0.4 mm apart (d_hat = 1 mm, 7 pairs), random directions ``d``.
+
+    The gradient against central differences of ``B_s`` along ``d``; the Hessian (each pair's
+    projected to be positive semi-definite, as IPC does) gives ``d.H d >= 0`` and differs from
+    the exact one there (the curved surfaces' distances have negative curvature it drops):
+    the difference of the gradient is not ``H d``.
+    """
+    from solver import fem
+    from solver.contact.surface import SurfaceContact
+
+    problem = fem.build(parse_scene(balls(), ROOT), comm, True, {}).problem
+    term = next(t for t in problem.parts.items if isinstance(t, SurfaceContact))
+    x = problem.new_vector()
+    X = problem.V.tabulate_dof_coordinates()[: x.getLocalSize() // 3]
+    x.array[0::3] = np.where(X[:, 0] < 0, 0.0204, 0.0)  # the left ball 20.4 mm to the right
+    assert term.columns(x)["self_contacts"] > 4, "pairs closer than d_hat"
+    d = x.duplicate()
+    d.setRandom(PETSc.Random().create(comm))
+    d.scale(1e-4 / d.norm(PETSc.NormType.NORM_INFINITY))
+
+    def along(a):
+        y = x.copy()
+        y.axpy(a, d)
+        g = y.duplicate()
+        g.set(0.0)
+        term.add_gradient(y, g)
+        return term.terms(y)["self_contact"], g
+
+    eps = 1e-4
+    (b_plus, g_plus), (b_minus, g_minus), (_, g) = along(eps), along(-eps), along(0.0)
+    assert (b_plus - b_minus) / (2 * eps) == pytest.approx(g.dot(d), rel=1e-6)
+    problem.J.assemble()
+    H = problem.J.duplicate()
+    H.zeroEntries()
+    term.add_hessian(x, H)
+    Hd = H.createVecLeft()
+    H.mult(d, Hd)
+    fd = g_plus - g_minus
+    fd.scale(1 / (2 * eps))
+    assert (Hd - fd).norm() / fd.norm() > 1e-2, "no negative curvature here: a weak test"
+    for _ in range(5):
+        d.setRandom()
+        H.mult(d, Hd)
+        assert d.dot(Hd) >= -1e-12 * Hd.norm() * d.norm()
