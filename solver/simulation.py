@@ -49,7 +49,8 @@ from solver.physics.diagnostics import bounding_box
 from solver.physics.integrators import ImplicitScheme, State, make_integrator
 from solver.profiling import ASSEMBLY_PHASES, Timers
 from solver.scene import Scene
-from solver.timeloop import RunStats, StepControl, Stepper, run_steps
+from solver.stepsize import ErrorControl, StepControl
+from solver.timeloop import RunStats, Stepper, run_steps
 from solver.trust.policy import CHECKED, Trust
 
 __all__ = ["RestartError", "RunOptions", "RunResult", "run"]
@@ -230,6 +231,18 @@ def _build_model(scene: Scene, comm: MPI.Comm, implicit: bool, opts: RunOptions,
                          mesh_data)
 
 
+def _step_control(scene: Scene, scheme: Any, model: Any, comm: MPI.Comm) -> StepControl:
+    """The step-size policy of ``scene`` (error control with ``[time] tolerance``).
+
+    The body's size for the error control is its bounding box's diagonal.
+    """
+    error = None
+    if scene.time.tolerance is not None:
+        lo, hi = bounding_box(model.diagnostics.X.getArray(readonly=True).reshape(-1, 3), comm)
+        error = ErrorControl(scene.time.tolerance, scheme.order, float(np.linalg.norm(hi - lo)))
+    return StepControl(scene.time.dt, scene.time.max_cutbacks, scene.output.every, error)
+
+
 class _Run:
     """One run of a scene on ``comm`` (``ranks``: the job's size, for the summary)."""
 
@@ -241,7 +254,7 @@ class _Run:
         implicit = isinstance(scheme, ImplicitScheme)
         self.model = _build_model(scene, comm, implicit, opts, self.timers)
         self.stepper = Stepper(self.model, scheme, scene.time.end, timer=self.timers.add)
-        self.control = StepControl(scene.time.dt, scene.time.max_cutbacks, scene.output.every)
+        self.control = _step_control(scene, scheme, self.model, comm)
         self.stats = RunStats()
         self.checkpoints = Checkpoints(out, comm, self.model.diagnostics.X)
         self.status, self.summary_written = "running", 0.0  # (wall time of the last summary)
@@ -380,7 +393,7 @@ class _Run:
             "integrator": scene.time.integrator,
             "degree": scene.discretization.degree,
             "mass": scene.discretization.mass,
-            "cutbacks": stats.cutbacks,
+            "cutbacks": stats.cutbacks, "rejected_steps": stats.rejected,
             "smallest_dt": _smallest_step(self.rows()),
             **_model_summary(model, scene, stats),
             "wall_s": self._wall(),

@@ -11,12 +11,11 @@ Per step ``n -> n+1`` of size ``h`` (:class:`Stepper`, no I/O):
 2. time is counted in steps of ``dt`` as an exact fraction: the state after ``n`` steps is at
    ``t = n dt`` (not a sum of rounded steps), cutbacks included, and no sliver step is ever
    taken at the end;
-3. a failed attempt (solver reason, non-finite values) leaves the state unchanged.
-   :class:`StepControl` retries it with ``h/2``, at most ``max_cutbacks`` times in a row; after
-   a success ``h`` doubles per good step, never beyond ``dt`` and never back to a size that
-   failed within the last :data:`HOLD_STEPS` steps (twice as many each time it fails again),
-   and every step is shortened to land on the next output time (``every`` steps of ``dt``),
-   so the output times are the scene's whatever happened between them. An explicit step
+3. a failed attempt (solver reason, non-finite values) leaves the state unchanged; the
+   step-size policy (:class:`solver.stepsize.StepControl`) retries it with ``h/2``, at most
+   ``max_cutbacks`` times in a row, grows it back without a sawtooth and lands on the output
+   times; with ``[time] tolerance`` a successful step whose error estimate is too large is
+   taken again shorter (:class:`solver.stepsize.ErrorControl`). An explicit step
    fails as ``blew-up``: non-finite values, or a total energy above
    ``E_0 + BLOWUP_FACTOR * E_ref`` with ``E_ref = K_0 + |Psi_0| + ||f||_1 * diameter``; it is
    not retried.
@@ -48,93 +47,13 @@ from solver.physics.integrators import (
     State,
     update_velocity,
 )
+from solver.stepsize import SMALLEST_STEP, StepControl, in_steps
 
-__all__ = ["BLOWUP_FACTOR", "HOLD_STEPS", "SMALLEST_STEP", "Model", "Outcome", "Recorder",
-           "RunStats", "Solved", "StepControl", "Stepper", "in_steps", "run_steps"]
+__all__ = ["BLOWUP_FACTOR", "Model", "Outcome", "Recorder", "RunStats", "Solved", "Stepper",
+           "run_steps"]
 
 BLOWUP_FACTOR = 1e3
 """Energy growth (in units of ``E_ref``) at which an explicit run counts as blown up."""
-
-HOLD_STEPS = 4
-"""Good steps after a failure at ``h`` before ``h`` is tried again (doubled per repeat)."""
-
-LONGEST_HOLD = 16
-"""The most good steps a size that keeps failing is held off for."""
-
-
-class StepControl:
-    """The step-size policy: cutbacks, regrowth without a sawtooth, landing on output times.
-
-    Sizes are in steps of ``dt`` (exact fractions, see :func:`in_steps`). A failure at ``h``
-    is retried at ``h/2``; after the step that worked, ``h`` is twice the step taken before it
-    (at most ``dt``) but stays
-    below the size that failed for ``hold`` good steps (:data:`HOLD_STEPS`, doubled up to
-    :data:`LONGEST_HOLD` each time that size fails again, reset once it succeeds).
-
-    Args:
-        dt: the largest step (the scene's ``dt``).
-        max_cutbacks: halvings allowed in a row for one step.
-        every: output every ``every`` steps of ``dt``: no step crosses an output time.
-    """
-
-    def __init__(self, dt: float, max_cutbacks: int, every: int = 1):
-        self.dt, self.max_cutbacks, self.every = dt, max_cutbacks, every
-        self.h = dt
-        self.failed = float("inf")  # the size that failed last (inf: none since it worked)
-        self.hold, self.penalty = 0, HOLD_STEPS
-
-    def to_dict(self) -> dict[str, float]:
-        """The policy's state (checkpoints)."""
-        return {"h": self.h, "failed": self.failed, "hold": self.hold, "penalty": self.penalty}
-
-    def restore(self, data: dict[str, float]) -> None:
-        """The inverse of :meth:`to_dict` (a checkpoint without the keys: the defaults)."""
-        self.h = float(data.get("h", self.dt))
-        self.failed = float(data.get("failed", float("inf")))
-        self.hold, self.penalty = int(data.get("hold", 0)), int(data.get("penalty", HOLD_STEPS))
-
-    def first_try(self, done: Fraction, end: Fraction) -> Fraction:
-        """The size of the next step from ``done`` (steps of ``dt``).
-
-        ``h``, never past the next output time or ``end``.
-        """
-        next_output = (done // self.every + 1) * self.every
-        return min(in_steps(self.h, self.dt), end - done, next_output - done)
-
-    def is_output(self, done: Fraction, end: Fraction) -> bool:
-        """Whether the state after ``done`` steps of ``dt`` is written (every ``every``, end)."""
-        return done % self.every == 0 or done >= end
-
-    def is_output_time(self, t: float, t_end: float) -> bool:
-        """:meth:`is_output` of the time ``t`` of a run ending at ``t_end``."""
-        return self.is_output(in_steps(t, self.dt), in_steps(t_end, self.dt))
-
-    def may_retry(self, tries: int) -> bool:
-        """True while a failed step may be halved once more."""
-        return tries < self.max_cutbacks
-
-    def exhausted(self, failure: str) -> str:
-        """The status of a run whose step failed ``max_cutbacks`` times in a row."""
-        return failure if self.max_cutbacks == 0 else "cutback-limit"
-
-    def rejected(self, h: float) -> None:
-        """A step of size ``h`` failed (and is retried smaller)."""
-        if h >= self.failed:
-            self.penalty = min(2 * self.penalty, LONGEST_HOLD)
-        self.failed = h
-
-    def accepted(self, h: float, tries: int) -> None:
-        """A step of size ``h`` succeeded after ``tries`` cutbacks: the next size."""
-        if tries:
-            self.h, self.hold = h, self.penalty
-            return
-        if h >= self.failed:
-            self.failed, self.penalty = float("inf"), HOLD_STEPS
-        self.hold = max(self.hold - 1, 0)
-        grown = min(2.0 * h, self.dt)  # twice the step taken (shortened to land, or not)
-        if self.hold == 0 or grown < self.failed:
-            self.h = grown
-
 
 @dataclass
 class RunStats:
@@ -146,19 +65,22 @@ class RunStats:
     cutbacks: int = 0
     failed_its: int = 0
     reasons: dict[str, int] = field(default_factory=lambda: defaultdict(int))
+    rejected: int = 0
+    """Steps taken again shorter because their error estimate exceeded the tolerance."""
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-able copy (checkpoints)."""
         return {"newton": list(self.newton), "krylov": list(self.krylov),
                 "wall": list(self.wall), "cutbacks": self.cutbacks,
-                "failed_its": self.failed_its, "reasons": dict(self.reasons)}
+                "failed_its": self.failed_its, "reasons": dict(self.reasons),
+                "rejected": self.rejected}
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> RunStats:
         """The inverse of :meth:`to_dict`."""
         return cls(list(data["newton"]), list(data["krylov"]), list(data["wall"]),
                    int(data["cutbacks"]), int(data["failed_its"]),
-                   defaultdict(int, data["reasons"]))
+                   defaultdict(int, data["reasons"]), int(data.get("rejected", 0)))
 
 
 class Solved(Protocol):
@@ -256,6 +178,10 @@ class Outcome:
     ksp_its: int = 0
     energies: dict[str, float] | None = None
     """Of the trial state, when the attempt computed them (explicit steps)."""
+    error: float | None = None
+    """The scheme's local error estimate ``|err|_inf`` (m; ``None``: it has none)."""
+    size: float = 0.0
+    """``|u_{n+1}|_inf`` (m)."""
 
 
 class Stepper:
@@ -326,7 +252,16 @@ class Stepper:
         if not model.all_finite([x]):
             return Outcome("diverged:NON_FINITE", its, kits)
         update_velocity(scheme, state, h, x, self.v_new)
-        return Outcome(None, its, kits)
+        return Outcome(None, its, kits, error=self._local_error(h),
+                       size=float(x.norm(PETSc.NormType.NORM_INFINITY)))
+
+    def _local_error(self, h: float) -> float | None:
+        """``|err|_inf`` of the scheme's estimate, the prescribed dofs left out."""
+        assert isinstance(self.scheme, ImplicitScheme)
+        if not self.scheme.local_error(self.state, h, self.x, self.v_new, self._work):
+            return None
+        self._work.array[self.model.constrained_dofs] = 0.0
+        return float(self._work.norm(PETSc.NormType.NORM_INFINITY))
 
     def _explicit(self, h: float, t_new: float, s: float) -> Outcome:
         scheme, state, model, x, v_new = self.scheme, self.state, self.model, self.x, self.v_new
@@ -369,20 +304,6 @@ class Recorder(Protocol):
 Log = Callable[[str], None]
 
 
-SMALLEST_STEP = Fraction(1, 2**40)
-"""The smallest step, in steps of ``dt``: time is counted in multiples of it (:func:`in_steps`);
-a step that would have to be halved below it ends the run with ``cutback-limit``."""
-
-
-def in_steps(t: float, dt: float) -> Fraction:
-    """The time ``t`` in steps of ``dt``, as a multiple of ``2^-40``.
-
-    Steps are never halved below :data:`SMALLEST_STEP`; rounding to the nearest multiple undoes
-    the rounding of ``t`` itself.
-    """
-    return Fraction(round(Fraction(t) / Fraction(dt) * 2**40), 2**40)
-
-
 @dataclass
 class _Try:
     """One step being tried: its size in steps of ``dt`` (exact) and what it gave."""
@@ -391,6 +312,13 @@ class _Try:
     outcome: Outcome
     tries: int = 0
     status: str | None = None
+
+
+def _too_large(control: StepControl, units: Fraction, outcome: Outcome) -> Fraction | None:
+    """The shorter size a successful attempt must be taken again with, if its error asks."""
+    if control.error is None:
+        return None
+    return control.error.retry(units, control.error_ratio(outcome.error, outcome.size))
 
 
 def _step_with_cutbacks(stepper: Stepper, control: StepControl, stats: RunStats, log: Log,
@@ -407,7 +335,14 @@ def _step_with_cutbacks(stepper: Stepper, control: StepControl, stats: RunStats,
         h = float(units) * dt
         outcome = stepper.attempt(h, float(done + units) * dt)
         if outcome.failure is None:
-            return _Try(units, outcome, tries)
+            shorter = _too_large(control, units, outcome)
+            if shorter is None:
+                return _Try(units, outcome, tries)
+            stats.rejected += 1
+            log(f"step {stepper.n + 1:5d}  error above tolerance: retrying with dt = "
+                f"{float(shorter) * dt:.4g}")
+            units = shorter
+            continue
         stats.failed_its += outcome.newton_its
         if not stepper.implicit or outcome.failure == "interrupted":
             return _Try(units, outcome, tries, outcome.failure)
@@ -441,7 +376,7 @@ def run_steps(stepper: Stepper, control: StepControl, stats: RunStats, recorder:
         outcome, tries, h = step.outcome, step.tries, float(step.units) * dt
         done += step.units
         stepper.accept(h, float(done) * dt)
-        control.accepted(h, tries)
+        control.accepted(h, tries, outcome.error, outcome.size)
         stats.newton.append(outcome.newton_its)
         stats.krylov.append(outcome.ksp_its)
         wall = time.perf_counter() - t_step

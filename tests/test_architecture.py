@@ -104,7 +104,8 @@ def test_the_physics_free_modules_stay_free_of_physics():
     graph = import_graph()
     assert graph["nonlinear.linesearch"] == set(), "the line-search policy imports no solver module"
     assert graph["physics.integrators"] == set(), "the integrators combine vectors only"
-    assert graph["timeloop"] == {"physics.integrators"}, graph["timeloop"]
+    assert graph["timeloop"] == {"physics.integrators", "stepsize"}, graph["timeloop"]
+    assert graph["stepsize"] == set(), "the step-size policy is plain arithmetic"
 
 
 def test_no_function_in_the_package_is_longer_than_a_screen():

@@ -285,3 +285,35 @@ def test_quasi_static_ramps_the_load_and_has_no_inertia():
         assert stepper.state.u.getValue(0) == pytest.approx(0.25 * n * 2.0 / 4.0, rel=1e-14)
         assert stepper.state.v.getValue(0) == 0.0
     assert QuasiStatic().load_factor(2.0, 1.0) == 1.0, "full load after t_end"
+
+
+def _projectile(out, **time):
+    """A free block falling from rest: ``u_z = -g t^2/2`` at every node, rigidly."""
+    scene = make_scene(
+        material=material("neo-hookean", 1e5, 0.3), dirichlet=None,
+        mesh={"generator": "box", "size": [0.2, 0.2, 0.2], "resolution": 0.1},
+        time={"integrator": "bdf2", "end": 0.5, **time},
+        output={"xdmf": False, "probes": {"corner": [0.2, 0.2, 0.2]}},
+    )
+    result = run(scene, out)
+    assert result.status == "ok"
+    exact = -9.81 * 0.5**2 / 2
+    return result.summary, abs(result.summary["probes"]["corner"][2] - exact) / abs(exact)
+
+
+def test_a_tolerance_meets_itself_in_fewer_steps_than_the_fixed_step_that_does(shared_tmp):
+    """BDF2 on the projectile, relative tolerance 1e-3 and ``dt`` = 0.02 s as the largest step.
+
+    Fixed steps keep the first (implicit-Euler) step's error: 2.4e-3 at 0.02 s, which misses
+    the tolerance. The error control takes a short first step and doubles it back to ``dt``,
+    meeting the tolerance with fewer steps than the first fixed step that meets it.
+    """
+    tol = 1e-3
+    adaptive, error = _projectile(shared_tmp / "a", dt=0.02, tolerance=tol)
+    assert error <= tol and adaptive["rejected_steps"] > 0
+    assert adaptive["smallest_dt"] < 0.02 / 8
+    for n in (25, 50, 100, 200):
+        fixed, fixed_error = _projectile(shared_tmp / f"f{n}", dt=0.5 / n)
+        if fixed_error <= tol:
+            break
+    assert fixed_error <= tol and adaptive["steps"] < fixed["steps"], (adaptive["steps"], n)

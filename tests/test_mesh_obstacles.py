@@ -18,7 +18,7 @@ from conftest import ROOT, run_cli, write_scene
 
 from solver.scene import parse_scene
 from solver.simulation import run
-from solver.timeloop import HOLD_STEPS
+from solver.stepsize import HOLD_STEPS
 
 RHO, G = 1000.0, 9.81
 MATERIAL = {"model": "neo-hookean", "youngs_modulus": 1e5, "poisson_ratio": 0.3,

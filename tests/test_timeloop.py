@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass
 from fractions import Fraction
 
@@ -13,8 +14,9 @@ import numpy as np
 import pytest
 
 from solver.parallel import on_rank0
-from solver.physics.integrators import ImplicitEuler
-from solver.timeloop import HOLD_STEPS, RunStats, StepControl, Stepper, run_steps
+from solver.physics.integrators import BDF2, ImplicitEuler
+from solver.stepsize import HOLD_STEPS, ErrorControl, StepControl
+from solver.timeloop import RunStats, Stepper, run_steps
 
 
 def test_step_control_halves_then_regrows_to_dt():
@@ -223,3 +225,58 @@ def test_steps_land_on_output_times_every_few_steps():
                      rows) == "ok"
     assert len(rows.rows) > 10, "cutbacks took more steps than the scene's"
     assert [r["t"] for r in rows.rows if r["output"]] == [3.0, 6.0, 9.0, 10.0]
+
+
+OMEGA = 2 * math.pi
+"""The oscillators' angular frequency (period 1 s)."""
+
+
+class Oscillator(FreeParticle):
+    """``x'' = -omega^2 x`` (unit mass): ``g = w/2 |x - y|^2 + omega^2/2 |x|^2``, solved exactly."""
+
+    def begin_step(self, t, h, load_factor, state, weight=0.0, predictor=None, velocity=None):
+        self.w, self.y = weight, predictor
+
+    def solve(self, x):
+        x.array[:] = self.w * self.y.array / (self.w + OMEGA**2)
+        return _Result(True)
+
+
+def _oscillate(scheme, control, t_end=2.0):
+    """Steps taken and the largest error against ``cos(omega t)`` from ``x = 1`` at rest."""
+    stepper, rows = Stepper(Oscillator(1.0), scheme, t_end=t_end), Rows()
+    stepper.state.u.array[:] = [1.0, 0.0, 0.0]
+    assert run_steps(stepper, control, RunStats(), rows) == "ok"
+    return len(rows.rows), max(abs(r["x"] - math.cos(OMEGA * r["t"])) for r in rows.rows)
+
+
+@pytest.mark.parametrize("scheme", [ImplicitEuler(), BDF2()], ids=lambda s: s.name)
+def test_steps_chosen_by_a_tolerance_follow_the_order_of_the_estimate(scheme):
+    """A local error ``C h^(p+1)`` held at ``tol``: steps grow as ``tol^(-1/(p+1))``.
+
+    The error control with implicit Euler's (p = 1) and BDF2's (p = 2) estimates, 1e-3 and
+    1e-5, on the oscillator; the global error falls with the tolerance too.
+    """
+    runs = {tol: _oscillate(scheme, StepControl(0.1, 8, 1, ErrorControl(tol, scheme.order, 1.0)))
+            for tol in (1e-3, 1e-5)}
+    (n1, e1), (n2, e2) = runs[1e-3], runs[1e-5]
+    observed = math.log(n2 / n1) / math.log(100)
+    assert observed == pytest.approx(1 / (scheme.order + 1), rel=0.25), (runs, observed)
+    assert e2 < e1 / 5, runs
+
+
+def test_variable_step_bdf2_is_second_order():
+    """Steps alternating h and h/2 (ratios 1/2 and 2): halving both quarters the error."""
+    errors = []
+    for h in (0.02, 0.01, 0.005):
+        stepper = Stepper(Oscillator(1.0), BDF2(), t_end=1.0)
+        stepper.state.u.array[:] = [1.0, 0.0, 0.0]
+        k = 0
+        while stepper.t < 1.0 - 1e-12:
+            size = min(h if k % 2 == 0 else h / 2, 1.0 - stepper.t)
+            assert stepper.attempt(size).failure is None
+            stepper.accept(size)
+            k += 1
+        errors.append(abs(stepper.state.u.array[0] - math.cos(OMEGA * stepper.t)))
+    orders = [math.log2(a / b) for a, b in itertools.pairwise(errors)]
+    assert all(o == pytest.approx(2.0, abs=0.15) for o in orders), (errors, orders)

@@ -34,7 +34,12 @@ def format_summary(summary: dict[str, Any]) -> str:
         f"mesh        {summary['cells']} cells, {summary['dofs']} dofs, "
         f"{summary['versions']['mpi_ranks']} rank(s)",
         f"steps       {summary['steps']} of dt <= {summary['dt']:g} s (t = {summary['t']:g} of "
-        f"{summary['t_end']:g} s, {summary['cutbacks']} cutbacks)",
+        f"{summary['t_end']:g} s, {summary['cutbacks']} cutbacks"
+        + (f", {summary['rejected_steps']} above the tolerance"
+           if summary.get("rejected_steps") else "")
+        + (f", smallest {summary['smallest_dt']:.3g} s"
+           if summary.get("smallest_dt") and summary["smallest_dt"] < summary["dt"] else "")
+        + ")",
         f"newton      {newton['total']} its, mean {newton['mean']:.2f}, max {newton['max']}"
         f"; per step: {per_step}",
         f"linear      {summary['ksp_its']['total']} its "

@@ -13,8 +13,8 @@ Integrators (``[time] integrator``):
 
 * ``implicit-euler``: ``y = u_n + h v_n``, ``w = 1/h^2``, ``v_{n+1} = (u_{n+1} - u_n)/h``;
 * ``bdf2``: ``y = (4 u_n - u_{n-1})/3 + 2h/9 (4 v_n - v_{n-1})``, ``w = 9/(4 h^2)``,
-  ``v_{n+1} = (3 u_{n+1} - 4 u_n + u_{n-1})/(2h)`` (second order; a step whose predecessor had
-  another size, or none, is an implicit-Euler step);
+  ``v_{n+1} = (3 u_{n+1} - 4 u_n + u_{n-1})/(2h)`` for equal steps (second order; the
+  variable-step formula after a change of step, an implicit-Euler step without history);
 * ``quasi-static``: no inertia, loads ramped by ``s = t / t_end``, ``v = 0``;
 * ``explicit-euler``: ``u_{n+1} = u_n + h v_n``, ``v_{n+1} = v_n + h a(u_n)``;
 * ``symplectic-euler``: ``v_{n+1} = v_n + h a(u_n)``, ``u_{n+1} = u_n + h v_{n+1}``.
@@ -31,6 +31,8 @@ if TYPE_CHECKING:
 
 __all__ = [
     "BDF2",
+    "BDF2_MAX_RATIO",
+    "ERROR_ESTIMATES",
     "EXPLICIT_INTEGRATORS",
     "INTEGRATORS",
     "ExplicitEuler",
@@ -43,6 +45,10 @@ __all__ = [
     "make_integrator",
     "update_velocity",
 ]
+
+
+BDF2_MAX_RATIO = 2.0
+"""The longest BDF2 step, over the one before, taken as a BDF2 step (stable below 2.414)."""
 
 
 @dataclass
@@ -73,6 +79,8 @@ class ImplicitScheme(Protocol):
     """
 
     name: str
+    order: int
+    """The order of the method whose local error :meth:`local_error` estimates (0: none)."""
 
     def predictor(self, state: State, h: float, y: PETSc.Vec) -> None:
         """Set the predictor ``y`` of a step of size ``h``."""
@@ -91,6 +99,14 @@ class ImplicitScheme(Protocol):
 
         The velocity as an affine function of the unknown: :func:`update_velocity` applies
         it, and a dissipation potential (Rayleigh damping) is written with it.
+        """
+        ...
+
+    def local_error(self, state: State, h: float, u_new: PETSc.Vec, v_new: PETSc.Vec,
+                    out: PETSc.Vec) -> bool:
+        """Set ``out`` to an estimate of the step's local error in ``u`` (m).
+
+        ``False``: the scheme has none (``out`` untouched).
         """
         ...
 
@@ -131,6 +147,7 @@ class ImplicitEuler:
     """Backward Euler: first order, dissipative, stable for every ``h``."""
 
     name = "implicit-euler"
+    order = 1
     load_factor = staticmethod(_full_load)
 
     def predictor(self, state: State, h: float, y: PETSc.Vec) -> None:
@@ -146,53 +163,94 @@ class ImplicitEuler:
         state.u.copy(base)
         return 1.0
 
+    def local_error(self, state: State, h: float, u_new: PETSc.Vec, v_new: PETSc.Vec,
+                    out: PETSc.Vec) -> bool:
+        """``out = h/2 (v_{n+1} - v_n)``: the distance to the second-order trapezoidal step.
+
+        That is ``u_{n+1} - u^T`` with ``u^T = u_n + h/2 (v_n + v_{n+1})`` from the same
+        step's states (``u_{n+1} = u_n + h v_{n+1}``).
+        """
+        out.waxpy(-1.0, state.v, v_new)
+        out.scale(0.5 * h)
+        return True
+
 
 class BDF2:
-    """Second-order backward differentiation, written as an incremental potential.
+    """Second-order backward differentiation (variable steps), as an incremental potential.
 
-    From ``(3 u_{n+1} - 4 u_n + u_{n-1}) / (2h) = v_{n+1}`` and
-    ``(3 v_{n+1} - 4 v_n + v_{n-1}) / (2h) = M^{-1} f(u_{n+1})`` follows
-    ``u_{n+1} = y + 4/9 h^2 M^{-1} f(u_{n+1})``, the minimiser of
-    ``9/(8 h^2) ||u - y||_M^2 + Pi(u)``. A step without a predecessor of the same size is an
-    implicit-Euler step.
+    With ``r = h / h_n`` (this step over the one before), ``a = (1 + 2r)/(1 + r)`` and
+    ``B(z) = (1 + r) z_n - r^2/(1 + r) z_{n-1}``, the formula applied to ``u' = v`` and
+    ``M v' = f(u)`` reads ``a u_{n+1} - B(u) = h v_{n+1}`` and
+    ``a v_{n+1} - B(v) = h M^{-1} f(u_{n+1})``; so ``u_{n+1} = y + h^2/a^2 M^{-1} f(u_{n+1})``,
+    the minimiser of ``a^2/(2 h^2) ||u - y||_M^2 + Pi(u)`` with ``y = B(u)/a + h B(v)/a^2``.
+    At ``r = 1``: ``y = (4 u_n - u_{n-1})/3 + 2h/9 (4 v_n - v_{n-1})``, ``w = 9/(4 h^2)``. It
+    is zero-stable for ``r < 1 + sqrt 2``; a step without a predecessor, or more than
+    :data:`BDF2_MAX_RATIO` times longer than it, is an implicit-Euler step.
     """
 
     name = "bdf2"
+    order = 2
     load_factor = staticmethod(_full_load)
     _first = ImplicitEuler()
 
     @staticmethod
-    def _has_history(state: State, h: float) -> bool:
-        return state.h_prev > 0.0 and abs(state.h_prev - h) <= 1e-12 * h
+    def _ratio(state: State, h: float) -> float | None:
+        """``r = h / h_n``, or ``None`` where the step is an implicit-Euler one."""
+        if state.h_prev <= 0.0 or h > BDF2_MAX_RATIO * state.h_prev * (1 + 1e-12):
+            return None
+        return h / state.h_prev
+
+    @staticmethod
+    def _add_history(z: PETSc.Vec, z_prev: PETSc.Vec, r: float, out: PETSc.Vec,
+                     scale: float) -> None:
+        """``out += scale B(z)``, ``B(z) = (1 + r) z_n - r^2/(1 + r) z_{n-1}``."""
+        out.axpy(scale * (1.0 + r), z)
+        out.axpy(-scale * r * r / (1.0 + r), z_prev)
 
     def predictor(self, state: State, h: float, y: PETSc.Vec) -> None:
-        """Set ``y = (4 u_n - u_{n-1})/3 + 2h/9 (4 v_n - v_{n-1})`` (BDF1 without history)."""
-        if not self._has_history(state, h):
+        """Set ``y = B(u)/a + h B(v)/a^2`` (BDF1 without history)."""
+        r = self._ratio(state, h)
+        if r is None:
             self._first.predictor(state, h, y)
             return
+        a = (1.0 + 2.0 * r) / (1.0 + r)
         y.set(0.0)
-        y.axpy(4.0 / 3.0, state.u)
-        y.axpy(-1.0 / 3.0, state.u_prev)
-        y.axpy(8.0 * h / 9.0, state.v)
-        y.axpy(-2.0 * h / 9.0, state.v_prev)
+        self._add_history(state.u, state.u_prev, r, y, 1.0 / a)
+        self._add_history(state.v, state.v_prev, r, y, h / (a * a))
 
     def inertia_weight(self, state: State, h: float) -> float:
-        """Return ``9/(4 h^2)`` (``1/h^2`` without history)."""
-        if not self._has_history(state, h):
+        """Return ``a^2 / h^2`` (``9/(4 h^2)`` at ``r = 1``; ``1/h^2`` without history)."""
+        r = self._ratio(state, h)
+        if r is None:
             return self._first.inertia_weight(state, h)
-        return 9.0 / (4.0 * h * h)
+        return ((1.0 + 2.0 * r) / (1.0 + r) / h) ** 2
 
     def velocity_map(self, state: State, h: float, base: PETSc.Vec) -> float:
-        """``v_{n+1} = (3 u_{n+1} - 4 u_n + u_{n-1}) / (2h)``.
-
-        That is ``c = 3/2`` and ``base = (4 u_n - u_{n-1}) / 3`` (BDF1 without history).
-        """
-        if not self._has_history(state, h):
+        """``v_{n+1} = (a u_{n+1} - B(u)) / h``: ``c = a``, ``base = B(u)/a``."""
+        r = self._ratio(state, h)
+        if r is None:
             return self._first.velocity_map(state, h, base)
+        a = (1.0 + 2.0 * r) / (1.0 + r)
         base.set(0.0)
-        base.axpy(4.0 / 3.0, state.u)
-        base.axpy(-1.0 / 3.0, state.u_prev)
-        return 1.5
+        self._add_history(state.u, state.u_prev, r, base, 1.0 / a)
+        return a
+
+    def local_error(self, state: State, h: float, u_new: PETSc.Vec, v_new: PETSc.Vec,
+                    out: PETSc.Vec) -> bool:
+        """``out = 2/9 h^3 u^(3)``, ``u^(3)`` from the velocities of the last two steps.
+
+        ``u^(3) ~ 2 ((v_{n+1} - v_n)/h - (v_n - v_{n-1})/h_n) / (h + h_n)``; the
+        implicit-Euler estimate for an implicit-Euler step.
+        """
+        if self._ratio(state, h) is None:
+            return self._first.local_error(state, h, u_new, v_new, out)
+        hp = state.h_prev
+        c = 4.0 / 9.0 * h**3 / (h + hp)
+        out.set(0.0)
+        out.axpy(c / h, v_new)
+        out.axpy(-c * (1.0 / h + 1.0 / hp), state.v)
+        out.axpy(c / hp, state.v_prev)
+        return True
 
 
 class QuasiStatic:
@@ -202,6 +260,7 @@ class QuasiStatic:
     """
 
     name = "quasi-static"
+    order = 0
 
     def predictor(self, state: State, h: float, y: PETSc.Vec) -> None:
         """Set ``y = u_n`` (the previous equilibrium)."""
@@ -219,6 +278,11 @@ class QuasiStatic:
         """``v = 0``: ``c = 0`` (``base = u_n``)."""
         state.u.copy(base)
         return 0.0
+
+    def local_error(self, state: State, h: float, u_new: PETSc.Vec, v_new: PETSc.Vec,
+                    out: PETSc.Vec) -> bool:
+        """``False``: a sequence of equilibria has no time-stepping error."""
+        return False
 
 
 class ExplicitEuler:
@@ -259,6 +323,11 @@ INTEGRATORS: dict[str, type] = {
 EXPLICIT_INTEGRATORS = tuple(name for name, cls in INTEGRATORS.items()
                              if not isinstance(cls(), ImplicitScheme))
 """The integrators without a nonlinear solve; they need the lumped mass."""
+
+
+ERROR_ESTIMATES = tuple(name for name, cls in INTEGRATORS.items()
+                        if getattr(cls, "order", 0) > 0)
+"""The integrators with a local error estimate (``[time] tolerance``)."""
 
 
 def make_integrator(name: str) -> Scheme:

@@ -105,6 +105,9 @@ SCHEMA: tuple[Section, ...] = (
             help="the number of steps (or give `end`)"),
         Key("max_cutbacks", "integer", 8, (lambda v: 0 <= v <= 40, "must be in [0, 40]"),
             help="halvings of a failed step before the run stops"),
+        Key("tolerance", "number", check=(lambda v: 0 < v < 1, "must be in (0, 1)"),
+            help="steps chosen by a local error estimate relative to the displacement, at "
+            "most `dt` (`implicit-euler`, `bdf2`; off by default)"),
     ), required=True),
     Section("discretization", (
         Key("method", "choice", "fem", choices=lambda: ("fem", "mass-spring"),

@@ -164,6 +164,8 @@ class TimeSpec:
     dt: float
     steps: int
     max_cutbacks: int
+    tolerance: float | None = None
+    """The relative local error per step that chooses the steps (``None``: ``dt`` throughout)."""
 
     @property
     def end(self) -> float:

@@ -7,7 +7,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from solver.physics.integrators import EXPLICIT_INTEGRATORS
+from solver.physics.integrators import ERROR_ESTIMATES, EXPLICIT_INTEGRATORS
 from solver.physics.materials import MATERIALS, lame_parameters
 from solver.scene.parts import material_keys, part_problems
 from solver.scene.records import body_material
@@ -45,6 +45,15 @@ def _whole_steps(values: dict[str, Any]) -> list[str]:
     if steps < 1 or abs(ratio - steps) > 1e-6 * max(1.0, ratio):
         return [f"time.end = {time['end']} is not a whole number of steps of "
                 f"time.dt = {time['dt']}"]
+    return []
+
+
+def _tolerance(values: dict[str, Any]) -> list[str]:
+    time = values.get("time", {})
+    if "tolerance" in time and time.get("integrator", "implicit-euler") not in ERROR_ESTIMATES:
+        return [f"time.tolerance needs an integrator with an error estimate "
+                f"({', '.join(ERROR_ESTIMATES)}), got time.integrator = "
+                f"\"{time['integrator']}\""]
     return []
 
 
@@ -247,6 +256,7 @@ RULES: tuple[Rule, ...] = (
     Rule("time: end is a whole number of steps", _whole_steps),
     Rule("time: steps or end given", lambda v: [] if "time" not in v or {"end", "steps"} & set(
         v["time"]) else ["[time] needs exactly one of time.end and time.steps"]),
+    Rule("time: a tolerance needs an error estimate", _tolerance),
     Rule("discretization: the mass an integrator and a model need", _mass_kind),
     Rule("discretization: what the mass-spring model cannot use", _mass_spring),
     Rule("dirichlet: a displacement or a rotation", _dirichlet_values),
