@@ -153,3 +153,16 @@ def test_a_source_tree_is_refused_as_the_run_folder(marker, tmp_path):
     (tmp_path / marker).mkdir() if marker == ".git" else (tmp_path / marker).write_text("")
     with pytest.raises(OutputError, match=f"is a source tree \\(it holds {marker}\\)"):
         _prepare(tmp_path)
+
+
+def test_the_solver_package_is_refused_as_the_run_folder():
+    """``--out solver/physics/my-run``: nothing is created inside the package.
+
+    A run there would write into the installed package (and ``--overwrite`` remove its files).
+    """
+    from solver.io.output import PACKAGE, OutputError
+
+    target = PACKAGE / "physics" / "my-run"
+    with pytest.raises(OutputError, match="is inside the solver's own package"):
+        _prepare(target)
+    assert not target.exists()

@@ -80,6 +80,9 @@ _OWN_FILES = {"checkpoint": re.compile(r"(meta\.json|state\d+\.npz)(\.tmp)?"),
               "obstacles": re.compile(r"\d+_\d{5}\.vtu")}
 """The files a run writes inside its folders ``checkpoint/`` and ``obstacles/``."""
 
+PACKAGE = Path(__file__).resolve().parents[1]
+"""The ``solver`` package's folder: no run writes into it."""
+
 _HIDDEN = (".lock", ".write-test")
 """The run's own hidden files in ``--out``."""
 
@@ -123,6 +126,9 @@ def _check_directory(out: Path, overwrite: bool, keep: bool) -> None:
         if source:
             raise OutputError(f"--out {str(out)!r} is a source tree (it holds {source[0]}); "
                               "choose a folder of its own for the run")
+        if out.resolve().is_relative_to(PACKAGE):
+            raise OutputError(f"--out {str(out)!r} is inside the solver's own package "
+                              f"({PACKAGE}); choose a folder of its own for the run")
         out.mkdir(parents=True, exist_ok=True)
         _refuse_links(out)
         probe = out / f".write-test.{os.getpid()}"  # one per process: starts cannot race
