@@ -231,6 +231,23 @@ def _build_model(scene: Scene, comm: MPI.Comm, implicit: bool, opts: RunOptions,
                          mesh_data)
 
 
+def _resume(control: StepControl, meta: dict[str, Any], source: Path, t_end: float) -> None:
+    """Restore a checkpoint's step-size policy.
+
+    Raises:
+        RestartError: a checkpoint past ``t_end`` (it would take no step and end "ok" after
+            the end) or with a step that is not one of this scene's.
+    """
+    where = source / "checkpoint" / "meta.json"
+    if meta["t"] > t_end * (1 + 1e-12):
+        raise RestartError(f"{where}: the checkpoint is at t = {meta['t']:g} s, past the end "
+                           f"t = {t_end:g} s; give --steps more than {meta['step']}")
+    try:
+        control.restore(meta.get("control", {"h": meta["h"]}))
+    except ValueError as err:
+        raise RestartError(f"{where}: {err}") from None
+
+
 def _step_control(scene: Scene, scheme: Any, model: Any, comm: MPI.Comm) -> StepControl:
     """The step-size policy of ``scene`` (error control with ``[time] tolerance``).
 
@@ -279,7 +296,7 @@ class _Run:
         source = Path(self.opts.restart)
         meta = self.checkpoints.read(source, comparable(scene.to_dict()), self.model.dofs, state)
         self.stepper.t, self.stepper.n = meta["t"], meta["step"]
-        self.control.restore(meta.get("control", {"h": meta["h"]}))
+        _resume(self.control, meta, source, scene.time.end)
         self.stats = RunStats.from_dict(meta["stats"])
         self.run_id = meta.get("run_id", self.run_id)
         return restore_outputs(source, self.out, self.comm, meta["step"], meta["t"],

@@ -99,8 +99,16 @@ class StepControl:
                 "scale": self.error.scale if self.error else 0.0}
 
     def restore(self, data: dict[str, float]) -> None:
-        """The inverse of :meth:`to_dict` (a checkpoint without the keys: the defaults)."""
-        self.h = float(data.get("h", self.dt))
+        """The inverse of :meth:`to_dict` (a checkpoint without the keys: the defaults).
+
+        Raises:
+            ValueError: for a step ``h`` outside ``[dt SMALLEST_STEP, dt]``.
+        """
+        h = float(data.get("h", self.dt))
+        if not float(SMALLEST_STEP) * self.dt <= h <= self.dt * (1 + 1e-12):
+            raise ValueError(f"h = {h:g} is not a step of this scene (from dt/2^40 to "
+                             f"dt = {self.dt:g})")
+        self.h = h
         self.failed = float(data.get("failed", float("inf")))
         self.hold, self.penalty = int(data.get("hold", 0)), int(data.get("penalty", HOLD_STEPS))
         if self.error:

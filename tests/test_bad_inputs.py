@@ -401,7 +401,7 @@ def test_bad_output_folders_are_one_line(tmp_path, capsys):
 
 @pytest.mark.serial
 @pytest.mark.parametrize("damage", ["no steps.csv", "no h5", "no state", "meta lacks a key",
-                                    "corrupt meta"])
+                                    "corrupt meta", "step of 1e-300 s", "past the end"])
 def test_a_damaged_restart_folder_is_one_line(damage, tmp_path, capsys):
     import json
 
@@ -425,11 +425,19 @@ def test_a_damaged_restart_folder_is_one_line(damage, tmp_path, capsys):
         del data["h_prev"]
         meta.write_text(json.dumps(data))
         needle = "lacks h_prev"
+    elif damage == "step of 1e-300 s":
+        data = json.loads(meta.read_text())
+        data["h"] = data["control"]["h"] = 1e-300  # it ran for ever in steps of 0
+        meta.write_text(json.dumps(data))
+        needle = "h = 1e-300 is not a step of this scene"
+    elif damage == "past the end":
+        needle = "past the end t = 0.0333333 s; give --steps more than 4"
     else:
         meta.write_text("{ not json")
         needle = "not a checkpoint's meta.json"
+    steps = "2" if damage == "past the end" else "8"
     one_error_line(capsys, main(["run", str(scene), "--out", str(tmp_path / "r"), "--restart",
-                                 str(out), "--steps", "8"]), needle)
+                                 str(out), "--steps", steps]), needle)
 
 
 @pytest.mark.serial
