@@ -8,7 +8,7 @@ STAMP := $(VENV)/.solver-installed
 NP ?= 2
 
 .PHONY: setup demo test test-full docs lint keys architecture output-cost contact surface stress compare solvers bench scaling studies time-convergence \
-	space-convergence verification speed-vs-error pictures test-debian13 clean
+	space-convergence verification speed-vs-error adaptive pictures test-debian13 clean
 
 setup: $(STAMP)
 
@@ -105,6 +105,11 @@ verification: $(STAMP)
 speed-vs-error: $(STAMP)
 	mpirun -n $(NP) $(PY) studies/speed_vs_error.py --out out/speed
 	cp out/speed/speed_vs_error.png docs/
+
+## make adaptive: error against wall time, fixed steps and tolerances (docs/studies.md)
+adaptive: $(STAMP)
+	mpirun -n $(NP) $(PY) studies/adaptive.py --out out/adaptive
+	cp out/adaptive/adaptive.png docs/
 
 ## make pictures: ParaView (pvpython under xvfb-run) renders the demo result to docs/cantilever.png
 pictures: demo

@@ -8,9 +8,9 @@ elastic impact between bodies). Each is run with implicit Euler and BDF2, at fix
 ``dt`` as the largest step. The error of a run is the largest distance, over the scene's
 output times (every ``dt``, which the steps land on whatever they are), of its tracked point
 from the reference's, relative to the largest reference displacement: the cantilever's tip,
-the block's foot, the balls' centres of mass. The reference is BDF2 at
-``dt/32`` (the collision's: ``dt/128``). The collision also gives the kinetic energy kept through the
-impact (final over initial). Prints a table, writes ``adaptive.csv`` and ``adaptive.png``.
+the block's foot, the balls' centres of mass. The reference is BDF2 at ``dt/32`` (the
+collision's: ``dt/128``). The collision also gives the kinetic energy kept through the impact
+(final over initial). Prints a table, writes ``adaptive.csv`` and ``adaptive.png``.
 """
 
 import argparse
@@ -139,8 +139,9 @@ if comm.rank == 0:
             for kind, style in (("dt/", "s--"), ("tol", "o-")):
                 pts = [r for r in rows if r["scene"] == name and r["integrator"] == integrator
                        and r["run"].startswith(kind)]
+                label = f"{integrator}, {'fixed' if kind == 'dt/' else kind}"
                 ax.loglog([r["wall_s"] for r in pts], [r["error"] for r in pts], style,
-                          color=f"C{k}", label=f"{integrator}, {'fixed' if kind == 'dt/' else kind}")
+                          color=f"C{k}", label=label)
         finish_axes(ax, "wall time (s)", "relative error", name)
     save_figure(fig, OUT / "adaptive.png")
     print(f"\nwritten to {OUT / 'adaptive.csv'} and {OUT / 'adaptive.png'}")

@@ -251,3 +251,20 @@ def test_the_friction_study_shows_what_a_refresh_gives(tmp_path):
     assert float(rows[0]["landing_step_friction"]) == 0.0
     assert 0.1 < float(rows[1]["landing_step_friction"]) <= 1.02
     assert all(abs(float(r["slope_a_error"])) < 0.01 for r in rows.values())
+
+
+@pytest.mark.serial
+def test_adaptive_study_errors_fall_with_the_step_and_the_tolerance(tmp_path):
+    proc = run_study("adaptive.py", tmp_path, 1, "--no-docs", "--scenes", "cantilever",
+                     "--tolerances", "1e-2", "1e-3", "--factors", "1", "2",
+                     "--reference-factor", "8", "--end", "0.25")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = {(r["integrator"], r["run"]): r for r in read_rows(tmp_path / "adaptive.csv")}
+    assert len(rows) == 8
+    for integrator in ("implicit-euler", "bdf2"):
+        def error(run, name=integrator):
+            return float(rows[(name, run)]["error"])
+        assert error("dt/2") < error("dt/1") and error("tol 0.001") < error("tol 0.01")
+        assert int(rows[(integrator, "tol 0.001")]["steps"]) > int(
+            rows[(integrator, "tol 0.01")]["steps"])
+    assert float(rows[("bdf2", "dt/2")]["error"]) < float(rows[("implicit-euler", "dt/2")]["error"])
