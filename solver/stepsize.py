@@ -75,9 +75,9 @@ class StepControl:
 
     Sizes are in steps of ``dt`` (exact fractions, see :func:`in_steps`). A failure at ``h``
     is retried at ``h/2``; after the step that worked, ``h`` is twice the step taken before it
-    (at most ``dt``) but stays
-    below the size that failed for ``hold`` good steps (:data:`HOLD_STEPS`, doubled up to
-    :data:`LONGEST_HOLD` each time that size fails again, reset once it succeeds).
+    (at most ``dt``) but stays below the size that failed for ``hold`` good steps
+    (:data:`HOLD_STEPS`, doubled up to :data:`LONGEST_HOLD` each time that size fails again,
+    reset once it succeeds).
 
     Args:
         dt: the largest step (the scene's ``dt``).
