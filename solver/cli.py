@@ -364,11 +364,21 @@ def _note_unfinished(folder: str, comm: MPI.Comm) -> None:
         print(f"note: {state.line}", file=sys.stderr, flush=True)
 
 
-def _leaving(code: int) -> int:
-    """An interrupted run's exit: further SIGINT and SIGTERM are ignored on the way out.
+def entry() -> int:
+    """The process's entry: :func:`main`, then :func:`leaving`.
 
-    Otherwise one more Ctrl-C while the process ends (MPI's finalisation) would kill it by
-    the signal (exit -2) instead of the documented ``128 + signal``.
+    ``python -m solver`` and the ``solver`` command start here.
+    """
+    return leaving(main())
+
+
+def leaving(code: int) -> int:
+    """The process's exit after ``main``: an interrupted run ignores SIGINT and SIGTERM.
+
+    :func:`entry` calls it (process-wide state, so not ``main``, which a program may call in
+    its own process). Otherwise one more Ctrl-C while the process ends (MPI's
+    finalisation) would kill it by the signal (exit -2) instead of the documented
+    ``128 + signal``.
     """
     if code in (128 + signal.SIGINT, 128 + signal.SIGTERM):
         signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -389,16 +399,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if ns.command == "run":
             with interrupt.handling():  # from the start; the run's own block nests in it
-                code = _run(ns, extra, comm)
-            return _leaving(code)  # after the block, which restores the handlers
+                return _run(ns, extra, comm)
         if extra:
             return _error(comm, f"unrecognized arguments: {' '.join(extra)}")
         return _COMMANDS[ns.command](ns, comm)
     except interrupt.Interrupted as stop:  # while meshing, before the run began
-        return _leaving(_error(comm, str(stop), 128 + stop.signum))
+        return _error(comm, str(stop), 128 + stop.signum)
     except KeyboardInterrupt:  # a second Ctrl-C: stop at once
-        return _leaving(_error(comm, "interrupted (a second SIGINT: the last step may be "
-                                     "incomplete)", 128 + signal.SIGINT))
+        return _error(comm, "interrupted (a second SIGINT: the last step may be incomplete)",
+                      128 + signal.SIGINT)
     except Exception:
         # An unexpected error on one rank would leave the others waiting in a collective
         # call: show it and abort the whole job.

@@ -78,7 +78,9 @@ def test_a_browser_shows_the_index_with_its_navigation_and_renders_the_math(site
     assert rgb.shape[:2] == (900, 1280)
     sidebar, page = rgb[300:800, 20:300], rgb[300:800, 500:1100]
     assert (sidebar.min(axis=-1) < 0.5).mean() > 0.002, "the navigation's text in the sidebar"
-    assert (page.min(axis=-1) < 0.3).mean() > 0.01, "text on the page"
+    # strokes and their anti-aliased edges, links too (a blank page has none): the index is
+    # mostly a list of links, whose blue the threshold 0.3 left half uncounted
+    assert (page.min(axis=-1) < 0.6).mean() > 0.01, "text on the page"
     index = _browser("--dump-dom", (site / "index.html").as_uri()).stdout
     assert 'class="sidebar-drawer"' in index and "Scene files" in index, "the theme's navigation"
     dom = _browser("--dump-dom", (site / "demos" / "contact.html").as_uri()).stdout

@@ -67,14 +67,16 @@ def test_a_signal_ends_the_run_at_a_step_with_status_interrupted(tmp_path, sig, 
 def test_a_second_sigint_while_the_process_ends_keeps_the_exit_code(tmp_path):
     """Ctrl-C twice: the second one after the run returned, while the process ends.
 
-    The run is interrupted by a SIGINT from a timer; once ``main`` has returned, the script
-    sends itself another. It used to kill the process by the signal (exit -2).
+    The script does what ``python -m solver`` does (``sys.exit(entry())``); the run is
+    interrupted by a SIGINT from a timer, and after ``leaving`` the script sends itself
+    another. It used to kill the process by the signal (exit -2).
     """
     script = (
         "import os, signal, sys, threading\n"
-        "from solver.cli import main\n"
+        "from solver.cli import leaving, main\n"
         "threading.Timer(2.0, os.kill, (os.getpid(), signal.SIGINT)).start()\n"
-        f"code = main(['run', {str(long_scene(tmp_path))!r}, '--out', {str(tmp_path / 'o')!r}])\n"
+        f"code = leaving(main(['run', {str(long_scene(tmp_path))!r}, '--out', "
+        f"{str(tmp_path / 'o')!r}]))\n"
         "os.kill(os.getpid(), signal.SIGINT)\n"
         "sys.exit(code)\n")
     proc = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True,
