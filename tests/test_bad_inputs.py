@@ -263,6 +263,11 @@ SCENE_CASES = {
                       "contact.distance must be > 0"),
     "distance negative": (changed(obstacle=[PLANE], contact={"distance": -1e-3}),
                           "contact.distance must be > 0"),
+    "distance across the body": (changed(obstacle=[PLANE], contact={"distance": 1e9}),
+                                 "contact.distance must be at most 0.1 of the mesh's "
+                                 "bounding-box diagonal"),
+    "self distance across the body": (changed(contact={"self": True, "distance": 1e9}),
+                                      "contact.distance must be at most 0.1"),
     "stiffness negative": (changed(obstacle=[PLANE], contact={"stiffness": -1.0}),
                            "contact.stiffness must be >= 0"),
     "groups string": (changed(obstacle=[PLANE], contact={"groups": "zmin"}),

@@ -61,6 +61,8 @@ from solver.physics.terms import EnergyTerm, Step, Term
 __all__ = [
     "CONTACT_COLUMNS",
     "DEFAULT_DISTANCE_FRACTION",
+    "MAX_DISTANCE_FRACTION",
+    "distance_problem",
     "FILTER_KEEP",
     "PUSH_OUT",
     "Barrier",
@@ -81,6 +83,11 @@ FILTER_KEEP = 0.1
 
 DEFAULT_DISTANCE_FRACTION = 1e-3
 """``d_hat`` when the scene gives none: this fraction of the bounding-box diagonal."""
+
+MAX_DISTANCE_FRACTION = 0.1
+"""The largest ``d_hat``, as a fraction of the bounding-box diagonal: a barrier that reaches
+across the body acts on it at rest, and pairs its whole surface with itself (the candidate
+search grows as the square of the surface; ``distance = 1e9`` ran for minutes)."""
 
 CONTACT_COLUMNS = ("contact_force_x", "contact_force_y", "contact_force_z", "min_distance",
                    "contact_energy")
@@ -146,10 +153,14 @@ def settings_for(spec: Any, youngs_modulus: float, obstacles: Sequence[Obstacle]
                  box: np.ndarray) -> tuple[ContactSettings, dict[str, Any]]:
     """The contact settings of a ``[contact]`` spec for a body in ``box`` (``[lo, hi]``).
 
-    ``d_hat`` defaults to :data:`DEFAULT_DISTANCE_FRACTION` of the box's diagonal and the
+    ``d_hat`` defaults to :data:`DEFAULT_DISTANCE_FRACTION` of the box's diagonal (at most
+    :data:`MAX_DISTANCE_FRACTION` of it, else a ValueError naming the key) and the
     stiffness to ``E / d_hat`` (``youngs_modulus``: the body's small-strain ``E``). Returns the
     settings and their part of ``summary.json`` (without the number of contact points).
     """
+    problem = distance_problem(spec.distance, box)
+    if problem is not None:
+        raise ValueError(problem)
     d_hat = spec.distance or DEFAULT_DISTANCE_FRACTION * float(np.linalg.norm(box[1] - box[0]))
     rule = "scene" if spec.stiffness > 0 else "E / d_hat"
     kappa = spec.stiffness if spec.stiffness > 0 else youngs_modulus / d_hat
@@ -158,6 +169,19 @@ def settings_for(spec: Any, youngs_modulus: float, obstacles: Sequence[Obstacle]
             "obstacles": [describe(ob) for ob in obstacles],
             "body_box": np.asarray(box).tolist()}
     return settings, info
+
+
+def distance_problem(distance: float | None, box: np.ndarray) -> str | None:
+    """Why ``[contact] distance`` cannot be ``d_hat`` for a mesh in ``box``, or ``None``.
+
+    It may be at most :data:`MAX_DISTANCE_FRACTION` of the box's diagonal.
+    """
+    largest = MAX_DISTANCE_FRACTION * float(np.linalg.norm(box[1] - box[0]))
+    if distance is None or distance <= largest:
+        return None
+    return (f"contact.distance must be at most {MAX_DISTANCE_FRACTION:g} of the mesh's "
+            f"bounding-box diagonal ({largest:.4g} m), got {distance:g}: the barrier would act "
+            "across the body at rest")
 
 
 class StartsInside(ValueError):

@@ -331,6 +331,27 @@ def check_mesh(parts: dict[str, Any], comm: MPI.Comm = MPI.COMM_WORLD,
                f"{mesh_data.describe_groups()}" for i, b in enumerate(bodies)
                if mesh_data.groups.get(b.group, (-1,))[0] != mesh_data.mesh.topology.dim]
     problems += missing
+    problems += _contact_problems(mesh_data, parts)
+    mesh = mesh_data.mesh
+    cells = mesh.topology.index_map(mesh.topology.dim).size_global
+    vertices = mesh.topology.index_map(0).size_global
+    groups = ", ".join(sorted(mesh_data.groups))
+    notes = "".join(f"; note: {n}" for n in _sphere_notes(mesh_data, parts.get("obstacles", ())))
+    table = "" if missing else describe_bodies(body_table(mesh_data, bodies))
+    return problems, f"{cells} cells, {vertices} vertices, groups: {groups}{notes}{table}"
+
+
+def _contact_problems(mesh_data: MeshData, parts: dict[str, Any]) -> list[str]:
+    """The contact's problems at the start: its distance, bodies inside or meeting obstacles."""
+    from solver.contact.rigid import distance_problem
+    from solver.physics.diagnostics import bounding_box
+
+    problems = []
+    if parts.get("contact") is not None and (parts.get("obstacles") or parts.get("self_contact")):
+        mesh = mesh_data.mesh
+        problem = distance_problem(parts["contact"].distance,
+                                   bounding_box(mesh.geometry.x, mesh.comm))
+        problems += [] if problem is None else [problem]
     if parts.get("obstacles"):
         from solver.contact.dof_terms import contact_problems
 
@@ -342,13 +363,7 @@ def check_mesh(parts: dict[str, Any], comm: MPI.Comm = MPI.COMM_WORLD,
         from solver.contact.surface_checks import surface_problems
 
         problems += surface_problems(mesh_data, bool(parts.get("self_contact")), meshed)
-    mesh = mesh_data.mesh
-    cells = mesh.topology.index_map(mesh.topology.dim).size_global
-    vertices = mesh.topology.index_map(0).size_global
-    groups = ", ".join(sorted(mesh_data.groups))
-    notes = "".join(f"; note: {n}" for n in _sphere_notes(mesh_data, parts.get("obstacles", ())))
-    table = "" if missing else describe_bodies(body_table(mesh_data, bodies))
-    return problems, f"{cells} cells, {vertices} vertices, groups: {groups}{notes}{table}"
+    return problems
 
 
 def _sphere_notes(mesh_data: MeshData, obstacles: Any) -> list[str]:

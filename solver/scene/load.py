@@ -384,6 +384,7 @@ def scene_problems(data: Mapping[str, Any], base: Path) -> tuple[list[str], dict
     contact = values.get("contact") or {}
     if contact.get("self") and not named("contact") and not named("discretization"):
         parts["self_contact"] = True
+        parts["contact"] = contact_spec(contact)
     return problems, parts
 
 
