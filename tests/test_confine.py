@@ -258,3 +258,67 @@ def test_a_geo_meshes_under_the_limits_the_solver_already_has(tmp_path):
                           text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert "valid;" in proc.stdout
+
+
+def test_an_endless_geo_is_stopped_once_its_reading_time_is_over(monkeypatch, tmp_path):
+    """A script's loop runs while gmsh reads it: stopped after the reading time, not 600 s."""
+    import solver.mesh.gmsh_sources
+
+    monkeypatch.setattr(solver.mesh.gmsh_sources, "READ_TIMEOUT_S", 3.0)
+    geo = tmp_path / "endless.geo"
+    geo.write_text(ENDLESS)
+    start = time.monotonic()
+    with pytest.raises(MeshError, match=r"endless.geo: reading it took more than 3 s, before "
+                                        r"any meshing \(a loop that does not end\?\)"):
+        raw_from_spec(_scene(geo, tmp_path).mesh)
+    assert time.monotonic() - start < 30
+
+
+def _write_sphere(path: Path, rings: int) -> int:
+    """A closed sphere of radius 1 with ``2 rings (rings - 1)`` triangles, as binary STL."""
+    import meshio
+    import numpy as np
+
+    theta = np.linspace(0.0, np.pi, rings + 1)[1:-1]
+    phi = np.linspace(0.0, 2 * np.pi, rings, endpoint=False)
+    T, P = (a.ravel() for a in np.meshgrid(theta, phi, indexing="ij"))
+    points = np.vstack([[0, 0, 1], np.c_[np.sin(T) * np.cos(P), np.sin(T) * np.sin(P),
+                                         np.cos(T)], [0, 0, -1]])
+    i, j = (a.ravel() for a in np.meshgrid(np.arange(rings - 2), np.arange(rings),
+                                           indexing="ij"))
+
+    def at(i, j):
+        return 1 + i * rings + j % rings
+
+    ring = np.arange(rings)
+    triangles = np.vstack([np.c_[np.zeros(rings, int), at(0, ring), at(0, ring + 1)],
+                           np.c_[np.full(rings, len(points) - 1), at(rings - 2, ring + 1),
+                                 at(rings - 2, ring)],
+                           np.c_[at(i, j), at(i + 1, j), at(i + 1, j + 1)],
+                           np.c_[at(i, j), at(i + 1, j + 1), at(i, j + 1)]])
+    meshio.write(path, meshio.Mesh(points, [("triangle", triangles)]), binary=True)
+    return len(triangles)
+
+
+@pytest.mark.skipif(not landlock_abi(), reason="the kernel has no Landlock")
+def test_a_surface_is_meshed_in_a_confined_child_that_a_signal_stops(tmp_path):
+    """A closed STL of 320 000 triangles takes gmsh many seconds: a confined child, stopped."""
+    stl = tmp_path / "sphere.stl"
+    assert _write_sphere(stl, 400) == 2 * 400 * 399
+    scene = tmp_path / "scene.toml"
+    scene.write_text(f'[mesh]\nfile = "{stl}"\nresolution = 0.2\n[material]\nmodel = "linear"\n'
+                     'youngs_modulus = 1e6\npoisson_ratio = 0.3\ndensity = 1000.0\n'
+                     '[time]\nintegrator = "quasi-static"\ndt = 1.0\nsteps = 1\n')
+    run = subprocess.Popen([sys.executable, "-m", "solver", "run", str(scene), "--out",
+                            str(tmp_path / "out")], cwd=ROOT, stderr=subprocess.PIPE, text=True)
+    try:
+        child = _meshing_child(run, 60.0)
+        assert _confined(child, time.monotonic() + 30), "the surface's child is not confined"
+        assert re.search(r"Max cpu time\s+600\s+600", Path(f"/proc/{child}/limits").read_text())
+        run.send_signal(signal.SIGTERM)
+        _, err = run.communicate(timeout=15)
+    finally:
+        run.kill()
+    assert run.returncode == 143, err
+    assert err.strip().splitlines() == ["error: interrupted by SIGTERM while meshing"], err
+    assert not _alive(child)

@@ -157,7 +157,14 @@ def test_bad_surfaces_are_one_line(tmp_path):
     quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
     meshio.write(tmp_path / "inner.stl", meshio.Mesh(cube.astype(float), [("triangle", np.array(
         [t for a, b, c, d in quads for t in ((a, b, c), (a, c, d))]))]))
+    count = 600_000  # a scan: binary STL, 50 bytes a triangle
+    (tmp_path / "scan.stl").write_bytes(bytes(80) + count.to_bytes(4, "little") + bytes(50 * count))
+    with open(tmp_path / "vast.stl", "wb") as f:  # sparse: no disk used
+        f.truncate(300 * 2**20)
     cases = {
+        ("mesh", "scan.stl"): "has 600000 triangles, more than the limit of 500000; decimate it",
+        ("obstacle", "scan.stl"): "has 600000 triangles, more than the limit of 500000",
+        ("mesh", "vast.stl"): "is larger than 256 MiB; decimate it to at most 500000 triangles",
         ("mesh", "open.stl"): "is not closed",
         ("mesh", "twice.stl"): "intersects itself",
         ("mesh", "garbage.stl"): "garbage.stl",

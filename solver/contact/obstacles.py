@@ -15,8 +15,20 @@ import numpy as np
 
 from solver.physics.motion import placement_of
 
-__all__ = ["SHAPES", "AnyObstacle", "MeshObstacle", "Obstacle", "Plane", "Sphere", "describe",
-           "make_obstacle", "read_surface", "surface"]
+__all__ = [
+    "MAX_SURFACE_BYTES",
+    "MAX_SURFACE_TRIANGLES",
+    "SHAPES",
+    "AnyObstacle",
+    "MeshObstacle",
+    "Obstacle",
+    "Plane",
+    "Sphere",
+    "describe",
+    "make_obstacle",
+    "read_surface",
+    "surface",
+]
 
 
 @dataclass(frozen=True)
@@ -130,14 +142,30 @@ class MeshObstacle:
         return any(self.velocity) or (self.rotation is not None and self.rotation[2] != 0)
 
 
+MAX_SURFACE_TRIANGLES = 500_000
+"""The most triangles a surface file may have (a body's is remeshed at its resolution; an
+obstacle's are searched at every Newton iteration): decimate a larger scan first."""
+
+MAX_SURFACE_BYTES = 256 * 2**20
+"""The largest surface file read (checked before reading: ASCII STL takes about 250 bytes per
+triangle, so this is above :data:`MAX_SURFACE_TRIANGLES` in any format)."""
+
+
 def read_surface(path: str) -> tuple[np.ndarray, np.ndarray]:
     """The points and triangles of a surface file, the unused points dropped.
 
+    At most :data:`MAX_SURFACE_BYTES` and :data:`MAX_SURFACE_TRIANGLES`.
+
     Raises:
-        ValueError: for a file meshio cannot read, or one without triangles.
+        ValueError: for a file meshio cannot read, one without triangles or over the limits.
     """
+    import os
+
     import meshio
 
+    if os.path.getsize(path) > MAX_SURFACE_BYTES:
+        raise ValueError(f"{path!r} is larger than {MAX_SURFACE_BYTES // 2**20} MiB; decimate "
+                         f"it to at most {MAX_SURFACE_TRIANGLES} triangles")
     try:
         mesh = meshio.read(path)
     except Exception as err:  # meshio raises many kinds on garbage
@@ -146,6 +174,10 @@ def read_surface(path: str) -> tuple[np.ndarray, np.ndarray]:
     if not tris:
         raise ValueError(f"{path!r} has no triangles")
     triangles = np.concatenate(tris).astype(np.int64)
+    if len(triangles) > MAX_SURFACE_TRIANGLES:
+        raise ValueError(f"{path!r} has {len(triangles)} triangles, more than the limit of "
+                         f"{MAX_SURFACE_TRIANGLES}; decimate it (a body's surface is remeshed at "
+                         "its resolution anyway)")
     if triangles.min() < 0 or triangles.max() >= len(mesh.points):  # OBJ's 0, -1, a huge one
         raise ValueError(f"{path!r}: a face names a vertex it does not have (vertices are "
                          f"numbered 1 to {len(mesh.points)})")

@@ -61,9 +61,8 @@ from solver.physics.terms import EnergyTerm, Step, Term
 __all__ = [
     "CONTACT_COLUMNS",
     "DEFAULT_DISTANCE_FRACTION",
-    "MAX_DISTANCE_FRACTION",
-    "distance_problem",
     "FILTER_KEEP",
+    "MAX_DISTANCE_FRACTION",
     "PUSH_OUT",
     "Barrier",
     "ContactFilter",
@@ -74,6 +73,7 @@ __all__ = [
     "StartsInside",
     "barrier",
     "contact_parts",
+    "distance_problem",
     "mollifier",
     "settings_for",
 ]

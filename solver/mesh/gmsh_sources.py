@@ -19,7 +19,7 @@ from solver import interrupt
 from solver.errors import MeshError
 from solver.mesh.arrays import RawMesh, describe_groups, model_arrays, physical_groups
 from solver.mesh.parts import parts_builder
-from solver.trust.geo_child import REFUSED
+from solver.trust.geo_child import MERGED, REFUSED
 from solver.trust.policy import CHECKED, Trust, check_geo
 
 __all__ = ["BOX_FACES", "MAX_CELLS", "MeshError", "RawMesh", "builder", "check_model",
@@ -142,7 +142,11 @@ def _too_many(source: str, estimate: float, max_cells: int) -> MeshError:
 
 
 GEO_TIMEOUT_S = 600.0
-"""The longest a ``.geo`` may take to mesh (wall time; also its CPU-time limit)."""
+"""The longest a ``.geo`` or surface may take to mesh (wall time; also its CPU-time limit)."""
+
+READ_TIMEOUT_S = 60.0
+"""The longest the meshing child may take to read its source, before any meshing (wall time):
+a ``.geo`` script's own loops run then, and one that does not end is stopped after this."""
 
 GEO_MEMORY_FRACTION = 0.5
 """The meshing child's address space: this fraction of the machine's memory."""
@@ -155,26 +159,75 @@ def _child_memory() -> int:
     return int(GEO_MEMORY_FRACTION * os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
 
 
-def _wait(proc: Any) -> tuple[int, str]:
-    """Wait for the meshing child: its exit code and stderr; killed on a stop request."""
+def _wait(proc: Any, merged: Path, source: Path) -> tuple[int, str]:
+    """Wait for the meshing child: its exit code and stderr; killed on a stop request.
+
+    It has :data:`READ_TIMEOUT_S` until it writes ``merged`` (its source read), and
+    :data:`GEO_TIMEOUT_S` in all.
+
+    Raises:
+        MeshError: naming ``source`` when the child took longer.
+    """
     import subprocess
     import time
 
     from solver import interrupt
 
-    end = time.monotonic() + GEO_TIMEOUT_S
+    start = time.monotonic()
     while True:
         try:
             _, err = proc.communicate(timeout=0.1)
             return int(proc.returncode), str(err)
         except subprocess.TimeoutExpired:
             pass
-        if interrupt.received() or time.monotonic() > end:
+        late = time.monotonic() - start > (GEO_TIMEOUT_S if merged.exists() else READ_TIMEOUT_S)
+        if interrupt.received() or late:
             proc.kill()
             proc.communicate()
             if interrupt.received():
                 raise interrupt.Interrupted(interrupt.received())
-            raise RuntimeError(f"meshing took more than {GEO_TIMEOUT_S:g} s")
+            if not merged.exists():
+                raise MeshError(f"{source}: reading it took more than {READ_TIMEOUT_S:g} s, "
+                                "before any meshing (a loop that does not end?)")
+            raise MeshError(f"{source}: meshing took more than {GEO_TIMEOUT_S:g} s")
+
+
+def _mesh_in_child(gmsh: Any, source: Path, resolution: float | None, max_cells: int,
+                   landlock: bool, surface: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+    """Mesh ``source`` in the confined child :mod:`solver.trust.geo_child`; merge its mesh.
+
+    ``surface``: the points and triangles of a checked closed surface, written for the child as
+    a binary STL (``source`` names it in messages).
+
+    Raises:
+        MeshError: where the limits refuse the mesh or it takes too long, naming ``source``.
+        RuntimeError: with the child's one line where gmsh failed.
+    """
+    import os
+    import subprocess
+    import sys
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="solver-mesh-") as tmp:
+        msh, given = Path(tmp) / "mesh.msh", source
+        if surface is not None:
+            import meshio
+
+            given = Path(tmp) / "surface.stl"
+            meshio.write(given, meshio.Mesh(surface[0], [("triangle", surface[1])]), binary=True)
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "solver.trust.geo_child", str(given), str(msh),
+             str(resolution or 0.0), str(max_cells), str(os.getpid()),
+             str(int(GEO_TIMEOUT_S)), str(_child_memory()), "1" if landlock else "0"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+            env={**os.environ, "TMPDIR": tmp})
+        code, err = _wait(proc, msh.with_name(MERGED), source)
+        line = (err.strip().splitlines() or ["gmsh failed"])[-1]
+        if code == REFUSED:
+            raise MeshError(f"{source}: {line}")
+        if code != 0:
+            raise RuntimeError(line)
+        gmsh.merge(str(msh))
 
 
 def _geo_builder(path: Path, resolution: float | None, max_cells: int = MAX_CELLS,
@@ -184,26 +237,7 @@ def _geo_builder(path: Path, resolution: float | None, max_cells: int = MAX_CELL
         raise MeshError(f"mesh file {str(path)!r} does not exist")
 
     def build(gmsh: Any) -> None:
-        import os
-        import subprocess
-        import sys
-        import tempfile
-
-        with tempfile.TemporaryDirectory(prefix="solver-geo-") as tmp:
-            msh = Path(tmp) / "mesh.msh"
-            proc = subprocess.Popen(
-                [sys.executable, "-m", "solver.trust.geo_child", str(path), str(msh),
-                 str(resolution or 0.0), str(max_cells), str(os.getpid()),
-                 str(int(GEO_TIMEOUT_S)), str(_child_memory()), "1" if landlock else "0"],
-                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                env={**os.environ, "TMPDIR": tmp})
-            code, err = _wait(proc)
-            line = (err.strip().splitlines() or ["gmsh failed"])[-1]
-            if code == REFUSED:
-                raise MeshError(f"{path}: {line}")
-            if code != 0:
-                raise RuntimeError(line)
-            gmsh.merge(str(msh))
+        _mesh_in_child(gmsh, path, resolution, max_cells, landlock)
 
     return build, str(path)
 
@@ -230,11 +264,6 @@ def _box_builder(size: tuple[float, float, float], resolution: float) -> tuple[A
         gmsh.model.mesh.generate(3)
 
     return build, "box generator"
-
-
-SURFACE_ANGLE = 40.0
-"""Degrees: a closed surface file's triangles are grouped into patches across edges whose
-dihedral angle is below this (gmsh's ``classifySurfaces``), and the patches remeshed."""
 
 
 def closed_surface(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
@@ -269,8 +298,9 @@ def _surface_builder(path: Path, resolution: float | None,
                      max_cells: int = MAX_CELLS) -> tuple[Any, str]:
     """A closed ``.stl``/``.obj`` surface: patches remeshed, the volume tetrahedralised.
 
-    At ``resolution`` (default the triangles' size); volume group ``body``, facet group
-    ``boundary``.
+    At ``resolution`` (default the triangles' size), in the confined meshing child
+    (:func:`solver.trust.geo_child.mesh_surface`: limits, stopped by SIGINT and SIGTERM);
+    volume group ``body``, facet group ``boundary``.
     """
     points, triangles = closed_surface(path)
     x = points[triangles]
@@ -285,26 +315,7 @@ def _surface_builder(path: Path, resolution: float | None,
         raise _too_many(str(path), estimate, max_cells)
 
     def build(gmsh: Any) -> None:
-        import math
-        import tempfile
-
-        import meshio
-
-        with tempfile.TemporaryDirectory(prefix="solver-stl-") as tmp:
-            stl = Path(tmp) / "surface.stl"
-            meshio.write(stl, meshio.Mesh(points, [("triangle", triangles)]), binary=True)
-            gmsh.merge(str(stl))
-        gmsh.model.mesh.classifySurfaces(math.radians(SURFACE_ANGLE), True, True, math.pi)
-        gmsh.model.mesh.createGeometry()
-        surfaces = [tag for _, tag in gmsh.model.getEntities(2)]
-        loop = gmsh.model.geo.addSurfaceLoop(surfaces)
-        gmsh.model.geo.addVolume([loop])
-        gmsh.model.geo.synchronize()
-        gmsh.model.setPhysicalName(2, gmsh.model.addPhysicalGroup(2, surfaces), "boundary")
-        volumes = [tag for _, tag in gmsh.model.getEntities(3)]
-        gmsh.model.setPhysicalName(3, gmsh.model.addPhysicalGroup(3, volumes), "body")
-        gmsh.option.setNumber("Mesh.CharacteristicLengthMax", size)
-        gmsh.model.mesh.generate(3)
+        _mesh_in_child(gmsh, path, size, max_cells, True, (points, triangles))
 
     return build, str(path)
 
