@@ -296,18 +296,41 @@ def one_error_line(capsys, code, needle):
     assert needle in lines[0], f"{needle!r} not in {lines[0]!r}"
 
 
-@pytest.mark.serial
-@pytest.mark.parametrize("case", list(SCENE_CASES))
-def test_a_bad_scene_is_one_line_in_validate_and_run(case, tmp_path, capsys):
-    data, needle = SCENE_CASES[case]
-    scene = write_scene(tmp_path / "scene.toml", copy.deepcopy(data))
-    code = main(["validate", str(scene)])
+def _on_every_rank(comm, capsys, code):
+    """The exit codes of every rank, and the stderr lines of all ranks together."""
     _, err = capsys.readouterr()
-    assert code == 2 and "Traceback" not in err, err
-    assert any(needle in line for line in err.splitlines() if line.startswith("error: ")), err
-    code = main(["run", str(scene), "--out", str(tmp_path / "out")])
-    one_error_line(capsys, code, needle)
-    assert sorted(p.name for p in tmp_path.iterdir()) in (["scene.toml"], ["out", "scene.toml"])
+    return comm.allgather(code), [line for e in comm.allgather(err) for line in e.splitlines()
+                                  if line.strip()]
+
+
+def one_line_on_every_rank(comm, capsys, argv, needle):
+    """``main(argv)`` exits 2 on every rank, and one line in all is printed, naming ``needle``."""
+    codes, lines = _on_every_rank(comm, capsys, main(argv))
+    assert codes == [2] * comm.size, lines
+    assert not any("Traceback" in line for line in lines), lines
+    assert len(lines) == 1 and lines[0].startswith("error: ") and needle in lines[0], lines
+
+
+def on_rank_0(comm, write):
+    """Run ``write()`` on rank 0 (files in a shared folder), then wait for it everywhere."""
+    if comm.rank == 0:
+        write()
+    comm.barrier()
+
+
+@pytest.mark.parametrize("case", list(SCENE_CASES))
+def test_a_bad_scene_is_one_line_in_validate_and_run(case, shared_tmp, comm, capsys):
+    """Serially and under ``mpirun -n 2``: exit 2 on every rank, one line printed once."""
+    data, needle = SCENE_CASES[case]
+    scene = shared_tmp / "scene.toml"
+    on_rank_0(comm, lambda: write_scene(scene, copy.deepcopy(data)))
+    codes, lines = _on_every_rank(comm, capsys, main(["validate", str(scene)]))
+    assert codes == [2] * comm.size and not any("Traceback" in line for line in lines), lines
+    assert any(needle in line for line in lines if line.startswith("error: ")), lines
+    one_line_on_every_rank(comm, capsys, ["run", str(scene), "--out", str(shared_tmp / "out")],
+                           needle)
+    assert sorted(p.name for p in shared_tmp.iterdir()) in (["scene.toml"],
+                                                            ["out", "scene.toml"])
 
 
 def text_case(name, text, needle):
@@ -330,7 +353,6 @@ def test_an_unreadable_scene_file_is_one_line(text, needle, tmp_path, capsys):
     one_error_line(capsys, main(["run", str(scene), "--out", str(tmp_path / "o")]), needle)
 
 
-@pytest.mark.serial
 @pytest.mark.parametrize(("kind", "needle"), [
     ("missing", "no such file"), ("garbage", "not a gmsh .msh file"),
     ("truncated", "gmsh could not read it"), ("2d", "no 3D cells"),
@@ -340,7 +362,25 @@ def test_an_unreadable_scene_file_is_one_line(text, needle, tmp_path, capsys):
     ("wrong suffix", "must be a .msh, .geo, .stl, .obj file"),
     ("claims 1e12 nodes", "declares 1000000000000 nodes"),
 ])
-def test_a_bad_mesh_is_one_line(kind, needle, tmp_path, capsys):
+def test_a_bad_mesh_is_one_line(kind, needle, shared_tmp, comm, capsys):
+    """Serially and under ``mpirun -n 2``."""
+    if kind in ("no groups", "hexahedra"):  # written on rank 0, with its own barrier
+        write_gmsh_box(shared_tmp / "m.msh", hexahedra=kind == "hexahedra",
+                       groups=kind == "hexahedra")
+    else:
+        on_rank_0(comm, lambda: _write_bad_mesh(kind, shared_tmp))
+    data = beam_scene(mesh={"file": "m.vtk" if kind == "wrong suffix" else
+                            "m.geo" if kind.startswith("geo") else "m.msh"})
+    if kind == "missing":
+        data["mesh"]["file"] = "nowhere.msh"
+    scene = shared_tmp / "scene.toml"
+    on_rank_0(comm, lambda: write_scene(scene, data))
+    one_line_on_every_rank(comm, capsys, ["run", str(scene), "--out", str(shared_tmp / "o")],
+                           needle)
+    assert not (shared_tmp / "owned").exists()
+
+
+def _write_bad_mesh(kind, tmp_path):
     mesh = tmp_path / ("m.geo" if kind.startswith("geo") else "m.msh")
     reference = (ROOT / "meshes" / "cantilever_h0.05.msh").read_text()
     if kind == "garbage":
@@ -351,8 +391,6 @@ def test_a_bad_mesh_is_one_line(kind, needle, tmp_path, capsys):
         mesh.write_text("$MeshFormat\n4.1 0 8\n$EndMeshFormat\n$Nodes\n1 3 1 3\n2 1 0 3\n1\n2\n3\n"
                         "0 0 0\n1 0 0\n0 1 0\n$EndNodes\n$Elements\n1 1 1 1\n2 1 2 1\n1 1 2 3\n"
                         "$EndElements\n")
-    elif kind in ("no groups", "hexahedra"):
-        write_gmsh_box(mesh, hexahedra=kind == "hexahedra", groups=kind == "hexahedra")
     elif kind == "geo syscall":
         mesh.write_text('SystemCall "touch owned";\n')
     elif kind == "geo merge outside":
@@ -363,15 +401,8 @@ def test_a_bad_mesh_is_one_line(kind, needle, tmp_path, capsys):
     elif kind == "wrong suffix":
         mesh = tmp_path / "m.vtk"
         mesh.write_text("solid x\n")
-    data = beam_scene(mesh={"file": mesh.name})
-    if kind == "missing":
-        data["mesh"]["file"] = "nowhere.msh"
-    scene = write_scene(tmp_path / "scene.toml", data)
-    one_error_line(capsys, main(["run", str(scene), "--out", str(tmp_path / "o")]), needle)
-    assert not (tmp_path / "owned").exists()
 
 
-@pytest.mark.serial
 @pytest.mark.parametrize(("args", "needle"), [
     (["--steps", "0"], "--steps must be >= 1"),
     (["--steps", str(10**30)], "--steps must be at most"),
@@ -383,10 +414,12 @@ def test_a_bad_mesh_is_one_line(kind, needle, tmp_path, capsys):
     (["--restart", "nowhere"], "no checkpoint/meta.json"),
     (["stray"], "unexpected argument 'stray'"),
 ])
-def test_bad_command_line_values_are_one_line(args, needle, tmp_path, capsys):
-    scene = write_scene(tmp_path / "scene.toml", beam_scene())
-    one_error_line(capsys, main(["run", str(scene), "--out", str(tmp_path / "o"), *args]),
-                   needle)
+def test_bad_command_line_values_are_one_line(args, needle, shared_tmp, comm, capsys):
+    """Serially and under ``mpirun -n 2``."""
+    scene = shared_tmp / "scene.toml"
+    on_rank_0(comm, lambda: write_scene(scene, beam_scene()))
+    one_line_on_every_rank(comm, capsys, ["run", str(scene), "--out", str(shared_tmp / "o"),
+                                          *args], needle)
 
 
 @pytest.mark.serial
