@@ -213,18 +213,20 @@ class Stepper:
         """Set the blow-up bound of explicit steps from the first row's energies."""
         self._blowup = first["total_energy"] + BLOWUP_FACTOR * self.model.reference_energy(first)
 
-    def attempt(self, h: float, t_new: float | None = None) -> Outcome:
+    def attempt(self, h: float, t_new: float | None = None, estimate: bool = False) -> Outcome:
         """Try the step ``t -> t + h`` into ``(x, v_new)``; the state is left unchanged.
 
-        ``t_new`` is the time reached (default ``t + h``; the loop passes ``n dt`` exactly).
+        ``t_new`` is the time reached (default ``t + h``; the loop passes ``n dt`` exactly);
+        ``estimate``: an implicit step's outcome carries its local error estimate and
+        ``|u_{n+1}|_inf`` (a tolerance needs them; else they are not computed).
         """
         t_new = self.t + h if t_new is None else t_new
         s = self.scheme.load_factor(t_new, self.t_end)
         if self.implicit:
-            return self._implicit(h, t_new, s)
+            return self._implicit(h, t_new, s, estimate)
         return self._explicit(h, t_new, s)
 
-    def _implicit(self, h: float, t_new: float, s: float) -> Outcome:
+    def _implicit(self, h: float, t_new: float, s: float, estimate: bool) -> Outcome:
         scheme, state, model, x = self.scheme, self.state, self.model, self.x
         assert isinstance(scheme, ImplicitScheme)
         scheme.predictor(state, h, self._y)
@@ -252,6 +254,8 @@ class Stepper:
         if not model.all_finite([x]):
             return Outcome("diverged:NON_FINITE", its, kits)
         update_velocity(scheme, state, h, x, self.v_new)
+        if not estimate:
+            return Outcome(None, its, kits)
         return Outcome(None, its, kits, error=self._local_error(h),
                        size=float(x.norm(PETSc.NormType.NORM_INFINITY)))
 
@@ -333,7 +337,7 @@ def _step_with_cutbacks(stepper: Stepper, control: StepControl, stats: RunStats,
     tries = 0
     while True:
         h = float(units) * dt
-        outcome = stepper.attempt(h, float(done + units) * dt)
+        outcome = stepper.attempt(h, float(done + units) * dt, control.error is not None)
         if outcome.failure is None:
             shorter = _too_large(control, units, outcome)
             if shorter is None:
