@@ -72,8 +72,9 @@ FRICTION_TOLERANCE = 1e-2
 
 SCHEMA: tuple[Section, ...] = (
     Section("mesh", (
-        Key("file", "path", help="a gmsh `.msh` (tetrahedra, named physical groups) or `.geo` "
-            "(meshed by gmsh at `resolution`), relative to the scene file"),
+        Key("file", "path", help="a gmsh `.msh` (tetrahedra, named physical groups), a `.geo` "
+            "(meshed by gmsh at `resolution`) or a closed `.stl`/`.obj` surface (at most 500 000 "
+            "triangles, remeshed), relative to the scene file"),
         Key("generator", "choice", choices=lambda: ("box",),
             help='`"box"`: `[0,Lx]x[0,Ly]x[0,Lz]`, faces `xmin xmax ymin ymax zmin zmax`, '
             "volume `body`"),
@@ -179,8 +180,8 @@ SCHEMA: tuple[Section, ...] = (
         Key("shape", "choice", REQUIRED, choices=lambda: SHAPES,
             help='`"plane"` (`point`, `normal`), `"sphere"` (`center`, `radius`) or `"mesh"` '
             "(`file`)"),
-        Key("file", "path", help="mesh: a `.stl`, `.obj` or `.msh` surface (its triangles), "
-            "relative to the scene"),
+        Key("file", "path", help="mesh: a `.stl`, `.obj` or `.msh` surface (its triangles, at "
+            "most 500 000), relative to the scene"),
         Key("rotation", "table", keys=(
             Key("axis", "vector", REQUIRED, NONZERO),
             Key("center", "vector", REQUIRED, units="m"),
@@ -202,7 +203,7 @@ SCHEMA: tuple[Section, ...] = (
     Section("contact", (
         Key("distance", "number", check=POSITIVE, units="m",
             help="`d_hat`: the barrier acts below this gap (default 1e-3 of the mesh's "
-            "bounding-box diagonal)"),
+            "bounding-box diagonal; at most 0.1 of it)"),
         Key("stiffness", "number", 0.0, NON_NEGATIVE, units="Pa/m",
             help="barrier stiffness `kappa` (0: `E / d_hat`)"),
         Key("friction_velocity", "number", 1e-3,
