@@ -347,7 +347,7 @@ def _contact_problems(mesh_data: MeshData, parts: dict[str, Any]) -> list[str]:
     from solver.physics.diagnostics import bounding_box
 
     problems = []
-    if parts.get("contact") is not None and (parts.get("obstacles") or parts.get("self_contact")):
+    if parts.get("contact") is not None:  # given with obstacles or self-contact
         mesh = mesh_data.mesh
         problem = distance_problem(parts["contact"].distance,
                                    bounding_box(mesh.geometry.x, mesh.comm))

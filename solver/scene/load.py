@@ -25,7 +25,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from solver.contact.obstacles import SHAPES, make_obstacle
+from solver.contact.obstacles import MAX_SURFACE_TRIANGLES, SHAPES, make_obstacle
 from solver.nonlinear.presets import PRESET_NAMES
 from solver.physics.integrators import EXPLICIT_INTEGRATORS, INTEGRATORS
 from solver.physics.materials import MATERIALS
@@ -73,8 +73,8 @@ FRICTION_TOLERANCE = 1e-2
 SCHEMA: tuple[Section, ...] = (
     Section("mesh", (
         Key("file", "path", help="a gmsh `.msh` (tetrahedra, named physical groups), a `.geo` "
-            "(meshed by gmsh at `resolution`) or a closed `.stl`/`.obj` surface (at most 500 000 "
-            "triangles, remeshed), relative to the scene file"),
+            "(meshed by gmsh at `resolution`) or a closed `.stl`/`.obj` surface (at most "
+            f"{MAX_SURFACE_TRIANGLES:,} triangles, remeshed), relative to the scene file"),
         Key("generator", "choice", choices=lambda: ("box",),
             help='`"box"`: `[0,Lx]x[0,Ly]x[0,Lz]`, faces `xmin xmax ymin ymax zmin zmax`, '
             "volume `body`"),
@@ -181,7 +181,7 @@ SCHEMA: tuple[Section, ...] = (
             help='`"plane"` (`point`, `normal`), `"sphere"` (`center`, `radius`) or `"mesh"` '
             "(`file`)"),
         Key("file", "path", help="mesh: a `.stl`, `.obj` or `.msh` surface (its triangles, at "
-            "most 500 000), relative to the scene"),
+            f"most {MAX_SURFACE_TRIANGLES:,}), relative to the scene"),
         Key("rotation", "table", keys=(
             Key("axis", "vector", REQUIRED, NONZERO),
             Key("center", "vector", REQUIRED, units="m"),
