@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import re
 
 import numpy as np
@@ -499,6 +500,32 @@ def test_render_of_a_file_whose_time_is_no_number_is_one_line(tmp_path):
     proc = run_cli("render", str(out))
     assert proc.returncode == 2, proc.stderr
     assert proc.stderr == f"error: {xdmf}: a time value is not a number; not a run's file\n"
+
+
+FAKE_PVPYTHON = """#!/bin/sh
+# aborts like VTK without an X connection until it has been started $1 times
+n=$(($(cat count 2>/dev/null || echo 0) + 1)); echo $n > count
+if [ $n -lt "$1" ]; then echo "bad X server connection. DISPLAY=:99. Aborting." >&2; exit 134; fi
+if [ "$2" = fail ]; then echo "no such file" >&2; exit 1; fi
+echo drawn
+"""
+
+
+@pytest.mark.serial  # it starts a program
+@pytest.mark.parametrize(("aborts", "then", "started", "rc"),
+                         [(2, "draw", 3, 0), (0, "fail", 1, 1), (9, "draw", 4, 134)])
+def test_pvpython_is_started_again_only_when_it_could_not_connect_to_x(
+        tmp_path, monkeypatch, aborts, then, started, rc):
+    from solver.io import render
+    fake = tmp_path / "pvpython"
+    fake.write_text(FAKE_PVPYTHON)
+    fake.chmod(0o755)
+    monkeypatch.setenv("PATH", f"{tmp_path}:{os.environ['PATH']}")
+    monkeypatch.setenv("DISPLAY", ":99")  # no xvfb-run around the fake
+    proc = render.pvpython([str(aborts + 1), then], tmp_path, 30)
+    assert render.X_CONNECT_TRIES == 4
+    assert int((tmp_path / "count").read_text()) == started
+    assert proc.returncode == rc, proc.stderr
 
 
 @pytest.mark.serial  # it starts the command line

@@ -9,13 +9,13 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import subprocess
 
 import meshio
 import numpy as np
 import pytest
 from conftest import ROOT, beam_scene, run_script, write_scene
 
+from solver.io import render
 from solver.io.output import parse_steps
 
 PVPYTHON = shutil.which("pvpython")
@@ -28,9 +28,7 @@ pytestmark = [pytest.mark.serial,
 
 def pvpython(script, *args):
     folder = ROOT / "solver" / "io" / "pvpython"
-    cmd = ["xvfb-run", "-a", PVPYTHON, str(folder / script), *map(str, args)]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=folder,
-                          check=False)
+    proc = render.pvpython([str(folder / script), *map(str, args)], folder, 300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return proc
 

@@ -18,7 +18,8 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["RenderError", "RenderRequest", "command", "render", "stored_fields"]
+__all__ = ["X_CONNECT_TRIES", "RenderError", "RenderRequest", "command", "pvpython", "render",
+           "stored_fields"]
 
 SCRIPT = Path(__file__).resolve().parent / "pvpython" / "pv_render.py"
 """The pvpython script that draws (package data: installed with the package)."""
@@ -142,17 +143,42 @@ def render(request: RenderRequest, timeout: float = 900) -> str:
 
 def _draw(cmd: list[str], timeout: float) -> str:
     """Run the pvpython command ``cmd``; what it printed."""
-    pvpython = shutil.which("pvpython")
-    if pvpython is None:
-        raise RenderError("render needs ParaView's pvpython: apt-get install paraview "
-                          "python3-paraview xvfb (scripts/setup-paraview.sh)")
-    cmd = [pvpython, *cmd]
-    if not os.environ.get("DISPLAY"):
-        xvfb = shutil.which("xvfb-run")
-        cmd = [xvfb, "-a", *cmd] if xvfb else [cmd[0], "--force-offscreen-rendering", *cmd[1:]]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout,
-                          cwd=SCRIPT.parent, check=False)
+    proc = pvpython(cmd, SCRIPT.parent, timeout)
     if proc.returncode != 0:
         tail = " ".join(proc.stderr.strip().splitlines()[-3:])
         raise RuntimeError(f"ParaView failed (exit {proc.returncode}): {tail}")
     return proc.stdout
+
+
+X_CONNECT_TRIES = 4
+"""How many times pvpython is started when it cannot connect to its X server."""
+
+_NO_X_CONNECTION = "bad X server connection"
+"""What VTK prints before it aborts when ``XOpenDisplay`` fails."""
+
+
+def pvpython(args: list[str], cwd: Path, timeout: float) -> subprocess.CompletedProcess:
+    """Run ``pvpython ARGS`` in ``cwd`` (under ``xvfb-run -a`` without a display).
+
+    Debian 12's Xvfb drops some new connections that follow a client's disconnection
+    closely, and VTK opens and closes a display before its render window opens one; it then
+    aborts with "bad X server connection". A run that ended so is started again, up to
+    ``X_CONNECT_TRIES`` times; any other failure is returned at once.
+
+    Raises:
+        RenderError: without ``pvpython``.
+    """
+    exe = shutil.which("pvpython")
+    if exe is None:
+        raise RenderError("render needs ParaView's pvpython: apt-get install paraview "
+                          "python3-paraview xvfb (scripts/setup-paraview.sh)")
+    cmd = [exe, *args]
+    if not os.environ.get("DISPLAY"):
+        xvfb = shutil.which("xvfb-run")
+        cmd = [xvfb, "-a", *cmd] if xvfb else [exe, "--force-offscreen-rendering", *args]
+    for _ in range(X_CONNECT_TRIES):
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=cwd,
+                              check=False)
+        if proc.returncode == 0 or _NO_X_CONNECTION not in proc.stderr:
+            break
+    return proc
