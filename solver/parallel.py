@@ -2,6 +2,7 @@
 
 A file operation done by rank 0 alone must not leave the other ranks waiting at a barrier when
 it fails: :func:`on_rank0` runs it on rank 0 and raises the same exception on every rank.
+:func:`free_dropped` destroys the PETSc objects petsc4py has set aside, collectively.
 """
 
 from __future__ import annotations
@@ -10,10 +11,24 @@ from collections.abc import Callable
 from typing import TypeVar
 
 from mpi4py import MPI
+from petsc4py import PETSc
 
-__all__ = ["T", "on_rank0"]
+__all__ = ["T", "free_dropped", "on_rank0"]
 
 T = TypeVar("T")
+
+
+def free_dropped(comm: PETSc.Comm) -> None:
+    """Destroy the PETSc objects of ``comm`` and ``COMM_SELF`` that Python no longer holds.
+
+    petsc4py (3.18 and later) does not destroy an object when its last Python reference goes:
+    destruction is collective, so it keeps the object in its communicator's garbage until
+    ``PETSc.garbage_cleanup(comm)``, which every rank of ``comm`` must call. The time loop
+    calls this after every step; without it each temporary (a ``Vec.copy()`` in a solve, a
+    matrix that contact enlarged) lived to the end of the run.
+    """
+    PETSc.garbage_cleanup(comm)
+    PETSc.garbage_cleanup(PETSc.COMM_SELF)
 
 
 def on_rank0(comm: MPI.Comm, fn: Callable[[], T]) -> T:

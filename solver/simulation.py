@@ -44,7 +44,7 @@ from solver.io.recorder import Recorder
 from solver.io.xdmf import write_obstacles
 from solver.mass_spring import MassSpringModel
 from solver.mesh import distribute as meshes
-from solver.parallel import on_rank0
+from solver.parallel import free_dropped, on_rank0
 from solver.physics.diagnostics import bounding_box
 from solver.physics.integrators import ImplicitScheme, State, make_integrator
 from solver.profiling import ASSEMBLY_PHASES, Timers
@@ -326,7 +326,11 @@ class _Run:
         return "interrupted"
 
     def _after_step(self) -> None:
-        """A due checkpoint; ``summary.json`` again once a second (:mod:`solver.io.run_state`)."""
+        """A due checkpoint; ``summary.json`` again once a second (:mod:`solver.io.run_state`).
+
+        The step's dropped PETSc objects are destroyed (:func:`solver.parallel.free_dropped`).
+        """
+        free_dropped(self.model.diagnostics.X.getComm())
         self._checkpoint()
         if self.comm.bcast(time.perf_counter() - self.summary_written >= SUMMARY_EVERY_S):
             with self.timers.phase("output"):
@@ -401,15 +405,10 @@ class _Run:
             "scene": {"path": scene.path, **scene.to_dict()},
             "versions": {**versions(self.comm), "mpi_ranks": self.ranks},
             "status": status,
-            "cells": model.cells,
-            "dofs": model.dofs,
-            "steps": self.stepper.n,
-            "t": self.stepper.t,
-            "t_end": scene.time.end,
-            "dt": scene.time.dt,
-            "integrator": scene.time.integrator,
-            "degree": scene.discretization.degree,
-            "mass": scene.discretization.mass,
+            "cells": model.cells, "dofs": model.dofs,
+            "steps": self.stepper.n, "t": self.stepper.t,
+            "t_end": scene.time.end, "dt": scene.time.dt, "integrator": scene.time.integrator,
+            "degree": scene.discretization.degree, "mass": scene.discretization.mass,
             "cutbacks": stats.cutbacks, "rejected_steps": stats.rejected,
             "smallest_dt": _smallest_step(self.rows()),
             **_model_summary(model, scene, stats),

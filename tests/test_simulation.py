@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
-from conftest import make_scene
+from conftest import beam_scene, make_scene, run_cli, write_scene
 
 from solver.simulation import run
 
@@ -117,3 +119,24 @@ def test_the_form_build_filter_is_scoped_and_survives_nesting():
             pass
         assert _not_a_form_build in root.filters, "the inner block removed the outer's filter"
     assert _not_a_form_build not in root.filters
+
+
+def _live(tmp_path, scene, steps):
+    """PETSc vectors and matrices created and not destroyed by the end of a run (``-log_view``)."""
+    proc = run_cli("run", str(scene), "--out", str(tmp_path / f"o{steps}"), "--steps",
+                   str(steps), "--quiet", "-log_view", timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    counts = {kind: re.search(rf"^ +{kind} +(\d+) +(\d+)", proc.stdout, re.M).groups()
+              for kind in ("Vector", "Matrix")}
+    return {kind: int(made) - int(gone) for kind, (made, gone) in counts.items()}
+
+
+@pytest.mark.serial  # it starts the command line
+@pytest.mark.parametrize("degree", [1, 2])
+def test_a_run_does_not_keep_the_vectors_of_its_past_steps(tmp_path, degree):
+    # petsc4py defers destroying what Python drops; kept, it grew 2 vectors (15 kB) a step
+    scene = write_scene(tmp_path / "s.toml", beam_scene(discretization={"degree": degree}))
+    short, long = _live(tmp_path, scene, 4), _live(tmp_path, scene, 24)
+    for kind in short:
+        assert long[kind] - short[kind] <= 2, \
+            f"{long[kind] - short[kind]} more {kind}s live after 20 more steps"
