@@ -90,6 +90,23 @@ def test_two_balls_head_on_conserve_momentum_never_intersect_and_part(shared_tmp
     assert left[-1] == pytest.approx(-right[-1], rel=0.1)
 
 
+@pytest.mark.parametrize("preset", ["lbfgs", "lbfgs-reuse"])
+def test_the_quasi_newton_presets_solve_the_balls_once_their_contact_begins(shared_tmp,
+                                                                          preset):
+    # the first contact enlarges the Jacobian's pattern; L-BFGS, which applies its initial
+    # Hessian without a new Jacobian, crashed there ("number of local rows -1")
+    scene = {**balls(), "solver": {"preset": preset}}
+    scene["time"] = {**scene["time"], "steps": 12}
+    result = run(parse_scene(scene, ROOT), shared_tmp)
+    assert result.status == "ok", result.summary.get("error")
+    rows = result.rows
+    assert max(r["self_contacts"] for r in rows) > 0, "they touched"
+    assert all(r["min_distance"] > 0 for r in rows)
+    mass = RHO * 2 * (4 / 3) * np.pi * 0.05**3
+    p = np.array([r["momentum_x"] for r in rows])
+    assert np.abs(p - p[0]).max() < 1e-8 * mass
+
+
 @pytest.mark.serial
 def test_one_and_two_ranks_give_the_same_stack(tmp_path):
     path = write_scene(tmp_path / "stack.toml", {**stacked(12), "mesh": {

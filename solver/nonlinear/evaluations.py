@@ -58,8 +58,12 @@ class Evaluations:
         self.problem.jacobian(snes, x, J, P)
         if _nonzeros(J) != before and snes is not None:
             # a term added entries beyond the pattern (surface contact pairs): the factors of
-            # the old pattern must go (PETSc 3.22 kept them and MUMPS failed in its solve)
-            snes.getKSP().getPC().reset()
+            # the old pattern must go (PETSc 3.22 kept them and MUMPS failed in its solve);
+            # the reset drops the operators too, which SNES qn, applying the KSP without a new
+            # Jacobian, then missed ("number of local rows -1")
+            ksp = snes.getKSP()
+            ksp.getPC().reset()
+            ksp.setOperators(J, P)
         if self.on_jacobian is not None:
             self.on_jacobian()
 
