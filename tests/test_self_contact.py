@@ -90,14 +90,19 @@ def test_two_balls_head_on_conserve_momentum_never_intersect_and_part(shared_tmp
     assert left[-1] == pytest.approx(-right[-1], rel=0.1)
 
 
-@pytest.mark.parametrize("preset", ["lbfgs", "lbfgs-reuse"])
-def test_the_quasi_newton_presets_solve_the_balls_once_their_contact_begins(shared_tmp,
-                                                                          preset):
-    # the first contact enlarges the Jacobian's pattern; L-BFGS, which applies its initial
-    # Hessian without a new Jacobian, crashed there ("number of local rows -1")
+def _balls_with(preset, out):
     scene = {**balls(), "solver": {"preset": preset}}
     scene["time"] = {**scene["time"], "steps": 12}
-    result = run(parse_scene(scene, ROOT), shared_tmp)
+    return run(parse_scene(scene, ROOT), out)
+
+
+@pytest.mark.parametrize(("preset", "to_lu"), [
+    ("newton-cg-gamg", 1e-7), ("newton-cg-gamg-reuse", 1e-7), ("lbfgs-gamg-reuse", 1e-6),
+    ("lbfgs", None), ("lbfgs-reuse", None)])
+def test_every_preset_solves_the_balls_once_their_contact_begins(shared_tmp, preset, to_lu):
+    # the first contact enlarges the Jacobian's pattern: GAMG refused its new coarse sizes
+    # and L-BFGS, which applies its initial Hessian without a new Jacobian, found no operator
+    result = _balls_with(preset, shared_tmp / preset)
     assert result.status == "ok", result.summary.get("error")
     rows = result.rows
     assert max(r["self_contacts"] for r in rows) > 0, "they touched"
@@ -105,6 +110,10 @@ def test_the_quasi_newton_presets_solve_the_balls_once_their_contact_begins(shar
     mass = RHO * 2 * (4 / 3) * np.pi * 0.05**3
     p = np.array([r["momentum_x"] for r in rows])
     assert np.abs(p - p[0]).max() < 1e-8 * mass
+    if to_lu is not None:  # the Newton-Krylov ones reach newton-lu's state (m)
+        lu = _balls_with("newton-lu", shared_tmp / "lu").rows[-1]
+        coms = [k for k in lu if "_com_" in k]
+        assert max(abs(rows[-1][k] - lu[k]) for k in coms) < to_lu, preset
 
 
 @pytest.mark.serial

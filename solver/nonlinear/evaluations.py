@@ -57,13 +57,8 @@ class Evaluations:
         before = _nonzeros(J)
         self.problem.jacobian(snes, x, J, P)
         if _nonzeros(J) != before and snes is not None:
-            # a term added entries beyond the pattern (surface contact pairs): the factors of
-            # the old pattern must go (PETSc 3.22 kept them and MUMPS failed in its solve);
-            # the reset drops the operators too, which SNES qn, applying the KSP without a new
-            # Jacobian, then missed ("number of local rows -1")
-            ksp = snes.getKSP()
-            ksp.getPC().reset()
-            ksp.setOperators(J, P)
+            # a term added entries beyond the pattern (surface contact pairs)
+            _fresh_preconditioner(snes.getKSP(), J, P)
         if self.on_jacobian is not None:
             self.on_jacobian()
 
@@ -87,3 +82,22 @@ class Evaluations:
 def _nonzeros(J: PETSc.Mat) -> float:
     """The nonzeros of ``J``, over every rank."""
     return float(J.getInfo(PETSc.Mat.InfoType.GLOBAL_SUM)["nz_allocated"])
+
+
+def _fresh_preconditioner(ksp: PETSc.KSP, J: PETSc.Mat, P: PETSc.Mat) -> None:
+    """Drop the preconditioner built on the old pattern; give the KSP its operators again.
+
+    ``PCReset`` frees the factors (on PETSc 3.22, MUMPS failed in its solve with those of the
+    old pattern) but not GAMG's level smoothers, which PETSc 3.18 then refuses for the new
+    coarse sizes ("Cannot change local size of Amat after use"): GAMG is made anew from its
+    options (kept in the database for it). The operators go back at once: SNES qn applies
+    its initial Hessian without a new Jacobian ("number of local rows -1").
+    """
+    pc = ksp.getPC()
+    if pc.getType() == PETSc.PC.Type.GAMG:
+        pc.setType(PETSc.PC.Type.NONE)
+        pc.setType(PETSc.PC.Type.GAMG)
+        pc.setFromOptions()
+    else:
+        pc.reset()
+    ksp.setOperators(J, P)

@@ -12,11 +12,15 @@ from petsc4py import PETSc
 from solver import _compat
 from solver.nonlinear.presets import PRESETS, unprefixed
 
-__all__ = ["apply_options", "unread_options"]
+__all__ = ["KEPT", "apply_options", "unread_options"]
 
 _PETSC_ERRORS = {56: "not supported", 62: "an invalid argument", 63: "a value out of range",
                  86: "an unknown type"}
 """The PETSc error codes a bad option value gives, as words."""
+
+KEPT = ("mat_", "pc_gamg_")
+"""The options read again after the first set-up: MUMPS reads ``mat_mumps_*`` when it
+factorises; GAMG is made anew from ``pc_gamg_*`` when contact changes the Jacobian's pattern."""
 
 
 def apply_options(snes: PETSc.SNES, prefix: str, preset: str,
@@ -25,8 +29,7 @@ def apply_options(snes: PETSc.SNES, prefix: str, preset: str,
 
     Options already in PETSc's database under the prefix (e.g. given to the process directly)
     win over both; the options added here are removed again after reading, except the
-    ``mat_*`` ones (MUMPS reads ``mat_mumps_*`` when it factorises, later), which the solver
-    removes when it is destroyed.
+    :data:`KEPT` ones, read again later, which the solver removes when it is destroyed.
 
     Returns:
         The options in effect (name without prefix -> value), the user's options PETSc did
@@ -52,7 +55,7 @@ def apply_options(snes: PETSc.SNES, prefix: str, preset: str,
     finally:
         unread = unread_options(prefix, [unprefixed(k, prefix) for k in user])
         effective = {k: opts.getString(prefix + k, "") for k in merged if k not in unread}
-        kept = [full for full in added if full.startswith(prefix + "mat_")]
+        kept = [full for full in added if full.startswith(tuple(prefix + k for k in KEPT))]
         for full in added:
             if full not in kept:
                 opts.delValue(full)
