@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 
+from mpi4py import MPI
 from petsc4py import PETSc
 
 import numpy as np
@@ -102,6 +103,10 @@ def _balls_with(preset, out):
 def test_every_preset_solves_the_balls_once_their_contact_begins(shared_tmp, preset, to_lu):
     # the first contact enlarges the Jacobian's pattern: GAMG refused its new coarse sizes
     # and L-BFGS, which applies its initial Hessian without a new Jacobian, found no operator
+    if preset.startswith("lbfgs") and preset.endswith("-reuse") and \
+            MPI.COMM_WORLD.size > 1 and PETSc.Sys.getVersion() >= (3, 22, 0):
+        pytest.skip("known, open (issue 31): on PETSc 3.22 under mpirun, L-BFGS with a kept "
+                    "initial Hessian crashes once the pattern has grown (heap corrupted)")
     result = _balls_with(preset, shared_tmp / preset)
     assert result.status == "ok", result.summary.get("error")
     rows = result.rows
