@@ -24,8 +24,8 @@ def free_dropped(comm: PETSc.Comm) -> None:
     petsc4py (3.18 and later) does not destroy an object when its last Python reference goes:
     destruction is collective, so it keeps the object in its communicator's garbage until
     ``PETSc.garbage_cleanup(comm)``, which every rank of ``comm`` must call. The time loop
-    calls this after every step; without it each temporary (a ``Vec.copy()`` in a solve, a
-    matrix that contact enlarged) lived to the end of the run.
+    calls this after every step; without it each temporary (the ``Vec.copy()`` of its start
+    that every solve makes) lived to the end of the run.
     """
     PETSc.garbage_cleanup(comm)
     PETSc.garbage_cleanup(PETSc.COMM_SELF)
