@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import copy
 
+from mpi4py import MPI
+
 import pytest
 from conftest import ROOT, beam_scene, run_cli, write_gmsh_box, write_scene
 
@@ -287,28 +289,26 @@ SCENE_CASES = {
 }
 
 
-def one_error_line(capsys, code, needle):
-    out, err = capsys.readouterr()
-    lines = [line for line in err.splitlines() if line.strip()]
-    assert code == 2, f"exit {code}: {err}"
-    assert "Traceback" not in err + out
-    assert len(lines) == 1 and lines[0].startswith("error: "), err
+def one_error_line(capsys, code, needle, comm=MPI.COMM_SELF):
+    """Exit 2 on every rank of ``comm``, no traceback, one ``error:`` line in all naming ``needle``."""
+    codes, lines, printed = _on_every_rank(comm, capsys, code)
+    assert codes == [2] * comm.size, f"exit {codes}: {printed}"
+    assert "Traceback" not in printed, printed
+    assert len(lines) == 1 and lines[0].startswith("error: "), lines
     assert needle in lines[0], f"{needle!r} not in {lines[0]!r}"
 
 
 def _on_every_rank(comm, capsys, code):
-    """The exit codes of every rank, and the stderr lines of all ranks together."""
-    _, err = capsys.readouterr()
-    return comm.allgather(code), [line for e in comm.allgather(err) for line in e.splitlines()
-                                  if line.strip()]
+    """The exit codes of every rank, the stderr lines of all together, and all they printed."""
+    out, err = capsys.readouterr()
+    errs = comm.allgather(err)
+    return (comm.allgather(code), [line for e in errs for line in e.splitlines() if line.strip()],
+            "".join(comm.allgather(out)) + "".join(errs))
 
 
 def one_line_on_every_rank(comm, capsys, argv, needle):
     """``main(argv)`` exits 2 on every rank, and one line in all is printed, naming ``needle``."""
-    codes, lines = _on_every_rank(comm, capsys, main(argv))
-    assert codes == [2] * comm.size, lines
-    assert not any("Traceback" in line for line in lines), lines
-    assert len(lines) == 1 and lines[0].startswith("error: ") and needle in lines[0], lines
+    one_error_line(capsys, main(argv), needle, comm)
 
 
 def on_rank_0(comm, write):
@@ -324,8 +324,8 @@ def test_a_bad_scene_is_one_line_in_validate_and_run(case, shared_tmp, comm, cap
     data, needle = SCENE_CASES[case]
     scene = shared_tmp / "scene.toml"
     on_rank_0(comm, lambda: write_scene(scene, copy.deepcopy(data)))
-    codes, lines = _on_every_rank(comm, capsys, main(["validate", str(scene)]))
-    assert codes == [2] * comm.size and not any("Traceback" in line for line in lines), lines
+    codes, lines, printed = _on_every_rank(comm, capsys, main(["validate", str(scene)]))
+    assert codes == [2] * comm.size and "Traceback" not in printed, printed
     assert any(needle in line for line in lines if line.startswith("error: ")), lines
     one_line_on_every_rank(comm, capsys, ["run", str(scene), "--out", str(shared_tmp / "out")],
                            needle)
