@@ -4,7 +4,13 @@
 SIGINT or SIGTERM set a flag that the time loop reads after every step, collectively
 (:func:`stop_requested`), so every rank stops at the same step, writes ``summary.json`` with the
 status ``interrupted`` and the last complete step in ``steps.csv``; the command exits with
-``128 + signal``. A second SIGINT interrupts at once (``KeyboardInterrupt``). The handlers and
+``128 + signal``. A second SIGINT interrupts at once (``KeyboardInterrupt``).
+
+A block may keep a ``record``: a file to which every signal adds one byte, its number, written
+by Python's C-level handler at once (:func:`signal.set_wakeup_fd`), so also while this process
+is in a long call of PETSc or MPI. ``mpirun`` kills the ranks soon after it forwards SIGTERM
+(1 s in Open MPI 4, 0.25 s in Open MPI 5), often before the step ends; the record still says
+the run was asked to stop (:mod:`solver.io.run_state`). The handlers and
 the flag belong to the run: entering clears the flag, leaving puts back the handlers that were
 there before and clears it again, so a second run in the same process (a notebook, a test
 session) starts with no stop request and a signal after the run acts as it did before it.
@@ -13,9 +19,11 @@ session) starts with no stop request and a signal after the run acts as it did b
 from __future__ import annotations
 
 import contextlib
+import os
 import signal
 import threading
 from collections.abc import Callable, Iterator
+from pathlib import Path
 from types import FrameType
 from typing import Any
 
@@ -59,15 +67,40 @@ def _on_main_thread() -> bool:
 
 
 @contextlib.contextmanager
-def handling() -> Iterator[None]:
+def handling(record: Path | None = None) -> Iterator[None]:
     """Handle SIGINT and SIGTERM by a stop request for the duration of the block.
 
     Off the main thread, where Python cannot set handlers, the block runs unhandled. Nested
     blocks share the outer one's handlers and flag.
+
+    Args:
+        record: a file that gets one byte per signal, its number, the moment it arrives
+            (emptied here first).
     """
     if not _on_main_thread():
         yield
         return
+    with _recording(record):
+        yield from _handled()
+
+
+@contextlib.contextmanager
+def _recording(record: Path | None) -> Iterator[None]:
+    """The signals' numbers written to ``record`` by the C-level handler (a regular file)."""
+    if record is None:
+        yield
+        return
+    flags = os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_APPEND | os.O_CLOEXEC | os.O_NOFOLLOW
+    fd = os.open(record, flags | os.O_NONBLOCK, 0o644)  # (set_wakeup_fd asks for O_NONBLOCK)
+    before = signal.set_wakeup_fd(fd, warn_on_full_buffer=False)
+    try:
+        yield
+    finally:
+        signal.set_wakeup_fd(before)
+        os.close(fd)
+
+
+def _handled() -> Iterator[None]:
     outer = _depth[0] == 0
     before: dict[int, Callable[..., Any] | int | None] = {}
     if outer:

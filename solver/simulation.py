@@ -352,9 +352,10 @@ class _Run:
     def execute(self) -> RunResult:
         """Run to the end (or the first failure); write ``summary.json`` in every case.
 
-        With ``handle_signals`` the stop handlers are this run's only (:func:`interrupt.handling`).
+        ``handle_signals``: this run's stop handlers, signals kept (:func:`interrupt.handling`).
         """
-        with interrupt.handling() if self.opts.handle_signals else contextlib.nullcontext():
+        record = self.out / "signals" if self.comm.rank == 0 else None
+        with interrupt.handling(record) if self.opts.handle_signals else contextlib.nullcontext():
             return self._execute()
 
     def _execute(self) -> RunResult:

@@ -40,6 +40,12 @@ def wait_for_rows(out, n, proc, timeout=120):
     raise AssertionError(f"fewer than {n} rows after {timeout} s")
 
 
+def wait_gone(pid, timeout=30):
+    t0 = time.time()
+    while os.path.exists(f"/proc/{pid}") and time.time() - t0 < timeout:
+        time.sleep(0.05)
+
+
 def long_scene(tmp_path):
     return write_scene(tmp_path / "long.toml", beam_scene(
         time={"integrator": "implicit-euler", "dt": 1 / 60, "steps": 5000}))
@@ -194,23 +200,55 @@ def _p2_beam(tmp_path, resolution=0.02):
 def test_a_signal_in_a_long_step_ends_it_at_the_next_newton_iteration(ranks, tmp_path):
     """SIGTERM early in a long step ends it at a Newton iteration (serially: steps = 1).
 
-    The step is abandoned there and the run ends at the last complete step. To ``mpirun`` (2
-    ranks) the summary must say ``interrupted``: Open MPI kills the ranks 1 s after it forwards
-    the signal, and a step that went on longer left it saying ``running``.
+    The step is abandoned there and the run ends at the last complete step. Under ``mpirun``
+    (2 ranks) the folder must say ``interrupted`` by SIGTERM either way: the ranks end the
+    step themselves, or Open MPI kills them first (1 s after it forwards the signal in Open
+    MPI 4, 0.25 s in Open MPI 5: a factorisation on a loaded machine takes longer) and the
+    record of the signal says it (``status``).
     """
     out = tmp_path / "o"
-    # under mpirun the Newton iterations must be shorter than the time Open MPI leaves the
-    # ranks after it forwards the signal (1 s in Open MPI 4, 0.5 s in Open MPI 5, Debian 13)
     proc = start(_p2_beam(tmp_path, 0.02 if ranks == 1 else 0.03), out, np_=ranks)
     wait_for_rows(out, 2, proc)  # step 1 done: step 2 has begun
+    pid = json.loads((out / "summary.json").read_text())["pid"]
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=120)
-    summary = json.loads((out / "summary.json").read_text())
-    assert summary["status"] == "interrupted", (summary["status"], err)
-    assert summary["interrupted_by"] == "SIGTERM"
-    assert len(parse_steps(out / "steps.csv")) == summary["steps"] + 1
+    wait_gone(pid)  # mpirun 5 exits as it kills the ranks: they may take a moment to die
+    told = run_cli("status", str(out))
+    assert told.returncode == 1 and re.match(
+        rf"{re.escape(str(out))}: interrupted by SIGTERM after step (\d+) ", told.stdout), \
+        (told.stdout, err)
+    steps = int(told.stdout.split(" after step ")[1].split()[0])
+    assert len(parse_steps(out / "steps.csv")) == steps + 1, "the last complete step"
     if ranks == 1:  # mpirun may take a while to forward the signal: then step 2 ends first
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["status"] == "interrupted" and summary["interrupted_by"] == "SIGTERM"
         assert summary["steps"] == 1 and proc.returncode == 143, (summary["steps"], err)
+
+
+@pytest.mark.serial  # it starts a process and kills it
+def test_a_signal_is_recorded_while_the_process_computes_in_c_and_then_killed(tmp_path):
+    """The record of a signal is written at once: in a long LAPACK call, killed 0.3 s later.
+
+    Python runs its handlers only between bytecodes; the byte in ``signals`` comes from its
+    C-level handler. The process never returns to Python (it dies by SIGKILL), and the file
+    still names the signal; ``status`` reads it for a run whose summary says ``running``.
+    """
+    record = tmp_path / "signals"
+    script = ("from pathlib import Path\nimport numpy as np\nfrom solver import interrupt\n"
+              "a = np.random.default_rng(0).random((1500, 1500))\n"
+              f"with interrupt.handling(Path({str(record)!r})):\n"
+              "    print('computing', flush=True)\n    np.linalg.eigvals(a)\n")
+    env = {**os.environ, **mpi_env(), "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True,
+                            env=env, cwd=ROOT)
+    assert proc.stdout is not None and proc.stdout.readline() == "computing\n"
+    time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)
+    time.sleep(0.3)
+    proc.kill()
+    proc.communicate(timeout=30)
+    assert proc.returncode == -signal.SIGKILL, "still in LAPACK when it was killed"
+    assert record.read_bytes() == bytes([signal.SIGTERM])
 
 
 @pytest.mark.serial  # it runs the suite's own script

@@ -52,8 +52,12 @@ class OutputError(OSError):
 
 
 RUN_FILES = ("summary.json", "steps.csv", "displacement.xdmf", "displacement.h5",
-             "displacement.bp", "checkpoint", "obstacles.pvd", "obstacles")
-"""What a run writes into its folder (and what ``--overwrite`` removes)."""
+             "displacement.bp", "checkpoint", "obstacles.pvd", "obstacles", "signals")
+"""What a run writes into its folder (and what ``--overwrite`` removes).
+
+``signals``: one byte per SIGINT or SIGTERM the run received, its number
+(:func:`solver.interrupt.handling`).
+"""
 
 
 def prepare_directory(out: str | Path, comm: MPI.Comm, overwrite: bool = False,

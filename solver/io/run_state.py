@@ -5,13 +5,15 @@ of rank 0), replaces it at most once a second while it runs and once more with t
 status; ``steps.csv`` has a row for every complete step and gives the last one. A folder whose
 summary still says ``running`` while its process is gone (``SIGKILL``, the out-of-memory
 killer, a node failure) was *killed*: its ``steps.csv`` and ``checkpoint/`` hold what it
-completed.
+completed. If its ``signals`` holds a signal, the run was asked to stop and killed before it
+could (``mpirun`` kills the ranks soon after it forwards SIGTERM): *interrupted*.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import signal
 import socket
 from dataclasses import dataclass
 from pathlib import Path
@@ -48,7 +50,16 @@ def _alive(pid: Any, host: Any) -> bool | None:
         return False
     except PermissionError:  # someone else's process
         return True
-    return True
+    return not _zombie(pid)
+
+
+def _zombie(pid: int) -> bool:
+    """Whether ``pid`` has ended and waits for its parent to collect it (state ``Z``)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat[stat.rfind(")") + 1:].split()[:1] == ["Z"]
 
 
 def _checkpoint(out: Path) -> str:
@@ -74,6 +85,26 @@ def _last_row(out: Path, steps: int, t: float) -> tuple[int, float]:
         return steps, t
 
 
+def _first_signal(out: Path) -> str | None:
+    """The name of the first signal in ``out/signals``, or ``None``."""
+    try:
+        first = (out / "signals").read_bytes()[:1]
+        return signal.Signals(first[0]).name if first else None
+    except (OSError, ValueError):
+        return None
+
+
+def _killed(out: Path, pid: Any, steps: int, t: float) -> RunState:
+    """A run whose process is gone with its summary saying ``running``."""
+    name, where = _first_signal(out), f"{out}: "
+    if name is None:
+        return RunState("killed", f"{where}killed after step {steps} (t = {t:g} s): its "
+                        f"process {pid} is gone{_checkpoint(out)}", False)
+    return RunState("interrupted", f"{where}interrupted by {name} after step {steps} "
+                    f"(t = {t:g} s), and killed before it ended the step{_checkpoint(out)}",
+                    False)
+
+
 def read_state(out: str | Path) -> RunState:
     """The state of the run in ``out``.
 
@@ -93,12 +124,12 @@ def read_state(out: str | Path) -> RunState:
     if status == "ok":
         return RunState("finished", f"{where}finished, {steps} steps to t = {t:g} s", True)
     if status != "running":
-        return RunState(status, f"{where}{status} after step {steps} (t = {t:g} s)"
+        by = f" by {summary['interrupted_by']}" if summary.get("interrupted_by") else ""
+        return RunState(status, f"{where}{status}{by} after step {steps} (t = {t:g} s)"
                         f"{_checkpoint(out)}", False)
     alive = _alive(summary.get("pid"), summary.get("host"))
     if alive is False:
-        return RunState("killed", f"{where}killed after step {steps} (t = {t:g} s): its "
-                        f"process {summary.get('pid')} is gone{_checkpoint(out)}", False)
+        return _killed(out, summary.get("pid"), steps, t)
     on = "" if alive else f" on {summary.get('host')}"
     return RunState("running", f"{where}running (pid {summary.get('pid')}{on}), at step "
                     f"{steps} (t = {t:g} s)", False)
