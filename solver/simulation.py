@@ -29,6 +29,7 @@ import numpy as np
 
 from solver import fem, interrupt
 from solver.contact.obstacles import surface
+from solver.contact.surface import one_thread
 from solver.io.checkpoint import Checkpoints, RestartError, comparable, restore_outputs
 from solver.io.console import ProgressBar, say
 from solver.io.output import (
@@ -268,8 +269,8 @@ class _Run:
         self.scene, self.out, self.comm, self.opts, self.ranks = scene, out, comm, opts, ranks
         self.timers = Timers()
         scheme = make_integrator(scene.time.integrator)
-        implicit = isinstance(scheme, ImplicitScheme)
-        self.model = _build_model(scene, comm, implicit, opts, self.timers)
+        self.model = _build_model(scene, comm, isinstance(scheme, ImplicitScheme), opts,
+                                  self.timers)
         self.stepper = Stepper(self.model, scheme, scene.time.end, timer=self.timers.add)
         self.control = _step_control(scene, scheme, self.model, comm)
         self.stats = RunStats()
@@ -279,8 +280,7 @@ class _Run:
         self.probe_values = np.zeros((len(scene.output.probes), 3))
         self.files: dict[str, Any] | None = None
         self.recorder: Recorder | None = None
-        self.run_id = uuid.uuid4().hex if comm.rank == 0 else None
-        self.run_id = comm.bcast(self.run_id, root=0)
+        self.run_id = comm.bcast(uuid.uuid4().hex if comm.rank == 0 else None, root=0)
 
     def _say(self, line: str) -> None:
         if self.opts.log and self.comm.rank == 0:
@@ -352,10 +352,11 @@ class _Run:
     def execute(self) -> RunResult:
         """Run to the end (or the first failure); write ``summary.json`` in every case.
 
-        ``handle_signals``: this run's stop handlers, signals kept (:func:`interrupt.handling`).
+        Stop handlers (:func:`interrupt.handling`), ipctk's threads (:func:`.one_thread`): its own.
         """
         record = self.out / "signals" if self.comm.rank == 0 else None
-        with interrupt.handling(record) if self.opts.handle_signals else contextlib.nullcontext():
+        handled = self.opts.handle_signals
+        with interrupt.handling(record) if handled else contextlib.nullcontext(), one_thread():
             return self._execute()
 
     def _execute(self) -> RunResult:

@@ -91,6 +91,31 @@ def test_two_balls_head_on_conserve_momentum_never_intersect_and_part(shared_tmp
     assert left[-1] == pytest.approx(-right[-1], rel=0.1)
 
 
+def test_a_run_computes_the_contact_on_one_thread_and_puts_the_count_back(shared_tmp,
+                                                                          monkeypatch):
+    """The IPC Toolkit's thread count is process-wide (TBB's): a run sets one for itself."""
+    import ipctk
+
+    from solver.contact.surface import SurfaceContact
+
+    seen, real = [], SurfaceContact.add_gradient
+
+    def counting(self, x, g):
+        seen.append(ipctk.get_num_threads())
+        return real(self, x, g)
+
+    monkeypatch.setattr(SurfaceContact, "add_gradient", counting)
+    before = ipctk.get_num_threads()
+    ipctk.set_num_threads(2)
+    try:
+        scene = {**balls(), "time": {**balls()["time"], "steps": 2}}
+        assert run(parse_scene(scene, ROOT), shared_tmp).status == "ok"
+        assert seen and set(seen) == {1}, "every gradient of the steps on one thread"
+        assert ipctk.get_num_threads() == 2, "the count found, put back after the run"
+    finally:
+        ipctk.set_num_threads(before)
+
+
 def _balls_with(preset, out):
     scene = {**balls(), "solver": {"preset": preset}}
     scene["time"] = {**scene["time"], "steps": 12}

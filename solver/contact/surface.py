@@ -22,8 +22,11 @@ appears (PETSc keeps them once allocated).
 
 from __future__ import annotations
 
+import contextlib
 import math
+import sys
 import time
+from collections.abc import Iterator
 from typing import Any
 
 from mpi4py import MPI
@@ -35,7 +38,7 @@ from solver import _compat
 from solver.physics.terms import EnergyTerm, Step
 
 __all__ = ["DISTANCE_RANGE", "FORCE_COLUMNS", "MAX_PIECES", "MAX_TURN", "Surface",
-           "SurfaceContact", "SurfaceFriction", "SurfaceIntersects"]
+           "SurfaceContact", "SurfaceFriction", "SurfaceIntersects", "one_thread"]
 
 DISTANCE_RANGE = 2.0
 """``min_distance`` looks for pairs within this many ``d_hat`` (beyond: ``inf``)."""
@@ -48,6 +51,26 @@ MAX_PIECES = 4096
 
 FORCE_COLUMNS = ("contact_force_x", "contact_force_y", "contact_force_z")
 """The obstacles' force on the body (the points' contact reports the same columns)."""
+
+
+@contextlib.contextmanager
+def one_thread() -> Iterator[None]:
+    """The IPC Toolkit on one thread within the block (a run); its count as found after it.
+
+    The count is process-wide (TBB's). One thread per rank: ranks under ``mpirun`` share the
+    cores, and a run finds the same pairs in the same order every time. Nothing to do where
+    ``ipctk`` was never imported (no surface contact).
+    """
+    ipctk = sys.modules.get("ipctk")
+    if ipctk is None:
+        yield
+        return
+    before = ipctk.get_num_threads()
+    ipctk.set_num_threads(1)
+    try:
+        yield
+    finally:
+        ipctk.set_num_threads(before)
 
 
 class SurfaceIntersects(ValueError):
@@ -147,9 +170,8 @@ class SurfaceContact(EnergyTerm):
 
     def __init__(self, surface: Surface, d_hat: float, kappa: float,
                  obstacle: tuple[int, Any] | None = None):
-        import ipctk
+        import ipctk  # (on one thread while a run evaluates it: one_thread)
 
-        ipctk.set_num_threads(1)  # one thread per rank: the same pairs in the same order
         self.ipc, self.s, self.d_hat, self.kappa = ipctk, surface, d_hat, kappa
         self.obstacle, self.t, self.t0 = obstacle, 0.0, 0.0
         X, faces, n_o = surface.X, surface.faces, 0
