@@ -9,6 +9,7 @@ penetrates), on the FEM and the mass-spring model.
 from __future__ import annotations
 
 import math
+import warnings
 
 from mpi4py import MPI
 
@@ -108,6 +109,19 @@ def test_contact_gradient_and_hessian_match_finite_differences(mu):
         dg = (pc.gradient(x + e) - pc.gradient(x - e)) / (2 * step)
         assert np.allclose(dg, H[:, :, k], rtol=1e-4, atol=1e-6 * np.abs(H).max())
     assert np.all(np.linalg.eigvalsh(H) >= -1e-9 * np.abs(H).max())
+
+
+def test_the_gradient_inside_an_obstacle_is_infinite_along_its_normal_and_never_nan():
+    """A solver's trial point may lie inside (nonlinear CG): ``-inf`` along ``n``, 0 across."""
+    plane = Plane((0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
+    pc, x = _points_near([plane])
+    x[:3, 2] = -1e-4  # three points below the plane
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no "invalid value encountered" from -inf * 0
+        g = pc.gradient(x)
+    assert not np.isnan(g).any()
+    assert np.all(g[:3, 2] == -np.inf) and np.all(g[:3, :2] == 0.0)
+    assert np.all(np.isfinite(g[3:]))
 
 
 def test_the_sphere_hessian_is_the_psd_part_of_the_exact_one():

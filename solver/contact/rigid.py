@@ -252,11 +252,16 @@ class Barrier(EnergyTerm):
         return {"contact": p.total(local)}
 
     def add_gradient(self, x: np.ndarray, g: np.ndarray) -> None:
-        """``g += kappa A b'(d) n`` per obstacle."""
+        """``g += kappa A b'(d) n`` per obstacle.
+
+        Inside an obstacle ``b' = -inf``: the components along ``n`` are infinite, the others
+        (``n_c = 0``) zero, not ``-inf * 0 = nan`` (a solver's trial point may lie there).
+        """
         p, s = self.p, self.p.settings
         for ob in p.obstacles:
             d, n, _ = ob.distance(x, p.t)
-            g += (s.stiffness * p.A * barrier(d, s.distance)[1])[:, None] * n
+            slope = (s.stiffness * p.A * barrier(d, s.distance)[1])[:, None]
+            g += np.where(n != 0.0, slope * np.where(n != 0.0, n, 1.0), 0.0)
 
     def add_hessian(self, x: np.ndarray, H: np.ndarray) -> None:
         """``H += kappa A b'' n n^T`` (the sphere's negative curvature term dropped: PSD)."""
