@@ -221,6 +221,9 @@ class Problem:
                    velocity: tuple[float, PETSc.Vec] | None = None) -> None:
         """Set ``g`` for the step that ends at time ``t``: prescribed values, every term's hook.
 
+        The terms then reserve their entries of the step's Jacobians in ``J``
+        (:meth:`solver.physics.terms.Terms.reserve`), before the solver sees it.
+
         Args:
             t: the time of the new state (prescribed displacements are taken there).
             load_factor: ``s``, scaling the loads and the prescribed displacements.
@@ -233,6 +236,7 @@ class Problem:
         for update in self._bc_values:
             update(t, load_factor)
         self.parts.begin_step(Step(t, h, load_factor, weight, u_start, predictor, velocity))
+        self.parts.reserve(self.J)
 
     def apply_dirichlet(self, x: PETSc.Vec) -> None:
         """Overwrite the constrained entries of ``x`` with their prescribed values."""

@@ -477,6 +477,7 @@ def _model_summary(model: Any, scene: Scene, stats: RunStats) -> dict[str, Any]:
             "failed_attempt_its": stats.failed_its,
             "shortened_directions": nls.stats.shortened,
             "reversed_directions": nls.stats.reversed,
+            "pattern_growths": dict(nls.stats.pattern_growths),
             "evaluations": dict(nls.stats.evaluations)},
     }
 

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 
-from mpi4py import MPI
 from petsc4py import PETSc
 
 import numpy as np
@@ -126,14 +125,15 @@ def _balls_with(preset, out):
     ("newton-cg-gamg", 1e-7), ("newton-cg-gamg-reuse", 1e-7), ("lbfgs-gamg-reuse", 1e-6),
     ("lbfgs", None), ("lbfgs-reuse", None)])
 def test_every_preset_solves_the_balls_once_their_contact_begins(shared_tmp, preset, to_lu):
-    # the first contact enlarges the Jacobian's pattern: GAMG refused its new coarse sizes
-    # and L-BFGS, which applies its initial Hessian without a new Jacobian, found no operator
-    if preset.startswith("lbfgs") and preset.endswith("-reuse") and \
-            MPI.COMM_WORLD.size > 1 and PETSc.Sys.getVersion() >= (3, 22, 0):
-        pytest.skip("known, open (issue 31): on PETSc 3.22 under mpirun, L-BFGS with a kept "
-                    "initial Hessian crashes once the pattern has grown (heap corrupted)")
+    # the first contact enlarges the Jacobian's pattern: GAMG refused its new coarse sizes,
+    # L-BFGS, which applies its initial Hessian without a new Jacobian, found no operator, and
+    # on PETSc 3.22 under mpirun its kept factorisation crashed (heap corrupted) where the
+    # pattern grew within a solve: it is now reserved before each step's solve
     result = _balls_with(preset, shared_tmp / preset)
     assert result.status == "ok", result.summary.get("error")
+    growths = result.summary["solver"]["pattern_growths"]
+    assert growths["in_solve"] == 0 and growths["before_solve"] > 0, \
+        "the contact's entries reserved before each solve, none met within one"
     rows = result.rows
     assert max(r["self_contacts"] for r in rows) > 0, "they touched"
     assert all(r["min_distance"] > 0 for r in rows)

@@ -16,8 +16,9 @@ which keeps a fraction of every gap): no trial state of the line search ever int
 In parallel the surface is gathered on every rank once (its triangles in the global numbering
 of the vertex dofs); each evaluation gathers the surface positions (one ``Allreduce`` of
 ``3 n_s`` numbers), every rank computes the same pairs, and each adds the rows of the
-vertices it owns. Hessian entries enter the assembled matrix as new nonzeros where a pair
-appears (PETSc keeps them once allocated).
+vertices it owns. The entries of the pairs that may come within ``d_hat`` during a step are
+added to the matrix before its solve (:mod:`solver.contact.pattern`), so its pattern stays
+fixed while the solver works.
 """
 
 from __future__ import annotations
@@ -30,11 +31,11 @@ from collections.abc import Iterator
 from typing import Any
 
 from mpi4py import MPI
-from petsc4py import PETSc
 
 import numpy as np
 
 from solver import _compat
+from solver.contact.pattern import add_owned, step_couplings
 from solver.physics.terms import EnergyTerm, Step
 
 __all__ = ["DISTANCE_RANGE", "FORCE_COLUMNS", "MAX_PIECES", "MAX_TURN", "Surface",
@@ -192,11 +193,17 @@ class SurfaceContact(EnergyTerm):
         self._cache: tuple[bytes, Any] | None = None
         self._free = np.r_[surface.free.ravel(), np.zeros(3 * n_o)]
         self._n = 3 * len(surface.X)
+        self._motion: tuple[Any, Any] | None = None
         self.info: dict[str, Any] = {}
 
     def begin_step(self, step: Step) -> None:
-        """The obstacle stands at the step's end ``t`` (and at ``t - h`` at its start)."""
+        """The obstacle stands at the step's end ``t`` (and at ``t - h`` at its start).
+
+        The step's motion, from its start to its predictor, is kept for :meth:`reserve`.
+        """
         self.t, self.t0 = step.t, step.t - step.h
+        implicit = step.u_start is not None and step.predictor is not None
+        self._motion = (step.u_start, step.predictor) if implicit else None
 
     def positions(self, x: Any, t: float | None = None) -> np.ndarray:
         """The collision mesh's current positions (Fortran order, as ipctk wants them)."""
@@ -258,31 +265,20 @@ class SurfaceContact(EnergyTerm):
         self.seconds += time.perf_counter() - t0
 
     def insert(self, hess: Any, H: Any) -> None:
-        """Add the owned, free rows and free columns of ``hess`` to ``H``.
+        """Add the owned, free rows and free columns of ``hess`` to ``H`` (:func:`add_owned`)."""
+        add_owned(self.s, self._free, hess, H)
 
-        The entries go into a matrix of their own (one CSR build) that is added to ``H``:
-        inserting them into ``H`` one by one, where they are new nonzeros, makes PETSc
-        reallocate ``H`` for each (seconds at 1e4 surface vertices); the addition merges the
-        two patterns once.
-        """
-        import scipy.sparse
-
-        rows = (3 * self.s.owned[0][:, None] + np.arange(3)).ravel()
-        rows = rows[self._free[rows] > 0]
-        sub = hess[rows].tocoo()
-        keep = (self._free[sub.col] > 0) & (sub.data != 0.0)
-        start, end = H.getOwnershipRange()
-        n = H.getSize()[1]
-        local = scipy.sparse.csr_matrix(
-            (sub.data[keep], (self.s.global_dofs[rows[sub.row[keep]]] - start,
-                              self.s.global_dofs[sub.col[keep]])), shape=(end - start, n))
-        local.sort_indices()
-        C = PETSc.Mat().createAIJ(size=H.getSizes(), comm=H.getComm(), csr=(
-            local.indptr.astype(PETSc.IntType), local.indices.astype(PETSc.IntType),
-            local.data))
-        C.assemble()
-        H.axpy(1.0, C, structure=PETSc.Mat.Structure.DIFFERENT_NONZERO_PATTERN)
-        C.destroy()
+    def reserve(self, H: Any) -> None:
+        """The entries of the pairs within the step's reach in ``H``, as zeros (:mod:`.pattern`)."""
+        if self._motion is None or not H.assembled:  # (before the first Jacobian: no solver
+            return  # has seen the matrix yet)
+        t0 = time.perf_counter()
+        u, y = self._motion
+        couplings = step_couplings(self.ipc, self.mesh, self.positions(u, self.t0),
+                                   self.positions(y), self.d_hat)
+        if couplings is not None:
+            add_owned(self.s, self._free, couplings, H, zeros=True)
+        self.seconds += time.perf_counter() - t0
 
     def _step(self, V0: np.ndarray, V1: np.ndarray) -> float:
         t0 = time.perf_counter()

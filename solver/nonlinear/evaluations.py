@@ -45,6 +45,7 @@ class Evaluations:
         self.on_jacobian: Callable[[], None] | None = None
         self._key: tuple[int, int, int] | None = None
         self._terms: dict[str, float] = {}
+        self._nonzeros: float | None = None  # the Jacobian's, at the last look
 
     def _counted(self, kind: str, fn: Callable[..., Any]) -> Callable[..., Any]:
         def wrapper(*args: Any) -> Any:
@@ -54,13 +55,27 @@ class Evaluations:
         return wrapper
 
     def _hessian(self, snes: Any, x: PETSc.Vec, J: PETSc.Mat, P: PETSc.Mat) -> None:
-        before = _nonzeros(J)
         self.problem.jacobian(snes, x, J, P)
-        if _nonzeros(J) != before and snes is not None:
-            # a term added entries beyond the pattern (surface contact pairs)
-            _fresh_preconditioner(snes.getKSP(), J, P)
+        if snes is not None:
+            self.keep_pattern(snes.getKSP(), J, P, "in_solve")
         if self.on_jacobian is not None:
             self.on_jacobian()
+
+    def keep_pattern(self, ksp: PETSc.KSP, J: PETSc.Mat, P: PETSc.Mat, where: str) -> None:
+        """A new preconditioner where ``J`` has more nonzeros than at the last look.
+
+        A term added entries beyond the pattern: the surface contact's pairs, reserved before
+        a step's solve (:mod:`solver.contact.pattern`), or met within it (the first look only
+        notes the count). Called after every Jacobian (``where``: ``in_solve``) and before
+        every solve (``before_solve``), counted in :attr:`SolverStats.pattern_growths`.
+        """
+        if not J.assembled:  # no Jacobian yet
+            return
+        now = _nonzeros(J)
+        if self._nonzeros is not None and now != self._nonzeros:
+            _fresh_preconditioner(ksp, J, P)
+            self.stats.pattern_growths[where] += 1
+        self._nonzeros = now
 
     def terms(self, x: PETSc.Vec) -> dict[str, float]:
         """The terms of ``g(x)``, remembered for the current iterate (pre-check and ``bt``)."""

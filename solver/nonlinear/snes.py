@@ -184,6 +184,8 @@ class NonlinearSolver:
         self.stats.solves += 1
         self.policy.begin()
         before = LinearLog.now()
+        J = self.problem.J  # its pattern may have grown since the last solve (a reservation)
+        self.calls.keep_pattern(self.snes.getKSP(), J, J, "before_solve")
         self.snes.solve(None, self.x)
         its = int(self.snes.getIterationNumber())
         ksp_its = int(self.snes.getLinearSolveIterations())

@@ -74,6 +74,8 @@ class SolverStats:
         filtered: directions scaled by a step filter; ``filter_s`` the time that took.
         evaluations: of ``g`` (``objective``), its gradient and its Hessian.
         linear_solve_s: time in linear solves; ``pc_setup_s`` of it in preconditioner set-ups.
+        pattern_growths: how often the Jacobian's pattern had grown, found before a solve
+            (reserved for the step) or within one (a pair beyond the reservation).
     """
 
     solves: int = 0
@@ -85,3 +87,5 @@ class SolverStats:
         default_factory=lambda: {"objective": 0, "gradient": 0, "hessian": 0})
     linear_solve_s: float = 0.0
     pc_setup_s: float = 0.0
+    pattern_growths: dict[str, int] = field(
+        default_factory=lambda: {"before_solve": 0, "in_solve": 0})

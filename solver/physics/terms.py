@@ -9,6 +9,9 @@ terms a scene declares (barrier, friction, damping, dashpots). Each term is a pa
   the model's vector and matrix (PETSc for the FEM, NumPy/SciPy for the mass-spring model);
 * ``begin_step(step)``: the per-step hook (the step's :class:`Step`: ``t``, ``h``, the state
   it starts from, the scheme's velocity map);
+* ``reserve(H)``: after ``begin_step``, before the step's solve: add to ``H``, as zeros, the
+  entries the step's Hessians may need (the surface contact's pairs within reach), so that
+  its pattern stays fixed while the solver works;
 * ``update_lagging(x)``: refresh lagged quantities (friction's normal forces) at ``x``;
 * ``max_step(x, dx)``: the largest fraction of ``dx`` every trial point may take (the step
   filter; ``limits_steps`` says whether the term ever limits); ``start_fraction(u, dx)``:
@@ -61,6 +64,10 @@ class Term(Protocol):
 
     def begin_step(self, step: Step) -> None:
         """Fix the term for ``step``."""
+        ...
+
+    def reserve(self, H: Any) -> None:
+        """Add to ``H``, as zeros, the entries this step's Hessians may need."""
         ...
 
     def update_lagging(self, x: Any) -> float:
@@ -116,6 +123,9 @@ class EnergyTerm:
 
     def begin_step(self, step: Step) -> None:
         """Nothing to fix."""
+
+    def reserve(self, H: Any) -> None:
+        """Its entries are the model's own (the mesh's pattern)."""
 
     def update_lagging(self, x: Any) -> float:
         """Nothing lagged."""
@@ -207,6 +217,11 @@ class Terms:
         """Every term's per-step hook."""
         for term in self.items:
             term.begin_step(step)
+
+    def reserve(self, H: Any) -> None:
+        """Every term's entries of the step's Hessians, as zeros."""
+        for term in self.items:
+            term.reserve(H)
 
     def update_lagging(self, x: Any) -> float:
         """Every term's lagged quantities at ``x``; the largest relative change."""
