@@ -115,6 +115,24 @@ def test_a_run_computes_the_contact_on_one_thread_and_puts_the_count_back(shared
         ipctk.set_num_threads(before)
 
 
+def test_the_demo_collision_takes_few_newton_iterations_through_its_impact(shared_tmp):
+    """``demos/scenes/collision.toml`` until the balls part: Newton median <= 4, max <= 12.
+
+    Issue 32's targets. With each pair's Hessian projected to be positive semi-definite the
+    impact's steps converged linearly: median 10.5 and max 21 over the first 16 steps.
+    """
+    from solver.scene import load_scene, with_changes
+
+    scene = with_changes(load_scene(ROOT / "demos" / "scenes" / "collision.toml"),
+                         {"time.steps": 24, "output.xdmf": False})
+    result = run(scene, shared_tmp)
+    assert result.status == "ok" and result.summary["cutbacks"] == 0
+    its = [r["newton_its"] for r in result.rows[1:]]
+    touching = [r["newton_its"] for r in result.rows[1:] if r["self_contacts"] > 0]
+    assert len(touching) > 10, "the balls were in contact for some steps"
+    assert np.median(its) <= 4 and max(its) <= 12, its
+
+
 def _balls_with(preset, out):
     scene = {**balls(), "solver": {"preset": preset}}
     scene["time"] = {**scene["time"], "steps": 12}
@@ -207,13 +225,13 @@ def test_a_block_slides_on_a_body_at_g_sin_minus_mu_cos_or_sticks(shared_tmp, mu
         assert u[-1] - u[2] < 5e-4, "static friction holds it (creep at eps_v h per step)"
 
 
-def test_the_surface_barrier_gradient_is_its_derivative_and_its_hessian_definite(comm):
+def test_the_surface_barrier_gradient_and_hessian_are_its_derivatives(comm):
     """The balls pushed to 0.4 mm apart (d_hat = 1 mm, 7 pairs), random directions ``d``.
 
-    The gradient against central differences of ``B_s`` along ``d``; the Hessian (each pair's
-    projected to be positive semi-definite, as IPC does) gives ``d.H d >= 0`` and differs from
-    the exact one there (the curved surfaces' distances have negative curvature it drops):
-    the difference of the gradient is not ``H d``.
+    The gradient against central differences of ``B_s`` along ``d``, the Hessian against those
+    of the gradient: it is the exact one, not projected pair by pair to be positive
+    semi-definite (that projection dropped the curved surfaces' negative curvature, 2% of
+    ``H d`` here, and made Newton converge linearly through an impact).
     """
     from solver import fem
     from solver.contact.surface import SurfaceContact
@@ -247,8 +265,4 @@ def test_the_surface_barrier_gradient_is_its_derivative_and_its_hessian_definite
     H.mult(d, Hd)
     fd = g_plus - g_minus
     fd.scale(1 / (2 * eps))
-    assert (Hd - fd).norm() / fd.norm() > 1e-2, "no negative curvature here: a weak test"
-    for _ in range(5):
-        d.setRandom()
-        H.mult(d, Hd)
-        assert d.dot(Hd) >= -1e-12 * Hd.norm() * d.norm()
+    assert (Hd - fd).norm() / fd.norm() < 1e-5

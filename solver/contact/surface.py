@@ -254,12 +254,14 @@ class SurfaceContact(EnergyTerm):
         self.s.scatter_add(grad[: self._n], g.getArray())
 
     def add_hessian(self, x: Any, H: Any) -> None:
-        """``H += d2B_s/dx2`` (projected to be positive semi-definite), owned rows, assembled."""
+        """``H += d2B_s/dx2`` (exact, not projected), owned rows, assembled."""
         t0 = time.perf_counter()
         V = self.positions(x)
         c = self.collisions(V)
         if len(c):
-            hess = self.barrier.hessian(c, self.mesh, V, self.ipc.PSDProjectionMethod.CLAMP)
+            # the exact Hessian: projected pair by pair (CLAMP), it lost the curved surfaces'
+            # negative curvature and Newton converged linearly through an impact (21 its)
+            hess = self.barrier.hessian(c, self.mesh, V, self.ipc.PSDProjectionMethod.NONE)
             self.insert(hess.tocsr(), H)
         H.assemble()
         self.seconds += time.perf_counter() - t0
