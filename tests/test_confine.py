@@ -7,6 +7,7 @@ parent, and a SIGTERM to the solver while it meshes ends the run at once (exit 1
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import signal
@@ -169,7 +170,11 @@ def test_every_path_meshes_a_geo_in_a_confined_child(path, tmp_path):
             limits = Path(f"/proc/{child}/limits").read_text()
             assert re.search(r"Max cpu time\s+600\s+600", limits), limits
     finally:
-        os.killpg(proc.pid, signal.SIGKILL)
+        # Open MPI 5 starts the ranks in process groups of their own: killed with mpirun's
+        # group only, they stayed behind, orphans waiting on each other
+        for pid in [proc.pid, *_descendants(proc.pid)]:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
         proc.communicate()
 
 
