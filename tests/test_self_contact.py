@@ -155,8 +155,8 @@ def test_every_preset_solves_the_balls_once_their_contact_begins(shared_tmp, pre
     result = _balls_with(preset, shared_tmp / preset)
     assert result.status == "ok", result.summary.get("error")
     growths = result.summary["solver"]["pattern_growths"]
-    assert growths["in_solve"] == 0 and growths["before_solve"] > 0, \
-        "the contact's entries reserved before each solve, none met within one"
+    assert growths["in_solve"] <= 1 < growths["before_solve"], \
+        "the contact's entries reserved before the solves (the first contact may add a pair)"
     rows = result.rows
     assert max(r["self_contacts"] for r in rows) > 0, "they touched"
     assert all(r["min_distance"] > 0 for r in rows)
@@ -233,10 +233,12 @@ def test_a_block_slides_on_a_body_at_g_sin_minus_mu_cos_or_sticks(shared_tmp, mu
 def test_the_surface_barrier_gradient_and_hessian_are_its_derivatives(comm):
     """The balls pushed to 0.4 mm apart (d_hat = 1 mm, 7 pairs), random directions ``d``.
 
-    The gradient against central differences of ``B_s`` along ``d``, the Hessian against those
-    of the gradient: it is the exact one, not projected pair by pair to be positive
-    semi-definite (that projection dropped the curved surfaces' negative curvature, 2% of
-    ``H d`` here, and made Newton converge linearly through an impact).
+    The gradient against central differences of ``B_s`` along ``d``. The Hessian of a first
+    iterate has each pair's projected to be positive semi-definite: ``d.H d >= 0``, and it
+    differs from the exact one (the curved surfaces' negative curvature, 2% of ``H d`` here);
+    at an iterate that moved less than ``EXACT_NEAR d_hat`` it is the exact one, against
+    central differences of the gradient (projected, Newton converged linearly through an
+    impact).
     """
     from solver import fem
     from solver.contact.surface import SurfaceContact
@@ -263,11 +265,19 @@ def test_the_surface_barrier_gradient_and_hessian_are_its_derivatives(comm):
     (b_plus, g_plus), (b_minus, g_minus), (_, g) = along(eps), along(-eps), along(0.0)
     assert (b_plus - b_minus) / (2 * eps) == pytest.approx(g.dot(d), rel=1e-6)
     problem.J.assemble()
-    H = problem.J.duplicate()
-    H.zeroEntries()
-    term.add_hessian(x, H)
-    Hd = H.createVecLeft()
-    H.mult(d, Hd)
     fd = g_plus - g_minus
     fd.scale(1 / (2 * eps))
-    assert (Hd - fd).norm() / fd.norm() < 1e-5
+    H = problem.J.duplicate()
+    Hd = H.createVecLeft()
+    for exact in (False, True):  # a first Hessian is projected; one at the same iterate exact
+        H.zeroEntries()
+        term.add_hessian(x, H)
+        H.mult(d, Hd)
+        error = (Hd - fd).norm() / fd.norm()
+        assert error < 1e-5 if exact else error > 1e-2, (exact, error)
+        if not exact:
+            for _ in range(5):
+                e = d.duplicate()
+                e.setRandom()
+                H.mult(e, Hd)
+                assert e.dot(Hd) >= -1e-12 * Hd.norm() * e.norm(), "positive semi-definite"

@@ -7,57 +7,60 @@ preconditioner anew (:mod:`solver.nonlinear.evaluations`). A growth within a sol
 that hurts: L-BFGS applies a kept factorisation as its initial Hessian without a new Jacobian,
 and PETSc 3.22 with MUMPS crashed there under ``mpirun``. So before each step's solve the
 entries of every pair that may come within ``d_hat`` during the step are added as zeros
-(:func:`step_couplings`): the IPC Toolkit's broad-phase candidates of the straight motion from
-the step's start to its predictor, each box inflated by ``d_hat`` plus the largest
-displacement of that motion. A Newton iterate that strays further still gets its entries; the
-pattern then grows within the solve, as it did before.
+(:func:`step_couplings`): the pairs closer than ``DISTANCE_RANGE d_hat`` at the step's start,
+at its predictor or halfway (two bodies that meet within the step). A Newton iterate that
+brings other pairs within ``d_hat`` still gets their entries: the pattern then grows within
+the solve, as it did before, and ``summary.json`` counts it (``solver`` ``pattern_growths``).
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 from petsc4py import PETSc
 
 import numpy as np
 
-__all__ = ["add_owned", "step_couplings"]
+__all__ = ["StepPattern", "add_owned", "step_couplings"]
 
 
-def step_couplings(ipc: Any, mesh: Any, V0: np.ndarray, V1: np.ndarray, d_hat: float) -> Any:
-    """The couplings of every candidate pair of the motion ``V0 -> V1``, as a matrix of ones.
+def step_couplings(ipc: Any, mesh: Any, states: Sequence[np.ndarray], distance: float) -> Any:
+    """The couplings of every pair closer than ``distance`` in one of ``states``, as ones.
 
     Args:
         ipc: the ``ipctk`` module.
-        mesh: the ``ipctk.CollisionMesh`` of ``V0`` and ``V1`` (Fortran-ordered positions).
-        V0: the positions at the step's start.
-        V1: the positions at its predictor.
-        d_hat: the barrier's activation distance.
+        mesh: the ``ipctk.CollisionMesh`` of the states.
+        states: collision-mesh positions (Fortran order): the step's start, halfway to its
+            predictor, the predictor.
+        distance: how near a pair must be to be reserved.
 
     Returns:
-        A SciPy CSR matrix over the collision mesh's dofs (``3 n``): 1 at the 3x3 blocks of
-        every two vertices of one candidate pair (point-triangle, edge-edge, ...), or ``None``
-        where there is none.
+        A SciPy CSR matrix over the collision mesh's dofs (``3 n``): 1 in the whole 3x3 block
+        of every two vertices of one such pair (point-triangle, edge-edge, ...), or ``None``
+        where there is none. The pairs' vertices come from a barrier Hessian at ``distance``
+        (computed in the Toolkit, not pair by pair here); a zero entry of it (a flat
+        configuration's) still gets its block.
     """
     import scipy.sparse
 
-    reach = float(np.linalg.norm(V1 - V0, axis=1).max()) if len(V0) else 0.0
-    candidates = ipc.Candidates()
-    candidates.build(mesh, V0, V1, d_hat + reach)
-    E, F = mesh.edges, mesh.faces
-    groups = [np.asarray(c.vertex_ids(E, F)) for kind in
-              (candidates.vv_candidates, candidates.ev_candidates, candidates.ee_candidates,
-               candidates.fv_candidates) for c in kind]
-    if not groups:
+    barrier = ipc.BarrierPotential(distance, 1.0, True)
+    blocks = []
+    for V in states:
+        pairs = ipc.NormalCollisions()
+        pairs.build(mesh, V, distance)
+        if len(pairs):
+            hess = barrier.hessian(pairs, mesh, V, ipc.PSDProjectionMethod.NONE).tocoo()
+            blocks.append(np.c_[hess.row // 3, hess.col // 3])
+    if not blocks:
         return None
-    rows, cols = [], []
-    for ids in groups:
-        dofs = (3 * ids[ids >= 0][:, None] + np.arange(3)).ravel()
-        rows.append(np.repeat(dofs, len(dofs)))
-        cols.append(np.tile(dofs, len(dofs)))
-    n = 3 * len(V0)
-    r, c = np.concatenate(rows), np.concatenate(cols)
-    return scipy.sparse.csr_matrix((np.ones(len(r)), (r, c)), shape=(n, n))
+    vertex = np.unique(np.concatenate(blocks), axis=0)
+    k = np.arange(3)
+    rows = (3 * vertex[:, 0, None, None] + k[:, None]) + 0 * k[None, :]
+    cols = (3 * vertex[:, 1, None, None] + k[None, :]) + 0 * k[:, None]
+    n = 3 * len(states[0])
+    return scipy.sparse.csr_matrix((np.ones(rows.size), (rows.ravel(), cols.ravel())),
+                                   shape=(n, n))
 
 
 def add_owned(surface: Any, free: np.ndarray, hess: Any, H: PETSc.Mat, zeros: bool = False
@@ -87,3 +90,36 @@ def add_owned(surface: Any, free: np.ndarray, hess: Any, H: PETSc.Mat, zeros: bo
     C.assemble()
     H.axpy(1.0, C, structure=PETSc.Mat.Structure.DIFFERENT_NONZERO_PATTERN)
     C.destroy()
+
+
+class StepPattern:
+    """The reservation of one step: the states of its motion, until reserved in ``H``.
+
+    Args:
+        ipc: the ``ipctk`` module.
+        mesh: the collision mesh.
+        surface: the :class:`solver.contact.surface.Surface` (owned rows, global dofs).
+        free: 1 at the collision mesh's free dofs.
+        distance: the pairs reserved are those closer than this in one of the states.
+    """
+
+    def __init__(self, ipc: Any, mesh: Any, surface: Any, free: np.ndarray, distance: float):
+        self.ipc, self.mesh, self.surface, self.free = ipc, mesh, surface, free
+        self.distance = distance
+        self.states: list[np.ndarray] | None = None
+
+    def begin(self, states: list[np.ndarray] | None) -> None:
+        """A step through ``states`` (:func:`step_couplings`; ``None``: nothing to reserve)."""
+        self.states = states
+
+    def reserve(self, H: PETSc.Mat) -> None:
+        """The step's pairs in ``H`` as zeros, once; kept for later while ``H`` has no values.
+
+        (Before the run's first Jacobian: then at that Jacobian, before any preconditioner.)
+        """
+        if self.states is None or not H.assembled:
+            return
+        couplings = step_couplings(self.ipc, self.mesh, self.states, self.distance)
+        self.states = None
+        if couplings is not None:
+            add_owned(self.surface, self.free, couplings, H, zeros=True)

@@ -35,10 +35,10 @@ from mpi4py import MPI
 import numpy as np
 
 from solver import _compat
-from solver.contact.pattern import add_owned, step_couplings
+from solver.contact.pattern import StepPattern, add_owned
 from solver.physics.terms import EnergyTerm, Step
 
-__all__ = ["DISTANCE_RANGE", "FORCE_COLUMNS", "MAX_PIECES", "MAX_TURN", "Surface",
+__all__ = ["DISTANCE_RANGE", "EXACT_NEAR", "FORCE_COLUMNS", "MAX_PIECES", "MAX_TURN", "Surface",
            "SurfaceContact", "SurfaceFriction", "SurfaceIntersects", "one_thread"]
 
 DISTANCE_RANGE = 2.0
@@ -49,6 +49,9 @@ MAX_TURN = math.pi / 8
 
 MAX_PIECES = 4096
 """The most pieces a step's path is checked in (a faster turn is cut back to fit)."""
+
+EXACT_NEAR = 0.1
+"""An iterate that moved less than this many ``d_hat`` since the last Hessian gets the exact one."""
 
 FORCE_COLUMNS = ("contact_force_x", "contact_force_y", "contact_force_z")
 """The obstacles' force on the body (the points' contact reports the same columns)."""
@@ -72,6 +75,19 @@ def one_thread() -> Iterator[None]:
         yield
     finally:
         ipctk.set_num_threads(before)
+
+
+def _near(last: np.ndarray | None, V: np.ndarray, d_hat: float, comm: MPI.Comm) -> bool:
+    """Whether the iterate ``V`` moved less than :data:`EXACT_NEAR` ``d_hat`` since ``last``.
+
+    Then the pairs' Hessians are exact; else each is projected to be positive semi-definite
+    (IPC's ``CLAMP``). Projected throughout, the curved surfaces' negative curvature was lost
+    and Newton converged linearly through an impact (21 iterations a step on the demo
+    collision); exact throughout, the first steps from a pressed start went astray (51 where
+    projected took 13, ``make surface``'s plates).
+    """
+    moved = np.inf if last is None or last.shape != V.shape else float(np.abs(V - last).max())
+    return bool(comm.allreduce(moved, op=MPI.MAX) < EXACT_NEAR * d_hat)
 
 
 class SurfaceIntersects(ValueError):
@@ -193,17 +209,22 @@ class SurfaceContact(EnergyTerm):
         self._cache: tuple[bytes, Any] | None = None
         self._free = np.r_[surface.free.ravel(), np.zeros(3 * n_o)]
         self._n = 3 * len(surface.X)
-        self._motion: tuple[Any, Any] | None = None
+        self.pattern = StepPattern(ipctk, self.mesh, surface, self._free, DISTANCE_RANGE * d_hat)
+        self._last_hessian: np.ndarray | None = None
         self.info: dict[str, Any] = {}
 
     def begin_step(self, step: Step) -> None:
         """The obstacle stands at the step's end ``t`` (and at ``t - h`` at its start).
 
-        The step's motion, from its start to its predictor, is kept for :meth:`reserve`.
+        The step's start, predictor and the midpoint between are kept for :meth:`reserve`.
         """
         self.t, self.t0 = step.t, step.t - step.h
-        implicit = step.u_start is not None and step.predictor is not None
-        self._motion = (step.u_start, step.predictor) if implicit else None
+        self._last_hessian = None
+        if step.u_start is None or step.predictor is None:
+            self.pattern.begin(None)
+            return
+        V0, V1 = self.positions(step.u_start, self.t0), self.positions(step.predictor)
+        self.pattern.begin([V0, np.asfortranarray(0.5 * (V0 + V1)), V1])
 
     def positions(self, x: Any, t: float | None = None) -> np.ndarray:
         """The collision mesh's current positions (Fortran order, as ipctk wants them)."""
@@ -254,14 +275,16 @@ class SurfaceContact(EnergyTerm):
         self.s.scatter_add(grad[: self._n], g.getArray())
 
     def add_hessian(self, x: Any, H: Any) -> None:
-        """``H += d2B_s/dx2`` (exact, not projected), owned rows, assembled."""
+        """``H += d2B_s/dx2`` (each pair's projected, or exact: :func:`_near`), owned rows."""
         t0 = time.perf_counter()
         V = self.positions(x)
         c = self.collisions(V)
+        self.pattern.reserve(H)  # (before the run's first Jacobian it could not)
         if len(c):
-            # the exact Hessian: projected pair by pair (CLAMP), it lost the curved surfaces'
-            # negative curvature and Newton converged linearly through an impact (21 its)
-            hess = self.barrier.hessian(c, self.mesh, V, self.ipc.PSDProjectionMethod.NONE)
+            near = _near(self._last_hessian, V, self.d_hat, self.s.comm)
+            self._last_hessian = V
+            hess = self.barrier.hessian(c, self.mesh, V, self.ipc.PSDProjectionMethod.NONE
+                                        if near else self.ipc.PSDProjectionMethod.CLAMP)
             self.insert(hess.tocsr(), H)
         H.assemble()
         self.seconds += time.perf_counter() - t0
@@ -271,15 +294,9 @@ class SurfaceContact(EnergyTerm):
         add_owned(self.s, self._free, hess, H)
 
     def reserve(self, H: Any) -> None:
-        """The entries of the pairs within the step's reach in ``H``, as zeros (:mod:`.pattern`)."""
-        if self._motion is None or not H.assembled:  # (before the first Jacobian: no solver
-            return  # has seen the matrix yet)
+        """The pairs within the step's reach in ``H``, as zeros (:class:`.pattern.StepPattern`)."""
         t0 = time.perf_counter()
-        u, y = self._motion
-        couplings = step_couplings(self.ipc, self.mesh, self.positions(u, self.t0),
-                                   self.positions(y), self.d_hat)
-        if couplings is not None:
-            add_owned(self.s, self._free, couplings, H, zeros=True)
+        self.pattern.reserve(H)
         self.seconds += time.perf_counter() - t0
 
     def _step(self, V0: np.ndarray, V1: np.ndarray) -> float:
