@@ -112,6 +112,8 @@ def test_a_run_computes_the_contact_on_one_thread_and_puts_the_count_back(shared
     before = ipctk.get_num_threads()
     ipctk.set_num_threads(2)
     try:
+        if ipctk.get_num_threads() != 2:
+            pytest.skip("this process has one core (a rank bound to it under mpirun)")
         scene = {**balls(), "time": {**balls()["time"], "steps": 2}}
         assert run(parse_scene(scene, ROOT), shared_tmp).status == "ok"
         assert seen and set(seen) == {1}, "every gradient of the steps on one thread"
