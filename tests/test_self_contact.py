@@ -88,11 +88,6 @@ def test_two_balls_head_on_conserve_momentum_never_intersect_and_part(shared_tmp
     assert min(right) < -0.01 and right[-1] > min(right) + 1e-3
     # equal balls: the centres move symmetrically (the meshes differ by their facets)
     assert left[-1] == pytest.approx(-right[-1], rel=0.1)
-    # the first step in contact converges quadratically to the residual's round-off floor
-    # (1e-6 of 36 here, the inertia rows') and stops there: 8 Newton iterations, where steps of
-    # noise went on for 9 more until their decrement fell below round-off
-    first = next(r for r in rows if r["self_contacts"] > 0)
-    assert first["newton_its"] <= 10, first["newton_its"]
 
 
 def test_a_run_computes_the_contact_on_one_thread_and_puts_the_count_back(shared_tmp,

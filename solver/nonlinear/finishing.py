@@ -44,8 +44,6 @@ class Finisher:
             return int(PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE), 0
         if how == "interrupted":
             return INTERRUPTED, 0
-        if how == "floor":
-            return CONVERGED_ROUNDOFF, 0
         if how == "polish":
             done, extra = self.polish()
             lost = int(PETSc.SNES.ConvergedReason.DIVERGED_LINE_SEARCH)

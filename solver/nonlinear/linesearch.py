@@ -10,11 +10,6 @@ magnitude ``scale = sum_k |g_k(x)|`` of the energy terms ``g = sum_k g_k``:
   decrease above the round-off of ``g``; the iterate is converged (``"roundoff"``), after the
   direction offered there is taken in full if it lowers ``||dg||`` (:func:`accept_last_step`:
   after Newton's quadratic convergence that step removes the error ``g`` could not see);
-* **residual floor**: a Newton iterate whose ``||dg||`` is below ``FLOOR_RTOL`` of the first
-  and fell by less than ``1 - FLOOR_RATIO`` in the last step is at the floor the residual's
-  round-off sets (a soft body's large inertia rows make it far above ``atol``): converged
-  (``"floor"``, :func:`at_floor`), where Newton steps of noise used to go on until their
-  decrement fell below ``ROUNDOFF_DECREMENT``;
 * **residual switch**: ``delta <= GRADIENT_SWITCH * scale`` and the previous line search
   stalled (gained less than ``STALL`` of the decrement it was offered), or a backtracking
   search failed at such a decrement: finish with full Newton steps accepted while ``||dg||``
@@ -44,8 +39,6 @@ import numpy as np
 
 __all__ = [
     "ARMIJO",
-    "FLOOR_RATIO",
-    "FLOOR_RTOL",
     "GRADIENT_SWITCH",
     "MAX_HALVINGS",
     "MIN_STEP",
@@ -57,7 +50,6 @@ __all__ = [
     "EnergyPolicy",
     "NewtonOutcome",
     "accept_last_step",
-    "at_floor",
     "backtrack",
     "best_fraction",
     "contact_step",
@@ -72,12 +64,6 @@ __all__ = [
 
 ROUNDOFF_DECREMENT = 1e-13
 """Relative Newton decrement at which an iterate is converged to the round-off of ``g``."""
-
-FLOOR_RTOL = 1e-6
-"""``||dg||`` relative to the first under which a stalled Newton iteration is at its floor."""
-
-FLOOR_RATIO = 0.9
-"""A Newton step that keeps more than this fraction of ``||dg||`` has stalled (the floor)."""
 
 GRADIENT_SWITCH = 1e-6
 """Relative decrement under which a stalled energy line search switches to the residual."""
@@ -102,18 +88,6 @@ ARMIJO = 1e-4
 
 MIN_STEP = 1e-12
 """Smallest step fraction :func:`backtrack` tries before it gives up."""
-
-
-def at_floor(its: int, norm: float, previous: float, first: float) -> bool:
-    """Whether a Newton iterate's residual norm ``norm`` is at its round-off floor.
-
-    Args:
-        its: the iteration (0: the first iterate).
-        norm: ``||dg||`` now; ``previous`` at the iterate before; ``first`` at the first.
-        previous: see ``norm``.
-        first: see ``norm``.
-    """
-    return its > 1 and norm <= FLOOR_RTOL * first and norm > FLOOR_RATIO * previous
 
 
 def oriented(decrement: float) -> tuple[float, bool]:
@@ -190,8 +164,7 @@ def ending(stop: str | None, failed_search: bool, switch_after_failure: bool) ->
     """How a solve ends once PETSc's SNES has returned.
 
     Args:
-        stop: the pre-check's stop (``"roundoff"``, ``"switch"``, ``"linear"`` or ``None``),
-            or the convergence test's (``"floor"``, ``"interrupted"``).
+        stop: the pre-check's stop (``"roundoff"``, ``"switch"``, ``"linear"`` or ``None``).
         failed_search: SNES returned ``DIVERGED_LINE_SEARCH``.
         switch_after_failure: :meth:`EnergyPolicy.switch_after_failure`.
 
@@ -199,13 +172,12 @@ def ending(stop: str | None, failed_search: bool, switch_after_failure: bool) ->
         ``"last-step"``: converged at the round-off of ``g``; the direction offered there is
         taken if it lowers ``||dg||`` (:func:`accept_last_step`), and a quasi-Newton solve is
         finished to the tolerance (:func:`finish_kept`); ``"linear"``: a failed linear solve;
-        ``"polish"``: residual-decreasing Newton steps decide (:func:`polish`); ``"floor"``:
-        converged at the residual's floor (:func:`at_floor`); ``"as-is"``: SNES's own reason
-        stands.
+        ``"polish"``: residual-decreasing Newton steps decide (:func:`polish`); ``"as-is"``:
+        SNES's own reason stands.
     """
     if stop == "roundoff":
         return "last-step"
-    if stop in ("linear", "interrupted", "floor"):
+    if stop in ("linear", "interrupted"):
         return stop
     if stop == "switch" or (failed_search and switch_after_failure):
         return "polish"

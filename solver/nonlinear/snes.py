@@ -79,7 +79,7 @@ class NonlinearSolver:
         problem.J.setNearNullSpace(problem.nearnullspace)
         self.stop: str | None = None
         """The pre-check's stop of the current solve (``roundoff``, ``switch``, ``linear``)."""
-        self.f0 = self._f_last = 0.0
+        self.f0 = 0.0
         """``||F||`` at the start of the current solve."""
         self.on_fresh: Callable[[], None] | None = None
         """Called before finishing steps that rebuild the Jacobian (reuse counts a rebuild)."""
@@ -163,9 +163,6 @@ class NonlinearSolver:
         self.f0 = fnorm if its == 0 else self.f0
         if interrupt.stop_requested(self._comm):  # collective: every rank ends here alike
             self.stop = "interrupted"
-        elif not self.keeps_jacobian and linesearch.at_floor(its, fnorm, self._f_last, self.f0):
-            self.stop = "floor"  # (L-BFGS steps stall far above it: they finish as they do)
-        self._f_last = fnorm
         checks = (
             (self.stop is not None, reasons.CONVERGED_ITS),
             (not math.isfinite(fnorm), reasons.DIVERGED_FNORM_NAN),
