@@ -113,8 +113,6 @@ SCENE_CASES = {
     "quadrature negative": (changed(discretization__quadrature_degree=-1),
                             "discretization.quadrature_degree"),
     "every zero": (changed(output__every=0), "output.every must be >= 1"),
-    "self P2": (changed(contact={"self": True}, discretization__degree=2),
-                "contact.self needs P1 (discretization.degree = 1)"),
     "self mass-spring": (changed(contact={"self": True}, discretization__method="mass-spring",
                                  discretization__mass="lumped"), "contact.self is for the FEM"),
     "self explicit": (changed(contact={"self": True}, discretization__mass="lumped",

@@ -87,6 +87,24 @@ def test_a_block_rests_on_a_meshed_plane_with_its_weight(shared_tmp, comm):
     assert [ob["shape"] for ob in contact["obstacles"]] == ["mesh"]
 
 
+@pytest.mark.parametrize("degree", [1, 2])
+def test_two_stacked_blocks_rest_on_a_meshed_plane_by_one_contact(shared_tmp, comm, degree):
+    """``meshes/two_blocks.geo`` (self-contact) dropped 1 cm onto the triangulated plane."""
+    on_rank0(comm, lambda: plane_file(shared_tmp))
+    scene = block({"shape": "mesh", "file": str(shared_tmp / "plane.stl")}, steps=40,
+                  damping={"mass": 5.0}, discretization={"degree": degree})
+    scene["mesh"] = {"file": "meshes/two_blocks.geo", "resolution": 0.05}
+    scene["contact"] = {**scene["contact"], "self": True}
+    scene["body"] = [{"group": "lower"}, {"group": "upper"}]
+    result = run(parse_scene(scene, ROOT), shared_tmp / f"out{degree}")
+    assert result.status == "ok", result.summary.get("error")
+    weight = RHO * G * (0.2 * 0.2 * 0.1 + 0.16 * 0.14 * 0.1)
+    last = result.rows[-1]
+    assert last["contact_force_z"] == pytest.approx(weight, rel=1e-3), "the plane carries both"
+    assert last["upper_contact_force_z"] == pytest.approx(RHO * G * 0.16 * 0.14 * 0.1, rel=1e-3)
+    assert last["self_contacts"] > 0 and all(r["min_distance"] > 0 for r in result.rows)
+
+
 @pytest.mark.parametrize("mu", [0.2])
 def test_a_block_slides_down_a_meshed_incline_at_g_sin_minus_mu_cos(shared_tmp, comm, mu):
     """Gravity tilted by 30 degrees against the plane's normal; the block's probe slides."""

@@ -90,6 +90,57 @@ def test_two_balls_head_on_conserve_momentum_never_intersect_and_part(shared_tmp
     assert left[-1] == pytest.approx(-right[-1], rel=0.1)
 
 
+def test_the_p2_surface_is_a_closed_proxy_through_every_boundary_node(comm):
+    """Four triangles a facet through its six nodes: each edge in two triangles, no hole."""
+    import dolfinx.fem
+    import dolfinx.mesh
+    import ipctk
+
+    from solver import _compat
+    from solver.contact.surface import Surface
+
+    mesh = dolfinx.mesh.create_box(comm, [[0, 0, 0], [0.3, 0.2, 0.1]], [3, 2, 2],
+                                   dolfinx.mesh.CellType.tetrahedron)
+    mesh.topology.create_connectivity(2, 3)
+    facets = dolfinx.mesh.exterior_facet_indices(mesh.topology)
+    one, two = (Surface(_compat.vector_function_space(mesh, "Lagrange", k),
+                        np.zeros(0, dtype=np.int32)) for k in (1, 2))
+    assert len(two.faces) == 4 * len(one.faces)
+    edges = ipctk.edges(np.asfortranarray(two.faces))
+    assert len(two.vertices) - len(edges) + len(two.faces) == 2, "one closed sphere"
+    counts = np.unique(np.sort(np.r_[two.faces[:, [0, 1]], two.faces[:, [1, 2]],
+                                     two.faces[:, [2, 0]]], axis=1), axis=0, return_counts=True)
+    assert (counts[1] == 2).all(), "every edge of the proxy in exactly two triangles"
+
+    def area(s):
+        x = s.X[s.faces]
+        return 0.5 * np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1)
+
+    assert area(two).sum() == pytest.approx(2 * (0.3 * 0.2 + 0.3 * 0.1 + 0.2 * 0.1), rel=1e-12)
+    assert area(two).min() == pytest.approx(area(one).min() / 4, rel=1e-12)
+    V2 = _compat.vector_function_space(mesh, "Lagrange", 2)
+    nodes = dolfinx.fem.locate_dofs_topological(V2, 2, facets)
+    owned = nodes[nodes < V2.dofmap.index_map.size_local]
+    assert comm.allreduce(len(owned)) == len(two.vertices), "its vertices: the boundary's nodes"
+
+
+def test_two_p2_balls_collide_through_their_proxy_and_part(shared_tmp):
+    scene = {**balls(), "discretization": {"degree": 2}}
+    scene["mesh"] = {**scene["mesh"], "resolution": 0.03}
+    result = run(parse_scene(scene, ROOT), shared_tmp)
+    assert result.status == "ok", result.summary.get("error")
+    rows = result.rows
+    mass = RHO * 2 * (4 / 3) * np.pi * 0.05**3
+    p = np.array([[r[f"momentum_{c}"] for c in "xyz"] for r in rows])
+    assert np.abs(p - p[0]).max() < 1e-9 * mass, "no external force: p constant"
+    assert max(r["self_contacts"] for r in rows) > 0, "they touched"
+    assert all(r["min_distance"] > 0 for r in rows), "the proxies never intersect"
+    left = np.array([r["left_ux"] for r in rows])
+    right = np.array([r["right_ux"] for r in rows])
+    assert left[-1] < left[-5] - 1e-3 and right[-1] > right[-5] + 1e-3, "both rebound"
+    assert left[-1] == pytest.approx(-right[-1], rel=0.1)
+
+
 def test_a_run_computes_the_contact_on_one_thread_and_puts_the_count_back(shared_tmp,
                                                                           monkeypatch):
     """The IPC Toolkit's thread count is process-wide (TBB's): a run sets one for itself."""

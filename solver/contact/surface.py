@@ -1,6 +1,7 @@
 """Contact of the mesh's boundary surface with itself: bodies touching each other and themselves.
 
-The surface is every boundary triangle of the (P1) mesh, with its edges and vertices; the IPC
+The surface is every boundary triangle of the mesh, with its edges and vertices (on P2, the
+linear proxy through the facets' six nodes, four triangles a facet: :func:`_triangles`); the IPC
 Toolkit (``ipctk``) finds the pairs of surface primitives closer than ``d_hat`` that share no
 vertex (point-triangle, edge-edge), and gives the barrier, its gradient and its Hessian:
 
@@ -95,7 +96,7 @@ class SurfaceIntersects(ValueError):
 
 
 class Surface:
-    """The boundary triangles of a P1 mesh, gathered on every rank, and the maps to the dofs.
+    """The boundary triangles (P1) or their proxy (P2), gathered on every rank; maps to the dofs.
 
     Attributes:
         faces: the triangles, as indices into the surface vertices.
@@ -113,7 +114,7 @@ class Surface:
             mesh.topology.create_connectivity(a, b)
         facets = dolfinx.mesh.exterior_facet_indices(mesh.topology)
         facets = facets[facets < mesh.topology.index_map(tdim - 1).size_local]
-        local, cells = _triangles(mesh, _compat.cell_dofs(V), facets)
+        local, cells = _triangles(mesh, V, facets)
         imap = V.dofmap.index_map
         glob = np.asarray(imap.local_to_global(local.ravel().astype(np.int32)),
                           dtype=np.int64).reshape(-1, 3)
@@ -151,20 +152,35 @@ class Surface:
         local.reshape(-1, 3)[blocks] += (values.reshape(-1, 3) * self.free)[pos]
 
 
-def _triangles(mesh: Any, cell_dofs: np.ndarray,
-               facets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The vertex dofs (local blocks) of each facet, through its cell; and that cell."""
+_SPLIT = np.array([[0, 3, 5], [3, 1, 4], [5, 4, 2], [3, 4, 5]])
+"""A P2 facet's nodes ``(a, b, c, m_ab, m_bc, m_ca)`` as four triangles, each turned as ``abc``."""
+
+
+def _triangles(mesh: Any, V: Any, facets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The surface's triangles (local dof blocks) on the boundary ``facets``, and their cells.
+
+    P1: each facet, through its vertex dofs. P2: the linear collision proxy of high-order IPC
+    (Ferguson et al. 2023), each facet's six nodes (vertices and edge midpoints) as four
+    triangles (:data:`_SPLIT`), each edge's node the cell's edge node nearest its midpoint. The
+    proxy's vertices are the P2 nodes, so its positions are the dofs' values and its forces
+    the dofs' forces, with no map between.
+    """
     tdim = mesh.topology.dim
     f2c = mesh.topology.connectivity(tdim - 1, tdim)
-    f2v = mesh.topology.connectivity(tdim - 1, 0)
-    c2v = mesh.topology.connectivity(tdim, 0)
-    out = np.zeros((len(facets), 3), dtype=np.int64)
-    cells = np.zeros(len(facets), dtype=np.int64)
-    for k, f in enumerate(facets):
-        c = cells[k] = f2c.links(f)[0]
-        where = {v: i for i, v in enumerate(c2v.links(c))}
-        out[k] = [cell_dofs[c][where[v]] for v in f2v.links(f)]
-    return out, cells
+    f2v = mesh.topology.connectivity(tdim - 1, 0).array.reshape(-1, tdim)[facets]
+    c2v = mesh.topology.connectivity(tdim, 0).array.reshape(-1, tdim + 1)
+    cells = f2c.array[f2c.offsets[facets]].astype(np.int64)
+    dofs = _compat.cell_dofs(V)[cells]
+    where = (c2v[cells][:, None, :] == f2v[:, :, None]).argmax(axis=2)
+    corners = np.take_along_axis(dofs, where, axis=1).astype(np.int64)
+    if dofs.shape[1] == tdim + 1:
+        return corners, cells
+    x, edges = V.tabulate_dof_coordinates(), dofs[:, tdim + 1:]
+    mid = 0.5 * (x[corners] + x[np.roll(corners, -1, axis=1)])
+    gap = np.linalg.norm(x[edges][:, None, :, :] - mid[:, :, None, :], axis=3)
+    midside = np.take_along_axis(edges, gap.argmin(axis=2), axis=1).astype(np.int64)
+    nodes = np.c_[corners, midside]
+    return nodes[:, _SPLIT].reshape(-1, 3), np.repeat(cells, len(_SPLIT))
 
 
 class SurfaceContact(EnergyTerm):

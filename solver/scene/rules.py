@@ -206,9 +206,6 @@ def _mesh_obstacles(values: dict[str, Any]) -> list[str]:
     if disc.get("method") == "mass-spring":
         return [f'obstacle[{meshed[0]}] shape = "mesh" is for the FEM; the "mass-spring" model '
                 "meets planes and spheres"]
-    if disc.get("degree", 1) != 1:
-        return [f'obstacle[{meshed[0]}] shape = "mesh" needs P1 (discretization.degree = 1): '
-                f"the body's surface vertices are its dofs; got degree {disc['degree']}"]
     return []
 
 
@@ -239,9 +236,6 @@ def _self_contact(values: dict[str, Any], integrator: Any) -> list[str]:
     if disc.get("method") == "mass-spring":
         problems.append('contact.self is for the FEM; the "mass-spring" model has no surface '
                         "contact: remove it or use method = \"fem\"")
-    elif disc.get("degree", 1) != 1:
-        problems.append(f"contact.self needs P1 (discretization.degree = 1): the surface's "
-                        f"vertices are its dofs; got degree {disc['degree']}")
     if integrator in EXPLICIT_INTEGRATORS:
         problems.append(f"contact.self needs an implicit integrator (its barrier is minimised), "
                         f'got time.integrator = "{integrator}"')
