@@ -456,7 +456,8 @@ def surface_terms(spec: Any, youngs_modulus: float, problem: Problem,
     Raises:
         SurfaceIntersects: if a surface intersects or touches another at the start.
     """
-    from solver.contact.surface import Surface, SurfaceContact, SurfaceFriction
+    from solver.contact.boundary import Surface
+    from solver.contact.surface import SurfaceContact, SurfaceFriction
     from solver.contact.surface_checks import check_start, volume_names
 
     mesh = problem.V.mesh

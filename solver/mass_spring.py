@@ -62,6 +62,7 @@ from solver.physics.spring_terms import (
     SpringDamping,
     SpringEnergy,
     Springs,
+    SpringSurface,
     SpringTerm,
 )
 from solver.physics.terms import Step, Terms, solve_lagged
@@ -271,8 +272,8 @@ class MassSpringModel:
         return not self.parts.can_be_infinite or bool(np.isfinite(self.objective(x.array)))
 
     def safe_start(self, u: PETSc.Vec, x: PETSc.Vec) -> bool:
-        """Any first guess: no spring-model term limits it (surface contact is the FEM's)."""
-        return True
+        """``x`` pulled back to the free fraction of its path (:func:`_pulled_back`)."""
+        return not self.limits_steps or _pulled_back(self, u.array, x.array)
 
     def repair(self, x: PETSc.Vec) -> None:
         """Move ``x`` to where every term is defined (contact points out of obstacles)."""
@@ -435,6 +436,49 @@ def _from_scene(cls: type[MassSpringModel], scene: Any, raw: RawMesh) -> MassSpr
     model.cells, model.tets = len(raw.tets), raw.tets
     if scene.obstacles:
         _set_contact(model, scene, raw)
+    if scene.contact.self:
+        _set_surface_contact(model, scene)
     return model
+
+
+def _set_surface_contact(model: MassSpringModel, scene: Any) -> None:
+    """The boundary touching itself (``[contact] self``): the FEM's barrier and friction.
+
+    :class:`solver.contact.surface.SurfaceContact` on the network's boundary triangles
+    (:class:`solver.physics.spring_terms.SpringSurface`), ``d_hat`` and ``kappa d_hat`` by the
+    obstacles' rule.
+
+    Raises:
+        SurfaceIntersects: if the surface intersects or touches itself at the start.
+    """
+    from solver.contact.surface import SurfaceContact, SurfaceFriction
+    from solver.contact.surface_checks import check_start
+
+    spec = scene.contact
+    settings, info = contact.settings_for(spec, scene.material.youngs_modulus, (),
+                                          bounding_box(model.X, MPI.COMM_SELF))
+    surface = SpringSurface(model.X, boundary_triangles(model.tets), model.fixed)
+    term = SurfaceContact(surface, settings.distance, settings.stiffness * settings.distance)
+    term.info = {"stiffness_rule": f"{info['stiffness_rule']}, times d_hat"}
+    check_start(term, np.zeros(3 * model.n))
+    model.parts.add(term)
+    if spec.self_friction > 0:
+        model.parts.add(SurfaceFriction(term, spec.self_friction, settings.friction_velocity))
+    model.lagging = (spec.friction_iterations, spec.friction_tolerance)
+
+
+def _pulled_back(model: MassSpringModel, u: np.ndarray, x: np.ndarray) -> bool:
+    """``x = u + a (x - u)``, ``a`` the terms' free fraction of the path from ``u`` to ``x``.
+
+    The whole path free: ``x`` is kept. Else it is pulled back (prescribed values kept), and
+    the step is safe only where the obstacles' own paths miss the body at rest.
+    """
+    dx = x - u
+    a = model.parts.start_fraction(u, dx)
+    if a >= 1.0:
+        return True
+    x[:] = u + a * dx
+    _prescribed(model, x, model.t, model.load.factor)
+    return model.parts.start_fraction(u, np.zeros_like(dx)) >= 1.0
 
 # -- the energy (solver.nonlinear.linesearch.Energy) ----------------------------------------------

@@ -113,8 +113,6 @@ SCENE_CASES = {
     "quadrature negative": (changed(discretization__quadrature_degree=-1),
                             "discretization.quadrature_degree"),
     "every zero": (changed(output__every=0), "output.every must be >= 1"),
-    "self mass-spring": (changed(contact={"self": True}, discretization__method="mass-spring",
-                                 discretization__mass="lumped"), "contact.self is for the FEM"),
     "self explicit": (changed(contact={"self": True}, discretization__mass="lumped",
                               time__integrator="explicit-euler"),
                       "contact.self needs an implicit integrator"),

@@ -22,6 +22,8 @@ from solver.simulation import run
 RHO, G = 1000.0, 9.81
 MATERIAL = {"model": "neo-hookean", "youngs_modulus": 1e5, "poisson_ratio": 0.3,
             "density": RHO}
+SPRINGS = {"method": "mass-spring", "mass": "lumped"}
+"""The mass-spring reference model: the same surface contact on its network's boundary."""
 
 
 def stacked(steps=40):
@@ -73,6 +75,18 @@ def test_a_block_resting_on_a_block_carries_both_weights_to_the_ground(shared_tm
     assert result.summary["self_contact"]["surface_vertices"] > 0
 
 
+def test_the_mass_spring_model_rests_a_block_on_a_block_by_the_same_contact(shared_tmp):
+    scene = {**stacked(), "discretization": SPRINGS}
+    del scene["damping"]  # (the FEM's; the network has dashpots along its springs only)
+    result = run(parse_scene(scene, ROOT), shared_tmp)
+    assert result.status == "ok" and result.summary["cutbacks"] == 0
+    weight = RHO * G * (0.2 * 0.2 * 0.1 + 0.16 * 0.14 * 0.1)
+    assert result.rows[-1]["contact_force_z"] == pytest.approx(weight, rel=1e-3)
+    assert all(r["self_contacts"] > 0 for r in result.rows[4:]), "the upper block rests on it"
+    assert all(r["min_distance"] > 0 for r in result.rows)
+    assert result.summary["self_contact"]["surface_vertices"] > 0
+
+
 def test_two_balls_head_on_conserve_momentum_never_intersect_and_part(shared_tmp):
     result = run(parse_scene(balls(), ROOT), shared_tmp)
     assert result.status == "ok"
@@ -97,7 +111,7 @@ def test_the_p2_surface_is_a_closed_proxy_through_every_boundary_node(comm):
     import ipctk
 
     from solver import _compat
-    from solver.contact.surface import Surface
+    from solver.contact.boundary import Surface
 
     mesh = dolfinx.mesh.create_box(comm, [[0, 0, 0], [0.3, 0.2, 0.1]], [3, 2, 2],
                                    dolfinx.mesh.CellType.tetrahedron)
@@ -264,9 +278,11 @@ def slide(mu):
     }
 
 
+@pytest.mark.parametrize("model", ["fem", "mass-spring"])
 @pytest.mark.parametrize("mu", [0.2, 0.7])
-def test_a_block_slides_on_a_body_at_g_sin_minus_mu_cos_or_sticks(shared_tmp, mu):
-    rows = run(parse_scene(slide(mu), ROOT), shared_tmp).rows
+def test_a_block_slides_on_a_body_at_g_sin_minus_mu_cos_or_sticks(shared_tmp, mu, model):
+    scene = slide(mu) if model == "fem" else {**slide(mu), "discretization": SPRINGS}
+    rows = run(parse_scene(scene, ROOT), shared_tmp).rows
     t = np.array([r["t"] for r in rows])
     u = np.array([r["top_ux"] for r in rows])
     assert all(r["self_contacts"] > 0 for r in rows[2:]), "it landed in the second step"

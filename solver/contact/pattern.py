@@ -98,7 +98,7 @@ class StepPattern:
     Args:
         ipc: the ``ipctk`` module.
         mesh: the collision mesh.
-        surface: the :class:`solver.contact.surface.Surface` (owned rows, global dofs).
+        surface: the :class:`solver.contact.boundary.Surface` (owned rows, global dofs).
         free: 1 at the collision mesh's free dofs.
         distance: the pairs reserved are those closer than this in one of the states.
     """

@@ -1,7 +1,8 @@
 """Contact of the mesh's boundary surface with itself: bodies touching each other and themselves.
 
 The surface is every boundary triangle of the mesh, with its edges and vertices (on P2, the
-linear proxy through the facets' six nodes, four triangles a facet: :func:`_triangles`); the IPC
+linear proxy through the facets' six nodes, four triangles a facet:
+:class:`solver.contact.boundary.Surface`); the IPC
 Toolkit (``ipctk``) finds the pairs of surface primitives closer than ``d_hat`` that share no
 vertex (point-triangle, edge-edge), and gives the barrier, its gradient and its Hessian:
 
@@ -35,11 +36,9 @@ from mpi4py import MPI
 
 import numpy as np
 
-from solver import _compat
-from solver.contact.pattern import StepPattern, add_owned
 from solver.physics.terms import EnergyTerm, Step
 
-__all__ = ["DISTANCE_RANGE", "EXACT_NEAR", "FORCE_COLUMNS", "MAX_PIECES", "MAX_TURN", "Surface",
+__all__ = ["DISTANCE_RANGE", "EXACT_NEAR", "FORCE_COLUMNS", "MAX_PIECES", "MAX_TURN",
            "SurfaceContact", "SurfaceFriction", "SurfaceIntersects", "one_thread"]
 
 DISTANCE_RANGE = 2.0
@@ -95,94 +94,6 @@ class SurfaceIntersects(ValueError):
     """The surface intersects itself (at the start, or a surface brought by a user)."""
 
 
-class Surface:
-    """The boundary triangles (P1) or their proxy (P2), gathered on every rank; maps to the dofs.
-
-    Attributes:
-        faces: the triangles, as indices into the surface vertices.
-        X: the surface vertices' reference positions, ``(n_s, 3)``, on every rank.
-        free: 1 where a surface vertex's component is free, 0 where it is constrained.
-        owned: ``(positions in the surface, local blocks)`` of the vertices this rank owns.
-    """
-
-    def __init__(self, V: Any, constrained_dofs: np.ndarray, cell_tags: Any = None):
-        import dolfinx.mesh
-
-        mesh, self.comm = V.mesh, V.mesh.comm
-        tdim = mesh.topology.dim
-        for a, b in ((tdim - 1, tdim), (tdim - 1, 0), (tdim, 0)):
-            mesh.topology.create_connectivity(a, b)
-        facets = dolfinx.mesh.exterior_facet_indices(mesh.topology)
-        facets = facets[facets < mesh.topology.index_map(tdim - 1).size_local]
-        local, cells = _triangles(mesh, V, facets)
-        imap = V.dofmap.index_map
-        glob = np.asarray(imap.local_to_global(local.ravel().astype(np.int32)),
-                          dtype=np.int64).reshape(-1, 3)
-        every = np.concatenate(self.comm.allgather(glob))
-        labels = np.full(mesh.topology.index_map(tdim).size_local
-                         + mesh.topology.index_map(tdim).num_ghosts, -1)
-        if cell_tags is not None:
-            labels[cell_tags.indices] = cell_tags.values
-        self.face_labels = np.concatenate(self.comm.allgather(labels[cells]))
-        """The cell tag (volume group) of each triangle's cell (-1: none)."""
-        self.vertices = np.unique(every)  # global blocks
-        self.faces = np.searchsorted(self.vertices, every).astype(np.int32)
-        start, end = imap.local_range
-        mine = np.flatnonzero((self.vertices >= start) & (self.vertices < end))
-        self.owned = (mine, (self.vertices[mine] - start).astype(np.int64))
-        coords = V.tabulate_dof_coordinates()
-        self.X = self.gather(coords[: imap.size_local])
-        free = np.ones(3 * imap.size_local)
-        free[constrained_dofs] = 0.0
-        self.free = self.gather(free.reshape(-1, 3))
-        self.global_dofs = (3 * self.vertices[:, None] + np.arange(3)).ravel()
-
-    def gather(self, local: np.ndarray) -> np.ndarray:
-        """Per surface vertex, the rows of ``local`` (owned blocks) of their owners."""
-        out = np.zeros((len(self.vertices), 3))
-        pos, blocks = self.owned
-        out[pos] = local.reshape(-1, 3)[blocks]
-        total = np.zeros_like(out)
-        self.comm.Allreduce(out, total, op=MPI.SUM)
-        return total
-
-    def scatter_add(self, values: np.ndarray, local: np.ndarray) -> None:
-        """Add the owned vertices' rows of ``values`` (free components) to ``local``."""
-        pos, blocks = self.owned
-        local.reshape(-1, 3)[blocks] += (values.reshape(-1, 3) * self.free)[pos]
-
-
-_SPLIT = np.array([[0, 3, 5], [3, 1, 4], [5, 4, 2], [3, 4, 5]])
-"""A P2 facet's nodes ``(a, b, c, m_ab, m_bc, m_ca)`` as four triangles, each turned as ``abc``."""
-
-
-def _triangles(mesh: Any, V: Any, facets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The surface's triangles (local dof blocks) on the boundary ``facets``, and their cells.
-
-    P1: each facet, through its vertex dofs. P2: the linear collision proxy of high-order IPC
-    (Ferguson et al. 2023), each facet's six nodes (vertices and edge midpoints) as four
-    triangles (:data:`_SPLIT`), each edge's node the cell's edge node nearest its midpoint. The
-    proxy's vertices are the P2 nodes, so its positions are the dofs' values and its forces
-    the dofs' forces, with no map between.
-    """
-    tdim = mesh.topology.dim
-    f2c = mesh.topology.connectivity(tdim - 1, tdim)
-    f2v = mesh.topology.connectivity(tdim - 1, 0).array.reshape(-1, tdim)[facets]
-    c2v = mesh.topology.connectivity(tdim, 0).array.reshape(-1, tdim + 1)
-    cells = f2c.array[f2c.offsets[facets]].astype(np.int64)
-    dofs = _compat.cell_dofs(V)[cells]
-    where = (c2v[cells][:, None, :] == f2v[:, :, None]).argmax(axis=2)
-    corners = np.take_along_axis(dofs, where, axis=1).astype(np.int64)
-    if dofs.shape[1] == tdim + 1:
-        return corners, cells
-    x, edges = V.tabulate_dof_coordinates(), dofs[:, tdim + 1:]
-    mid = 0.5 * (x[corners] + x[np.roll(corners, -1, axis=1)])
-    gap = np.linalg.norm(x[edges][:, None, :, :] - mid[:, :, None, :], axis=3)
-    midside = np.take_along_axis(edges, gap.argmin(axis=2), axis=1).astype(np.int64)
-    nodes = np.c_[corners, midside]
-    return nodes[:, _SPLIT].reshape(-1, 3), np.repeat(cells, len(_SPLIT))
-
-
 class SurfaceContact(EnergyTerm):
     """The barrier ``B_s`` between surface primitives, its CCD filter and its columns.
 
@@ -192,7 +103,8 @@ class SurfaceContact(EnergyTerm):
     ipctk's patch filter keeps the body's and the obstacle's own pairs out).
 
     Args:
-        surface: the gathered surface.
+        surface: the gathered :class:`solver.contact.boundary.Surface` (FEM), or the spring
+            network's (:class:`solver.physics.spring_terms.SpringSurface`): the same members.
         d_hat: the activation distance (m).
         kappa: ``kappa_s`` (Pa).
         obstacle: ``(index, obstacle)`` of a mesh obstacle.
@@ -201,7 +113,7 @@ class SurfaceContact(EnergyTerm):
     limits_steps = True
     can_be_infinite = True
 
-    def __init__(self, surface: Surface, d_hat: float, kappa: float,
+    def __init__(self, surface: Any, d_hat: float, kappa: float,
                  obstacle: tuple[int, Any] | None = None):
         import ipctk  # (on one thread while a run evaluates it: one_thread)
 
@@ -225,7 +137,7 @@ class SurfaceContact(EnergyTerm):
         self._cache: tuple[bytes, Any] | None = None
         self._free = np.r_[surface.free.ravel(), np.zeros(3 * n_o)]
         self._n = 3 * len(surface.X)
-        self.pattern = StepPattern(ipctk, self.mesh, surface, self._free, DISTANCE_RANGE * d_hat)
+        self.pattern = surface.step_pattern(ipctk, self.mesh, self._free, DISTANCE_RANGE * d_hat)
         self._last_hessian: np.ndarray | None = None
         self.info: dict[str, Any] = {}
 
@@ -244,7 +156,7 @@ class SurfaceContact(EnergyTerm):
 
     def positions(self, x: Any, t: float | None = None) -> np.ndarray:
         """The collision mesh's current positions (Fortran order, as ipctk wants them)."""
-        V = self.s.X + self.s.gather(x.getArray(readonly=True))
+        V = self.s.X + self.s.displacement(x)
         if self.obstacle is not None:
             V = np.vstack([V, self.obstacle[1].positions(self._P, self.t if t is None else t)])
         return np.asfortranarray(V)
@@ -252,7 +164,7 @@ class SurfaceContact(EnergyTerm):
     def _moved(self, V: np.ndarray, dx: Any) -> np.ndarray:
         """``V`` with the body's vertices moved by ``dx``."""
         W = V.copy()
-        W[: len(self.s.X)] += self.s.gather(dx.getArray(readonly=True))
+        W[: len(self.s.X)] += self.s.displacement(dx)
         return np.asfortranarray(W)
 
     def collisions(self, V: np.ndarray, d_hat: float | None = None) -> Any:
@@ -288,7 +200,7 @@ class SurfaceContact(EnergyTerm):
 
     def add_rows(self, grad: np.ndarray, g: Any) -> None:
         """Add the body's rows of a collision-mesh gradient to ``g`` (owned, free entries)."""
-        self.s.scatter_add(grad[: self._n], g.getArray())
+        self.s.add_rows(grad[: self._n], g)
 
     def add_hessian(self, x: Any, H: Any) -> None:
         """``H += d2B_s/dx2`` (each pair's projected, or exact: :func:`_near`), owned rows."""
@@ -302,12 +214,12 @@ class SurfaceContact(EnergyTerm):
             hess = self.barrier.hessian(c, self.mesh, V, self.ipc.PSDProjectionMethod.NONE
                                         if near else self.ipc.PSDProjectionMethod.CLAMP)
             self.insert(hess.tocsr(), H)
-        H.assemble()
+        self.s.finish(H)
         self.seconds += time.perf_counter() - t0
 
     def insert(self, hess: Any, H: Any) -> None:
         """Add the owned, free rows and free columns of ``hess`` to ``H`` (:func:`add_owned`)."""
-        add_owned(self.s, self._free, hess, H)
+        self.s.add_matrix(hess, self._free, H)
 
     def reserve(self, H: Any) -> None:
         """The pairs within the step's reach in ``H``, as zeros (:class:`.pattern.StepPattern`)."""
@@ -336,8 +248,8 @@ class SurfaceContact(EnergyTerm):
         :data:`MAX_TURN` each (a full turn per step would otherwise look like no motion),
         each piece checked in turn.
         """
-        body0 = self.s.X + self.s.gather(u.getArray(readonly=True))
-        move = self.s.gather(dx.getArray(readonly=True))
+        body0 = self.s.X + self.s.displacement(u)
+        move = self.s.displacement(dx)
         ob = None if self.obstacle is None else self.obstacle[1]
         path = _Path(ob, self._P if ob is not None else None, self.t0, self.t)
         for a, b in path.pieces():
@@ -477,7 +389,7 @@ class SurfaceFriction(EnergyTerm):
             hess = self._potential.hessian(self._pairs, self.c.mesh, self._slip(x),
                                            self.c.ipc.PSDProjectionMethod.CLAMP)
             self.c.insert(hess.tocsr(), H)
-        H.assemble()
+        self.c.s.finish(H)
 
 
 def _every(pairs: Any) -> list[Any]:

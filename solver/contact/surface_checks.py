@@ -12,7 +12,8 @@ from typing import Any
 
 import numpy as np
 
-from solver.contact.surface import Surface, SurfaceContact, SurfaceIntersects
+from solver.contact.boundary import Surface
+from solver.contact.surface import SurfaceContact, SurfaceIntersects
 
 __all__ = ["check_start", "surface_problems", "volume_names"]
 

@@ -372,7 +372,7 @@ def _sphere_notes(mesh_data: MeshData, obstacles: Any) -> list[str]:
     if not spheres:
         return []
     from solver import _compat
-    from solver.contact.surface import Surface
+    from solver.contact.boundary import Surface
 
     surface = Surface(_compat.vector_function_space(mesh_data.mesh, "Lagrange", 1),
                       np.zeros(0, dtype=np.int32))

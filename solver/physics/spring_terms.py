@@ -7,7 +7,9 @@ For the nodal displacement ``u`` (flat, ``3 n``) and positions ``x = X + u``:
 * :class:`NodalInertia`: ``w/2 sum_i m_i |u_i - y_i|^2``;
 * :class:`NodalLoad`: ``-s f . u``;
 * :class:`NodalPoints`: the contact parts of :mod:`solver.contact.rigid` (barrier, friction, filter,
-  outputs) at the contact nodes.
+  outputs) at the contact nodes;
+* :class:`SpringSurface`: the network's boundary as the surface of
+  :class:`solver.contact.surface.SurfaceContact` (``[contact] self``).
 
 Gradients are added into a flat array, Hessians appended to a list of ``3n x 3n`` SciPy
 matrices (the model sums them).
@@ -19,6 +21,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from mpi4py import MPI
+from petsc4py import PETSc
+
 import numpy as np
 import scipy.sparse
 
@@ -27,7 +32,7 @@ from solver.contact.rigid import ContactPoints
 from solver.physics.terms import EnergyTerm, Step, Term
 
 __all__ = ["DashpotTerm", "NodalInertia", "NodalLoad", "NodalPoints", "SpringDamping",
-           "SpringEnergy", "SpringTerm", "Springs"]
+           "SpringEnergy", "SpringSurface", "SpringTerm", "Springs"]
 
 
 @dataclass
@@ -253,3 +258,60 @@ class NodalPoints(NodeContact):
         n3 = 3 * self.n
         H.append(scipy.sparse.coo_matrix((blocks.ravel(), (rows, cols)),
                                          shape=(n3, n3)).tocsr())
+
+
+class SpringSurface:
+    """The network's boundary triangles, for the surface contact (the FEM's ``Surface``'s members).
+
+    Args:
+        points: the network's reference positions ``(n, 3)``.
+        triangles: the boundary triangles (node indices).
+        fixed: per dof (``3 n``), whether it is constrained.
+    """
+
+    comm = MPI.COMM_SELF
+
+    def __init__(self, points: np.ndarray, triangles: np.ndarray, fixed: np.ndarray):
+        self.n = len(points)
+        self.vertices = np.unique(triangles)
+        self.faces = np.searchsorted(self.vertices, triangles).astype(np.int32)
+        self.X = points[self.vertices]
+        self.free = (~fixed.reshape(-1, 3)[self.vertices]).astype(float)
+        self.face_labels = np.full(len(triangles), -1)
+        """No volume groups (the network has no cell tags)."""
+        self._dofs = (3 * self.vertices[:, None] + np.arange(3)).ravel()
+
+    def displacement(self, x: Any) -> np.ndarray:
+        """The surface nodes' displacements ``(n_s, 3)`` in ``x`` (flat array or Vec)."""
+        flat = x.getArray(readonly=True) if isinstance(x, PETSc.Vec) else x
+        return np.asarray(flat).reshape(-1, 3)[self.vertices]
+
+    def add_rows(self, values: np.ndarray, g: np.ndarray) -> None:
+        """Add the surface rows ``values`` (free components) to the flat gradient ``g``."""
+        g.reshape(-1, 3)[self.vertices] += values.reshape(-1, 3) * self.free
+
+    def add_matrix(self, hess: Any, free: np.ndarray, H: list[Any]) -> None:
+        """Append the surface's free rows and columns of ``hess`` as a ``3n x 3n`` matrix."""
+        n = len(self._dofs)
+        sub = scipy.sparse.csr_matrix(hess)[:n, :n].tocoo()
+        keep = (free[sub.row] > 0) & (free[sub.col] > 0)
+        H.append(scipy.sparse.csr_matrix(
+            (sub.data[keep], (self._dofs[sub.row[keep]], self._dofs[sub.col[keep]])),
+            shape=(3 * self.n, 3 * self.n)))
+
+    def finish(self, H: list[Any]) -> None:
+        """Nothing: the model sums its list."""
+
+    def step_pattern(self, ipc: Any, mesh: Any, free: np.ndarray, distance: float) -> _NoPattern:
+        """No reservation: each Hessian is a new SciPy matrix."""
+        return _NoPattern()
+
+
+class _NoPattern:
+    """A SciPy matrix has no pattern to keep."""
+
+    def begin(self, states: Any) -> None:
+        """Nothing to keep."""
+
+    def reserve(self, H: Any) -> None:
+        """Nothing to reserve."""

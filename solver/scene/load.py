@@ -218,7 +218,7 @@ SCHEMA: tuple[Section, ...] = (
             help="no refresh once the normal forces change by less than this (relative)"),
         Key("self", "bool", False,
             help="the mesh's boundary touches itself: its bodies each other and themselves "
-            "(IPC Toolkit; FEM only; on P2 its linear proxy)"),
+            "(IPC Toolkit; on P2 its linear proxy; the mass-spring network's boundary too)"),
         Key("self_friction", "number", 0.0, NON_NEGATIVE,
             help="Coulomb coefficient between the mesh's own surfaces (with `self`)"),
     ), help="the contact with `[[obstacle]]` and, with `self`, of the mesh with itself"),

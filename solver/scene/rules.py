@@ -227,19 +227,15 @@ def _contact_use(values: dict[str, Any]) -> list[str]:
 
 
 def _self_contact(values: dict[str, Any], integrator: Any) -> list[str]:
-    contact, disc = values.get("contact", {}), values.get("discretization", {})
+    contact = values.get("contact", {})
     if not contact.get("self"):
         if contact.get("self_friction", 0.0) > 0.0:
             return ["contact.self_friction needs contact.self = true"]
         return []
-    problems = []
-    if disc.get("method") == "mass-spring":
-        problems.append('contact.self is for the FEM; the "mass-spring" model has no surface '
-                        "contact: remove it or use method = \"fem\"")
     if integrator in EXPLICIT_INTEGRATORS:
-        problems.append(f"contact.self needs an implicit integrator (its barrier is minimised), "
-                        f'got time.integrator = "{integrator}"')
-    return problems
+        return [f"contact.self needs an implicit integrator (its barrier is minimised), "
+                f'got time.integrator = "{integrator}"']
+    return []
 
 
 RULES: tuple[Rule, ...] = (
