@@ -261,6 +261,11 @@ def test_overlapping_bodies_are_one_line(tmp_path):
     assert proc.returncode == 2, proc.stderr
     assert proc.stderr.startswith(message) and proc.stderr.count("\n") == 1, proc.stderr
     assert proc.stderr.rstrip().endswith(": a and b"), "it names the two bodies"
+    data = {k: v for k, v in data.items() if k != "damping"}  # (the FEM's)
+    springs = write_scene(tmp_path / "springs.toml", {**data, "discretization": SPRINGS})
+    proc = run_cli("run", str(springs), "--out", str(tmp_path / "s"))
+    assert proc.returncode == 2 and proc.stderr.startswith(message), proc.stderr
+    assert proc.stderr.count("\n") == 1, "the mass-spring model refuses it alike"
 
 
 

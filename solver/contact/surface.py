@@ -1,10 +1,10 @@
 """Contact of the mesh's boundary surface with itself: bodies touching each other and themselves.
 
-The surface is every boundary triangle of the mesh, with its edges and vertices (on P2, the
-linear proxy through the facets' six nodes, four triangles a facet:
-:class:`solver.contact.boundary.Surface`); the IPC
-Toolkit (``ipctk``) finds the pairs of surface primitives closer than ``d_hat`` that share no
-vertex (point-triangle, edge-edge), and gives the barrier, its gradient and its Hessian:
+The surface is every boundary triangle of the mesh, with its edges and vertices (on P2 the
+linear proxy through the facets' six nodes, four triangles a facet; the mass-spring network's
+boundary triangles: :mod:`solver.contact.boundary`); the IPC Toolkit (``ipctk``) finds the
+pairs of surface primitives closer than ``d_hat`` that share no vertex (point-triangle,
+edge-edge), and gives the barrier, its gradient and its Hessian:
 
     B_s(x) = kappa_s sum_k w_k b(d_k^2) / d_hat^3,   b(y) = -(y - d_hat^2)^2 ln(y / d_hat^2),
 
