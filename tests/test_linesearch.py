@@ -239,3 +239,31 @@ def test_best_fraction_lands_within_a_halving_of_the_minimum_along_the_ray():
     a = linesearch.best_fraction(value_at(0.0), value_at)
     assert 0.15 <= a <= 0.6 and a in (0.25, 0.5)
     assert value_at(a) <= min(value_at(0.5), value_at(0.25), value_at(0.125))
+
+
+def test_a_whole_step_the_energy_cannot_see_is_left_to_the_residual():
+    """g(a) = g0 - d (a - a^2 / 2) + e: near a minimum the round-off e of g hides the decrease.
+
+    As measured on a ball in free flight: d = 1e-16, g(1) - g0 = +1.8e-16 (its round-off;
+    g0 = 4.3e-7 J).
+    """
+    g0 = 4.28e-7
+
+    def along(d, e):
+        return lambda a: g0 - d * (a - a * a / 2) + (e if a else 0.0)
+
+    # Armijo fails on round-off: a fraction chosen from g would be chosen by noise
+    assert linesearch.contact_step(g0, 1e-16, False, along(1e-16, 1.8e-16)) is None
+    # a decrease g resolves: the whole step, though g has the same round-off
+    assert linesearch.contact_step(g0, 1e-10, False, along(1e-10, 1.8e-16)) == 1.0
+    # a step that g sees rise (a barrier's) is searched along its ray, not given up
+    def rising(a):
+        return g0 - 1e-6 * a + 3e-6 * a * a
+
+    a = linesearch.contact_step(g0, 1e-6, False, rising)
+    assert a is not None and rising(a) < g0
+    # without the residual to decide, the ray is searched as before
+    assert linesearch.contact_step(g0, 1e-16, False, along(1e-16, 1.8e-16), False) is not None
+    # a filtered direction is searched along its ray (the filter, not noise, cut it)
+    a = linesearch.contact_step(g0, 1e-16, True, along(1e-16, 0.0))
+    assert a is not None and 0.0 < a <= 1.0

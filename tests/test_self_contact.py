@@ -102,6 +102,10 @@ def test_two_balls_head_on_conserve_momentum_never_intersect_and_part(shared_tmp
     assert min(right) < -0.01 and right[-1] > min(right) + 1e-3
     # equal balls: the centres move symmetrically (the meshes differ by their facets)
     assert left[-1] == pytest.approx(-right[-1], rel=0.1)
+    # once apart they fly freely (vibrating): Newton's two iterations a step, where a line
+    # search on g's round-off took up to 12
+    last = max(k for k, r in enumerate(rows) if r["self_contacts"] > 0)
+    assert max(r["newton_its"] for r in rows[last + 2:]) <= 3
 
 
 def test_the_p2_surface_is_a_closed_proxy_through_every_boundary_node(comm):

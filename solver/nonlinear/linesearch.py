@@ -33,7 +33,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
@@ -42,6 +42,7 @@ __all__ = [
     "GRADIENT_SWITCH",
     "MAX_HALVINGS",
     "MIN_STEP",
+    "NOISE_PROBE",
     "POLISH_MAX_IT",
     "POLISH_STEP",
     "ROUNDOFF_DECREMENT",
@@ -52,6 +53,7 @@ __all__ = [
     "accept_last_step",
     "backtrack",
     "best_fraction",
+    "blind",
     "contact_step",
     "ending",
     "finish_kept",
@@ -82,6 +84,9 @@ RAY_HALVINGS = 30
 
 MAX_HALVINGS = 60
 """Halvings of a direction allowed by :func:`shorten` (``2^-60``: below any useful step)."""
+
+NOISE_PROBE = 1e-3
+"""The step fraction at which :func:`blind` measures the round-off of ``g`` along a ray."""
 
 ARMIJO = 1e-4
 """Sufficient-decrease constant ``c`` of :func:`backtrack` (PETSc's ``bt`` default too)."""
@@ -252,12 +257,16 @@ def best_fraction(g: float, value_at: Callable[[float], float]) -> float:
 
 
 def contact_step(g: float, decrement: float, filtered: bool,
-                 value_at: Callable[[float], float]) -> float:
+                 value_at: Callable[[float], float], residual: bool = True) -> float | None:
     """The fraction of a direction to offer the line search when a term filters steps.
 
     The full step stands when the filter left it whole and it passes the Armijo test
-    (``decrement`` is the direction's as offered); otherwise :func:`best_fraction`. Trial
-    values are computed once each (``bt`` evaluates the point it is offered again).
+    (``decrement`` is the direction's as offered). A whole step that fails it where ``g``'s
+    round-off hides the decrease (:func:`blind`) is ``None`` when the ``residual`` can decide
+    instead (:func:`polish`): searching the round-off along the ray picked fractions of 1e-3
+    to 1e-9 of a good Newton step, and ``||dg||`` stalled for up to ten iterations (a
+    vibrating ball in free flight). Otherwise :func:`best_fraction`. Trial values are
+    computed once each (``bt`` evaluates the point it is offered again).
     """
     values: dict[float, float] = {}
 
@@ -268,7 +277,20 @@ def contact_step(g: float, decrement: float, filtered: bool,
 
     if not filtered and at(1.0) <= g - ARMIJO * decrement:
         return 1.0
+    if not filtered and residual and blind(g, decrement, at):
+        return None
     return best_fraction(g, at)
+
+
+def blind(g: float, decrement: float, value_at: Callable[[float], float]) -> bool:
+    """Whether ``g``'s round-off is as large as a tenth of the direction's ``decrement``.
+
+    At ``a = NOISE_PROBE`` Newton's model ``g - decrement (a - a^2/2)`` is exact but for
+    terms of order ``a^3``; what ``g(x + a d)`` differs from it by is round-off. (A neo-Hookean
+    body near rest carries round-off of about ``eps E V``, far above ``eps |g|``.)
+    """
+    a = NOISE_PROBE
+    return abs(value_at(a) - (g - decrement * (a - 0.5 * a * a))) >= 0.1 * decrement
 
 
 def polish(norm: float, target: float, newton_step: Callable[[], tuple[float, float]],
@@ -366,11 +388,40 @@ def _along(energy: Energy, x: np.ndarray, d: np.ndarray) -> Callable[[float], fl
     return lambda a: sum(energy.terms(energy.moved(x, a * d)).values())
 
 
+class _Offer(NamedTuple):
+    """The direction :func:`newton` offers its line search at an iterate."""
+
+    du: np.ndarray
+    decrement: float
+    g: float
+    scale: float
+    flipped: bool
+    blind: bool  # the energy cannot see the whole step (:func:`contact_step`)
+
+
+def _offer(energy: Energy, x: np.ndarray, grad: np.ndarray) -> _Offer:
+    """Newton's direction at ``x``: oriented downhill, filtered, scaled by :func:`contact_step`."""
+    du = energy.direction(x, grad)
+    decrement, flip = oriented(-float(grad @ du))
+    du = -du if flip else du
+    fraction = energy.max_step(x, du)
+    terms = energy.terms(x)
+    g, scale = sum(terms.values()), sum(abs(v) for v in terms.values())
+    du, decrement = fraction * du, fraction * decrement
+    a: float | None = 1.0
+    if energy.limits_steps:
+        a = contact_step(g, decrement, fraction < 1.0, _along(energy, x, du))
+    if a is None:
+        return _Offer(du, decrement, g, scale, flip, True)
+    return _Offer(a * du, a * decrement, g, scale, flip, False)
+
+
 def newton(energy: Energy, x: np.ndarray, rtol: float = 1e-9, max_it: int = 100) -> NewtonOutcome:
     """Minimise ``g`` from ``x`` (updated in place): Newton with the energy line search.
 
     Converged when ``||dg|| <= rtol ||dg_0||``, at the round-off floor of ``g``, or after the
-    residual switch; a line search that fails above the switch level fails the solve.
+    residual switch (also where the energy cannot see a whole step: :func:`contact_step`);
+    a line search that fails above the switch level fails the solve.
     """
     policy, reversals, g0 = EnergyPolicy(), 0, None
     for it in range(max_it + 1):
@@ -381,24 +432,19 @@ def newton(energy: Energy, x: np.ndarray, rtol: float = 1e-9, max_it: int = 100)
             return NewtonOutcome(True, it, "tolerance", reversals)
         if it == max_it:
             break
-        du = energy.direction(x, grad)
-        decrement, flip = oriented(-float(grad @ du))
-        if flip:
-            du, reversals = -du, reversals + 1
-        fraction = energy.max_step(x, du)
-        terms = energy.terms(x)
-        g, scale = sum(terms.values()), sum(abs(v) for v in terms.values())
-        du, decrement = fraction * du, fraction * decrement
-        if energy.limits_steps:
-            a = contact_step(g, decrement, fraction < 1.0, _along(energy, x, du))
-            du, decrement = a * du, a * decrement
-        stop = policy.examine(g, scale, decrement)
+        offer = _offer(energy, x, grad)
+        reversals += offer.flipped
+        if offer.blind:
+            return _finish(energy, x, rtol * g0, it + 1, reversals)
+        du, decrement = offer.du, offer.decrement
+        stop = policy.examine(offer.g, offer.scale, decrement)
         if stop == "roundoff":
             trial = energy.moved(x, du)
             if accept_last_step(norm, float(np.linalg.norm(energy.gradient(trial)))):
                 x[:] = trial
             return NewtonOutcome(True, it, "roundoff", reversals)
-        alpha = None if stop == "switch" else backtrack(g, decrement, _along(energy, x, du))
+        alpha = None if stop == "switch" else backtrack(offer.g, decrement,
+                                                        _along(energy, x, du))
         if alpha is None:
             if stop == "switch" or policy.switch_after_failure():
                 return _finish(energy, x, rtol * g0, it + 1, reversals)

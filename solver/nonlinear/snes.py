@@ -123,13 +123,23 @@ class NonlinearSolver:
             y.copy(self.offered)  # the round-off stop still takes it, if it lowers ||F||
             y.set(0.0)  # stay at x; the convergence test ends the solve
             return
-        if self._filters:
-            fraction = self.filter(x, y, -1.0)
-            y.scale(linesearch.contact_step(g, fraction * decrement, fraction < 1.0,
-                                            lambda a: self._value_at(x, y, a)))
+        if self._filters and not self._contact_fraction(x, y, g, decrement):
+            self.stop = "switch"  # the energy cannot see the step: the residual decides
+            y.set(0.0)
+            return
         if self.safeguard:
             self.stats.shortened += linesearch.shorten(lambda: self._finite_at(x, y),
                                                        lambda: y.scale(0.5))
+
+    def _contact_fraction(self, x: PETSc.Vec, y: PETSc.Vec, g: float, decrement: float) -> bool:
+        """``y`` filtered and scaled by :func:`.linesearch.contact_step`; False if blind."""
+        fraction = self.filter(x, y, -1.0)
+        a = linesearch.contact_step(g, fraction * decrement, fraction < 1.0,
+                                    lambda a: self._value_at(x, y, a), self.policy.can_switch)
+        if a is None:
+            return False
+        y.scale(a)
+        return True
 
     def filter(self, x: PETSc.Vec, y: PETSc.Vec, sign: float) -> float:
         """Scale ``y`` by the step filter's fraction for the direction ``sign * y``; return it."""
