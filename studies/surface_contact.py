@@ -4,9 +4,10 @@ Two plates 0.5 mm apart (``meshes/two_plates.geo``: every vertex of the facing f
 contact range, a resting block's worst case), the lower one clamped, the upper one pressed on
 it by gravity; a few implicit-Euler steps at mesh sizes that give about 1e3, 1e4 and 1e5
 surface vertices, on 1 and 2 ranks. Per run: surface vertices, dofs, Newton iterations per
-step, wall time per step (the run without meshing and compiling), and the share of it spent in
-the contact term (pairs, barrier and its derivatives, the continuous collision detection, the
-gathering of the surface, the matrix insertion).
+step, wall time per step (the run without meshing and compiling), the share of it spent in
+the contact term, and that share by part (:class:`solver.contact.surface.Clock`: the gathering
+of the surface positions, the pairs, the barrier and its derivatives, their assembly, each
+step's reserved pattern, the continuous collision detection).
 
 Usage: ``python studies/surface_contact.py --out out/surface`` (``make surface``); prints the
 table, writes it as CSV and replaces the block ``surface`` of ``docs/contact.md``.
@@ -64,10 +65,15 @@ def one(h: float, ranks: int) -> dict:
     s = json.loads((folder / "summary.json").read_text())
     w = s["wall_s"]
     stepping = w["total"] - w["mesh"] - w["compile"]
+    parts = {f"{k}_share": v / stepping for k, v in s["self_contact"]["wall_s_parts"].items()}
     return {"h": h, "ranks": ranks, "surface_vertices": s["self_contact"]["surface_vertices"],
             "dofs": s["dofs"], "newton_per_step": s["newton_its"]["mean"],
             "wall_per_step": stepping / s["steps"],
-            "contact_share": s["self_contact"]["wall_s"] / stepping}
+            "contact_share": s["self_contact"]["wall_s"] / stepping, **parts}
+
+
+PARTS = ("gather", "pairs", "barrier", "assembly", "reserve", "ccd")
+"""The contact's parts (``summary.json`` ``self_contact.wall_s_parts``), as in the table."""
 
 
 rows = [one(h, n) for h in args.resolutions for n in args.ranks]
@@ -77,4 +83,5 @@ publish("surface", [markdown_table(rows, [
     ("ranks", "ranks", str), ("newton_per_step", "Newton its/step", "{:.1f}".format),
     ("wall_per_step", "wall per step (s)", "{:.2f}".format),
     ("contact_share", "contact share", lambda v: f"{100 * v:.0f}%"),
+    *[(f"{k}_share", k, lambda v: f"{100 * v:.1f}%") for k in PARTS],
 ])], not args.no_docs)

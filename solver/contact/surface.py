@@ -90,6 +90,35 @@ def _near(last: np.ndarray | None, V: np.ndarray, d_hat: float, comm: MPI.Comm) 
     return bool(comm.allreduce(moved, op=MPI.MAX) < EXACT_NEAR * d_hat)
 
 
+class Clock:
+    """Seconds of the contact's work by part, summed over a run (``summary.json`` ``wall_s_parts``).
+
+    ``gather``: the surface positions from the dofs (an ``Allreduce`` under ``mpirun``);
+    ``pairs``: the Toolkit's pairs within ``d_hat``; ``barrier``: the barrier, its gradient and
+    Hessian; ``assembly``: their rows added to the vector and the matrix; ``reserve``: each
+    step's pattern (:mod:`.pattern`); ``ccd``: the collision-free step fractions.
+    """
+
+    PARTS = ("gather", "pairs", "barrier", "assembly", "reserve", "ccd")
+
+    def __init__(self) -> None:
+        self.seconds = dict.fromkeys(self.PARTS, 0.0)
+
+    @contextlib.contextmanager
+    def __call__(self, part: str) -> Iterator[None]:
+        """Time the block as ``part``."""
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[part] += time.perf_counter() - t0
+
+    @property
+    def total(self) -> float:
+        """Every part's seconds."""
+        return sum(self.seconds.values())
+
+
 class SurfaceIntersects(ValueError):
     """The surface intersects itself (at the start, or a surface brought by a user)."""
 
@@ -133,7 +162,7 @@ class SurfaceContact(EnergyTerm):
         self.name = "self_contact" if obstacle is None else f"obstacle_{obstacle[0]}_contact"
         self.barrier = ipctk.BarrierPotential(d_hat, kappa, True)
         self.ccd = ipctk.AdditiveCCD()
-        self.seconds = 0.0
+        self.clock = Clock()
         self._cache: tuple[bytes, Any] | None = None
         self._free = np.r_[surface.free.ravel(), np.zeros(3 * n_o)]
         self._n = 3 * len(surface.X)
@@ -156,7 +185,8 @@ class SurfaceContact(EnergyTerm):
 
     def positions(self, x: Any, t: float | None = None) -> np.ndarray:
         """The collision mesh's current positions (Fortran order, as ipctk wants them)."""
-        V = self.s.X + self.s.displacement(x)
+        with self.clock("gather"):
+            V = self.s.X + self.s.displacement(x)
         if self.obstacle is not None:
             V = np.vstack([V, self.obstacle[1].positions(self._P, self.t if t is None else t)])
         return np.asfortranarray(V)
@@ -164,7 +194,8 @@ class SurfaceContact(EnergyTerm):
     def _moved(self, V: np.ndarray, dx: Any) -> np.ndarray:
         """``V`` with the body's vertices moved by ``dx``."""
         W = V.copy()
-        W[: len(self.s.X)] += self.s.displacement(dx)
+        with self.clock("gather"):
+            W[: len(self.s.X)] += self.s.displacement(dx)
         return np.asfortranarray(W)
 
     def collisions(self, V: np.ndarray, d_hat: float | None = None) -> Any:
@@ -174,65 +205,62 @@ class SurfaceContact(EnergyTerm):
         if self._cache is None or self._cache[0] != key:
             c = self.ipc.NormalCollisions()
             c.use_area_weighting = True
-            c.build(self.mesh, V, d)
+            with self.clock("pairs"):
+                c.build(self.mesh, V, d)
             self._cache = (key, c)
         return self._cache[1]
 
-    def intersecting(self, x: Any) -> bool:
-        """Whether the surfaces intersect at the state ``x``."""
-        hit = bool(self.ipc.has_intersections(self.mesh, self.positions(x)))
-        return bool(self.s.comm.bcast(hit, root=0))
-
     def terms(self, x: Any) -> dict[str, float]:
         """``{name: B_s(x)}``."""
-        t0 = time.perf_counter()
         V = self.positions(x)
-        value = float(self.barrier(self.collisions(V), self.mesh, V))
-        self.seconds += time.perf_counter() - t0
+        c = self.collisions(V)
+        with self.clock("barrier"):
+            value = float(self.barrier(c, self.mesh, V))
         return {self.name: self.s.comm.bcast(value, root=0)}  # every rank decides alike
 
     def add_gradient(self, x: Any, g: Any) -> None:
         """``g += dB_s/dx`` at the owned surface vertices (free components)."""
-        t0 = time.perf_counter()
         V = self.positions(x)
-        self.add_rows(np.asarray(self.barrier.gradient(self.collisions(V), self.mesh, V)), g)
-        self.seconds += time.perf_counter() - t0
+        c = self.collisions(V)
+        with self.clock("barrier"):
+            grad = np.asarray(self.barrier.gradient(c, self.mesh, V))
+        self.add_rows(grad, g)
 
     def add_rows(self, grad: np.ndarray, g: Any) -> None:
         """Add the body's rows of a collision-mesh gradient to ``g`` (owned, free entries)."""
-        self.s.add_rows(grad[: self._n], g)
+        with self.clock("assembly"):
+            self.s.add_rows(grad[: self._n], g)
 
     def add_hessian(self, x: Any, H: Any) -> None:
         """``H += d2B_s/dx2`` (each pair's projected, or exact: :func:`_near`), owned rows."""
-        t0 = time.perf_counter()
         V = self.positions(x)
         c = self.collisions(V)
-        self.pattern.reserve(H)  # (before the run's first Jacobian it could not)
+        self.reserve(H)  # (before the run's first Jacobian it could not)
         if len(c):
             near = _near(self._last_hessian, V, self.d_hat, self.s.comm)
             self._last_hessian = V
-            hess = self.barrier.hessian(c, self.mesh, V, self.ipc.PSDProjectionMethod.NONE
-                                        if near else self.ipc.PSDProjectionMethod.CLAMP)
+            with self.clock("barrier"):
+                hess = self.barrier.hessian(c, self.mesh, V, self.ipc.PSDProjectionMethod.NONE
+                                            if near else self.ipc.PSDProjectionMethod.CLAMP)
             self.insert(hess.tocsr(), H)
-        self.s.finish(H)
-        self.seconds += time.perf_counter() - t0
+        with self.clock("assembly"):
+            self.s.finish(H)
 
     def insert(self, hess: Any, H: Any) -> None:
         """Add the owned, free rows and free columns of ``hess`` to ``H`` (:func:`add_owned`)."""
-        self.s.add_matrix(hess, self._free, H)
+        with self.clock("assembly"):
+            self.s.add_matrix(hess, self._free, H)
 
     def reserve(self, H: Any) -> None:
         """The pairs within the step's reach in ``H``, as zeros (:class:`.pattern.StepPattern`)."""
-        t0 = time.perf_counter()
-        self.pattern.reserve(H)
-        self.seconds += time.perf_counter() - t0
+        with self.clock("reserve"):
+            self.pattern.reserve(H)
 
     def _step(self, V0: np.ndarray, V1: np.ndarray) -> float:
-        t0 = time.perf_counter()
-        alpha = float(self.ipc.compute_collision_free_stepsize(self.mesh, V0, V1, 0.0, None,
-                                                               self.ccd))
-        self.seconds += time.perf_counter() - t0
-        return min(1.0, float(self.s.comm.allreduce(alpha, op=MPI.MIN)))
+        with self.clock("ccd"):
+            alpha = float(self.ipc.compute_collision_free_stepsize(self.mesh, V0, V1, 0.0,
+                                                                   None, self.ccd))
+            return min(1.0, float(self.s.comm.allreduce(alpha, op=MPI.MIN)))
 
     def max_step(self, x: Any, dx: Any) -> float:
         """The largest fraction of ``dx`` whose whole path is intersection-free (CCD)."""
@@ -269,8 +297,7 @@ class SurfaceContact(EnergyTerm):
         """The smallest gap, the barrier energy; active pairs, or the obstacle's force."""
         V = self.positions(x)
         near = self.collisions(V, DISTANCE_RANGE * self.d_hat)
-        gap = float(np.sqrt(near.compute_minimum_distance(self.mesh, V))) if len(near) \
-            else float("inf")
+        gap = math.sqrt(near.compute_minimum_distance(self.mesh, V)) if len(near) else math.inf
         out = {"min_distance": gap, "contact_energy": self.terms(x)[self.name]}
         if self.obstacle is None:
             out["self_contacts"] = float(len(self.collisions(V)))
@@ -290,7 +317,8 @@ class SurfaceContact(EnergyTerm):
         return {"self_contact": {**self.info, "distance": self.d_hat, "stiffness": self.kappa,
                                  "surface_vertices": len(self.s.vertices),
                                  "surface_triangles": len(self.s.faces),
-                                 "wall_s": self.seconds}}
+                                 "wall_s": self.clock.total,
+                                 "wall_s_parts": dict(self.clock.seconds)}}
 
 
 class _Path:

@@ -33,7 +33,7 @@ def check_start(term: SurfaceContact, rest: Any, names: dict[int, str] | None = 
         "(contact.self needs them apart)"
     if term.obstacle is not None:
         what = f"the body intersects obstacle[{term.obstacle[0]}] at the start (its mesh)"
-    if term.intersecting(rest):
+    if _intersecting(term, rest):
         if term.obstacle is None:
             what += _which(term, term.positions(rest), names or {})
         raise SurfaceIntersects(what)
@@ -43,6 +43,12 @@ def check_start(term: SurfaceContact, rest: Any, names: dict[int, str] | None = 
     if term.obstacle is not None and mesh is not None and _inside(mesh, term):
         raise SurfaceIntersects(f"obstacle[{term.obstacle[0]}] lies inside the body at the "
                                 "start (its mesh): place it outside")
+
+
+def _intersecting(term: SurfaceContact, x: Any) -> bool:
+    """Whether the surfaces of ``term``'s collision mesh intersect at the state ``x``."""
+    hit = bool(term.ipc.has_intersections(term.mesh, term.positions(x)))
+    return bool(term.s.comm.bcast(hit, root=0))
 
 
 def _inside(mesh: Any, term: SurfaceContact) -> bool:
