@@ -13,7 +13,9 @@ magnitude ``scale = sum_k |g_k(x)|`` of the energy terms ``g = sum_k g_k``:
 * **residual switch**: ``delta <= GRADIENT_SWITCH * scale`` and the previous line search
   stalled (gained less than ``STALL`` of the decrement it was offered), or a backtracking
   search failed at such a decrement: finish with full Newton steps accepted while ``||dg||``
-  decreases (``"switch"``, :func:`polish`), as PolyFEM does near convergence;
+  decreases (``"switch"``, :func:`polish`), as PolyFEM does near convergence; also where a
+  whole step fails the Armijo test and ``g``'s round-off, measured along the ray, is a tenth of
+  ``delta`` or more (:func:`blind`: the energy cannot judge that step, the residual can);
 * **polish acceptance**: the polish converges when ``||dg|| <= target``, or when ``||dg||``
   stops decreasing (its own round-off floor) while the Newton correction is below
   ``POLISH_STEP ||x||``;
@@ -285,9 +287,11 @@ def contact_step(g: float, decrement: float, filtered: bool,
 def blind(g: float, decrement: float, value_at: Callable[[float], float]) -> bool:
     """Whether ``g``'s round-off is as large as a tenth of the direction's ``decrement``.
 
-    At ``a = NOISE_PROBE`` Newton's model ``g - decrement (a - a^2/2)`` is exact but for
-    terms of order ``a^3``; what ``g(x + a d)`` differs from it by is round-off. (A neo-Hookean
-    body near rest carries round-off of about ``eps E V``, far above ``eps |g|``.)
+    At ``a = NOISE_PROBE`` Newton's model ``g - decrement (a - a^2/2)`` is exact but for terms
+    of order ``a^3`` and ``a^2/2`` times the gap between the true curvature along ``d`` and
+    the Hessian's (``1e-3`` of ``decrement`` would take a gap of 2000 times it); what
+    ``g(x + a d)`` differs from it by beyond that is round-off. (A neo-Hookean body near rest
+    carries round-off of about ``eps E V``, far above ``eps |g|``.)
     """
     a = NOISE_PROBE
     return abs(value_at(a) - (g - decrement * (a - 0.5 * a * a))) >= 0.1 * decrement
