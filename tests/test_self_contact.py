@@ -106,6 +106,8 @@ def test_two_balls_head_on_conserve_momentum_never_intersect_and_part(shared_tmp
     # search on g's round-off took up to 12
     last = max(k for k, r in enumerate(rows) if r["self_contacts"] > 0)
     assert max(r["newton_its"] for r in rows[last + 2:]) <= 3
+    its = [r["newton_its"] for r in rows[1:]]  # issue 32's targets for this impact
+    assert np.median(its) <= 4 and max(its) <= 12, its
 
 
 def test_the_p2_surface_is_a_closed_proxy_through_every_boundary_node(comm):
