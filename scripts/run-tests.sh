@@ -8,6 +8,8 @@
 # Each pass has a time limit ($SOLVER_SERIAL_LIMIT_S, $SOLVER_MPI_LIMIT_S override it); a pass
 # that runs past it ends with a line saying so (pytest has printed the tracebacks of a test
 # stuck for faulthandler_timeout seconds before that).
+# The serial pass spreads its tests over one pytest-xdist worker a core
+# ($SOLVER_TEST_WORKERS overrides the count; 0 runs them in pytest's own process).
 # Under mpirun every rank runs pytest; rank 0 reports, the other ranks' report is shown only
 # when they fail.
 set -euo pipefail
@@ -37,7 +39,7 @@ limit() {  # limit SECONDS NAME COMMAND...: run it, and name the pass that ran o
 }
 
 echo "== tests ($TIER), serial =="
-limit "$SERIAL_S" serial "$PY" -m pytest -q ${MARK:+-m "$MARK"} "$@"
+limit "$SERIAL_S" serial "$PY" -m pytest -q -n "${SOLVER_TEST_WORKERS:-auto}" ${MARK:+-m "$MARK"} "$@"
 echo "== tests ($TIER), mpirun -n 2 =="
 limit "$MPI_S" "mpirun -n 2" mpirun -n 2 bash -c '
   rank=${OMPI_COMM_WORLD_RANK:-${PMIX_RANK:-0}}

@@ -13,11 +13,33 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from mpi4py import MPI
 
-import pytest
+def _forget_the_controllers_mpi() -> None:
+    """Drop the MPI singleton's variables a pytest-xdist worker inherits from its controller.
 
-from solver.scene import Scene, parse_scene
+    The controller imports this file, so MPI starts there as a singleton and writes its PMIx
+    server's address into the environment the workers are started with. A worker that keeps
+    them joins that singleton's job, and every ``mpirun`` it starts ends at once with exit 1
+    and no output. The workers are never under ``mpirun`` themselves (the suite's MPI pass
+    runs without xdist), so every such variable outside ``mpi.env`` is the controller's.
+    """
+    if "PYTEST_XDIST_WORKER" not in os.environ:
+        return
+    lines = (Path(__file__).resolve().parents[1] / "mpi.env").read_text().splitlines()
+    ours = {line.split("=", 1)[0].strip() for line in lines if "=" in line}
+    leaked = [k for k in os.environ if k.startswith(("OMPI_", "PMIX_", "PRTE_"))]
+    for key in set(leaked) - ours:
+        del os.environ[key]
+
+
+_forget_the_controllers_mpi()
+
+# MPI starts at this import, in the environment set above
+from mpi4py import MPI  # noqa: E402
+
+import pytest  # noqa: E402
+
+from solver.scene import Scene, parse_scene  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(__file__).resolve().parent / "data"
