@@ -45,7 +45,7 @@ from solver.physics.reactions import (
     group_names,
     rotation_centre,
 )
-from solver.physics.terms import Terms, solve_lagged
+from solver.physics.terms import Terms, free_first_guess, solve_lagged
 from solver.problem import Body, Loads, Problem
 
 __all__ = ["FemModel", "build", "compiled", "quiet_form_builds", "reaction_forces",
@@ -124,28 +124,10 @@ class FemModel:
         return math.isfinite(self.problem.objective(None, x))
 
     def safe_start(self, u: PETSc.Vec, x: PETSc.Vec) -> bool:
-        """``x = u + a (x - u)`` with the terms' :meth:`solver.physics.terms.Terms.start_fraction`.
-
-        The whole path to the first guess free (``a = 1``, the body carried along by a
-        moving obstacle, say): ``x`` is kept. Otherwise it is pulled back, and the step is
-        safe only if the obstacles' own paths miss the body at rest; ``False`` where they do
-        not (a moving obstacle crosses it within the step whatever it does).
-        """
+        """``x`` on a free path from ``u``: :func:`solver.physics.terms.free_first_guess`."""
         if not self.problem.limits_steps:
             return True
-        dx = x.copy()
-        dx.axpy(-1.0, u)
-        a = self.problem.parts.start_fraction(u, dx)
-        if a >= 1.0:
-            dx.destroy()
-            return True
-        x.axpby(1.0 - a, a, u)
-        x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
-        self.apply_dirichlet(x)
-        dx.set(0.0)  # the body at rest: do the obstacles' own paths cross it?
-        free = self.problem.parts.start_fraction(u, dx) >= 1.0
-        dx.destroy()
-        return free
+        return free_first_guess(self.problem.parts, u, x, _VecOps(self.apply_dirichlet))
 
     def repair(self, x: PETSc.Vec) -> None:
         """Move ``x`` to where every term is defined (contact points out of obstacles)."""
@@ -486,3 +468,27 @@ def surface_terms(spec: Any, youngs_modulus: float, problem: Problem,
             terms.append((SurfaceFriction(term, mu, settings.friction_velocity),
                           obstacle is not None))
     return terms
+
+
+class _VecOps:
+    """:class:`solver.physics.terms.GuessOps` on PETSc vectors (ghosts updated)."""
+
+    def __init__(self, prescribe: Callable[[PETSc.Vec], None]):
+        self._prescribe = prescribe
+
+    def minus(self, a: PETSc.Vec, b: PETSc.Vec) -> PETSc.Vec:
+        """``a - b``."""
+        d = a.copy()
+        d.axpy(-1.0, b)
+        return d
+
+    def prescribed(self, u: PETSc.Vec) -> PETSc.Vec:
+        """``u`` with the prescribed values."""
+        x = u.copy()
+        self._prescribe(x)
+        return x
+
+    def blend(self, x: PETSc.Vec, base: PETSc.Vec, a: float) -> None:
+        """``x = base + a (x - base)``."""
+        x.axpby(1.0 - a, a, base)
+        x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)

@@ -65,7 +65,7 @@ from solver.physics.spring_terms import (
     SpringSurface,
     SpringTerm,
 )
-from solver.physics.terms import Step, Terms, solve_lagged
+from solver.physics.terms import Step, Terms, free_first_guess, solve_lagged
 
 __all__ = ["MassSpringModel", "barycentric_cells", "boundary_triangles", "lumped_masses",
            "spring_network", "tet_volumes"]
@@ -272,8 +272,9 @@ class MassSpringModel:
         return not self.parts.can_be_infinite or bool(np.isfinite(self.objective(x.array)))
 
     def safe_start(self, u: PETSc.Vec, x: PETSc.Vec) -> bool:
-        """``x`` pulled back to the free fraction of its path (:func:`_pulled_back`)."""
-        return not self.limits_steps or _pulled_back(self, u.array, x.array)
+        """``x`` on a free path from ``u``: :func:`solver.physics.terms.free_first_guess`."""
+        return not self.limits_steps or free_first_guess(self.parts, u.array, x.array,
+                                                         _ArrayOps(self))
 
     def repair(self, x: PETSc.Vec) -> None:
         """Move ``x`` to where every term is defined (contact points out of obstacles)."""
@@ -467,18 +468,24 @@ def _set_surface_contact(model: MassSpringModel, scene: Any) -> None:
     model.lagging = (spec.friction_iterations, spec.friction_tolerance)
 
 
-def _pulled_back(model: MassSpringModel, u: np.ndarray, x: np.ndarray) -> bool:
-    """``x = u + a (x - u)``, ``a`` the terms' free fraction of the path from ``u`` to ``x``.
+class _ArrayOps:
+    """:class:`solver.physics.terms.GuessOps` on the network's flat displacement arrays."""
 
-    The whole path free: ``x`` is kept. Else it is pulled back (prescribed values kept), and
-    the step is safe only where the obstacles' own paths miss the body at rest.
-    """
-    dx = x - u
-    a = model.parts.start_fraction(u, dx)
-    if a >= 1.0:
-        return True
-    x[:] = u + a * dx
-    _prescribed(model, x, model.t, model.load.factor)
-    return model.parts.start_fraction(u, np.zeros_like(dx)) >= 1.0
+    def __init__(self, model: MassSpringModel):
+        self._model = model
+
+    def minus(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """``a - b``."""
+        return a - b
+
+    def prescribed(self, u: np.ndarray) -> np.ndarray:
+        """``u`` with the step's prescribed values."""
+        x = u.copy()
+        _prescribed(self._model, x, self._model.t, self._model.load.factor)
+        return x
+
+    def blend(self, x: np.ndarray, base: np.ndarray, a: float) -> None:
+        """``x = base + a (x - base)``."""
+        x[:] = base + a * (x - base)
 
 # -- the energy (solver.nonlinear.linesearch.Energy) ----------------------------------------------

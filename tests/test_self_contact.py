@@ -87,6 +87,38 @@ def test_the_mass_spring_model_rests_a_block_on_a_block_by_the_same_contact(shar
     assert result.summary["self_contact"]["surface_vertices"] > 0
 
 
+@pytest.mark.parametrize("model", ["fem", "mass-spring"])
+def test_a_face_pushed_into_a_gap_by_its_prescribed_motion_is_not_crossed(shared_tmp, model):
+    """The step's first guess reaches the moved contact face by a free path.
+
+    The lower block's top face is prescribed to rise 1.5 mm in the step into a 2 mm gap, and
+    the blocks start falling at 0.5 m/s (10 mm in the step; the lower one is held by its faces).
+    Pulling the whole first
+    guess back and then re-applying the face's motion put the upper block's bottom 0.9 mm
+    inside the lower block, and the barrier, which sees only distances, kept it there: the
+    upper block fell through with its momentum. It must stop on the face.
+    """
+    scene = {
+        "mesh": {"file": str(ROOT / "tests" / "data" / "pressed_blocks.geo"),
+                 "resolution": 0.05},
+        "material": MATERIAL,
+        "time": {"integrator": "implicit-euler", "dt": 0.02, "steps": 1},
+        "dirichlet": [{"group": "bottom"},
+                      {"group": "top", "displacement": [0.0, 0.0, 0.0015], "ramp": 0.02}],
+        "initial": {"velocity": [0.0, 0.0, -0.5]},
+        "contact": {"distance": 1e-4, "self": True},
+        "output": {"xdmf": False, "probes": {"low": [0.1, 0.1, 0.1025]}},
+    }
+    if model == "mass-spring":
+        scene["discretization"] = SPRINGS
+    result = run(parse_scene(scene, ROOT), shared_tmp)
+    assert result.status == "ok"
+    row = result.rows[-1]
+    assert 0.102 + row["low_uz"] > 0.1015, "the upper block's bottom is above the moved face"
+    upper = RHO * 0.16 * 0.14 * 0.1
+    assert abs(row["momentum_z"]) < 0.1 * upper * 0.5, "the face stopped the falling block"
+
+
 def test_two_balls_head_on_conserve_momentum_never_intersect_and_part(shared_tmp):
     result = run(parse_scene(balls(), ROOT), shared_tmp)
     assert result.status == "ok"

@@ -195,6 +195,46 @@ def solve_lagged(solve: Callable[[], S], terms: Terms, x: Any, refreshes: int,
     return result
 
 
+V = TypeVar("V")
+
+
+class GuessOps(Protocol[V]):
+    """The vector operations :func:`free_first_guess` needs, on a model's own vectors."""
+
+    def minus(self, a: V, b: V) -> V:
+        """A new vector ``a - b``."""
+        ...
+
+    def prescribed(self, u: V) -> V:
+        """A new copy of ``u`` with the step's prescribed values."""
+        ...
+
+    def blend(self, x: V, base: V, a: float) -> None:
+        """``x = base + a (x - base)``, in place."""
+        ...
+
+
+def free_first_guess(terms: Terms, u: V, x: V, ops: GuessOps[V]) -> bool:
+    """Move the first guess ``x`` to a point reached from the step's start ``u`` by a free path.
+
+    The straight path ``u -> x`` free of contact (:meth:`Terms.start_fraction`): ``x`` is
+    kept. Otherwise the path goes in two legs. First the prescribed values move alone, the
+    rest of the body at rest, to ``x_D`` (the obstacles along their own motion); where that
+    leg is not free the step cannot start (``False``: a moving obstacle or a prescribed motion
+    crosses the body whatever it does). Then the free dofs move from ``x_D`` towards ``x``, as
+    far as :meth:`Terms.max_step` allows: ``x = x_D + a (x - x_D)``. Pulling the whole path
+    back and then re-applying the prescribed values would move those values again by a step
+    no check has seen, to within round-off of another surface.
+    """
+    if terms.start_fraction(u, ops.minus(x, u)) >= 1.0:
+        return True
+    x_d = ops.prescribed(u)
+    if terms.start_fraction(u, ops.minus(x_d, u)) < 1.0:
+        return False
+    ops.blend(x, x_d, terms.max_step(x_d, ops.minus(x, x_d)))
+    return True
+
+
 COMBINED: dict[str, Callable[[float, float], float]] = {
     "min_distance": min,
     **dict.fromkeys(("contact_energy", "contact_force_x", "contact_force_y", "contact_force_z"),
