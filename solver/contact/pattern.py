@@ -45,22 +45,20 @@ def step_couplings(ipc: Any, mesh: Any, states: Sequence[np.ndarray], distance: 
     import scipy.sparse
 
     barrier = ipc.BarrierPotential(distance, 1.0, True)
-    blocks = []
+    n = len(states[0])
+    vertices = None  # vertex-by-vertex: nonzero where two vertices share a pair
     for V in states:
         pairs = ipc.NormalCollisions()
         pairs.build(mesh, V, distance)
         if len(pairs):
             hess = barrier.hessian(pairs, mesh, V, ipc.PSDProjectionMethod.NONE).tocoo()
-            blocks.append(np.c_[hess.row // 3, hess.col // 3])
-    if not blocks:
+            ones = np.ones(len(hess.row))
+            here = scipy.sparse.csr_matrix((ones, (hess.row // 3, hess.col // 3)), shape=(n, n))
+            vertices = here if vertices is None else vertices + here
+    if vertices is None:
         return None
-    vertex = np.unique(np.concatenate(blocks), axis=0)
-    k = np.arange(3)
-    rows = (3 * vertex[:, 0, None, None] + k[:, None]) + 0 * k[None, :]
-    cols = (3 * vertex[:, 1, None, None] + k[None, :]) + 0 * k[:, None]
-    n = 3 * len(states[0])
-    return scipy.sparse.csr_matrix((np.ones(rows.size), (rows.ravel(), cols.ravel())),
-                                   shape=(n, n))
+    vertices.data[:] = 1.0
+    return scipy.sparse.kron(vertices, np.ones((3, 3)), format="csr")
 
 
 def add_owned(surface: Any, free: np.ndarray, hess: Any, H: PETSc.Mat, zeros: bool = False
