@@ -36,7 +36,6 @@ from solver.physics.bodies import BodyColumns, BodySet
 from solver.physics.damping import RayleighDamping
 from solver.physics.diagnostics import Diagnostics, all_finite, bounding_box
 from solver.physics.fem_terms import assemble_scalar
-from solver.physics.integrators import State
 from solver.physics.reactions import (
     ReactionGroup,
     Reactions,
@@ -45,7 +44,7 @@ from solver.physics.reactions import (
     group_names,
     rotation_centre,
 )
-from solver.physics.terms import Terms, free_first_guess, solve_lagged
+from solver.physics.terms import Step, Terms, free_first_guess, solve_lagged
 from solver.problem import Body, Loads, Problem
 
 __all__ = ["FemModel", "build", "compiled", "quiet_form_builds", "reaction_forces",
@@ -105,13 +104,11 @@ class FemModel:
         vec.set(0.0)
         return vec
 
-    def begin_step(self, t: float, h: float, load_factor: float, state: State,
-                   weight: float = 0.0, predictor: PETSc.Vec | None = None,
-                   velocity: tuple[float, PETSc.Vec] | None = None) -> None:
+    def begin_step(self, step: Step) -> None:
         """:meth:`solver.problem.Problem.begin_step` (every term's hook) for the step."""
-        self.problem.begin_step(t, load_factor, weight, predictor, h, state.u, velocity)
+        self.problem.begin_step(step)
         if self.solver is not None:
-            self.solver.step_size(h)
+            self.solver.step_size(step.h)
 
     def apply_dirichlet(self, x: PETSc.Vec) -> None:
         """Overwrite the constrained entries of ``x`` with the prescribed values."""

@@ -46,7 +46,6 @@ from solver.nonlinear import linesearch
 from solver.nonlinear.solve_result import CONVERGED_ROUNDOFF, SolveResult
 from solver.physics import motion
 from solver.physics.diagnostics import Diagnostics, bounding_box
-from solver.physics.integrators import State
 from solver.physics.reactions import (
     ReactionGroup,
     Reactions,
@@ -252,16 +251,14 @@ class MassSpringModel:
         """A zero vector of the ``3 n`` nodal dofs."""
         return _vec(np.zeros(3 * self.n))
 
-    def begin_step(self, t: float, h: float, load_factor: float, state: State,
-                   weight: float = 0.0, predictor: PETSc.Vec | None = None,
-                   velocity: tuple[float, PETSc.Vec] | None = None) -> None:
-        """Set ``g`` (or the acceleration) for the step of size ``h`` that ends at ``t``.
+    def begin_step(self, step: Step) -> None:
+        """Set ``g`` (or the acceleration) for the step of size ``step.h`` ending at ``step.t``.
 
         The dashpots and the friction are frozen at ``u_n`` (every term's hook).
         """
-        self.t, self.h = t, h
-        self.parts.begin_step(Step(t, h, load_factor, weight, state.u, predictor, velocity))
-        self._v = state.v.array
+        self.t, self.h = step.t, step.h
+        self.parts.begin_step(step)
+        self._v = step.v_start.array
 
     def apply_dirichlet(self, x: PETSc.Vec) -> None:
         """Write the step's prescribed values into ``x``."""

@@ -215,27 +215,17 @@ class Problem:
 
     # -- per-step state -------------------------------------------------------------------------
 
-    def begin_step(self, t: float, load_factor: float = 1.0, weight: float = 0.0,
-                   predictor: PETSc.Vec | None = None, h: float = 0.0,
-                   u_start: PETSc.Vec | None = None,
-                   velocity: tuple[float, PETSc.Vec] | None = None) -> None:
-        """Set ``g`` for the step that ends at time ``t``: prescribed values, every term's hook.
+    def begin_step(self, step: Step) -> None:
+        """Set ``g`` for the step that ends at ``step.t``: prescribed values, every term's hook.
 
-        The terms then reserve their entries of the step's Jacobians in ``J``
+        The prescribed displacements are taken at ``step.t``, scaled by ``step.load_factor``;
+        the inertia term needs ``step.predictor`` where ``step.weight != 0``. The terms then
+        reserve their entries of the step's Jacobians in ``J``
         (:meth:`solver.physics.terms.Terms.reserve`), before the solver sees it.
-
-        Args:
-            t: the time of the new state (prescribed displacements are taken there).
-            load_factor: ``s``, scaling the loads and the prescribed displacements.
-            weight: the inertia weight ``w`` (0: no inertia term).
-            predictor: ``y``, copied (needed when ``weight != 0``).
-            h: the step's size.
-            u_start: the displacement the step starts from.
-            velocity: the scheme's velocity map ``(c, base)`` (:class:`solver.physics.terms.Step`).
         """
         for update in self._bc_values:
-            update(t, load_factor)
-        self.parts.begin_step(Step(t, h, load_factor, weight, u_start, predictor, velocity))
+            update(step.t, step.load_factor)
+        self.parts.begin_step(step)
         self.parts.reserve(self.J)
 
     def apply_dirichlet(self, x: PETSc.Vec) -> None:

@@ -47,6 +47,7 @@ from solver.physics.integrators import (
     State,
     update_velocity,
 )
+from solver.physics.terms import Step
 from solver.stepsize import SMALLEST_STEP, StepControl, in_steps
 
 __all__ = ["BLOWUP_FACTOR", "Model", "Outcome", "Recorder", "RunStats", "Solved", "Stepper",
@@ -119,13 +120,8 @@ class Model(Protocol):
         """A zero vector of the unknowns."""
         ...
 
-    def begin_step(self, t: float, h: float, load_factor: float, state: State,
-                   weight: float = 0.0, predictor: PETSc.Vec | None = None,
-                   velocity: tuple[float, PETSc.Vec] | None = None) -> None:
-        """Set up ``g`` (or the acceleration) for the step of size ``h`` that ends at ``t``.
-
-        ``velocity = (c, base)``: the scheme's ``v_{n+1} = c/h (u_{n+1} - base)``.
-        """
+    def begin_step(self, step: Step) -> None:
+        """Set up ``g`` (or the acceleration) for the step that ends at ``step.t``."""
         ...
 
     def apply_dirichlet(self, x: PETSc.Vec) -> None:
@@ -231,8 +227,8 @@ class Stepper:
         assert isinstance(scheme, ImplicitScheme)
         scheme.predictor(state, h, self._y)
         rate = scheme.velocity_map(state, h, self._base)
-        model.begin_step(t_new, h, s, state, scheme.inertia_weight(state, h), self._y,
-                         (rate, self._base))
+        model.begin_step(Step(t_new, h, s, scheme.inertia_weight(state, h), state.u, self._y,
+                              (rate, self._base), state.v))
         self._y.copy(x)
         model.apply_dirichlet(x)
         if not model.safe_start(state.u, x):
@@ -271,7 +267,7 @@ class Stepper:
         scheme, state, model, x, v_new = self.scheme, self.state, self.model, self.x, self.v_new
         assert isinstance(scheme, ExplicitScheme)
         t0 = time.perf_counter()
-        model.begin_step(t_new, h, s, state)
+        model.begin_step(Step(t_new, h, s, u_start=state.u, v_start=state.v))
         scheme.step(state, h, model.acceleration, self._work, x, v_new)
         model.apply_dirichlet(x)
         # constrained dofs move with the prescribed motion: v = (x - u) / h there

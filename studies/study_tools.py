@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from solver.physics.terms import Step
 from solver.scene import Scene, parse_scene, with_changes
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -208,7 +209,7 @@ def newton_floor(model: Any, dt: float, ksp_per_newton: float, repeat: int = 5) 
     problem, solver = model.problem, model.solver
     comm = problem.comm
     x, b, y = (model.new_vector() for _ in range(3))
-    problem.begin_step(dt, 1.0, 1.0 / dt**2, x)
+    problem.begin_step(Step(dt, dt, 1.0, 1.0 / dt**2, predictor=x))
     J = problem.J
     out = {"jacobian": _slowest_median(comm, lambda: problem.jacobian(None, x, J, J), repeat),
            "residual": _slowest_median(comm, lambda: problem.residual(None, x, b), repeat),

@@ -265,7 +265,8 @@ def test_the_fem_step_potential_with_contact_friction_and_damping_is_consistent(
     y, base = model.new_vector(), model.new_vector()
     scheme.predictor(state, h, y)
     rate = scheme.velocity_map(state, h, base)
-    model.begin_step(h, h, 1.0, state, scheme.inertia_weight(state, h), y, (rate, base))
+    model.begin_step(Step(h, h, 1.0, scheme.inertia_weight(state, h), state.u, y, (rate, base),
+                          state.v))
     terms = problem.terms(state.u)
     assert {"contact", "friction", "damping"} <= set(terms) and terms["contact"] > 0
     x = model.new_vector()

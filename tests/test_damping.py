@@ -18,6 +18,7 @@ from conftest import ROOT
 
 from solver import fem
 from solver.physics.integrators import BDF2
+from solver.physics.terms import Step
 from solver.scene import parse_scene
 from solver.timeloop import Stepper
 
@@ -46,7 +47,7 @@ def _dense(mat):
 def first_mode(model):
     """``(omega, phi)`` of the lowest mode of ``K phi = omega^2 M phi`` on the free dofs."""
     problem = model.problem
-    problem.begin_step(0.0)
+    problem.begin_step(Step(0.0, 0.0))
     x = model.new_vector()
     problem.jacobian(None, x, problem.J, problem.J)  # K (linear: the same at every x)
     K, M = _dense(problem.J), _dense(problem.mass.M)

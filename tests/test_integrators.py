@@ -210,9 +210,9 @@ class Spring1D:
 
         return PETSc.Vec().createWithArray(np.zeros(1), comm=PETSc.COMM_SELF)
 
-    def begin_step(self, t, h, load_factor, state, weight=0.0, predictor=None, velocity=None):
-        self.s, self.w = load_factor, weight
-        self.y = predictor.getArray(readonly=True)[0]
+    def begin_step(self, step):
+        self.s, self.w = step.load_factor, step.weight
+        self.y = step.predictor.getArray(readonly=True)[0]
 
     def apply_dirichlet(self, x):
         pass

@@ -12,6 +12,7 @@ from conftest import beam_scene, make_scene, run_cli, write_scene
 
 from solver.mass_spring import MassSpringModel, SpringEnergy, Springs, spring_network
 from solver.physics.integrators import ExplicitEuler, ImplicitEuler, State, SymplecticEuler
+from solver.physics.terms import Step
 from solver.simulation import run
 from solver.timeloop import Stepper
 
@@ -153,7 +154,7 @@ def test_spring_damping_derivatives_and_dissipation():
     state = State(*(model.new_vector() for _ in range(4)))
     state.u.array[:] = [0.0, 0.0, 0.0, 0.01, 0.002, 0.0]
     u0 = state.u.array.copy()
-    model.begin_step(0.01, 0.01, 1.0, state, weight=1e4, predictor=model.new_vector())
+    model.begin_step(Step(0.01, 0.01, 1.0, 1e4, state.u, model.new_vector(), v_start=state.v))
     rng = np.random.default_rng(1)
     u, d = u0 + 1e-3 * rng.standard_normal(6), rng.standard_normal(6)
     for eps in (1e-6, 1e-7):

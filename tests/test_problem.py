@@ -13,6 +13,7 @@ import pytest
 from conftest import make_problem, make_scene
 
 from solver.physics.materials import MATERIALS
+from solver.physics.terms import Step
 from solver.problem import Problem
 
 EPS = [1e-1, 5e-2, 2.5e-2, 1.25e-2]
@@ -35,7 +36,7 @@ def build(model: str, degree: int, mass: str = "consistent") -> Problem:
         mesh={"generator": "box", "size": [1.0, 0.2, 0.2], "resolution": 0.2},
     )
     p = make_problem(scene)
-    p.begin_step(0.0, load_factor=1.0, weight=3600.0)
+    p.begin_step(Step(0.0, 0.0, load_factor=1.0, weight=3600.0))
     return p
 
 
@@ -87,7 +88,7 @@ def test_taylor_residual_and_jacobian(model, degree):
     p = build(model, degree)
     x = random_vec(p, 0.002, 1)  # small enough that no element inverts (J > 0)
     p.apply_dirichlet(x)
-    p.begin_step(0.0, load_factor=1.0, weight=3600.0, predictor=random_vec(p, 0.01, 2))
+    p.begin_step(Step(0.0, 0.0, load_factor=1.0, weight=3600.0, predictor=random_vec(p, 0.01, 2)))
     d = random_vec(p, 0.002, 3)
     g0, slope, Jd, r_obj, r_res = taylor_remainders(p, x, d)
 
@@ -138,7 +139,7 @@ def test_only_declared_terms_are_assembled():
     assert p.load is None
     x = random_vec(p, 0.01, 1)
     assert set(p.terms(x)) == {"elastic"}
-    p.begin_step(0.0, weight=1.0, predictor=x)
+    p.begin_step(Step(0.0, 0.0, weight=1.0, predictor=x))
     assert set(p.terms(x)) == {"elastic", "inertia"}
 
 

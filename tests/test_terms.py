@@ -104,7 +104,7 @@ def test_a_new_term_joins_the_potential_with_consistent_derivatives(degree):
     anchor = random_vec(p, 0.01, 7)
     x = random_vec(p, 0.002, 1)
     p.apply_dirichlet(x)
-    p.begin_step(0.0, load_factor=1.0, weight=3600.0, predictor=random_vec(p, 0.01, 2))
+    p.begin_step(Step(0.0, 0.0, load_factor=1.0, weight=3600.0, predictor=random_vec(p, 0.01, 2)))
     before = p.objective(None, x)
     k = 1e4
     p.add_term(Tether(k, anchor, p.constrained_dofs))

@@ -63,8 +63,8 @@ class FreeParticle:
     def new_vector(self):
         return PETSc.Vec().createWithArray(np.zeros(3), comm=PETSc.COMM_SELF)
 
-    def begin_step(self, t, h, load_factor, state, weight=0.0, predictor=None, velocity=None):
-        self.h, self.y = h, predictor
+    def begin_step(self, step):
+        self.h, self.y = step.h, step.predictor
 
     def apply_dirichlet(self, x):
         pass
@@ -173,9 +173,9 @@ class HardStretch(FreeParticle):
         super().__init__(limit)
         self.t0, self.t1, self.tries = t0, t1, []
 
-    def begin_step(self, t, h, load_factor, state, weight=0.0, predictor=None, velocity=None):
-        super().begin_step(t, h, load_factor, state, weight, predictor, velocity)
-        self.start = t - h
+    def begin_step(self, step):
+        super().begin_step(step)
+        self.start = step.t - step.h
 
     def solve(self, x):
         self.y.copy(x)
@@ -234,8 +234,8 @@ OMEGA = 2 * math.pi
 class Oscillator(FreeParticle):
     """``x'' = -omega^2 x`` (unit mass): ``g = w/2 |x - y|^2 + omega^2/2 |x|^2``, solved exactly."""
 
-    def begin_step(self, t, h, load_factor, state, weight=0.0, predictor=None, velocity=None):
-        self.w, self.y = weight, predictor
+    def begin_step(self, step):
+        self.w, self.y = step.weight, step.predictor
 
     def solve(self, x):
         x.array[:] = self.w * self.y.array / (self.w + OMEGA**2)

@@ -45,6 +45,7 @@ class Step:
         predictor: ``y`` (``None`` for explicit schemes).
         velocity: ``(c, base)``: the scheme's ``v_{n+1} = c/h (u_{n+1} - base)`` (``None`` for
             explicit schemes).
+        v_start: the velocity the step starts from (``v_n``).
     """
 
     t: float
@@ -54,6 +55,7 @@ class Step:
     u_start: Any = None
     predictor: Any = None
     velocity: tuple[float, Any] | None = None
+    v_start: Any = None
 
 
 class Term(Protocol):
