@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -46,6 +47,12 @@ from solver.nonlinear import linesearch
 from solver.nonlinear.solve_result import CONVERGED_ROUNDOFF, SolveResult
 from solver.physics import motion
 from solver.physics.diagnostics import Diagnostics, bounding_box
+from solver.physics.network import (
+    barycentric_cells,
+    boundary_triangles,
+    lumped_masses,
+    spring_network,
+)
 from solver.physics.reactions import (
     ReactionGroup,
     Reactions,
@@ -66,59 +73,7 @@ from solver.physics.spring_terms import (
 )
 from solver.physics.terms import Step, Terms, free_first_guess, solve_lagged
 
-__all__ = ["MassSpringModel", "barycentric_cells", "boundary_triangles", "lumped_masses",
-           "spring_network", "tet_volumes"]
-
-_EDGES = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]])
-
-
-def tet_volumes(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
-    """Return ``|det(x1 - x0, x2 - x0, x3 - x0)| / 6`` per tetrahedron."""
-    x = points[tets]
-    return np.abs(np.linalg.det(x[:, 1:] - x[:, :1])) / 6.0
-
-
-def spring_network(points: np.ndarray, tets: np.ndarray, youngs_modulus: float) -> Springs:
-    """Return the edges of ``tets`` as springs with ``k = E sum_e V_e / l0^2``."""
-    pairs = np.sort(tets[:, _EDGES].reshape(-1, 2), axis=1)
-    edges, inverse = np.unique(pairs, axis=0, return_inverse=True)
-    volume = np.bincount(inverse.ravel(), weights=np.repeat(tet_volumes(points, tets), 6),
-                         minlength=len(edges))
-    rest = np.linalg.norm(points[edges[:, 1]] - points[edges[:, 0]], axis=1)
-    return Springs(edges[:, 0], edges[:, 1], rest, youngs_modulus * volume / rest**2)
-
-
-def lumped_masses(points: np.ndarray, tets: np.ndarray, density: float) -> np.ndarray:
-    """Return ``m_i = rho sum_{e ∋ i} V_e / 4``."""
-    return np.bincount(tets.ravel(), weights=np.repeat(density * tet_volumes(points, tets) / 4, 4),
-                       minlength=len(points))
-
-
-def boundary_triangles(tets: np.ndarray) -> np.ndarray:
-    """The faces of ``tets`` that belong to one tetrahedron only (the boundary)."""
-    faces = np.concatenate([tets[:, [0, 1, 2]], tets[:, [0, 1, 3]], tets[:, [0, 2, 3]],
-                            tets[:, [1, 2, 3]]])
-    key = np.sort(faces, axis=1)
-    _, index, counts = np.unique(key, axis=0, return_index=True, return_counts=True)
-    return np.asarray(faces[index[counts == 1]])
-
-
-def barycentric_cells(points: np.ndarray, tets: np.ndarray, probes: np.ndarray,
-                      names: list[str]) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Return, per probe, the vertices of a containing tetrahedron and the weights."""
-    x = points[tets]
-    T = np.transpose(x[:, 1:] - x[:, :1], (0, 2, 1))
-    Tinv = np.linalg.inv(T)
-    out = []
-    for name, p in zip(names, probes, strict=True):
-        lam = np.einsum("mij,mj->mi", Tinv, p - x[:, 0])
-        weights = np.column_stack([1.0 - lam.sum(axis=1), lam])
-        inside = np.flatnonzero(weights.min(axis=1) >= -1e-10)
-        if len(inside) == 0:
-            raise ValueError(f"output.probes: {name} lie(s) outside the mesh (at {list(p)})")
-        out.append((tets[inside[0]], weights[inside[0]]))
-    return out
-
+__all__ = ["MassSpringModel", "NetworkSetup", "fixed_dofs"]
 
 _REASONS = {
     "tolerance": int(PETSc.SNES.ConvergedReason.CONVERGED_FNORM_RELATIVE),
@@ -134,6 +89,45 @@ def _vec(arr: np.ndarray) -> PETSc.Vec:
     return PETSc.Vec().createWithArray(arr, comm=PETSc.COMM_SELF)
 
 
+Constraint = tuple[Any, np.ndarray, np.ndarray, np.ndarray]
+"""A Dirichlet group on the network: its record, nodes, components and dofs."""
+
+
+@dataclass(frozen=True)
+class NetworkSetup:
+    """What a scene adds to a spring network, all of it known before the model is made.
+
+    Attributes:
+        force: the nodal forces ``(n, 3)`` (gravity, tractions); ``None``: none.
+        constraints: the Dirichlet groups (:data:`Constraint`).
+        reaction_groups: their reaction columns.
+        damping: the dashpots' coefficient ``c`` (N s/m) along every spring (0: none).
+        probes: per probe, the vertices of a containing tetrahedron and their weights.
+        tets: the mesh's tetrahedra (the XDMF cells).
+        terms: the contact terms (obstacles, the surface with itself).
+        contact: the obstacles' contact points (their assembly time goes into the summary).
+        lagging: refreshes of the lagged terms per step, and their tolerance.
+    """
+
+    force: np.ndarray | None = None
+    constraints: Sequence[Constraint] = ()
+    reaction_groups: Sequence[ReactionGroup] = ()
+    damping: float = 0.0
+    probes: Sequence[tuple[np.ndarray, np.ndarray]] = ()
+    tets: np.ndarray = field(default_factory=lambda: np.zeros((0, 4), dtype=np.int64))
+    terms: Sequence[Any] = ()
+    contact: Any = None
+    lagging: tuple[int, float] = (0, 0.0)
+
+
+def fixed_dofs(constraints: Sequence[Constraint], n: int) -> np.ndarray:
+    """``True`` at the ``3 n`` dofs the constraints prescribe."""
+    fixed = np.zeros(3 * n, dtype=bool)
+    for _, _, _, dofs in constraints:
+        fixed[dofs] = True
+    return fixed
+
+
 class MassSpringModel:
     """The incremental potential ``g`` on a spring network (serial, NumPy).
 
@@ -141,43 +135,41 @@ class MassSpringModel:
     free dofs; the time loop's :class:`solver.timeloop.Model`.
     """
 
-    def __init__(self, points: np.ndarray, springs: Springs, mass: np.ndarray):
-        """A network of ``springs`` between ``points`` with nodal ``mass``; no loads, no BCs."""
+    def __init__(self, points: np.ndarray, springs: Springs, mass: np.ndarray,
+                 setup: NetworkSetup | None = None):
+        """A network of ``springs`` between ``points`` with nodal ``mass``, and ``setup``."""
+        setup = setup if setup is not None else NetworkSetup()
         n = len(points)
         self.X, self.n, self.springs = points, n, springs
         self.energy = SpringEnergy(springs, n)
         self.mass, self.m3 = mass, np.repeat(mass, 3)
-        self.force = np.zeros((n, 3))
-        self.constraints: list[tuple[Any, np.ndarray, np.ndarray, np.ndarray]] = []
-        self.fixed, self.free = np.zeros(3 * n, dtype=bool), np.arange(3 * n)
-        self.constrained_dofs = np.zeros(0, dtype=np.int32)
-        self.damping: SpringDamping | None = None
-        self.reactions = Reactions.none()
+        self.force = np.zeros((n, 3)) if setup.force is None else setup.force
+        self.constraints = list(setup.constraints)
+        self.fixed = fixed_dofs(self.constraints, n)
+        self.free = np.flatnonzero(~self.fixed)
+        self.constrained_dofs = np.flatnonzero(self.fixed).astype(np.int32)
+        self.reactions = Reactions(setup.reaction_groups,
+                                   lambda u: self.full_gradient(u).reshape(-1, 3), MPI.COMM_SELF)
         self.bodies: list[tuple[np.ndarray, Any]] = []  # [[body]]: the FEM's only
         self.h, self.t, self.rtol = 0.0, 0.0, 1e-9
-        self.lagging = (0, 0.0)  # refreshes of lagged terms per step, their tolerance
+        self.lagging, self.contact = setup.lagging, setup.contact
         self._v = np.zeros(3 * n)
-        self.probes: list[tuple[np.ndarray, np.ndarray]] = []
-        self.contact: contact.ContactPoints | None = None
-        self.cells, self.dofs, self.tets = 0, 3 * n, np.zeros((0, 4), dtype=np.int64)
+        self.probes = list(setup.probes)
+        self.cells, self.dofs, self.tets = len(setup.tets), 3 * n, setup.tets
         self.comm = MPI.COMM_SELF
         self._m3 = _vec(self.m3)
         self.springs_term = SpringTerm(self.energy, points)
         self.load = NodalLoad(self.force)
-        self.inertia = NodalInertia(self.m3)
-        self.parts = Terms([self.springs_term, self.load, self.inertia])
+        self.damping = SpringDamping(self.energy, setup.damping) if setup.damping > 0 else None
+        dashpots = [] if self.damping is None else [DashpotTerm(self.damping, points)]
+        self.parts = Terms([self.springs_term, self.load, NodalInertia(self.m3), *dashpots,
+                            *setup.terms])
         """The terms of ``g``: springs, loads, inertia, then dashpots and contact if any."""
         self.diagnostics = Diagnostics(
             self.comm, _vec(points.ravel().copy()), lambda x, y: y.pointwiseMult(self._m3, x),
             lambda u: self.energy.value(self.X + u.getArray(readonly=True).reshape(-1, 3)),
             lambda u: -self.load.factor * float(self.force.ravel() @ u.getArray(readonly=True)),
-            0.0)
-
-    def set_damping(self, c: float) -> None:
-        """Add dashpots of coefficient ``c`` (N s/m) along every spring (0: none)."""
-        if c > 0.0:
-            self.damping = SpringDamping(self.energy, c)
-            self.parts.add(DashpotTerm(self.damping, self.X))
+            float(np.abs(self.force).sum()))
 
     @classmethod
     def from_scene(cls, scene: Any, raw: RawMesh) -> MassSpringModel:
@@ -335,8 +327,8 @@ class MassSpringModel:
         return VertexFieldWriter(path, self.X, self.tets, enabled, append=append, fields=fields)
 
 
-def _set_contact(model: MassSpringModel, scene: Any, raw: RawMesh) -> None:
-    """Put the scene's obstacles in contact with the boundary vertices.
+def _obstacle_contact(scene: Any, raw: RawMesh, fixed: np.ndarray) -> tuple[Any, Any]:
+    """The scene's obstacles in contact with the boundary vertices: the points and the term.
 
     A vertex's area weight is a third of each adjacent triangle of the contact groups (or
     of the whole boundary).
@@ -351,61 +343,61 @@ def _set_contact(model: MassSpringModel, scene: Any, raw: RawMesh) -> None:
         tri = np.concatenate([raw.facets[g] for g in spec.groups])
     else:
         tri = boundary_triangles(raw.tets)
-    x = model.X[tri]
+    x = raw.points[tri]
     area = 0.5 * np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1)
-    weights = np.bincount(tri.ravel(), weights=np.repeat(area / 3, 3), minlength=model.n)
+    n = len(raw.points)
+    weights = np.bincount(tri.ravel(), weights=np.repeat(area / 3, 3), minlength=n)
     settings, info = contact.settings_for(scene.contact, scene.material.youngs_modulus,
-                                          scene.obstacles, bounding_box(model.X, MPI.COMM_SELF))
+                                          scene.obstacles, bounding_box(raw.points, MPI.COMM_SELF))
     nodes = np.flatnonzero(weights > 0)
-    points = contact.ContactPoints(model.X[nodes], weights[nodes], scene.obstacles, settings)
+    points = contact.ContactPoints(raw.points[nodes], weights[nodes], scene.obstacles, settings)
     points.check_outside(points.X)
-    model.contact = points
-    free = (~model.fixed).reshape(-1, 3)[nodes]
-    term = NodalPoints(points, contact.contact_parts(points), model.n, nodes, free.astype(float))
+    free = (~fixed).reshape(-1, 3)[nodes]
+    term = NodalPoints(points, contact.contact_parts(points), n, nodes, free.astype(float))
     term.info = info
-    model.parts.add(term)
-    model.lagging = (scene.contact.friction_iterations, scene.contact.friction_tolerance)
+    return points, term
 
 
-def _loads_and_constraints(model: MassSpringModel, scene: Any, raw: RawMesh) -> None:
-    """The nodal loads and the Dirichlet groups of ``scene`` on ``raw``."""
-    n = model.n
+def _loads(scene: Any, raw: RawMesh, mass: np.ndarray) -> np.ndarray:
+    """The nodal forces ``(n, 3)``: gravity ``m_i g``, tractions ``t A / 3`` a vertex."""
+    force = np.zeros((len(raw.points), 3))
     if scene.gravity is not None:
-        model.force += model.mass[:, None] * np.asarray(scene.gravity)
+        force += mass[:, None] * np.asarray(scene.gravity)
     for t in scene.traction:
         raw.facet_vertices(t.group)
         tri = raw.facets[t.group]
         x = raw.points[tri]
         area = 0.5 * np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1)
-        np.add.at(model.force, tri.ravel(), np.repeat(area / 3, 3)[:, None] * t.value)
-    fixed = np.zeros(3 * n, dtype=bool)
+        np.add.at(force, tri.ravel(), np.repeat(area / 3, 3)[:, None] * t.value)
+    return force
+
+
+def _constraints(scene: Any, raw: RawMesh) -> list[Constraint]:
+    """The Dirichlet groups of ``scene`` on ``raw``."""
+    out = []
     for d in scene.dirichlet:
         nodes = raw.facet_vertices(d.group)
         comps = (0, 1, 2) if d.rotation is not None else d.components
         dofs = (3 * nodes[:, None] + np.asarray(comps)[None, :]).ravel()
-        fixed[dofs] = True
-        model.constraints.append((d, nodes, np.asarray(comps), dofs))
-    model.fixed = fixed
-    model.free = np.flatnonzero(~fixed)
-    model.constrained_dofs = np.flatnonzero(fixed).astype(np.int32)
-    model.diagnostics.load_norm1 = float(np.abs(model.force).sum())
-    model.reactions = _reactions(model, scene.dirichlet, raw)
+        out.append((d, nodes, np.asarray(comps), dofs))
+    return out
 
 
-def _reactions(model: MassSpringModel, specs: Any, raw: RawMesh) -> Reactions:
+def _reaction_groups(constraints: Sequence[Constraint], specs: Any,
+                     raw: RawMesh) -> list[ReactionGroup]:
     """The reaction columns of the Dirichlet groups (:mod:`solver.physics.reactions`)."""
     names = group_names(specs)
-    found = [np.concatenate([dofs for d, _, _, dofs in model.constraints if d.group == name])
+    found = [np.concatenate([dofs for d, _, _, dofs in constraints if d.group == name])
              for name in names]
     groups = []
-    for name, mine in zip(names, disjoint(found, 3 * model.n), strict=True):
+    for name, mine in zip(names, disjoint(found, 3 * len(raw.points)), strict=True):
         centre = rotation_centre(specs, name)
         if centre is None:
             x = raw.points[raw.facets[name]]
             area = 0.5 * np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1)
             centre = (area[:, None] * x.mean(axis=1)).sum(axis=0) / area.sum()
-        groups.append(ReactionGroup(name, mine, model.X[mine // 3], centre))
-    return Reactions(groups, lambda u: model.full_gradient(u).reshape(-1, 3), MPI.COMM_SELF)
+        groups.append(ReactionGroup(name, mine, raw.points[mine // 3], centre))
+    return groups
 
 
 def _prescribed(model: MassSpringModel, u: np.ndarray, t: float, factor: float) -> None:
@@ -422,24 +414,32 @@ def _prescribed(model: MassSpringModel, u: np.ndarray, t: float, factor: float) 
 
 
 def _from_scene(cls: type[MassSpringModel], scene: Any, raw: RawMesh) -> MassSpringModel:
-    """:meth:`MassSpringModel.from_scene`."""
+    """:meth:`MassSpringModel.from_scene`: every part built first, then the model."""
     m = scene.material
-    model = cls(raw.points, spring_network(raw.points, raw.tets, m.youngs_modulus),
-                lumped_masses(raw.points, raw.tets, m.density))
-    _loads_and_constraints(model, scene, raw)
-    model.set_damping(scene.discretization.spring_damping)
+    mass = lumped_masses(raw.points, raw.tets, m.density)
+    constraints = _constraints(scene, raw)
+    fixed = fixed_dofs(constraints, len(raw.points))
     names = list(scene.output.probes)
     points = np.array([scene.output.probes[k] for k in names]).reshape(-1, 3)
-    model.probes = barycentric_cells(raw.points, raw.tets, points, names) if names else []
-    model.cells, model.tets = len(raw.tets), raw.tets
+    terms: list[Any] = []
+    obstacles = None
     if scene.obstacles:
-        _set_contact(model, scene, raw)
+        obstacles, term = _obstacle_contact(scene, raw, fixed)
+        terms.append(term)
     if scene.contact.self:
-        _set_surface_contact(model, scene)
-    return model
+        terms += _surface_contact(scene, raw, fixed)
+    spec = scene.contact
+    setup = NetworkSetup(
+        force=_loads(scene, raw, mass), constraints=constraints,
+        reaction_groups=_reaction_groups(constraints, scene.dirichlet, raw),
+        damping=scene.discretization.spring_damping,
+        probes=barycentric_cells(raw.points, raw.tets, points, names) if names else (),
+        tets=raw.tets, terms=terms, contact=obstacles,
+        lagging=(spec.friction_iterations, spec.friction_tolerance) if terms else (0, 0.0))
+    return cls(raw.points, spring_network(raw.points, raw.tets, m.youngs_modulus), mass, setup)
 
 
-def _set_surface_contact(model: MassSpringModel, scene: Any) -> None:
+def _surface_contact(scene: Any, raw: RawMesh, fixed: np.ndarray) -> list[Any]:
     """The boundary touching itself (``[contact] self``): the FEM's barrier and friction.
 
     :class:`solver.contact.surface.SurfaceContact` on the network's boundary triangles
@@ -454,15 +454,14 @@ def _set_surface_contact(model: MassSpringModel, scene: Any) -> None:
 
     spec = scene.contact
     settings, info = contact.settings_for(spec, scene.material.youngs_modulus, (),
-                                          bounding_box(model.X, MPI.COMM_SELF))
-    surface = SpringSurface(model.X, boundary_triangles(model.tets), model.fixed)
+                                          bounding_box(raw.points, MPI.COMM_SELF))
+    surface = SpringSurface(raw.points, boundary_triangles(raw.tets), fixed)
     term = SurfaceContact(surface, settings.distance, settings.stiffness * settings.distance)
     term.info = {"stiffness_rule": f"{info['stiffness_rule']}, times d_hat"}
-    check_start(term, np.zeros(3 * model.n))
-    model.parts.add(term)
+    check_start(term, np.zeros(3 * len(raw.points)))
     if spec.self_friction > 0:
-        model.parts.add(SurfaceFriction(term, spec.self_friction, settings.friction_velocity))
-    model.lagging = (spec.friction_iterations, spec.friction_tolerance)
+        return [term, SurfaceFriction(term, spec.self_friction, settings.friction_velocity)]
+    return [term]
 
 
 class _ArrayOps:

@@ -313,8 +313,7 @@ class _Run:
         recorder = Recorder(self.model, StepLog(out / "steps.csv", self.comm, columns, prior),
                             names, writer, bar,
                             self._say if self.opts.log else None,
-                            lambda s: self.timers.add("output", s))
-        recorder.cutbacks = self.stats.cutbacks
+                            lambda s: self.timers.add("output", s), self.stats.cutbacks)
         return recorder
 
     def _stop(self) -> str | None:
@@ -367,7 +366,7 @@ class _Run:
                 recorder.record({**dict.fromkeys(STEP_COUNTERS, 0), "step": 0, "output": True},
                                 stepper.state.u, stepper.state.v)
             else:  # the probes at the restored state (a restart may take no step at all)
-                recorder.probe_values = self.model.probe_values(stepper.state.u)
+                recorder.observe(stepper.state.u)
             stepper.watch_energy(recorder.steps.rows[0])
             write_summary(self.out / "summary.json", self.summary("running"), self.comm)
             self.status = run_steps(stepper, self.control, self.stats, recorder, self._say,

@@ -45,9 +45,9 @@ from solver.physics.integrators import (
     ImplicitScheme,
     Scheme,
     State,
+    Step,
     update_velocity,
 )
-from solver.physics.terms import Step
 from solver.stepsize import SMALLEST_STEP, StepControl, in_steps
 
 __all__ = ["BLOWUP_FACTOR", "Model", "Outcome", "Recorder", "RunStats", "Solved", "Stepper",

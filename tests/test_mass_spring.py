@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 from conftest import beam_scene, make_scene, run_cli, write_scene
 
-from solver.mass_spring import MassSpringModel, SpringEnergy, Springs, spring_network
+from solver.mass_spring import MassSpringModel, NetworkSetup, SpringEnergy, Springs
 from solver.physics.integrators import ExplicitEuler, ImplicitEuler, State, SymplecticEuler
+from solver.physics.network import spring_network
 from solver.physics.terms import Step
 from solver.simulation import run
 from solver.timeloop import Stepper
@@ -20,16 +21,16 @@ K, M, L0 = 400.0, 2.0, 1.0
 OMEGA = np.sqrt(2 * K / M)  # two equal masses: reduced mass M/2
 
 
-def two_masses():
+def two_masses(damping=0.0):
+    """Two masses on one spring; ``damping``: a dashpot of that coefficient along it."""
     points = np.array([[0.0, 0.0, 0.0], [L0, 0.0, 0.0]])
     springs = Springs(np.array([0]), np.array([1]), np.array([L0]), np.array([K]))
-    return MassSpringModel(points, springs, np.array([M, M]))
+    return MassSpringModel(points, springs, np.array([M, M]), NetworkSetup(damping=damping))
 
 
 def oscillate(integrator, h, steps, amplitude=0.01, damping=0.0):
     """Stretch the spring by ``amplitude`` and release; return the energies per step."""
-    model = two_masses()
-    model.set_damping(damping)
+    model = two_masses(damping)
     model.rtol = 1e-13
     stepper = Stepper(model, integrator, t_end=steps * h)  # the time loop's public step
     u = stepper.state.u.array
@@ -149,8 +150,7 @@ def test_mass_spring_on_two_ranks_is_computed_on_rank_0(tmp_path):
 
 
 def test_spring_damping_derivatives_and_dissipation():
-    model = two_masses()
-    model.set_damping(3.0)
+    model = two_masses(3.0)
     state = State(*(model.new_vector() for _ in range(4)))
     state.u.array[:] = [0.0, 0.0, 0.0, 0.01, 0.002, 0.0]
     u0 = state.u.array.copy()

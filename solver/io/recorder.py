@@ -62,17 +62,22 @@ class Recorder:
         bar: the progress display.
         log: prints one line (``--log``), or ``None``.
         timer: ``timer(seconds)`` of the output work.
+        cutbacks: the cutbacks before the first row (those of the run a restart continues).
     """
 
     def __init__(self, model: Observed, steps: StepLog, probe_names: Sequence[str],
                  writer: FieldWriter, bar: ProgressBar,
                  log: Callable[[str], None] | None = None,
-                 timer: Callable[[float], None] = lambda s: None):
+                 timer: Callable[[float], None] = lambda s: None, cutbacks: int = 0):
         self.model, self.steps, self.names = model, steps, list(probe_names)
         self.writer, self.bar = writer, bar
         self.log, self.timer = log, timer
         self.probe_values = np.zeros((len(self.names), 3))
-        self.cutbacks = 0
+        self.cutbacks = cutbacks
+
+    def observe(self, u: PETSc.Vec) -> None:
+        """The probe values of ``u`` without a row (a restored state, whose row is written)."""
+        self.probe_values = self.model.probe_values(u)
 
     def record(self, row: dict[str, Any], u: PETSc.Vec, v: PETSc.Vec,
                energies: dict[str, float] | None = None) -> None:

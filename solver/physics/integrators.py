@@ -24,7 +24,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 if TYPE_CHECKING:
     from petsc4py import PETSc
@@ -41,6 +41,7 @@ __all__ = [
     "ImplicitScheme",
     "QuasiStatic",
     "State",
+    "Step",
     "SymplecticEuler",
     "make_integrator",
     "update_velocity",
@@ -49,6 +50,31 @@ __all__ = [
 
 BDF2_MAX_RATIO = 2.0
 """The longest BDF2 step, over the one before, taken as a BDF2 step (stable below 2.414)."""
+
+
+@dataclass(frozen=True)
+class Step:
+    """What a model and its terms may need to know of the step they are part of.
+
+    Attributes:
+        t: the time at the end of the step; ``h`` its size.
+        load_factor: ``s``, scaling loads and prescribed displacements.
+        weight: the inertia weight ``w`` (0: no inertia).
+        u_start: the displacement the step starts from (``u_n``).
+        predictor: ``y`` (``None`` for explicit schemes).
+        velocity: ``(c, base)``: the scheme's ``v_{n+1} = c/h (u_{n+1} - base)`` (``None`` for
+            explicit schemes).
+        v_start: the velocity the step starts from (``v_n``).
+    """
+
+    t: float
+    h: float
+    load_factor: float = 1.0
+    weight: float = 0.0
+    u_start: Any = None
+    predictor: Any = None
+    velocity: tuple[float, Any] | None = None
+    v_start: Any = None
 
 
 @dataclass

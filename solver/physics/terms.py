@@ -27,35 +27,11 @@ one place where a model sums its terms; no model or loop names a term. Pure Pyth
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
 from typing import Any, Protocol, TypeVar
 
+from solver.physics.integrators import Step
+
 __all__ = ["EnergyTerm", "Step", "Term", "Terms", "solve_lagged"]
-
-
-@dataclass(frozen=True)
-class Step:
-    """What a term may need to know of the step it is part of.
-
-    Attributes:
-        t: the time at the end of the step; ``h`` its size.
-        load_factor: ``s``, scaling loads and prescribed displacements.
-        weight: the inertia weight ``w`` (0: no inertia).
-        u_start: the displacement the step starts from (``u_n``).
-        predictor: ``y`` (``None`` for explicit schemes).
-        velocity: ``(c, base)``: the scheme's ``v_{n+1} = c/h (u_{n+1} - base)`` (``None`` for
-            explicit schemes).
-        v_start: the velocity the step starts from (``v_n``).
-    """
-
-    t: float
-    h: float
-    load_factor: float = 1.0
-    weight: float = 0.0
-    u_start: Any = None
-    predictor: Any = None
-    velocity: tuple[float, Any] | None = None
-    v_start: Any = None
 
 
 class Term(Protocol):
