@@ -5,7 +5,7 @@ returned, an attribute may change only from the object's own methods, never from
 builder that sets a model's parts one by one, a friend that writes another's state). The
 scenes take every path that builds such objects: the FEM and the mass-spring model with
 obstacles, contact of the mesh with itself, friction, damping, probes, XDMF and checkpoints,
-and a restart.
+a solver that keeps its preconditioner, and a restart.
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ def _watch(cls, monkeypatch, outside):
     monkeypatch.setattr(cls, "__setattr__", watched_setattr)
 
 
-def _scene(method):
+def _scene(method, preset):
     scene = {
         "mesh": {"file": "meshes/two_blocks.geo", "resolution": 0.05},
         "material": {"model": "neo-hookean", "youngs_modulus": 1e5, "poisson_ratio": 0.3,
@@ -64,18 +64,21 @@ def _scene(method):
                                    "spring_damping": 1.0}
     else:
         scene["damping"] = {"mass": 1.0}
+        scene["solver"] = {"preset": preset}
     return parse_scene(scene, ROOT)
 
 
-@pytest.mark.parametrize("method", ["fem", "mass-spring"])
+@pytest.mark.parametrize(("method", "preset"), [("fem", "auto"), ("fem", "lbfgs-reuse"),
+                                               ("mass-spring", None)])
 def test_no_attribute_of_a_model_solver_or_writer_is_set_from_outside(shared_tmp, method,
-                                                                     monkeypatch):
+                                                                     preset, monkeypatch):
     outside: set[str] = set()
     for cls in WATCHED:
         _watch(cls, monkeypatch, outside)
-    first = run(_scene(method), shared_tmp / "first", options=RunOptions(checkpoint_every=2))
+    first = run(_scene(method, preset), shared_tmp / "first",
+                options=RunOptions(checkpoint_every=2))
     assert first.status == "ok"
-    again = run(_scene(method), shared_tmp / "again",
+    again = run(_scene(method, preset), shared_tmp / "again",
                 options=RunOptions(restart=str(shared_tmp / "first")))
     assert again.status == "ok"
     assert not outside, "\n".join(sorted(outside))

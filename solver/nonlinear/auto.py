@@ -198,11 +198,13 @@ def make_solver(problem: Any, preset: str, dofs: int, options: dict[str, str] | 
     stats = SolverStats()
 
     def build(name: str, max_it: int | None = None) -> StepSolver:
-        inner = NonlinearSolver(problem, name, options, merit=merit, safeguard=safeguard,
-                                timer=timer, stats=stats, max_it=max_it)
+        def solver(**hooks: Any) -> NonlinearSolver:
+            return NonlinearSolver(problem, name, options, merit=merit, safeguard=safeguard,
+                                   timer=timer, stats=stats, max_it=max_it, **hooks)
+
         if name in REUSE:
-            return ReuseSolver(inner, RefreshRule(**REUSE[name]))  # type: ignore[arg-type]
-        return inner
+            return ReuseSolver(solver, RefreshRule(**REUSE[name]))  # type: ignore[arg-type]
+        return solver()
 
     plan = build(first) if second is None else AutoSolver(build(first, presets.AUTO_SWITCH_ITS),
                                                           lambda: build(second))

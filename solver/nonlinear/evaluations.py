@@ -30,19 +30,18 @@ class Evaluations:
             and ``jacobian(snes, x, J, P)``.
         stats: the counters to add to.
         timer: ``timer(phase, seconds)``.
-
-    Attributes:
         on_jacobian: called after every Jacobian (preconditioner reuse decides there).
     """
 
-    def __init__(self, problem: Any, stats: SolverStats, timer: Timer | None = None):
+    def __init__(self, problem: Any, stats: SolverStats, timer: Timer | None = None,
+                 on_jacobian: Callable[[], None] | None = None):
         self.problem, self.stats = problem, stats
         timer = timer or (lambda phase, s: None)
         self.timer = timer
         self.residual = timed(timer, "residual", self._counted("gradient", problem.residual))
         self.jacobian = timed(timer, "jacobian", self._counted("hessian", self._hessian))
         self.objective = timed(timer, "objective", self._objective)
-        self.on_jacobian: Callable[[], None] | None = None
+        self.on_jacobian = on_jacobian
         self._key: tuple[int, int, int] | None = None
         self._terms: dict[str, float] = {}
         self._nonzeros: float | None = None  # the Jacobian's, at the last look

@@ -13,7 +13,7 @@ them to the SNES through ``SNESSetLag*``:
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import Any
 
 from mpi4py import MPI
@@ -29,16 +29,21 @@ __all__ = ["ReuseSolver"]
 
 
 class ReuseSolver:
-    """``inner`` with its preconditioner (or Jacobian) kept by ``rule``."""
+    """A solver with its preconditioner (or Jacobian) kept by ``rule``.
 
-    def __init__(self, inner: NonlinearSolver, rule: RefreshRule):
-        self.inner, self.rule = inner, rule
-        self.preset, self.prefix, self.merit = inner.preset, inner.prefix, inner.merit
-        self.stats = inner.stats
+    Args:
+        build: ``build(on_jacobian=..., on_fresh=...)``, the inner
+            :class:`solver.nonlinear.snes.NonlinearSolver` with this object's hooks.
+        rule: when to rebuild.
+    """
+
+    def __init__(self, build: Callable[..., NonlinearSolver], rule: RefreshRule):
+        self.rule = rule
         self._mark = LinearLog.now()
         self._active = True
-        inner.calls.on_jacobian = self._before_next
-        inner.on_fresh = self._fresh
+        self.inner = inner = build(on_jacobian=self._before_next, on_fresh=self._fresh)
+        self.preset, self.prefix, self.merit = inner.preset, inner.prefix, inner.merit
+        self.stats = inner.stats
 
     def _before_next(self) -> None:
         """After a Jacobian: whether SNES rebuilds the preconditioner on it."""

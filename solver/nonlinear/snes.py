@@ -57,12 +57,17 @@ class NonlinearSolver:
             included), its gradient (``residual``) and Hessian (``jacobian``).
         stats: the counters to add to (shared by the solvers of one run).
         max_it: a cap on the preset's ``snes_max_it``.
+        on_jacobian: called after every Jacobian (preconditioner reuse decides there).
+        on_fresh: called before finishing steps that rebuild the Jacobian (reuse counts a
+            rebuild).
     """
 
     def __init__(self, problem: Any, preset: str = "newton-lu",
                  options: dict[str, str] | None = None, prefix: str = DEFAULT_PREFIX,
                  merit: str = "energy", safeguard: bool = False, timer: Timer | None = None,
-                 stats: SolverStats | None = None, max_it: int | None = None):
+                 stats: SolverStats | None = None, max_it: int | None = None,
+                 on_jacobian: Callable[[], None] | None = None,
+                 on_fresh: Callable[[], None] | None = None):
         if preset not in PRESETS:
             raise ValueError(f"unknown solver preset {preset!r}; known presets: "
                              f"{', '.join(PRESETS)}")
@@ -71,7 +76,7 @@ class NonlinearSolver:
         self.problem, self.preset, self.prefix = problem, preset, prefix
         self.merit, self.safeguard = merit, safeguard
         self.stats = stats if stats is not None else SolverStats()
-        self.calls = Evaluations(problem, self.stats, timer)
+        self.calls = Evaluations(problem, self.stats, timer, on_jacobian)
         self.b, self.x = problem.new_vector(), problem.new_vector()  # ghosted
         self._comm = problem.J.getComm().tompi4py()
         self.trial, self.du, self._dx, self.offered = (self.x.duplicate() for _ in range(4))
@@ -81,8 +86,7 @@ class NonlinearSolver:
         """The pre-check's stop of the current solve (``roundoff``, ``switch``, ``linear``)."""
         self.f0 = 0.0
         """``||F||`` at the start of the current solve."""
-        self.on_fresh: Callable[[], None] | None = None
-        """Called before finishing steps that rebuild the Jacobian (reuse counts a rebuild)."""
+        self.on_fresh = on_fresh
         self.snes = self._create(options or {}, max_it)
         self.keeps_jacobian = self.snes.getType() == "qn"
         """L-BFGS keeps the whole Jacobian (its initial Hessian) between solves."""
