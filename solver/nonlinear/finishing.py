@@ -12,31 +12,68 @@ the PETSc objects of a :class:`solver.nonlinear.snes.NonlinearSolver`:
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Callable
+from dataclasses import dataclass
 
 from petsc4py import PETSc
 
 from solver.nonlinear import linesearch
+from solver.nonlinear.evaluations import Evaluations
 from solver.nonlinear.solve_result import CONVERGED_ROUNDOFF, INTERRUPTED
 
-__all__ = ["NEWTON_KSP_RTOL", "Finisher"]
+__all__ = ["NEWTON_KSP_RTOL", "Finisher", "SolverParts"]
 
 NEWTON_KSP_RTOL = 1e-6
 """Krylov tolerance of the Newton steps that finish an L-BFGS solve (the iterative Newton
 presets' own ``ksp_rtol``; ``lbfgs-gamg-reuse`` applies its initial Hessian to 0.1 only)."""
 
 
+@dataclass(frozen=True)
+class SolverParts:
+    """What the finishing steps use of one :class:`solver.nonlinear.snes.NonlinearSolver`.
+
+    Attributes:
+        snes: its SNES (tolerances, KSP).
+        J: the Jacobian matrix.
+        calls: its counted callbacks (residual, Jacobian).
+        x: the iterate, overwritten by the finishing steps.
+        b: the residual's vector.
+        du, trial: work vectors.
+        offered: the direction the round-off stop offered.
+        filter: ``filter(x, y, sign)``, the step filter (scales ``y``).
+        keeps_jacobian: L-BFGS keeps its whole Jacobian between solves.
+        on_fresh: called before finishing steps that rebuild the Jacobian (or ``None``).
+    """
+
+    snes: PETSc.SNES
+    J: PETSc.Mat
+    calls: Evaluations
+    x: PETSc.Vec
+    b: PETSc.Vec
+    du: PETSc.Vec
+    trial: PETSc.Vec
+    offered: PETSc.Vec
+    filter: Callable[[PETSc.Vec, PETSc.Vec, float], float]
+    keeps_jacobian: bool
+    on_fresh: Callable[[], None] | None
+
+
 class Finisher:
-    """The finishing steps of one solver (``solver``: its SNES, vectors and callbacks)."""
+    """The finishing steps of one solver, on its parts."""
 
-    def __init__(self, solver: Any):
-        self.s = solver
+    def __init__(self, parts: SolverParts):
+        self.s = parts
+        self._f0 = 0.0
 
-    def finish(self, reason: int) -> tuple[int, int]:
-        """The reported reason of SNES's ``reason`` after the pre-check's stop, and extra steps."""
-        s = self.s
+    def finish(self, reason: int, stop: str | None, switch: bool, f0: float) -> tuple[int, int]:
+        """The reported reason and the extra steps after SNES ended with ``reason``.
+
+        ``stop``: the pre-check's stop of the solve; ``switch``: the energy policy lets a
+        failed line search switch to the residual; ``f0``: ``||F||`` at the solve's start.
+        """
+        s, self._f0 = self.s, f0
         failed_search = reason == PETSc.SNES.ConvergedReason.DIVERGED_LINE_SEARCH
-        how = linesearch.ending(s.stop, failed_search, s.policy.switch_after_failure())
+        how = linesearch.ending(stop, failed_search, switch)
         if how == "last-step":
             self.last_step()
             return CONVERGED_ROUNDOFF, self.finish_kept() if s.keeps_jacobian else 0
@@ -52,7 +89,7 @@ class Finisher:
 
     def _target(self) -> float:
         rtol, atol, _, _ = self.s.snes.getTolerances()
-        return max(atol, rtol * self.s.f0)
+        return max(atol, rtol * self._f0)
 
     def _residual_norm(self, x: PETSc.Vec) -> float:
         self.s.calls.residual(None, x, self.s.b)
@@ -65,7 +102,7 @@ class Finisher:
         factorisation: a residual and a back-substitution each).
         """
         s = self.s
-        F, du, trial, J, ksp = s.b, s.du, s.trial, s.problem.J, s.snes.getKSP()
+        F, du, trial, J, ksp = s.b, s.du, s.trial, s.J, s.snes.getKSP()
         if not chord:
             ksp.setOperators(J)  # SNES qn without Jacobian scaling never sets them
 

@@ -30,7 +30,7 @@ from solver import interrupt
 from solver._compat import KSP_PC_FAILED
 from solver.nonlinear import linesearch
 from solver.nonlinear.evaluations import Evaluations, Timer
-from solver.nonlinear.finishing import Finisher
+from solver.nonlinear.finishing import Finisher, SolverParts
 from solver.nonlinear.petsc_options import apply_options
 from solver.nonlinear.presets import DEFAULT_PREFIX, PRESETS
 from solver.nonlinear.solve_result import CONVERGED_ROUNDOFF, SolveResult, SolverStats, reason_name
@@ -86,7 +86,6 @@ class NonlinearSolver:
         """The pre-check's stop of the current solve (``roundoff``, ``switch``, ``linear``)."""
         self.f0 = 0.0
         """``||F||`` at the start of the current solve."""
-        self.on_fresh = on_fresh
         self.snes = self._create(options or {}, max_it)
         self.keeps_jacobian = self.snes.getType() == "qn"
         """L-BFGS keeps the whole Jacobian (its initial Hessian) between solves."""
@@ -94,7 +93,9 @@ class NonlinearSolver:
         # anyway (Newton, quasi-Newton); nonlinear CG is measured as it is
         can_polish = self.snes.getType() in ("newtonls", "qn") and merit == "energy"
         self.policy = linesearch.EnergyPolicy(can_switch=can_polish)
-        self.finisher = Finisher(self)
+        self.finisher = Finisher(SolverParts(
+            self.snes, problem.J, self.calls, self.x, self.b, self.du, self.trial, self.offered,
+            self.filter, self.keeps_jacobian, on_fresh))
 
     def _create(self, options: dict[str, str], max_it: int | None) -> PETSc.SNES:
         snes = PETSc.SNES().create(self.problem.J.getComm())
@@ -206,7 +207,8 @@ class NonlinearSolver:
         if ksp_its == 0 and self.keeps_jacobian:
             # SNES qn applies its KSP (the initial Hessian) without counting it
             ksp_its = LinearLog.now().solves - before.solves
-        reason, extra = self.finisher.finish(int(self.snes.getConvergedReason()))
+        reason, extra = self.finisher.finish(int(self.snes.getConvergedReason()), self.stop,
+                                             self.policy.switch_after_failure(), self.f0)
         after = LinearLog.now()
         self.stats.linear_solve_s += after.seconds - before.seconds
         self.stats.pc_setup_s += after.pc_setup - before.pc_setup
