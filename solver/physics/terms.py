@@ -31,7 +31,7 @@ from typing import Any, Protocol, TypeVar
 
 from solver.physics.integrators import Step
 
-__all__ = ["EnergyTerm", "Step", "Term", "Terms", "solve_lagged"]
+__all__ = ["EnergyTerm", "GuessOps", "Step", "Term", "Terms", "free_first_guess", "solve_lagged"]
 
 
 class Term(Protocol):
