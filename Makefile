@@ -21,8 +21,7 @@ demo: $(STAMP)
 	mpirun -n $(NP) $(PY) demos/cantilever.py --out out/cantilever
 
 ## make test: lint, then the test suite serially (one pytest-xdist worker a core) and under
-## mpirun -n 2 (about ten minutes;
-## the long verification and the studies' runs are make test-full)
+## mpirun -n 2 (the long verification and the studies' runs are make test-full)
 test: $(STAMP) lint
 	scripts/run-tests.sh $(PY) quick
 

@@ -52,6 +52,7 @@ from solver.physics.network import (
     boundary_triangles,
     lumped_masses,
     spring_network,
+    triangle_areas,
 )
 from solver.physics.reactions import (
     ReactionGroup,
@@ -343,8 +344,7 @@ def _obstacle_contact(scene: Any, raw: RawMesh, fixed: np.ndarray) -> tuple[Any,
         tri = np.concatenate([raw.facets[g] for g in spec.groups])
     else:
         tri = boundary_triangles(raw.tets)
-    x = raw.points[tri]
-    area = 0.5 * np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1)
+    area = triangle_areas(raw.points, tri)
     n = len(raw.points)
     weights = np.bincount(tri.ravel(), weights=np.repeat(area / 3, 3), minlength=n)
     settings, info = contact.settings_for(scene.contact, scene.material.youngs_modulus,
@@ -366,8 +366,7 @@ def _loads(scene: Any, raw: RawMesh, mass: np.ndarray) -> np.ndarray:
     for t in scene.traction:
         raw.facet_vertices(t.group)
         tri = raw.facets[t.group]
-        x = raw.points[tri]
-        area = 0.5 * np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1)
+        area = triangle_areas(raw.points, tri)
         np.add.at(force, tri.ravel(), np.repeat(area / 3, 3)[:, None] * t.value)
     return force
 
@@ -394,7 +393,7 @@ def _reaction_groups(constraints: Sequence[Constraint], specs: Any,
         centre = rotation_centre(specs, name)
         if centre is None:
             x = raw.points[raw.facets[name]]
-            area = 0.5 * np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1)
+            area = triangle_areas(raw.points, raw.facets[name])
             centre = (area[:, None] * x.mean(axis=1)).sum(axis=0) / area.sum()
         groups.append(ReactionGroup(name, mine, raw.points[mine // 3], centre))
     return groups

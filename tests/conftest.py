@@ -13,6 +13,18 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def mpi_env() -> dict[str, str]:
+    """The MPI-as-root environment of ``mpi.env`` (the one place it is written)."""
+    out = {}
+    for line in (ROOT / "mpi.env").read_text().splitlines():
+        if "=" in line and not line.lstrip().startswith("#"):
+            key, value = line.split("=", 1)
+            out[key.strip()] = value.strip()
+    return out
+
 
 def _forget_the_controllers_mpi() -> None:
     """Drop the MPI singleton's variables a pytest-xdist worker inherits from its controller.
@@ -25,8 +37,7 @@ def _forget_the_controllers_mpi() -> None:
     """
     if "PYTEST_XDIST_WORKER" not in os.environ:
         return
-    lines = (Path(__file__).resolve().parents[1] / "mpi.env").read_text().splitlines()
-    ours = {line.split("=", 1)[0].strip() for line in lines if "=" in line}
+    ours = set(mpi_env())
     leaked = [k for k in os.environ if k.startswith(("OMPI_", "PMIX_", "PRTE_"))]
     for key in set(leaked) - ours:
         del os.environ[key]
@@ -41,7 +52,6 @@ import pytest  # noqa: E402
 
 from solver.scene import Scene, parse_scene  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(__file__).resolve().parent / "data"
 
 
@@ -69,16 +79,6 @@ def shared_tmp() -> Iterator[Path]:
     comm.barrier()
     if comm.rank == 0:
         shutil.rmtree(path, ignore_errors=True)
-
-
-def mpi_env() -> dict[str, str]:
-    """The MPI-as-root environment of ``mpi.env`` (the one place it is written)."""
-    out = {}
-    for line in (ROOT / "mpi.env").read_text().splitlines():
-        if "=" in line and not line.lstrip().startswith("#"):
-            key, value = line.split("=", 1)
-            out[key.strip()] = value.strip()
-    return out
 
 
 SCENES = ROOT / "demos" / "scenes"

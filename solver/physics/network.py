@@ -13,7 +13,7 @@ import numpy as np
 from solver.physics.spring_terms import Springs
 
 __all__ = ["barycentric_cells", "boundary_triangles", "lumped_masses", "spring_network",
-           "tet_volumes"]
+           "tet_volumes", "triangle_areas"]
 
 _EDGES = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]])
 
@@ -22,6 +22,12 @@ def tet_volumes(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
     """Return ``|det(x1 - x0, x2 - x0, x3 - x0)| / 6`` per tetrahedron."""
     x = points[tets]
     return np.abs(np.linalg.det(x[:, 1:] - x[:, :1])) / 6.0
+
+
+def triangle_areas(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Return ``|(x1 - x0) x (x2 - x0)| / 2`` per triangle."""
+    x = points[triangles]
+    return np.asarray(0.5 * np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1))
 
 
 def spring_network(points: np.ndarray, tets: np.ndarray, youngs_modulus: float) -> Springs:
