@@ -30,10 +30,9 @@ test-full: $(STAMP)
 	scripts/run-tests.sh $(PY) full
 
 ## make docs: the documentation site in docs/_build/html (warnings are errors; every internal
-## link checked)
+## link checked by MyST)
 docs: $(STAMP)
 	$(PY) -m sphinx -W --keep-going -b html -q docs docs/_build/html
-	$(PY) scripts/check_links.py docs/_build/html
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

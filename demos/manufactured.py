@@ -70,7 +70,7 @@ def shape(x, lib):
 # the displacement space, depending on the time through a `Constant` that the loop updates
 # before each step (`update_loads` reassembles them).
 
-
+# +
 def solve(degree):
     scene = parse_scene({
         "mesh": {"generator": "box", "size": [1.0, 0.5, 0.5], "resolution": args.resolution},

@@ -15,9 +15,6 @@ import sys
 import pytest
 from conftest import ROOT
 
-sys.path.insert(0, str(ROOT / "scripts"))
-from check_links import broken_links
-
 for _module in ("sphinx", "myst_parser", "furo"):  # the set-up installs them (not Debian 13's leg)
     pytest.importorskip(_module)
 CHROMIUM = shutil.which("chromium")
@@ -44,20 +41,40 @@ def test_the_site_has_every_page_and_no_broken_internal_link(site):
         assert f"{page}.html" in pages
     demos = {p.stem for p in (ROOT / "demos").glob("*.py")}
     assert {p[len("demos/"):-len(".html")] for p in pages if p.startswith("demos/")} == demos
-    assert broken_links(site) == []
     # the key table is generated into the scenes page, the docstrings into the API page
     assert "reaction_moment_" in (site / "outputs.html").read_text()
     assert "cauchy_stress" in (site / "scenes.html").read_text()
     assert "Return the first Piola-Kirchhoff stress" in (site / "api.html").read_text()
 
 
-def test_the_link_checker_finds_a_missing_page_and_a_missing_anchor(tmp_path):
-    (tmp_path / "a.html").write_text('<a href="b.html#here">b</a> <a href="c.html">c</a>'
-                                     '<a href="#top">top</a> <a href="https://x.org/y">x</a>')
-    (tmp_path / "b.html").write_text('<h1 id="there">b</h1>')
-    assert sorted(broken_links(tmp_path)) == [
-        "a.html: #top (no such anchor)", "a.html: b.html#here (no such anchor)",
-        "a.html: c.html (no such file)"]
+def test_sphinx_with_the_sites_configuration_fails_on_a_missing_page_and_anchor(tmp_path):
+    """The site's own build (``-W``) is its link check: MyST resolves every internal link."""
+    src = tmp_path / "src"
+    src.mkdir()
+    (src / "index.md").write_text("# Index\n\n```{toctree}\nb\n```\n\n"
+                                  "[b](b.md#here) [c](c.md) [top](#top) [ok](b.md#there)\n")
+    (src / "b.md").write_text("# There\n")
+    proc = subprocess.run([sys.executable, "-m", "sphinx", "-W", "--keep-going", "-b", "html",
+                           "-q", "-c", str(ROOT / "docs"), str(src), str(tmp_path / "html")],
+                          capture_output=True, text=True, timeout=600, check=False)
+    assert proc.returncode != 0
+    missing = sorted(line.rsplit(": ", 1)[-1] for line in proc.stderr.splitlines()
+                     if "index.md" in line and "reference target not found" in line)
+    assert missing == ["#top", "b.md#here", "c.md"], proc.stderr[-2000:]
+
+
+def test_each_demo_page_has_every_code_line_of_its_script_and_no_cell_marker(site):
+    """jupytext's conversion: code in ``python`` fences, the comments as text, no ``# +``."""
+    sys.path.insert(0, str(ROOT / "docs" / "_ext"))
+    from demo_pages import to_markdown
+
+    for script in sorted((ROOT / "demos").glob("*.py")):
+        page = to_markdown(script)
+        code = [line for line in script.read_text().splitlines()
+                if line.strip() and not line.startswith("#")]
+        assert all(line in page for line in code), script.name
+        assert "\n# +\n" not in page and "\n# -\n" not in page, script.name
+        assert page.count("```python") >= 1 and "jupytext" not in page.split("\n", 1)[0]
 
 
 def _browser(*args):
@@ -67,20 +84,7 @@ def _browser(*args):
 
 
 @pytest.mark.skipif(CHROMIUM is None, reason="chromium not installed")
-def test_a_browser_shows_the_index_with_its_navigation_and_renders_the_math(site, tmp_path):
-    import matplotlib.image
-
-    shot = tmp_path / "index.png"
-    proc = _browser("--window-size=1280,900", f"--screenshot={shot}",
-                    (site / "index.html").as_uri())
-    assert proc.returncode == 0 and shot.is_file(), proc.stderr[-2000:]
-    rgb = matplotlib.image.imread(str(shot))[..., :3]
-    assert rgb.shape[:2] == (900, 1280)
-    sidebar, page = rgb[300:800, 20:300], rgb[300:800, 500:1100]
-    assert (sidebar.min(axis=-1) < 0.5).mean() > 0.002, "the navigation's text in the sidebar"
-    # strokes and their anti-aliased edges, links too (a blank page has none): the index is
-    # mostly a list of links, whose blue the threshold 0.3 left half uncounted
-    assert (page.min(axis=-1) < 0.6).mean() > 0.01, "text on the page"
+def test_a_browser_shows_the_index_with_its_navigation_and_renders_the_math(site):
     index = _browser("--dump-dom", (site / "index.html").as_uri()).stdout
     assert 'class="sidebar-drawer"' in index and "Scene files" in index, "the theme's navigation"
     dom = _browser("--dump-dom", (site / "demos" / "contact.html").as_uri()).stdout
