@@ -49,7 +49,7 @@ class StepSolver(Protocol):
         """Minimise ``g`` from ``x`` (overwritten)."""
         ...
 
-    def summary(self) -> dict[str, Any]:
+    def summary(self) -> dict[str, object]:
         """The solver's part of ``summary.json``."""
         ...
 
@@ -112,7 +112,7 @@ class AutoSolver:
         if self._h is not None:
             self.current.step_size(self._h)
 
-    def summary(self) -> dict[str, Any]:
+    def summary(self) -> dict[str, object]:
         """The current solver's summary, and the switch."""
         return {**self.current.summary(), "switched": self.switched}
 
@@ -169,7 +169,7 @@ class LinearFallback:
         self.recovered += int(again.converged)
         return result.then(again)
 
-    def summary(self) -> dict[str, Any]:
+    def summary(self) -> dict[str, object]:
         """The plan's summary, and the fallbacks."""
         return {**self.plan.summary(), "linear_fallbacks": {
             "to": self.name, "steps": self.steps, "recovered": self.recovered}}

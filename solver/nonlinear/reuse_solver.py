@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Callable, Iterator
-from typing import Any
 
 from mpi4py import MPI
 from petsc4py import PETSc
@@ -132,7 +131,7 @@ class ReuseSolver:
             self._active = True
             self.rule.invalidate("failure")
 
-    def summary(self) -> dict[str, Any]:
+    def summary(self) -> dict[str, object]:
         """:meth:`solver.nonlinear.snes.NonlinearSolver.summary` with the rule's counts."""
         return {**self.inner.summary(), "reuse": self.rule.to_dict()}
 

@@ -215,7 +215,7 @@ class NonlinearSolver:
         self.x.copy(x)
         return SolveResult(reason, its + extra, ksp_its + extra, time.perf_counter() - t0)
 
-    def summary(self) -> dict[str, Any]:
+    def summary(self) -> dict[str, object]:
         """The solver's part of ``summary.json`` (``solver``)."""
         return {"resolved_preset": self.preset, "options": self.options,
                 "unread_options": self.unread_options, "reuse": None, "switched": None}

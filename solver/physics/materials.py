@@ -22,7 +22,13 @@ import math
 import numbers
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Any, ClassVar, Protocol
+from typing import TYPE_CHECKING, ClassVar, Protocol, TypeAlias
+
+if TYPE_CHECKING:
+    from ufl.core.expr import Expr
+
+    Scalar: TypeAlias = "float | Expr"
+    """A parameter's value: a number, or a UFL expression (a ``dolfinx.fem.Constant``)."""
 
 __all__ = ["MATERIALS", "Linear", "Material", "MooneyRivlin", "NeoHookean", "Parameter",
            "StVenantKirchhoff", "StableNeoHookean", "default_quadrature_degree",
@@ -54,16 +60,16 @@ class Material(Protocol):
     PARAMETERS: ClassVar[tuple[Parameter, ...]]
     """The parameters, in the order of the constructor."""
 
-    def psi(self, F: Any) -> Any:
+    def psi(self, F: Expr) -> Expr:
         """Return the strain-energy density per unit reference volume at ``F``."""
         ...
 
-    def small_strain(self) -> tuple[Any, Any]:
+    def small_strain(self) -> tuple[Scalar, Scalar]:
         """The Lame parameters ``(mu, lambda)`` of the small-strain limit."""
         ...
 
 
-def lame_parameters(youngs_modulus: Any, poisson_ratio: Any) -> tuple[Any, Any]:
+def lame_parameters(youngs_modulus: Scalar, poisson_ratio: Scalar) -> tuple[Scalar, Scalar]:
     """Return ``(mu, lambda)`` from ``(E, nu)``.
 
     ``mu = E / (2 (1 + nu))`` and ``lambda = E nu / ((1 + nu)(1 - 2 nu))``. Numbers are
@@ -82,7 +88,7 @@ def lame_parameters(youngs_modulus: Any, poisson_ratio: Any) -> tuple[Any, Any]:
     return E / (2.0 * (1.0 + nu)), E * nu / ((1.0 + nu) * (1.0 - 2.0 * nu))
 
 
-def _is_number(value: Any) -> bool:
+def _is_number(value: object) -> bool:
     return isinstance(value, numbers.Real)
 
 
@@ -94,10 +100,10 @@ class _Isotropic:
     compiled kernel serves every value, see :func:`with_parameters`).
     """
 
-    youngs_modulus: Any
-    poisson_ratio: Any
-    mu: Any = field(init=False, compare=False)
-    lmbda: Any = field(init=False, compare=False)
+    youngs_modulus: Scalar
+    poisson_ratio: Scalar
+    mu: Scalar = field(init=False, compare=False)
+    lmbda: Scalar = field(init=False, compare=False)
 
     PARAMETERS: ClassVar[tuple[Parameter, ...]] = (
         Parameter("youngs_modulus", "Pa", _POSITIVE, "`E`"),
@@ -110,22 +116,22 @@ class _Isotropic:
         object.__setattr__(self, "mu", mu)
         object.__setattr__(self, "lmbda", lmbda)
 
-    def small_strain(self) -> tuple[Any, Any]:
+    def small_strain(self) -> tuple[Scalar, Scalar]:
         """``(mu, lambda)`` from ``(E, nu)``."""
         return self.mu, self.lmbda
 
 
-def parameters(material: Material) -> dict[str, Any]:
+def parameters(material: Material) -> dict[str, Scalar]:
     """The material's parameter values by name (:attr:`Material.PARAMETERS`)."""
     return {p.name: getattr(material, p.name) for p in material.PARAMETERS}
 
 
-def with_parameters(material: Material, **values: Any) -> Material:
+def with_parameters(material: Material, **values: Scalar) -> Material:
     """Return the same model with other parameters, e.g. ``dolfinx.fem.Constant`` values."""
     return replace(material, **values)  # type: ignore[type-var]
 
 
-def linear_psi(mu: Any, lmbda: Any, F: Any) -> Any:
+def linear_psi(mu: Scalar, lmbda: Scalar, F: Expr) -> Expr:
     """``mu eps:eps + lambda/2 tr(eps)^2`` with ``eps = sym(F - I)`` (UFL)."""
     import ufl
 
@@ -146,7 +152,7 @@ class Linear(_Isotropic):
     psi_degree: ClassVar[int | None] = 2
     requires_positive_j: ClassVar[bool] = False
 
-    def psi(self, F: Any) -> Any:
+    def psi(self, F: Expr) -> Expr:
         """Return ``mu eps:eps + lambda/2 tr(eps)^2``."""
         return linear_psi(self.mu, self.lmbda, F)
 
@@ -159,7 +165,7 @@ class StVenantKirchhoff(_Isotropic):
     psi_degree: ClassVar[int | None] = 4
     requires_positive_j: ClassVar[bool] = False
 
-    def psi(self, F: Any) -> Any:
+    def psi(self, F: Expr) -> Expr:
         """Return ``mu E:E + lambda/2 tr(E)^2``."""
         import ufl
 
@@ -180,7 +186,7 @@ class NeoHookean(_Isotropic):
     psi_degree: ClassVar[int | None] = None
     requires_positive_j: ClassVar[bool] = True
 
-    def psi(self, F: Any) -> Any:
+    def psi(self, F: Expr) -> Expr:
         """Return ``mu/2 (I_C - 3) - mu ln J + lambda/2 (ln J)^2``."""
         import ufl
 
@@ -231,7 +237,7 @@ class StableNeoHookean(_Isotropic):
         """``psi_0 = lambda'/2 (1 - alpha)^2 - mu'/2 ln 4``, the raw energy at ``F = I``."""
         return 0.5 * self.lambda_s * (1.0 - self.alpha) ** 2 - 0.5 * self.mu_s * math.log(4.0)
 
-    def psi(self, F: Any) -> Any:
+    def psi(self, F: Expr) -> Expr:
         """Return ``mu'/2 (I_C - 3) + lambda'/2 (J - alpha)^2 - mu'/2 ln(I_C + 1) - psi_0``."""
         import ufl
 
@@ -258,9 +264,9 @@ class MooneyRivlin:
     ``lambda = K - 2 mu / 3``.
     """
 
-    c10: Any
-    c01: Any
-    bulk_modulus: Any
+    c10: Scalar
+    c01: Scalar
+    bulk_modulus: Scalar
 
     name: ClassVar[str] = "mooney-rivlin"
     psi_degree: ClassVar[int | None] = None
@@ -271,12 +277,12 @@ class MooneyRivlin:
         Parameter("bulk_modulus", "Pa", _POSITIVE, "`K`, of `(J - 1)^2 / 2`"),
     )
 
-    def small_strain(self) -> tuple[Any, Any]:
+    def small_strain(self) -> tuple[Scalar, Scalar]:
         """``mu = 2 (c10 + c01)``, ``lambda = K - 2 mu / 3``."""
         mu = 2.0 * (self.c10 + self.c01)
         return mu, self.bulk_modulus - 2.0 * mu / 3.0
 
-    def psi(self, F: Any) -> Any:
+    def psi(self, F: Expr) -> Expr:
         """Return ``c10 (I1_bar - 3) + c01 (I2_bar - 3) + K/2 (J - 1)^2``."""
         import ufl
 
@@ -291,7 +297,7 @@ class MooneyRivlin:
                 + 0.5 * self.bulk_modulus * (J - 1.0) ** 2)
 
 
-MATERIALS: dict[str, type[Any]] = {
+MATERIALS: dict[str, type[Material]] = {
     cls.name: cls
     for cls in (Linear, StVenantKirchhoff, NeoHookean, StableNeoHookean, MooneyRivlin)
 }
