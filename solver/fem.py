@@ -35,7 +35,7 @@ from solver.nonlinear.solve_result import SolveResult
 from solver.physics.bodies import BodyColumns, BodySet
 from solver.physics.damping import RayleighDamping
 from solver.physics.diagnostics import Diagnostics, all_finite, bounding_box
-from solver.physics.fem_terms import assemble_scalar
+from solver.physics.fem_terms import DofTerm, assemble_scalar
 from solver.physics.reactions import (
     ReactionGroup,
     Reactions,
@@ -44,7 +44,7 @@ from solver.physics.reactions import (
     group_names,
     rotation_centre,
 )
-from solver.physics.terms import Step, Terms, free_first_guess, solve_lagged
+from solver.physics.terms import Report, Step, Terms, free_first_guess, solve_lagged
 from solver.problem import Body, Loads, Problem
 
 __all__ = ["FemModel", "build", "compiled", "quiet_form_builds", "reaction_forces",
@@ -104,7 +104,7 @@ class FemModel:
         vec.set(0.0)
         return vec
 
-    def begin_step(self, step: Step) -> None:
+    def begin_step(self, step: Step[PETSc.Vec]) -> None:
         """:meth:`solver.problem.Problem.begin_step` (every term's hook) for the step."""
         self.problem.begin_step(step)
         if self.solver is not None:
@@ -140,7 +140,7 @@ class FemModel:
         bodies = [] if self.body_columns is None else self.body_columns.column_names()
         return self.problem.parts.column_names() + self.reactions.column_names() + bodies
 
-    def term_summary(self) -> dict[str, Any]:
+    def term_summary(self) -> Report:
         """The terms' parts of ``summary.json`` (and the bodies')."""
         bodies = {} if self.body_set is None else self.body_set.summary()
         return {**self.problem.parts.summary(), **bodies}
@@ -296,8 +296,8 @@ def _build(scene: Any, comm: MPI.Comm, implicit: bool, petsc_options: dict[str, 
         loads=Loads(scene.gravity, tuple((t.group, t.value) for t in scene.traction)),
         bodies=bodies))
     contact_term = None
-    between: list[Any] = []
-    obstacles: list[Any] = []
+    between: list[DofTerm] = []
+    obstacles: list[DofTerm] = []
     analytic = tuple(ob for ob in scene.obstacles if ob.shape != "mesh")
     if analytic:
         contact_term = _contact(scene.contact, m.youngs_modulus, analytic, mesh_data, problem)
@@ -327,7 +327,7 @@ def _build(scene: Any, comm: MPI.Comm, implicit: bool, petsc_options: dict[str, 
 
 
 def _body_set(scene: Any, mesh_data: meshes.MeshData, problem: Problem, bodies: list[Body],
-              between: list[Any], obstacles: list[Any]) -> BodySet | None:
+              between: list[DofTerm], obstacles: list[DofTerm]) -> BodySet | None:
     """The ``[[body]]`` of ``scene`` with their dof nodes, sizes and contact terms."""
     if not bodies:
         return None
@@ -369,9 +369,8 @@ def _contact(spec: Any, youngs_modulus: float, obstacles: Any, mesh_data: meshes
     except meshes.MeshError as err:
         raise meshes.MeshError(f"contact.groups: {err}") from None
     term = contact_terms.fem_contact(problem.V, weights, obstacles, settings,
-                                     problem.constrained_dofs)
+                                     problem.constrained_dofs, info)
     term.points.check_outside(term.points.X)
-    term.info = info
     problem.add_term(term)
     return term
 
@@ -422,7 +421,7 @@ def _facet_centroid(mesh_data: meshes.MeshData, name: str) -> np.ndarray:
 
 def surface_terms(spec: Any, youngs_modulus: float, problem: Problem,
                   meshed: Any = (), mesh_data: meshes.MeshData | None = None
-                  ) -> list[tuple[Any, bool]]:
+                  ) -> list[tuple[DofTerm, bool]]:
     """The terms of the mesh's surface touching itself and the mesh obstacles.
 
     Each with whether it is an obstacle's (else between the mesh's own surfaces).
@@ -450,15 +449,14 @@ def surface_terms(spec: Any, youngs_modulus: float, problem: Problem,
     rest.set(0.0)
     plan = ([(None, spec.self_friction)] if spec.self else []) + [
         ((k, ob), ob.friction) for k, ob in meshed]
-    terms: list[tuple[Any, bool]] = []
+    terms: list[tuple[DofTerm, bool]] = []
     for obstacle, mu in plan:
         try:
-            term = SurfaceContact(surface, settings.distance, kappa, obstacle)
+            term = SurfaceContact(surface, settings.distance, kappa, obstacle, info=(
+                {"stiffness_rule": f"{info['stiffness_rule']}, times d_hat"} if obstacle is None
+                else {**info, "obstacles": [describe(obstacle[1])]}))
         except ValueError as err:  # an unreadable surface file
             raise ValueError(f"obstacle[{obstacle[0] if obstacle else 0}].file: {err}") from None
-        term.info = {"stiffness_rule": f"{info['stiffness_rule']}, times d_hat"}
-        if obstacle is not None:
-            term.info = {**info, "obstacles": [describe(obstacle[1])]}
         check_start(term, rest, names, problem.V.mesh)
         terms.append((term, obstacle is not None))
         if mu > 0:

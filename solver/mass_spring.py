@@ -66,13 +66,15 @@ from solver.physics.spring_terms import (
     NodalInertia,
     NodalLoad,
     NodalPoints,
+    NodalTerm,
+    SparseSum,
     SpringDamping,
     SpringEnergy,
     Springs,
     SpringSurface,
     SpringTerm,
 )
-from solver.physics.terms import Step, Terms, free_first_guess, solve_lagged
+from solver.physics.terms import Report, Step, Terms, free_first_guess, solve_lagged
 
 __all__ = ["MassSpringModel", "NetworkSetup", "fixed_dofs"]
 
@@ -116,7 +118,7 @@ class NetworkSetup:
     damping: float = 0.0
     probes: Sequence[tuple[np.ndarray, np.ndarray]] = ()
     tets: np.ndarray = field(default_factory=lambda: np.zeros((0, 4), dtype=np.int64))
-    terms: Sequence[Any] = ()
+    terms: Sequence[NodalTerm] = ()
     contact: Any = None
     lagging: tuple[int, float] = (0, 0.0)
 
@@ -163,8 +165,8 @@ class MassSpringModel:
         self.load = NodalLoad(self.force)
         self.damping = SpringDamping(self.energy, setup.damping) if setup.damping > 0 else None
         dashpots = [] if self.damping is None else [DashpotTerm(self.damping, points)]
-        self.parts = Terms([self.springs_term, self.load, NodalInertia(self.m3), *dashpots,
-                            *setup.terms])
+        self.parts: Terms[np.ndarray, SparseSum] = Terms(
+            [self.springs_term, self.load, NodalInertia(self.m3), *dashpots, *setup.terms])
         """The terms of ``g``: springs, loads, inertia, then dashpots and contact if any."""
         self.diagnostics = Diagnostics(
             self.comm, _vec(points.ravel().copy()), lambda x, y: y.pointwiseMult(self._m3, x),
@@ -198,12 +200,9 @@ class MassSpringModel:
     def hessian(self, u: np.ndarray, clamp: bool = True) -> scipy.sparse.csr_matrix:
         """Return ``d2g/du2``; ``clamp``: the springs' compressive part dropped (PSD)."""
         self.springs_term.clamp = clamp
-        mats: list[Any] = []
-        self.parts.add_hessian(u, mats)
-        H = mats[0]
-        for M in mats[1:]:
-            H = H + M
-        return H
+        H = SparseSum(3 * self.n)
+        self.parts.add_hessian(u, H)
+        return H.tocsr()
 
     @property
     def limits_steps(self) -> bool:
@@ -244,14 +243,16 @@ class MassSpringModel:
         """A zero vector of the ``3 n`` nodal dofs."""
         return _vec(np.zeros(3 * self.n))
 
-    def begin_step(self, step: Step) -> None:
+    def begin_step(self, step: Step[PETSc.Vec]) -> None:
         """Set ``g`` (or the acceleration) for the step of size ``step.h`` ending at ``step.t``.
 
-        The dashpots and the friction are frozen at ``u_n`` (every term's hook).
+        The dashpots and the friction are frozen at ``u_n`` (every term's hook, which gets the
+        step's vectors as the network's arrays).
         """
         self.t, self.h = step.t, step.h
-        self.parts.begin_step(step)
-        self._v = step.v_start.array
+        self.parts.begin_step(step.map(lambda v: v.getArray(readonly=True).copy()))
+        if step.v_start is not None:
+            self._v = step.v_start.array  # a view: the state's velocity as it goes
 
     def apply_dirichlet(self, x: PETSc.Vec) -> None:
         """Write the step's prescribed values into ``x``."""
@@ -279,7 +280,7 @@ class MassSpringModel:
         """The terms' ``steps.csv`` column names, then the reactions'."""
         return self.parts.column_names() + self.reactions.column_names()
 
-    def term_summary(self) -> dict[str, Any]:
+    def term_summary(self) -> Report:
         """The terms' parts of ``summary.json``."""
         return self.parts.summary()
 
@@ -353,8 +354,7 @@ def _obstacle_contact(scene: Any, raw: RawMesh, fixed: np.ndarray) -> tuple[Any,
     points = contact.ContactPoints(raw.points[nodes], weights[nodes], scene.obstacles, settings)
     points.check_outside(points.X)
     free = (~fixed).reshape(-1, 3)[nodes]
-    term = NodalPoints(points, contact.contact_parts(points), n, nodes, free.astype(float))
-    term.info = info
+    term = NodalPoints(points, contact.contact_parts(points), n, nodes, free.astype(float), info)
     return points, term
 
 
@@ -420,7 +420,7 @@ def _from_scene(cls: type[MassSpringModel], scene: Any, raw: RawMesh) -> MassSpr
     fixed = fixed_dofs(constraints, len(raw.points))
     names = list(scene.output.probes)
     points = np.array([scene.output.probes[k] for k in names]).reshape(-1, 3)
-    terms: list[Any] = []
+    terms: list[NodalTerm] = []
     obstacles = None
     if scene.obstacles:
         obstacles, term = _obstacle_contact(scene, raw, fixed)
@@ -438,7 +438,7 @@ def _from_scene(cls: type[MassSpringModel], scene: Any, raw: RawMesh) -> MassSpr
     return cls(raw.points, spring_network(raw.points, raw.tets, m.youngs_modulus), mass, setup)
 
 
-def _surface_contact(scene: Any, raw: RawMesh, fixed: np.ndarray) -> list[Any]:
+def _surface_contact(scene: Any, raw: RawMesh, fixed: np.ndarray) -> list[NodalTerm]:
     """The boundary touching itself (``[contact] self``): the FEM's barrier and friction.
 
     :class:`solver.contact.surface.SurfaceContact` on the network's boundary triangles
@@ -455,8 +455,9 @@ def _surface_contact(scene: Any, raw: RawMesh, fixed: np.ndarray) -> list[Any]:
     settings, info = contact.settings_for(spec, scene.material.youngs_modulus, (),
                                           bounding_box(raw.points, MPI.COMM_SELF))
     surface = SpringSurface(raw.points, boundary_triangles(raw.tets), fixed)
-    term = SurfaceContact(surface, settings.distance, settings.stiffness * settings.distance)
-    term.info = {"stiffness_rule": f"{info['stiffness_rule']}, times d_hat"}
+    term: SurfaceContact[np.ndarray, SparseSum] = SurfaceContact(
+        surface, settings.distance, settings.stiffness * settings.distance,
+        info={"stiffness_rule": f"{info['stiffness_rule']}, times d_hat"})
     check_start(term, np.zeros(3 * len(raw.points)))
     if spec.self_friction > 0:
         return [term, SurfaceFriction(term, spec.self_friction, settings.friction_velocity)]

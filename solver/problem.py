@@ -11,7 +11,7 @@ tractions ``int t.v ds``, each present only if the scene declares it) and ``s`` 
 :class:`Problem` gives value, gradient and Hessian of ``g`` for the nonlinear solver; the
 Dirichlet rows are handled the dolfinx way (identity rows, residual ``x - x_D``). Terms a
 scene declares beyond these (contact, friction, damping) are added with :meth:`Problem.add_term`
-as :class:`solver.physics.terms.Term` parts; inertia, elasticity and loads are terms too
+as :data:`solver.physics.fem_terms.DofTerm` parts; inertia, elasticity and loads are terms too
 (:mod:`solver.physics.fem_terms`), and :class:`solver.physics.terms.Terms` is their one sum.
 """
 
@@ -35,6 +35,7 @@ from solver.mesh.distribute import MeshData
 from solver.physics import motion
 from solver.physics.fem_terms import (
     ConsistentMass,
+    DofTerm,
     ElasticTerm,
     InertiaTerm,
     LoadTerm,
@@ -50,7 +51,7 @@ from solver.physics.materials import (
     parameters,
     with_parameters,
 )
-from solver.physics.terms import Step, Term, Terms
+from solver.physics.terms import Step, Terms
 
 __all__ = ["Body", "ConsistentMass", "Loads", "LumpedMass", "Problem", "rigid_body_modes"]
 
@@ -155,9 +156,10 @@ class Problem:
                                    any(m.requires_positive_j for m in everyone))
         self.inertia = InertiaTerm(self.mass, _compat.petsc_vec(self.u))
         self.loads = LoadTerm(self._declared_load)
-        self.parts = Terms([self.elastic, self.inertia, self.loads])
+        self.parts: Terms[PETSc.Vec, PETSc.Mat] = Terms([self.elastic, self.inertia, self.loads])
         """The terms of ``g``: elastic, inertia, loads, then those of :meth:`add_term`."""
-        self._forces = Terms([self.elastic, self.loads])  # the explicit schemes' dPsi - s f
+        # the explicit schemes' dPsi - s f
+        self._forces: Terms[PETSc.Vec, PETSc.Mat] = Terms([self.elastic, self.loads])
 
     @property
     def load(self) -> PETSc.Vec | None:
@@ -169,7 +171,7 @@ class Problem:
         """The step's load factor ``s``."""
         return self.loads.factor
 
-    def add_term(self, term: Term) -> None:
+    def add_term(self, term: DofTerm) -> None:
         """Add ``term`` to ``g`` (its values, gradient and Hessian join the others')."""
         self.parts.add(term)
 
@@ -215,7 +217,7 @@ class Problem:
 
     # -- per-step state -------------------------------------------------------------------------
 
-    def begin_step(self, step: Step) -> None:
+    def begin_step(self, step: Step[PETSc.Vec]) -> None:
         """Set ``g`` for the step that ends at ``step.t``: prescribed values, every term's hook.
 
         The prescribed displacements are taken at ``step.t``, scaled by ``step.load_factor``;
@@ -254,7 +256,7 @@ class Problem:
         """SNES function: ``b = dg/dx`` with Dirichlet rows ``x - x_D``."""
         self._gradient(x, b, self.parts)
 
-    def _gradient(self, x: PETSc.Vec, b: PETSc.Vec, terms: Terms) -> None:
+    def _gradient(self, x: PETSc.Vec, b: PETSc.Vec, terms: Terms[PETSc.Vec, PETSc.Mat]) -> None:
         """``b = sum_k dg_k(x)`` of ``terms``, Dirichlet rows ``x - x_D``."""
         with b.localForm() as b_local:
             b_local.set(0.0)

@@ -120,7 +120,7 @@ class Model(Protocol):
         """A zero vector of the unknowns."""
         ...
 
-    def begin_step(self, step: Step) -> None:
+    def begin_step(self, step: Step[PETSc.Vec]) -> None:
         """Set up ``g`` (or the acceleration) for the step that ends at ``step.t``."""
         ...
 
@@ -196,8 +196,8 @@ class Stepper:
                  t: float = 0.0, n: int = 0,
                  timer: Callable[[str, float], None] = lambda phase, s: None):
         self.model, self.scheme, self.t_end, self.timer = model, scheme, t_end, timer
-        self.state = state if state is not None else State(
-            *(model.new_vector() for _ in range(4)))
+        new = model.new_vector
+        self.state = state if state is not None else State(new(), new(), new(), new())
         self.t, self.n = t, n
         self.x, self.v_new = model.new_vector(), model.new_vector()
         self._y, self._work, self._base = (model.new_vector() for _ in range(3))

@@ -64,7 +64,7 @@ def test_sphinx_with_the_sites_configuration_fails_on_a_missing_page_and_anchor(
 
 
 def test_each_demo_page_has_every_code_line_of_its_script_and_no_cell_marker(site):
-    """jupytext's conversion: code in ``python`` fences, the comments as text, no ``# +``."""
+    """The conversion by jupytext: code in ``python`` fences, the comments as text, no ``# +``."""
     sys.path.insert(0, str(ROOT / "docs" / "_ext"))
     from demo_pages import to_markdown
 

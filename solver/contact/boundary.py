@@ -10,14 +10,20 @@ writes the dofs only through the members of :class:`Surface` (the spring network
 
 from __future__ import annotations
 
-from typing import Any
+from types import ModuleType
+from typing import TYPE_CHECKING, Any
 
 from mpi4py import MPI
+from petsc4py import PETSc
 
 import numpy as np
+import scipy.sparse
 
 from solver import _compat
 from solver.contact.pattern import StepPattern, add_owned
+
+if TYPE_CHECKING:
+    import ipctk
 
 __all__ = ["Surface"]
 
@@ -80,23 +86,24 @@ class Surface:
 
     # -- what the contact terms use: the same for the spring network's surface ----------------
 
-    def displacement(self, x: Any) -> np.ndarray:
+    def displacement(self, x: PETSc.Vec) -> np.ndarray:
         """The surface vertices' displacements ``(n_s, 3)`` in the dof vector ``x`` (a Vec)."""
         return self.gather(x.getArray(readonly=True))
 
-    def add_rows(self, values: np.ndarray, g: Any) -> None:
+    def add_rows(self, values: np.ndarray, g: PETSc.Vec) -> None:
         """Add the surface rows ``values`` (``3 n_s``) to the vector ``g`` (owned, free)."""
         self.scatter_add(values, g.getArray())
 
-    def add_matrix(self, hess: Any, free: np.ndarray, H: Any) -> None:
+    def add_matrix(self, hess: scipy.sparse.csr_matrix, free: np.ndarray, H: PETSc.Mat) -> None:
         """Add a collision-mesh matrix's owned, free rows and free columns to ``H``."""
         add_owned(self, free, hess, H)
 
-    def finish(self, H: Any) -> None:
+    def finish(self, H: PETSc.Mat) -> None:
         """``H`` assembled after the additions."""
         H.assemble()
 
-    def step_pattern(self, ipc: Any, mesh: Any, free: np.ndarray, distance: float) -> StepPattern:
+    def step_pattern(self, ipc: ModuleType, mesh: ipctk.CollisionMesh, free: np.ndarray,
+                     distance: float) -> StepPattern:
         """The reservation of each step's pairs in ``H`` (:class:`.pattern.StepPattern`)."""
         return StepPattern(ipc, mesh, self, free, distance)
 

@@ -24,6 +24,7 @@ from solver.contact.rigid import (
     StartsInside,
     contact_parts,
 )
+from solver.physics.terms import Report
 
 __all__ = ["PointTerms", "contact_problems", "fem_contact", "surface_weights"]
 
@@ -83,10 +84,14 @@ def contact_problems(mesh_data: Any, obstacles: Sequence[Obstacle],
     return []
 
 
-class PointTerms(NodeContact):
+class PointTerms(NodeContact[PETSc.Vec, PETSc.Mat]):
     """The contact parts on the owned contact nodes of the FEM problem's PETSc vectors."""
 
-    def add_blocks(self, blocks: np.ndarray, J: Any) -> None:
+    def entries(self, x: PETSc.Vec, writable: bool = False) -> np.ndarray:
+        """The owned entries of ``x`` (a view)."""
+        return x.getArray(readonly=not writable)
+
+    def add_blocks(self, blocks: np.ndarray, J: PETSc.Mat) -> None:
         """Insert the nonzero blocks into the assembled matrix, and assemble it."""
         active = np.flatnonzero(np.abs(blocks).sum(axis=(1, 2)) > 0)
         if len(active):
@@ -95,11 +100,11 @@ class PointTerms(NodeContact):
                                        addv=PETSc.InsertMode.ADD_VALUES)
         J.assemble()
 
-    def write(self, x: Any, flat: np.ndarray) -> None:
+    def write(self, x: PETSc.Vec, flat: np.ndarray) -> None:
         """Set the owned entries of ``x``."""
         x.setArray(flat)
 
-    def repair(self, x: Any) -> int:
+    def repair(self, x: PETSc.Vec) -> int:
         """:meth:`NodeContact.repair`, then the ghosts of ``x`` updated."""
         moved = super().repair(x)
         x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
@@ -107,7 +112,8 @@ class PointTerms(NodeContact):
 
 
 def fem_contact(V: Any, weights: np.ndarray, obstacles: Sequence[Obstacle],
-                settings: ContactSettings, constrained_dofs: np.ndarray) -> PointTerms:
+                settings: ContactSettings, constrained_dofs: np.ndarray,
+                info: Report | None = None) -> PointTerms:
     """The contact parts of ``obstacles`` on the owned nodes of ``V`` with a surface weight.
 
     Args:
@@ -116,6 +122,7 @@ def fem_contact(V: Any, weights: np.ndarray, obstacles: Sequence[Obstacle],
         obstacles: the obstacles.
         settings: the contact settings.
         constrained_dofs: local indices of the constrained dofs (owned, blocked numbering).
+        info: the settings as ``summary.json`` reports them.
     """
     n_owned = V.dofmap.index_map.size_local
     nodes = np.flatnonzero(weights[:n_owned] > 0).astype(np.int32)
@@ -124,4 +131,4 @@ def fem_contact(V: Any, weights: np.ndarray, obstacles: Sequence[Obstacle],
     free[constrained_dofs] = False
     points = ContactPoints(X, weights[nodes], obstacles, settings, V.mesh.comm)
     return PointTerms(points, contact_parts(points), nodes,
-                      free.reshape(-1, 3)[nodes].astype(float))
+                      free.reshape(-1, 3)[nodes].astype(float), info)

@@ -16,16 +16,23 @@ the solve, as it did before, and ``summary.json`` counts it (``solver`` ``patter
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from types import ModuleType
+from typing import TYPE_CHECKING, Any
 
 from petsc4py import PETSc
 
 import numpy as np
 
+if TYPE_CHECKING:
+    import ipctk
+    import scipy.sparse
+
+
 __all__ = ["StepPattern", "add_owned", "step_couplings"]
 
 
-def step_couplings(ipc: Any, mesh: Any, states: Sequence[np.ndarray], distance: float) -> Any:
+def step_couplings(ipc: ModuleType, mesh: ipctk.CollisionMesh, states: Sequence[np.ndarray],
+                   distance: float) -> scipy.sparse.csr_matrix:
     """The couplings of every pair closer than ``distance`` in one of ``states``, as ones.
 
     Args:
@@ -101,7 +108,8 @@ class StepPattern:
         distance: the pairs reserved are those closer than this in one of the states.
     """
 
-    def __init__(self, ipc: Any, mesh: Any, surface: Any, free: np.ndarray, distance: float):
+    def __init__(self, ipc: ModuleType, mesh: ipctk.CollisionMesh, surface: Any,
+                 free: np.ndarray, distance: float):
         self.ipc, self.mesh, self.surface, self.free = ipc, mesh, surface, free
         self.distance = distance
         self.states: list[np.ndarray] | None = None

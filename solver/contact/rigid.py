@@ -35,7 +35,7 @@ iterate is strictly outside every obstacle and ``B`` is finite wherever the sear
 Obstacles move rigidly, ``position = start + velocity t``; within a step's minimisation they
 stand at the step's end time.
 
-The parts are separate :class:`solver.physics.terms.Term` objects over the positions ``(n, 3)`` of
+The parts are separate terms (:data:`PointTerm`) over the positions ``(n, 3)`` of
 the contact points (:class:`ContactPoints`): :class:`Barrier` (``B``), :class:`Friction` (``D``),
 :class:`ContactFilter` (the step filter and the push-out of a first iterate) and
 :class:`ContactOutputs` (the ``steps.csv`` columns); gradients add into ``(n, 3)`` arrays,
@@ -70,6 +70,8 @@ __all__ = [
     "ContactPoints",
     "ContactSettings",
     "Friction",
+    "PointPart",
+    "PointTerm",
     "StartsInside",
     "barrier",
     "contact_parts",
@@ -77,6 +79,12 @@ __all__ = [
     "mollifier",
     "settings_for",
 ]
+
+PointTerm = Term[np.ndarray, np.ndarray]
+"""A contact part: on the positions ``(n, 3)`` of the contact points, its gradient added to an
+``(n, 3)`` array and its Hessian to ``(n, 3, 3)`` blocks (one per point)."""
+PointPart = EnergyTerm[np.ndarray, np.ndarray]
+"""The defaults of a :data:`PointTerm` (a contact part's base class)."""
 
 FILTER_KEEP = 0.1
 """The fraction of a contact point's gap that every trial step keeps."""
@@ -231,7 +239,7 @@ class ContactPoints:
         return float(self.comm.allreduce(local, op=MPI.SUM))
 
 
-class Barrier(EnergyTerm):
+class Barrier(PointPart):
     """``B(x) = kappa sum_i A_i sum_o b(d_io)``: infinite inside an obstacle."""
 
     can_be_infinite = True
@@ -239,7 +247,7 @@ class Barrier(EnergyTerm):
     def __init__(self, points: ContactPoints):
         self.p = points
 
-    def begin_step(self, step: Step) -> None:
+    def begin_step(self, step: Step[np.ndarray]) -> None:
         """The obstacles stand at the step's end time ``t``."""
         self.p.t, self.p.h = step.t, step.h
 
@@ -272,7 +280,7 @@ class Barrier(EnergyTerm):
             H += (s.stiffness * p.A * b2)[:, None, None] * n[:, :, None] * n[:, None, :]
 
 
-class Friction(EnergyTerm):
+class Friction(PointPart):
     """``D(x) = sum_io mu_o lambda_io f0(|P_io ((x_i - x_i^n) - v_o h)|)``, lagged.
 
     The normal forces ``lambda`` and the projectors ``P`` are taken at the step's start
@@ -286,7 +294,7 @@ class Friction(EnergyTerm):
                         for _ in points.obstacles]
         self._x_start = np.zeros((n, 3))
 
-    def begin_step(self, step: Step) -> None:
+    def begin_step(self, step: Step[np.ndarray]) -> None:
         """Friction lagged at the start positions ``step.u_start``, obstacles at ``t - h``."""
         self._x_start = np.asarray(step.u_start)
         self._lag(self._x_start, step.t - step.h, step.h)
@@ -346,7 +354,7 @@ class Friction(EnergyTerm):
                 w[:, :, None] * w[:, None, :])
 
 
-class ContactFilter(EnergyTerm):
+class ContactFilter(PointPart):
     """The step filter, and the push-out of a first iterate inside an obstacle (no energy)."""
 
     limits_steps = True
@@ -383,10 +391,10 @@ class ContactFilter(EnergyTerm):
         return int(self.p.comm.allreduce(moved, op=MPI.SUM))
 
 
-class ContactOutputs(EnergyTerm):
+class ContactOutputs(PointPart):
     """The ``steps.csv`` columns: the force of the obstacles on the body and the smallest gap."""
 
-    def __init__(self, points: ContactPoints, energies: Sequence[Term]):
+    def __init__(self, points: ContactPoints, energies: Sequence[PointTerm]):
         self.p, self.energies = points, tuple(energies)
 
     def terms(self, x: np.ndarray) -> dict[str, float]:
@@ -423,12 +431,12 @@ class ContactOutputs(EnergyTerm):
         return list(CONTACT_COLUMNS)
 
 
-def contact_parts(points: ContactPoints) -> list[Term]:
+def contact_parts(points: ContactPoints) -> list[PointTerm]:
     """The parts a set of points needs, in this order: barrier, friction, filter, outputs.
 
     Friction only where some obstacle has a friction coefficient.
     """
-    energies: list[Term] = [Barrier(points)]
+    energies: list[PointTerm] = [Barrier(points)]
     if any(ob.friction > 0 for ob in points.obstacles):
         energies.append(Friction(points))
     return [*energies, ContactFilter(points), ContactOutputs(points, energies)]

@@ -30,16 +30,28 @@ import math
 import sys
 import time
 from collections.abc import Iterator
-from typing import Any
+from types import ModuleType
+from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
 from mpi4py import MPI
 
 import numpy as np
+import scipy.sparse
 
-from solver.physics.terms import EnergyTerm, Step
+from solver.contact.obstacles import MeshObstacle
+from solver.physics.terms import EnergyTerm, Report, Step
+
+if TYPE_CHECKING:
+    import ipctk
 
 __all__ = ["DISTANCE_RANGE", "EXACT_NEAR", "FORCE_COLUMNS", "MAX_PIECES", "MAX_TURN",
-           "SurfaceContact", "SurfaceFriction", "SurfaceIntersects", "one_thread"]
+           "Pattern", "SurfaceContact", "SurfaceDofs", "SurfaceFriction", "SurfaceIntersects",
+           "one_thread"]
+
+X = TypeVar("X")
+H = TypeVar("H")
+X_in = TypeVar("X_in", contravariant=True)
+H_in = TypeVar("H_in", contravariant=True)
 
 DISTANCE_RANGE = 2.0
 """``min_distance`` looks for pairs within this many ``d_hat`` (beyond: ``inf``)."""
@@ -119,11 +131,66 @@ class Clock:
         return sum(self.seconds.values())
 
 
+class Pattern(Protocol[H_in]):
+    """The reservation of a step's pairs in a model's matrix (:class:`.pattern.StepPattern`)."""
+
+    def begin(self, states: list[np.ndarray] | None) -> None:
+        """The step's states (start, midpoint, predictor) whose pairs are reserved."""
+        ...
+
+    def reserve(self, H: H_in) -> None:
+        """Add the reserved entries to ``H``, as zeros."""
+        ...
+
+
+class SurfaceDofs(Protocol[X_in, H_in]):
+    """A model's boundary surface and its dofs, as the surface contact sees them.
+
+    The FEM's :class:`solver.contact.boundary.Surface` (PETSc Vec and Mat, gathered on every
+    rank) and the spring network's :class:`solver.physics.spring_terms.SpringSurface` (NumPy
+    arrays, a :class:`solver.physics.spring_terms.SparseSum`) are the two.
+    """
+
+    X: np.ndarray
+    """The surface vertices' reference positions ``(n_s, 3)``."""
+    faces: np.ndarray
+    vertices: np.ndarray
+    free: np.ndarray
+    """Per surface vertex and component, 1 for a free dof and 0 for a constrained one."""
+    face_labels: np.ndarray
+
+    @property
+    def comm(self) -> MPI.Comm:
+        """The model's communicator (the surface is whole on each of its ranks)."""
+        ...
+
+    def displacement(self, x: X_in) -> np.ndarray:
+        """The surface vertices' displacements ``(n_s, 3)`` in the model's vector ``x``."""
+        ...
+
+    def add_rows(self, values: np.ndarray, g: X_in) -> None:
+        """Add the surface rows ``values`` (``3 n_s``, free components) to ``g``."""
+        ...
+
+    def add_matrix(self, hess: scipy.sparse.csr_matrix, free: np.ndarray, H: H_in) -> None:
+        """Add a collision-mesh matrix's free rows and columns to ``H``."""
+        ...
+
+    def finish(self, H: H_in) -> None:
+        """``H`` after the additions (assembled)."""
+        ...
+
+    def step_pattern(self, ipc: ModuleType, mesh: ipctk.CollisionMesh, free: np.ndarray,
+                     distance: float) -> Pattern[H_in]:
+        """The reservation of each step's pairs within ``distance`` in the model's matrix."""
+        ...
+
+
 class SurfaceIntersects(ValueError):
     """The surface intersects itself (at the start, or a surface brought by a user)."""
 
 
-class SurfaceContact(EnergyTerm):
+class SurfaceContact(EnergyTerm[X, H]):
     """The barrier ``B_s`` between surface primitives, its CCD filter and its columns.
 
     Without ``obstacle`` the pairs are the body surface's with itself (``[contact] self``);
@@ -132,18 +199,18 @@ class SurfaceContact(EnergyTerm):
     ipctk's patch filter keeps the body's and the obstacle's own pairs out).
 
     Args:
-        surface: the gathered :class:`solver.contact.boundary.Surface` (FEM), or the spring
-            network's (:class:`solver.physics.spring_terms.SpringSurface`): the same members.
+        surface: the model's surface (:class:`SurfaceDofs`: the FEM's or the network's).
         d_hat: the activation distance (m).
         kappa: ``kappa_s`` (Pa).
         obstacle: ``(index, obstacle)`` of a mesh obstacle.
+        info: the settings as ``summary.json`` reports them (with ``distance``, ``stiffness``).
     """
 
     limits_steps = True
     can_be_infinite = True
 
-    def __init__(self, surface: Any, d_hat: float, kappa: float,
-                 obstacle: tuple[int, Any] | None = None):
+    def __init__(self, surface: SurfaceDofs[X, H], d_hat: float, kappa: float,
+                 obstacle: tuple[int, MeshObstacle] | None = None, info: Report | None = None):
         import ipctk  # (on one thread while a run evaluates it: one_thread)
 
         self.ipc, self.s, self.d_hat, self.kappa = ipctk, surface, d_hat, kappa
@@ -168,9 +235,10 @@ class SurfaceContact(EnergyTerm):
         self._n = 3 * len(surface.X)
         self.pattern = surface.step_pattern(ipctk, self.mesh, self._free, DISTANCE_RANGE * d_hat)
         self._last_hessian: np.ndarray | None = None
-        self.info: dict[str, Any] = {}
+        self.info: Report = dict(info or {})
+        """The settings as ``summary.json`` reports them."""
 
-    def begin_step(self, step: Step) -> None:
+    def begin_step(self, step: Step[X]) -> None:
         """The obstacle stands at the step's end ``t`` (and at ``t - h`` at its start).
 
         The step's start, predictor and the midpoint between are kept for :meth:`reserve`.
@@ -183,7 +251,7 @@ class SurfaceContact(EnergyTerm):
         V0, V1 = self.positions(step.u_start, self.t0), self.positions(step.predictor)
         self.pattern.begin([V0, np.asfortranarray(0.5 * (V0 + V1)), V1])
 
-    def positions(self, x: Any, t: float | None = None) -> np.ndarray:
+    def positions(self, x: X, t: float | None = None) -> np.ndarray:
         """The collision mesh's current positions (Fortran order, as ipctk wants them)."""
         with self.clock("gather"):
             V = self.s.X + self.s.displacement(x)
@@ -191,7 +259,7 @@ class SurfaceContact(EnergyTerm):
             V = np.vstack([V, self.obstacle[1].positions(self._P, self.t if t is None else t)])
         return np.asfortranarray(V)
 
-    def _moved(self, V: np.ndarray, dx: Any) -> np.ndarray:
+    def _moved(self, V: np.ndarray, dx: X) -> np.ndarray:
         """``V`` with the body's vertices moved by ``dx``."""
         W = V.copy()
         with self.clock("gather"):
@@ -210,7 +278,7 @@ class SurfaceContact(EnergyTerm):
             self._cache = (key, c)
         return self._cache[1]
 
-    def terms(self, x: Any) -> dict[str, float]:
+    def terms(self, x: X) -> dict[str, float]:
         """``{name: B_s(x)}``."""
         V = self.positions(x)
         c = self.collisions(V)
@@ -218,7 +286,7 @@ class SurfaceContact(EnergyTerm):
             value = float(self.barrier(c, self.mesh, V))
         return {self.name: self.s.comm.bcast(value, root=0)}  # every rank decides alike
 
-    def add_gradient(self, x: Any, g: Any) -> None:
+    def add_gradient(self, x: X, g: X) -> None:
         """``g += dB_s/dx`` at the owned surface vertices (free components)."""
         V = self.positions(x)
         c = self.collisions(V)
@@ -226,12 +294,12 @@ class SurfaceContact(EnergyTerm):
             grad = np.asarray(self.barrier.gradient(c, self.mesh, V))
         self.add_rows(grad, g)
 
-    def add_rows(self, grad: np.ndarray, g: Any) -> None:
+    def add_rows(self, grad: np.ndarray, g: X) -> None:
         """Add the body's rows of a collision-mesh gradient to ``g`` (owned, free entries)."""
         with self.clock("assembly"):
             self.s.add_rows(grad[: self._n], g)
 
-    def add_hessian(self, x: Any, H: Any) -> None:
+    def add_hessian(self, x: X, H: H) -> None:
         """``H += d2B_s/dx2`` (each pair's projected, or exact: :func:`_near`), owned rows."""
         V = self.positions(x)
         c = self.collisions(V)
@@ -246,12 +314,12 @@ class SurfaceContact(EnergyTerm):
         with self.clock("assembly"):
             self.s.finish(H)
 
-    def insert(self, hess: Any, H: Any) -> None:
+    def insert(self, hess: scipy.sparse.csr_matrix, H: H) -> None:
         """Add the owned, free rows and free columns of ``hess`` to ``H`` (:func:`add_owned`)."""
         with self.clock("assembly"):
             self.s.add_matrix(hess, self._free, H)
 
-    def reserve(self, H: Any) -> None:
+    def reserve(self, H: H) -> None:
         """The pairs within the step's reach in ``H``, as zeros (:class:`.pattern.StepPattern`)."""
         with self.clock("reserve"):
             self.pattern.reserve(H)
@@ -262,12 +330,12 @@ class SurfaceContact(EnergyTerm):
                                                                    None, self.ccd))
             return min(1.0, float(self.s.comm.allreduce(alpha, op=MPI.MIN)))
 
-    def max_step(self, x: Any, dx: Any) -> float:
+    def max_step(self, x: X, dx: X) -> float:
         """The largest fraction of ``dx`` whose whole path is intersection-free (CCD)."""
         V0 = self.positions(x)
         return self._step(V0, self._moved(V0, dx))
 
-    def start_fraction(self, u: Any, dx: Any) -> float:
+    def start_fraction(self, u: X, dx: X) -> float:
         """:meth:`max_step` from the step's start ``u`` to its first guess ``u + dx``.
 
         The predictor may carry a surface through another one within one step; a moving
@@ -286,14 +354,14 @@ class SurfaceContact(EnergyTerm):
                 return a + alpha * (b - a)
         return 1.0
 
-    def force(self, x: Any, grad: np.ndarray | None = None) -> np.ndarray:
+    def force(self, x: X, grad: np.ndarray | None = None) -> np.ndarray:
         """The force of the obstacle on the body: ``sum`` of ``dB/dx`` over its vertices."""
         if grad is None:
             V = self.positions(x)
             grad = np.asarray(self.barrier.gradient(self.collisions(V), self.mesh, V))
         return grad[self._n:].reshape(-1, 3).sum(axis=0)
 
-    def columns(self, x: Any) -> dict[str, float]:
+    def columns(self, x: X) -> dict[str, float]:
         """The smallest gap, the barrier energy; active pairs, or the obstacle's force."""
         V = self.positions(x)
         near = self.collisions(V, DISTANCE_RANGE * self.d_hat)
@@ -310,7 +378,7 @@ class SurfaceContact(EnergyTerm):
         extra = ["self_contacts"] if self.obstacle is None else list(FORCE_COLUMNS)
         return ["min_distance", "contact_energy", *extra]
 
-    def summary(self) -> dict[str, Any] | None:
+    def summary(self) -> Report | None:
         """``{"self_contact": settings}``, or an obstacle's ``{"contact": settings}``."""
         if self.obstacle is not None:
             return {"contact": {**self.info, "surface_stiffness": self.kappa}}
@@ -324,7 +392,8 @@ class SurfaceContact(EnergyTerm):
 class _Path:
     """The path of a step from ``t0`` to ``t``: the body along its move, the obstacle in time."""
 
-    def __init__(self, obstacle: Any, points: np.ndarray | None, t0: float, t: float):
+    def __init__(self, obstacle: MeshObstacle | None, points: np.ndarray | None, t0: float,
+                 t: float):
         self.obstacle, self.points, self.t0, self.t = obstacle, points, t0, t
 
     def pieces(self) -> list[tuple[float, float]]:
@@ -337,13 +406,13 @@ class _Path:
 
     def at(self, body: np.ndarray, s: float) -> np.ndarray:
         """The collision mesh's positions: the body's vertices ``body``, the obstacle at ``s``."""
-        if self.obstacle is None:
+        if self.obstacle is None or self.points is None:
             return np.asfortranarray(body)
         t = self.t0 + s * (self.t - self.t0)
         return np.asfortranarray(np.vstack([body, self.obstacle.positions(self.points, t)]))
 
 
-class SurfaceFriction(EnergyTerm):
+class SurfaceFriction(EnergyTerm[X, H]):
     """Lagged Coulomb friction between the surface's primitives (``[contact] self_friction``).
 
     ``D(x) = sum_k mu lambda_k f0(|T_k^T (u - u_n)|)`` over the pairs of the lagged set, with
@@ -352,14 +421,14 @@ class SurfaceFriction(EnergyTerm):
     ``eps_v h`` (``ipctk.FrictionPotential`` of the slips): the obstacles' scheme.
     """
 
-    def __init__(self, contact: SurfaceContact, mu: float, friction_velocity: float):
+    def __init__(self, contact: SurfaceContact[X, H], mu: float, friction_velocity: float):
         self.c, self.mu, self.eps_v = contact, mu, friction_velocity
         self._start = np.asfortranarray(contact.mesh.rest_positions)
         self._pairs: Any = None
         self._forces = np.zeros(0)
         self._potential: Any = None
 
-    def begin_step(self, step: Step) -> None:
+    def begin_step(self, step: Step[X]) -> None:
         """Lag at the start ``step.u_start``; the smoothing's slip is ``eps_v h``."""
         self._potential = self.c.ipc.FrictionPotential(self.eps_v * step.h)
         if step.u_start is not None:
@@ -373,7 +442,7 @@ class SurfaceFriction(EnergyTerm):
         self._pairs = pairs
         self._forces = np.array([p.normal_force_magnitude for p in _every(pairs)])
 
-    def update_lagging(self, x: Any) -> float:
+    def update_lagging(self, x: X) -> float:
         """Normal forces and tangents at ``x``; the largest change relative to the largest."""
         before = self._forces
         self._lag(self.c.positions(x))
@@ -383,10 +452,10 @@ class SurfaceFriction(EnergyTerm):
             change = float(np.abs(self._forces - before).max(initial=0.0)) / scale if scale else 0.0
         return float(self.c.s.comm.bcast(change, root=0))
 
-    def _slip(self, x: Any) -> np.ndarray:
+    def _slip(self, x: X) -> np.ndarray:
         return np.asfortranarray(self.c.positions(x) - self._start)
 
-    def terms(self, x: Any) -> dict[str, float]:
+    def terms(self, x: X) -> dict[str, float]:
         """``{"self_friction": D(x)}`` (``obstacle_<k>_friction`` for an obstacle)."""
         name = self.c.name.replace("contact", "friction")
         if self._pairs is None or self._pairs.empty():
@@ -394,13 +463,13 @@ class SurfaceFriction(EnergyTerm):
         value = float(self._potential(self._pairs, self.c.mesh, self._slip(x)))
         return {name: self.c.s.comm.bcast(value, root=0)}
 
-    def add_gradient(self, x: Any, g: Any) -> None:
+    def add_gradient(self, x: X, g: X) -> None:
         """``g += dD/dx`` at the owned surface vertices."""
         if self._pairs is not None and not self._pairs.empty():
             grad = self._potential.gradient(self._pairs, self.c.mesh, self._slip(x))
             self.c.add_rows(np.asarray(grad), g)
 
-    def columns(self, x: Any) -> dict[str, float]:
+    def columns(self, x: X) -> dict[str, float]:
         """An obstacle's friction force on the body (added to its normal force)."""
         if self.c.obstacle is None or self._pairs is None or self._pairs.empty():
             return dict.fromkeys(self.column_names(), 0.0)
@@ -411,7 +480,7 @@ class SurfaceFriction(EnergyTerm):
         """The force columns, for an obstacle's friction."""
         return [] if self.c.obstacle is None else list(FORCE_COLUMNS)
 
-    def add_hessian(self, x: Any, H: Any) -> None:
+    def add_hessian(self, x: X, H: H) -> None:
         """``H += d2D/dx2`` (projected to be positive semi-definite), assembled."""
         if self._pairs is not None and not self._pairs.empty():
             hess = self._potential.hessian(self._pairs, self.c.mesh, self._slip(x),

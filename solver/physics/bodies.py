@@ -24,7 +24,7 @@ from petsc4py import PETSc
 
 import numpy as np
 
-from solver.physics.terms import Terms
+from solver.physics.terms import Report, Terms
 
 __all__ = ["BodyColumns", "BodySet"]
 
@@ -49,10 +49,10 @@ class BodySet:
     blocks: tuple[np.ndarray, ...]
     specs: tuple[Any, ...]
     table: tuple[dict[str, Any], ...]
-    between: Terms | None = None
-    obstacles: Terms | None = None
+    between: Terms[PETSc.Vec, PETSc.Mat] | None = None
+    obstacles: Terms[PETSc.Vec, PETSc.Mat] | None = None
 
-    def summary(self) -> dict[str, Any]:
+    def summary(self) -> Report:
         """``{"bodies": table}`` (``summary.json``)."""
         return {"bodies": list(self.table)}
 
@@ -92,7 +92,7 @@ class BodyColumns:
         local = np.array([a[b].sum(axis=0) for b in self._blocks]).reshape(-1, 3)
         return np.asarray(self.comm.allreduce(local, op=MPI.SUM))
 
-    def _force(self, terms: Terms, u: PETSc.Vec) -> np.ndarray:
+    def _force(self, terms: Terms[PETSc.Vec, PETSc.Mat], u: PETSc.Vec) -> np.ndarray:
         """``- sum_i dC/dx_i`` of ``terms`` at ``u`` per body, ``(bodies, 3)``."""
         g = self._w
         with g.localForm() as local:

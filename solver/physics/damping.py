@@ -23,15 +23,15 @@ import dolfinx.fem
 import dolfinx.fem.petsc
 import ufl
 
-from solver.physics.fem_terms import add_matrix
+from solver.physics.fem_terms import FemTerm, add_matrix
 from solver.physics.materials import linear_psi
-from solver.physics.terms import EnergyTerm, Step
+from solver.physics.terms import Step
 from solver.problem import LumpedMass, Problem
 
 __all__ = ["RayleighDamping"]
 
 
-class RayleighDamping(EnergyTerm):
+class RayleighDamping(FemTerm):
     """The term ``R`` of :class:`solver.problem.Problem` (``alpha`` in 1/s, ``beta`` in s)."""
 
     def __init__(self, problem: Problem, alpha: float, beta: float):
@@ -69,7 +69,7 @@ class RayleighDamping(EnergyTerm):
             mats.append(C)
         return mats[0], mats[1]
 
-    def begin_step(self, step: Step) -> None:
+    def begin_step(self, step: Step[PETSc.Vec]) -> None:
         """Fix ``c/h`` and ``base`` of the step (an explicit step has no velocity map)."""
         if step.velocity is None:
             return

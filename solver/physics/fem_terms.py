@@ -10,7 +10,7 @@ For the unknown displacement vector ``x`` (a PETSc Vec of the P1/P2 coefficients
 * :class:`LoadTerm`: ``-s f . x`` for the load vector ``f`` (gravity ``M g`` and tractions
   ``int t.v ds``) and the load factor ``s``.
 
-Each is a :class:`solver.physics.terms.Term`; the problem (:class:`solver.problem.Problem`) sums
+Each is a :data:`DofTerm`; the problem (:class:`solver.problem.Problem`) sums
 them with the terms a scene declares (contact, damping).
 """
 
@@ -31,11 +31,16 @@ import ufl
 from solver import _compat
 from solver.physics import kinematics
 from solver.physics.materials import Material
-from solver.physics.terms import EnergyTerm, Step
+from solver.physics.terms import EnergyTerm, Step, Term
 
-__all__ = ["ConsistentMass", "ElasticTerm", "Forms", "InertiaTerm", "LoadTerm", "LumpedMass",
-           "add_matrix",
-           "assemble_scalar", "copy_into", "elastic_forms"]
+__all__ = ["ConsistentMass", "DofTerm", "ElasticTerm", "FemTerm", "Forms", "InertiaTerm",
+           "LoadTerm", "LumpedMass", "add_matrix", "assemble_scalar", "copy_into",
+           "elastic_forms"]
+
+DofTerm = Term[PETSc.Vec, PETSc.Mat]
+"""A term of the FEM: on the problem's PETSc vector, its Hessian added to the PETSc matrix."""
+FemTerm = EnergyTerm[PETSc.Vec, PETSc.Mat]
+"""The defaults of a :data:`DofTerm` (a FEM term's base class)."""
 
 
 def add_matrix(J: PETSc.Mat, scale: float, A: PETSc.Mat) -> None:
@@ -155,7 +160,7 @@ def copy_into(x: PETSc.Vec, u: Any) -> None:
     uv.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
 
 
-class ElasticTerm(EnergyTerm):
+class ElasticTerm(FemTerm):
     """``Psi(x) = int psi(F) dx``; its Hessian is assembled first, with identity Dirichlet rows.
 
     Args:
@@ -193,7 +198,7 @@ class ElasticTerm(EnergyTerm):
         J.assemble()
 
 
-class InertiaTerm(EnergyTerm):
+class InertiaTerm(FemTerm):
     """``w/2 (x - y)^T M (x - y)`` (absent while ``w = 0``: quasi-static, explicit)."""
 
     def __init__(self, mass: ConsistentMass | LumpedMass, template: PETSc.Vec):
@@ -202,7 +207,7 @@ class InertiaTerm(EnergyTerm):
         self.weight = 0.0
         self._w, self._Mw = template.duplicate(), template.duplicate()
 
-    def begin_step(self, step: Step) -> None:
+    def begin_step(self, step: Step[PETSc.Vec]) -> None:
         """The step's weight ``w`` and predictor ``y``."""
         self.weight = step.weight
         if step.predictor is not None:
@@ -231,13 +236,13 @@ class InertiaTerm(EnergyTerm):
             self.mass.add_to(J, self.weight)
 
 
-class LoadTerm(EnergyTerm):
+class LoadTerm(FemTerm):
     """``-s f . x``: the potential of the declared loads ``f`` at the load factor ``s``."""
 
     def __init__(self, f: PETSc.Vec | None):
         self.f, self.factor = f, 1.0
 
-    def begin_step(self, step: Step) -> None:
+    def begin_step(self, step: Step[PETSc.Vec]) -> None:
         """The step's load factor."""
         self.factor = step.load_factor
 

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Generic, Protocol, TypeVar, runtime_checkable
 
 if TYPE_CHECKING:
     from petsc4py import PETSc
@@ -52,9 +52,17 @@ BDF2_MAX_RATIO = 2.0
 """The longest BDF2 step, over the one before, taken as a BDF2 step (stable below 2.414)."""
 
 
+V = TypeVar("V", covariant=True)
+"""The space of a step's vectors: the time loop's PETSc Vecs, a model's arrays, positions."""
+W = TypeVar("W")
+
+
 @dataclass(frozen=True)
-class Step:
+class Step(Generic[V]):
     """What a model and its terms may need to know of the step they are part of.
+
+    The time loop's steps are ``Step[PETSc.Vec]``; a model hands its terms the step in their
+    own space (:meth:`map`: the spring network's arrays, the contact points' positions).
 
     Attributes:
         t: the time at the end of the step; ``h`` its size.
@@ -71,10 +79,19 @@ class Step:
     h: float
     load_factor: float = 1.0
     weight: float = 0.0
-    u_start: Any = None
-    predictor: Any = None
-    velocity: tuple[float, Any] | None = None
-    v_start: Any = None
+    u_start: V | None = None
+    predictor: V | None = None
+    velocity: tuple[float, V] | None = None
+    v_start: V | None = None
+
+    def map(self, f: Callable[[V], W]) -> Step[W]:
+        """The same step with ``f`` applied to each of its vectors (``None`` stays ``None``)."""
+        def g(v: V | None) -> W | None:
+            return None if v is None else f(v)
+
+        velocity = None if self.velocity is None else (self.velocity[0], f(self.velocity[1]))
+        return Step(self.t, self.h, self.load_factor, self.weight, g(self.u_start),
+                    g(self.predictor), velocity, g(self.v_start))
 
 
 @dataclass

@@ -11,15 +11,17 @@ For the nodal displacement ``u`` (flat, ``3 n``) and positions ``x = X + u``:
 * :class:`SpringSurface`: the network's boundary as the surface of
   :class:`solver.contact.surface.SurfaceContact` (``[contact] self``).
 
-Gradients are added into a flat array, Hessians appended to a list of ``3n x 3n`` SciPy
-matrices (the model sums them).
+Each is a :data:`NodalTerm`: gradients are added into a flat array, Hessians into a
+:class:`SparseSum` (the ``3n x 3n`` matrix the model assembles, as the FEM's terms add into its
+PETSc matrix).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from types import ModuleType
+from typing import TYPE_CHECKING, Any
 
 from mpi4py import MPI
 from petsc4py import PETSc
@@ -28,11 +30,54 @@ import numpy as np
 import scipy.sparse
 
 from solver.contact.nodes import NodeContact
-from solver.contact.rigid import ContactPoints
-from solver.physics.terms import EnergyTerm, Step, Term
+from solver.contact.rigid import ContactPoints, PointTerm
+from solver.physics.terms import EnergyTerm, Report, Step, Term
 
-__all__ = ["DashpotTerm", "NodalInertia", "NodalLoad", "NodalPoints", "SpringDamping",
-           "SpringEnergy", "SpringSurface", "SpringTerm", "Springs"]
+if TYPE_CHECKING:
+    import ipctk
+
+__all__ = ["DashpotTerm", "NetworkTerm", "NodalInertia", "NodalLoad", "NodalPoints", "NodalTerm",
+           "SparseSum", "SpringDamping", "SpringEnergy", "SpringSurface", "SpringTerm", "Springs"]
+
+
+class SparseSum:
+    """A ``3n x 3n`` matrix assembled from its terms' entries (the spring model's Hessian).
+
+    Terms add COO entries (:meth:`add_entries`) or a whole SciPy matrix (:meth:`add`);
+    :meth:`tocsr` sums them, repeated entries added, in one CSR matrix.
+    """
+
+    def __init__(self, n3: int):
+        self.shape = (n3, n3)
+        self._rows: list[np.ndarray] = []
+        self._cols: list[np.ndarray] = []
+        self._values: list[np.ndarray] = []
+
+    def add_entries(self, rows: np.ndarray, cols: np.ndarray, values: np.ndarray) -> None:
+        """``H[rows[k], cols[k]] += values[k]``."""
+        self._rows.append(np.asarray(rows).ravel())
+        self._cols.append(np.asarray(cols).ravel())
+        self._values.append(np.asarray(values, dtype=float).ravel())
+
+    def add(self, A: scipy.sparse.spmatrix) -> None:
+        """``H += A``."""
+        coo = scipy.sparse.coo_matrix(A)
+        self.add_entries(coo.row, coo.col, coo.data)
+
+    def tocsr(self) -> scipy.sparse.csr_matrix:
+        """The sum, as a CSR matrix."""
+        if not self._values:
+            return scipy.sparse.csr_matrix(self.shape)
+        return scipy.sparse.csr_matrix(
+            (np.concatenate(self._values),
+             (np.concatenate(self._rows), np.concatenate(self._cols))), shape=self.shape)
+
+
+NodalTerm = Term[np.ndarray, SparseSum]
+"""A term of the spring network: on its flat displacement array, its Hessian into a
+:class:`SparseSum`."""
+NetworkTerm = EnergyTerm[np.ndarray, SparseSum]
+"""The defaults of a :data:`NodalTerm` (a spring term's base class)."""
 
 
 @dataclass
@@ -143,7 +188,7 @@ class SpringDamping:
             (blocks.ravel(), (self.energy._rows, self.energy._cols)), shape=(n3, n3)).tocsr()
 
 
-class SpringTerm(EnergyTerm):
+class SpringTerm(NetworkTerm):
     """The springs' energy as a term (``clamp``: the Hessian's compressive part dropped)."""
 
     def __init__(self, energy: SpringEnergy, X: np.ndarray):
@@ -160,18 +205,18 @@ class SpringTerm(EnergyTerm):
         """``g += dE/du``."""
         g += self.energy.gradient(self._x(u)).ravel()
 
-    def add_hessian(self, u: np.ndarray, H: list[Any]) -> None:
-        """Append ``d2E/du2`` (clamped if ``clamp``)."""
-        H.append(self.energy.hessian(self._x(u), clamp=self.clamp))
+    def add_hessian(self, u: np.ndarray, H: SparseSum) -> None:
+        """``H += d2E/du2`` (clamped if ``clamp``)."""
+        H.add(self.energy.hessian(self._x(u), clamp=self.clamp))
 
 
-class NodalLoad(EnergyTerm):
+class NodalLoad(NetworkTerm):
     """``-s f . u`` for the nodal forces ``f`` (shape ``(n, 3)``)."""
 
     def __init__(self, force: np.ndarray):
         self.force, self.factor = force, 1.0
 
-    def begin_step(self, step: Step) -> None:
+    def begin_step(self, step: Step[np.ndarray]) -> None:
         """The step's load factor."""
         self.factor = step.load_factor
 
@@ -184,17 +229,17 @@ class NodalLoad(EnergyTerm):
         g -= self.factor * self.force.ravel()
 
 
-class NodalInertia(EnergyTerm):
+class NodalInertia(NetworkTerm):
     """``w/2 sum_i m_i |u_i - y_i|^2`` (absent while ``w = 0``)."""
 
     def __init__(self, m3: np.ndarray):
         self.m3, self.y, self.weight = m3, np.zeros(len(m3)), 0.0
 
-    def begin_step(self, step: Step) -> None:
+    def begin_step(self, step: Step[np.ndarray]) -> None:
         """The step's weight and predictor."""
         self.weight = step.weight
         if step.predictor is not None:
-            self.y[:] = step.predictor.getArray(readonly=True)
+            self.y[:] = step.predictor
 
     def terms(self, u: np.ndarray) -> dict[str, float]:
         """``{"inertia": w/2 |u - y|_m^2}``."""
@@ -208,22 +253,24 @@ class NodalInertia(EnergyTerm):
         if self.weight:
             g += self.weight * self.m3 * (u - self.y)
 
-    def add_hessian(self, u: np.ndarray, H: list[Any]) -> None:
-        """Append ``w diag(m)``."""
+    def add_hessian(self, u: np.ndarray, H: SparseSum) -> None:
+        """``H += w diag(m)``."""
         if self.weight:
-            H.append(scipy.sparse.diags(self.weight * self.m3))
+            dofs = np.arange(len(self.m3))
+            H.add_entries(dofs, dofs, self.weight * self.m3)
 
 
-class DashpotTerm(EnergyTerm):
+class DashpotTerm(NetworkTerm):
     """:class:`SpringDamping`'s potential, frozen at the step's start (implicit steps only)."""
 
     def __init__(self, damping: SpringDamping, X: np.ndarray):
         self.damping, self.X, self.h, self.active = damping, X, 0.0, False
 
-    def begin_step(self, step: Step) -> None:
+    def begin_step(self, step: Step[np.ndarray]) -> None:
         """Freeze the spring directions at the start; active where the step has inertia."""
         self.h, self.active = step.h, bool(step.weight)
-        self.damping.begin(self.X + step.u_start.getArray(readonly=True).reshape(-1, 3))
+        if step.u_start is not None:
+            self.damping.begin(self.X + step.u_start.reshape(-1, 3))
 
     def terms(self, u: np.ndarray) -> dict[str, float]:
         """``{"damping": D(u)}``."""
@@ -236,28 +283,32 @@ class DashpotTerm(EnergyTerm):
         if self.active:
             g += self.damping.gradient(self.X + u.reshape(-1, 3), self.h).ravel()
 
-    def add_hessian(self, u: np.ndarray, H: list[Any]) -> None:
-        """Append ``d2D/du2``."""
+    def add_hessian(self, u: np.ndarray, H: SparseSum) -> None:
+        """``H += d2D/du2``."""
         if self.active:
-            H.append(self.damping.hessian(self.h))
+            H.add(self.damping.hessian(self.h))
 
 
-class NodalPoints(NodeContact):
+class NodalPoints(NodeContact[np.ndarray, SparseSum]):
     """The contact parts at the contact nodes of the spring network (``n`` nodes in all)."""
 
-    def __init__(self, points: ContactPoints, parts: Sequence[Term], n: int, nodes: np.ndarray,
-                 free: np.ndarray):
-        super().__init__(points, parts, nodes, free)
+    def __init__(self, points: ContactPoints, parts: Sequence[PointTerm], n: int,
+                 nodes: np.ndarray, free: np.ndarray, info: Report | None = None):
+        super().__init__(points, parts, nodes, free, info)
         self.n = n
 
-    def add_blocks(self, blocks: np.ndarray, H: list[Any]) -> None:
-        """Append the blocks as a ``3n x 3n`` matrix."""
+    def entries(self, x: np.ndarray, writable: bool = False) -> np.ndarray:
+        """The flat array itself."""
+        return x
+
+    def write(self, x: np.ndarray, flat: np.ndarray) -> None:
+        """``x[:] = flat``."""
+        x[:] = flat
+
+    def add_blocks(self, blocks: np.ndarray, H: SparseSum) -> None:
+        """Add the blocks at the nodes' dofs."""
         dofs = 3 * self.nodes[:, None] + np.arange(3)[None, :]
-        rows = np.repeat(dofs, 3, axis=1).ravel()
-        cols = np.tile(dofs, (1, 3)).ravel()
-        n3 = 3 * self.n
-        H.append(scipy.sparse.coo_matrix((blocks.ravel(), (rows, cols)),
-                                         shape=(n3, n3)).tocsr())
+        H.add_entries(np.repeat(dofs, 3, axis=1), np.tile(dofs, (1, 3)), blocks)
 
 
 class SpringSurface:
@@ -290,19 +341,18 @@ class SpringSurface:
         """Add the surface rows ``values`` (free components) to the flat gradient ``g``."""
         g.reshape(-1, 3)[self.vertices] += values.reshape(-1, 3) * self.free
 
-    def add_matrix(self, hess: Any, free: np.ndarray, H: list[Any]) -> None:
-        """Append the surface's free rows and columns of ``hess`` as a ``3n x 3n`` matrix."""
+    def add_matrix(self, hess: Any, free: np.ndarray, H: SparseSum) -> None:
+        """Add the surface's free rows and columns of ``hess`` at their dofs."""
         n = len(self._dofs)
         sub = scipy.sparse.csr_matrix(hess)[:n, :n].tocoo()
         keep = (free[sub.row] > 0) & (free[sub.col] > 0)
-        H.append(scipy.sparse.csr_matrix(
-            (sub.data[keep], (self._dofs[sub.row[keep]], self._dofs[sub.col[keep]])),
-            shape=(3 * self.n, 3 * self.n)))
+        H.add_entries(self._dofs[sub.row[keep]], self._dofs[sub.col[keep]], sub.data[keep])
 
-    def finish(self, H: list[Any]) -> None:
-        """Nothing: the model sums its list."""
+    def finish(self, H: SparseSum) -> None:
+        """Nothing: the model assembles the sum."""
 
-    def step_pattern(self, ipc: Any, mesh: Any, free: np.ndarray, distance: float) -> _NoPattern:
+    def step_pattern(self, ipc: ModuleType, mesh: ipctk.CollisionMesh, free: np.ndarray,
+                     distance: float) -> _NoPattern:
         """No reservation: each Hessian is a new SciPy matrix."""
         return _NoPattern()
 

@@ -27,48 +27,66 @@ one place where a model sums its terms; no model or loop names a term. Pure Pyth
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
-from typing import Any, Protocol, TypeVar
+from typing import Generic, Protocol, TypeVar
 
 from solver.physics.integrators import Step
 
-__all__ = ["EnergyTerm", "GuessOps", "Step", "Term", "Terms", "free_first_guess", "solve_lagged"]
+__all__ = ["EnergyTerm", "GuessOps", "Report", "Step", "Term", "Terms", "free_first_guess",
+           "solve_lagged"]
+
+Report = dict[str, object]
+"""A term's part of ``summary.json``: JSON values by key."""
+
+X = TypeVar("X")
+"""The space a term lives on: a model's state (its PETSc Vec, its flat NumPy array of dofs, or
+the positions ``(n, 3)`` of contact points)."""
+H = TypeVar("H")
+"""What the term's Hessian is added to in that space (a PETSc Mat, a
+:class:`solver.physics.spring_terms.SparseSum`, the ``(n, 3, 3)`` blocks of points)."""
+X_in = TypeVar("X_in", contravariant=True)
+H_in = TypeVar("H_in", contravariant=True)
 
 
-class Term(Protocol):
-    """One energy term ``g_k`` of the step's potential."""
+class Term(Protocol[X_in, H_in]):
+    """One energy term ``g_k`` of the step's potential, on the state space ``X_in``.
+
+    ``Term[PETSc.Vec, PETSc.Mat]`` is a FEM term, ``Term[Array, SparseSum]`` a spring
+    network's, ``Term[Array, Array]`` a contact part on points' positions; a term of one space
+    is a type error in another (``mypy``).
+    """
 
     can_be_infinite: bool
     limits_steps: bool
 
-    def begin_step(self, step: Step) -> None:
+    def begin_step(self, step: Step[X_in]) -> None:
         """Fix the term for ``step``."""
         ...
 
-    def reserve(self, H: Any) -> None:
+    def reserve(self, H: H_in) -> None:
         """Add to ``H``, as zeros, the entries this step's Hessians may need."""
         ...
 
-    def update_lagging(self, x: Any) -> float:
+    def update_lagging(self, x: X_in) -> float:
         """Refresh the lagged quantities at ``x``; return their largest relative change."""
         ...
 
-    def terms(self, x: Any) -> dict[str, float]:
+    def terms(self, x: X_in) -> dict[str, float]:
         """The term's values by name."""
         ...
 
-    def add_gradient(self, x: Any, g: Any) -> None:
+    def add_gradient(self, x: X_in, g: X_in) -> None:
         """Add ``dg_k/dx`` to ``g``."""
         ...
 
-    def add_hessian(self, x: Any, H: Any) -> None:
+    def add_hessian(self, x: X_in, H: H_in) -> None:
         """Add ``d2g_k/dx2`` to ``H``."""
         ...
 
-    def max_step(self, x: Any, dx: Any) -> float:
+    def max_step(self, x: X_in, dx: X_in) -> float:
         """The largest step fraction ``a <= 1`` along ``dx`` that keeps ``g_k`` defined."""
         ...
 
-    def start_fraction(self, u: Any, dx: Any) -> float:
+    def start_fraction(self, u: X_in, dx: X_in) -> float:
         """The fraction ``a <= 1`` of the path from the step's start ``u`` to ``u + dx``.
 
         The path to the step's first guess must stay admissible (continuous collision
@@ -76,11 +94,11 @@ class Term(Protocol):
         """
         ...
 
-    def repair(self, x: Any) -> int:
+    def repair(self, x: X_in) -> int:
         """Move ``x`` to where ``g_k`` is defined; return how many entries moved."""
         ...
 
-    def columns(self, x: Any) -> dict[str, float]:
+    def columns(self, x: X_in) -> dict[str, float]:
         """The ``steps.csv`` columns of the state ``x``."""
         ...
 
@@ -88,43 +106,43 @@ class Term(Protocol):
         """The names :meth:`columns` gives, in order."""
         ...
 
-    def summary(self) -> dict[str, Any] | None:
+    def summary(self) -> Report | None:
         """The term's part of ``summary.json`` (``None``: nothing)."""
         ...
 
 
-class EnergyTerm:
+class EnergyTerm(Generic[X, H]):
     """The defaults of :class:`Term`: defined everywhere, no limit, no lag, no outputs."""
 
     can_be_infinite = False
     limits_steps = False
 
-    def begin_step(self, step: Step) -> None:
+    def begin_step(self, step: Step[X]) -> None:
         """Nothing to fix."""
 
-    def reserve(self, H: Any) -> None:
+    def reserve(self, H: H) -> None:
         """Its entries are the model's own (the mesh's pattern)."""
 
-    def update_lagging(self, x: Any) -> float:
+    def update_lagging(self, x: X) -> float:
         """Nothing lagged."""
         return 0.0
 
-    def add_hessian(self, x: Any, H: Any) -> None:
+    def add_hessian(self, x: X, H: H) -> None:
         """Linear terms have none."""
 
-    def max_step(self, x: Any, dx: Any) -> float:
+    def max_step(self, x: X, dx: X) -> float:
         """No limit."""
         return 1.0
 
-    def start_fraction(self, u: Any, dx: Any) -> float:
+    def start_fraction(self, u: X, dx: X) -> float:
         """Any first guess."""
         return 1.0
 
-    def repair(self, x: Any) -> int:
+    def repair(self, x: X) -> int:
         """Defined everywhere."""
         return 0
 
-    def columns(self, x: Any) -> dict[str, float]:
+    def columns(self, x: X) -> dict[str, float]:
         """No columns."""
         return {}
 
@@ -132,7 +150,7 @@ class EnergyTerm:
         """No columns."""
         return []
 
-    def summary(self) -> dict[str, Any] | None:
+    def summary(self) -> Report | None:
         """Nothing to report."""
         return None
 
@@ -156,7 +174,7 @@ class Solved(Protocol):
         ...
 
 
-def solve_lagged(solve: Callable[[], S], terms: Terms, x: Any, refreshes: int,
+def solve_lagged(solve: Callable[[], S], terms: Terms[X, H], x: X, refreshes: int,
                  tolerance: float) -> S:
     """``solve()``, then refresh the lagged quantities at the solution and solve again.
 
@@ -192,7 +210,7 @@ class GuessOps(Protocol[V]):
         ...
 
 
-def free_first_guess(terms: Terms, u: V, x: V, ops: GuessOps[V]) -> bool:
+def free_first_guess(terms: Terms[V, H], u: V, x: V, ops: GuessOps[V]) -> bool:
     """Move the first guess ``x`` to a point reached from the step's start ``u`` by a free path.
 
     The straight path ``u -> x`` free of contact (:meth:`Terms.start_fraction`): ``x`` is
@@ -221,43 +239,43 @@ COMBINED: dict[str, Callable[[float, float], float]] = {
 """How a ``steps.csv`` column that several terms report is combined."""
 
 
-class Terms:
+class Terms(Generic[X, H]):
     """The sum ``g = sum_k g_k`` of a model's terms, in the order they were added."""
 
-    def __init__(self, terms: Iterable[Term] = ()):
-        self.items: list[Term] = list(terms)
+    def __init__(self, terms: Iterable[Term[X, H]] = ()):
+        self.items: list[Term[X, H]] = list(terms)
 
-    def add(self, term: Term) -> None:
+    def add(self, term: Term[X, H]) -> None:
         """Add ``term`` to the sum."""
         self.items.append(term)
 
-    def begin_step(self, step: Step) -> None:
+    def begin_step(self, step: Step[X]) -> None:
         """Every term's per-step hook."""
         for term in self.items:
             term.begin_step(step)
 
-    def reserve(self, H: Any) -> None:
+    def reserve(self, H: H) -> None:
         """Every term's entries of the step's Hessians, as zeros."""
         for term in self.items:
             term.reserve(H)
 
-    def update_lagging(self, x: Any) -> float:
+    def update_lagging(self, x: X) -> float:
         """Every term's lagged quantities at ``x``; the largest relative change."""
         return max((term.update_lagging(x) for term in self.items), default=0.0)
 
-    def values(self, x: Any) -> dict[str, float]:
+    def values(self, x: X) -> dict[str, float]:
         """Every term's values by name (``g(x)`` is their sum)."""
         out: dict[str, float] = {}
         for term in self.items:
             out.update(term.terms(x))
         return out
 
-    def add_gradient(self, x: Any, g: Any) -> None:
+    def add_gradient(self, x: X, g: X) -> None:
         """Add every term's gradient to ``g``."""
         for term in self.items:
             term.add_gradient(x, g)
 
-    def add_hessian(self, x: Any, H: Any) -> None:
+    def add_hessian(self, x: X, H: H) -> None:
         """Add every term's Hessian to ``H``."""
         for term in self.items:
             term.add_hessian(x, H)
@@ -272,19 +290,19 @@ class Terms:
         """Some term is undefined somewhere (``ln J``, points inside obstacles)."""
         return any(term.can_be_infinite for term in self.items)
 
-    def max_step(self, x: Any, dx: Any) -> float:
+    def max_step(self, x: X, dx: X) -> float:
         """The largest step fraction along ``dx`` every term allows (1: no limit)."""
         return min((t.max_step(x, dx) for t in self.items if t.limits_steps), default=1.0)
 
-    def start_fraction(self, u: Any, dx: Any) -> float:
+    def start_fraction(self, u: X, dx: X) -> float:
         """The fraction of the path from ``u`` to the first guess ``u + dx`` every term allows."""
         return min((t.start_fraction(u, dx) for t in self.items), default=1.0)
 
-    def repair(self, x: Any) -> int:
+    def repair(self, x: X) -> int:
         """Move ``x`` to where every term is defined; return how many entries moved."""
         return sum(term.repair(x) for term in self.items)
 
-    def columns(self, x: Any) -> dict[str, float]:
+    def columns(self, x: X) -> dict[str, float]:
         """Every term's ``steps.csv`` columns of the state ``x``.
 
         A column that several terms report is combined by :data:`COMBINED` (the smallest gap
@@ -300,18 +318,27 @@ class Terms:
         """The names of :meth:`columns`, in order (each once)."""
         return list(dict.fromkeys(name for term in self.items for name in term.column_names()))
 
-    def summary(self) -> dict[str, Any]:
+    def summary(self) -> Report:
         """The terms' parts of ``summary.json`` by key.
 
         Two terms that report the same key (the contact of several kinds of obstacle) share
         it: the first term's entries stand, lists (the obstacles) are joined.
         """
-        out: dict[str, Any] = {}
+        out: Report = {}
         for term in self.items:
             for key, value in (term.summary() or {}).items():
-                if isinstance(out.get(key), dict) and isinstance(value, dict):
-                    value = {**value, **out[key], **{k: out[key][k] + v for k, v in value.items()
-                                                     if isinstance(v, list)
-                                                     and isinstance(out[key].get(k), list)}}
+                first = out.get(key)
+                if isinstance(first, dict) and isinstance(value, dict):
+                    value = _shared(first, value)
                 out[key] = value
         return out
+
+
+def _shared(first: dict[str, object], then: dict[str, object]) -> dict[str, object]:
+    """Two terms' entries under one key: the first's stand, lists are joined."""
+    out = {**then, **first}
+    for k, v in then.items():
+        before = first.get(k)
+        if isinstance(v, list) and isinstance(before, list):
+            out[k] = before + v
+    return out
