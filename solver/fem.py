@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import math
 import re
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
@@ -30,11 +29,12 @@ from solver.contact.obstacles import describe
 from solver.io.cell_fields import CELL_FIELDS, CellFields
 from solver.io.fields import FieldWriter, Probes
 from solver.mesh import distribute as meshes
+from solver.model import TermModel
 from solver.nonlinear.auto import StepSolver, make_solver
 from solver.nonlinear.solve_result import SolveResult
 from solver.physics.bodies import BodyColumns, BodySet
 from solver.physics.damping import RayleighDamping
-from solver.physics.diagnostics import Diagnostics, all_finite, bounding_box
+from solver.physics.diagnostics import Diagnostics, bounding_box
 from solver.physics.fem_terms import DofTerm, assemble_scalar
 from solver.physics.reactions import (
     ReactionGroup,
@@ -44,15 +44,18 @@ from solver.physics.reactions import (
     group_names,
     rotation_centre,
 )
-from solver.physics.terms import Report, Step, Terms, free_first_guess, solve_lagged
+from solver.physics.terms import Report, Step, Terms
 from solver.problem import Body, Loads, Problem
 
 __all__ = ["FemModel", "build", "compiled", "quiet_form_builds", "reaction_forces",
            "surface_terms"]
 
 
-class FemModel:
+class FemModel(TermModel[PETSc.Vec, PETSc.Mat]):
     """The FEM discretisation behind the time loop's :class:`solver.timeloop.Model` protocol.
+
+    Its terms are the problem's, on its PETSc vectors (:class:`solver.model.TermModel` does
+    what only depends on them).
 
     Args:
         problem: the incremental potential.
@@ -70,23 +73,22 @@ class FemModel:
                  lagging: tuple[int, float] = (0, 0.0),
                  reactions: Reactions | None = None, bodies: BodySet | None = None):
         self.problem, self.solver, self.probes = problem, solver, probes
-        self.reactions = reactions or Reactions.none()
         self.body_set = bodies
         self.bodies: list[tuple[np.ndarray, Any]] = [] if bodies is None else list(
             zip(bodies.blocks, bodies.specs, strict=True))
         """The owned dof nodes of each ``[[body]]`` and its spec (its initial motion)."""
         self.contact = contact
-        self.lagging = lagging
-        self.comm = problem.comm
         self.constrained_dofs = problem.constrained_dofs
         self.u_vec = _compat.petsc_vec(problem.u)
         self.v = dolfinx.fem.Function(problem.V, name="velocity")
         X = dolfinx.fem.Function(problem.V)
         X.interpolate(lambda x: x)
         load = problem.load
-        self.diagnostics = Diagnostics(
-            self.comm, _compat.petsc_vec(X).copy(), problem.mass.mult, problem.elastic_energy,
+        diagnostics = Diagnostics(
+            problem.comm, _compat.petsc_vec(X).copy(), problem.mass.mult, problem.elastic_energy,
             problem.potential_energy, 0.0 if load is None else load.norm(PETSc.NormType.NORM_1))
+        super().__init__(problem.parts, _itself, reactions or Reactions.none(), diagnostics,
+                         lagging)
         self.body_columns = None if bodies is None else BodyColumns(
             self.comm, bodies, self.diagnostics.X, problem.mass.mult)
         mesh = problem.V.mesh
@@ -114,43 +116,26 @@ class FemModel:
         """Overwrite the constrained entries of ``x`` with the prescribed values."""
         self.problem.apply_dirichlet(x)
 
-    def finite_energy(self, x: PETSc.Vec) -> bool:
-        """False where ``g(x)`` is not finite (checked where some term can be infinite)."""
-        if not self.problem.parts.can_be_infinite:
-            return True
-        return math.isfinite(self.problem.objective(None, x))
+    def guess_ops(self) -> _VecOps:
+        """The first guess's operations on the problem's vectors."""
+        return _VecOps(self.apply_dirichlet)
 
-    def safe_start(self, u: PETSc.Vec, x: PETSc.Vec) -> bool:
-        """``x`` on a free path from ``u``: :func:`solver.physics.terms.free_first_guess`."""
-        if not self.problem.limits_steps:
-            return True
-        return free_first_guess(self.problem.parts, u, x, _VecOps(self.apply_dirichlet))
+    def more_columns(self, u: PETSc.Vec, v: PETSc.Vec) -> dict[str, float]:
+        """Each ``[[body]]``'s columns."""
+        return {} if self.body_columns is None else self.body_columns.record(u, v)
 
-    def repair(self, x: PETSc.Vec) -> None:
-        """Move ``x`` to where every term is defined (contact points out of obstacles)."""
-        self.problem.parts.repair(x)
+    def more_column_names(self) -> list[str]:
+        """Each ``[[body]]``'s column names."""
+        return [] if self.body_columns is None else self.body_columns.column_names()
 
-    def term_columns(self, u: PETSc.Vec) -> dict[str, float]:
-        """The terms' ``steps.csv`` columns of ``u``, then the reactions'."""
-        reactions = self.reactions.columns(u, u.getArray(readonly=True).reshape(-1, 3))
-        return {**self.problem.parts.columns(u), **reactions}
+    def more_summary(self) -> Report:
+        """The ``[[body]]`` list."""
+        return {} if self.body_set is None else self.body_set.summary()
 
-    def column_names(self) -> list[str]:
-        """The terms' ``steps.csv`` column names, the reactions', then the bodies'."""
-        bodies = [] if self.body_columns is None else self.body_columns.column_names()
-        return self.problem.parts.column_names() + self.reactions.column_names() + bodies
-
-    def term_summary(self) -> Report:
-        """The terms' parts of ``summary.json`` (and the bodies')."""
-        bodies = {} if self.body_set is None else self.body_set.summary()
-        return {**self.problem.parts.summary(), **bodies}
-
-    def solve(self, x: PETSc.Vec) -> SolveResult:
-        """Minimise ``g`` from ``x`` with the SNES (again after each lagging refresh)."""
-        solver = self.solver
-        assert solver is not None, "an implicit step needs a NonlinearSolver"
-        return solve_lagged(lambda: solver.solve(x), self.problem.parts, x,
-                            *self.lagging)
+    def solve_once(self, x: PETSc.Vec) -> SolveResult:
+        """Minimise ``g`` from ``x`` with the step solver (SNES)."""
+        assert self.solver is not None, "an implicit step needs a NonlinearSolver"
+        return self.solver.solve(x)
 
     def close(self) -> None:
         """Free the step solver (and the factorisation options it keeps in PETSc's database)."""
@@ -161,19 +146,6 @@ class FemModel:
     def acceleration(self, u: PETSc.Vec, a: PETSc.Vec) -> None:
         """``a = M^{-1} (s f - dPsi(u))`` with the lumped mass."""
         self.problem.acceleration(u, a)
-
-    def all_finite(self, vecs: list[PETSc.Vec]) -> bool:
-        """True if every entry is finite on every rank."""
-        return all_finite(vecs, self.comm)
-
-    def energies(self, u: PETSc.Vec, v: PETSc.Vec) -> dict[str, float]:
-        """The energy, momentum and centre-of-mass columns of ``(u, v)`` (and each body's)."""
-        bodies = {} if self.body_columns is None else self.body_columns.record(u, v)
-        return {**self.diagnostics.record(u, v), **bodies}
-
-    def reference_energy(self, first: dict[str, float]) -> float:
-        """``E_ref = K_0 + |Psi_0| + ||f||_1 * diameter``."""
-        return self.diagnostics.reference_energy(first)
 
     def set_fields(self, u: PETSc.Vec, v: PETSc.Vec) -> None:
         """Copy ``(u, v)`` into the displacement and velocity functions (ghosts updated)."""
@@ -463,6 +435,11 @@ def surface_terms(spec: Any, youngs_modulus: float, problem: Problem,
             terms.append((SurfaceFriction(term, mu, settings.friction_velocity),
                           obstacle is not None))
     return terms
+
+
+def _itself(x: PETSc.Vec) -> PETSc.Vec:
+    """The FEM's terms work on the time loop's vectors."""
+    return x
 
 
 class _VecOps:

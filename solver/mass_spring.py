@@ -43,6 +43,7 @@ import scipy.sparse.linalg
 from solver.contact import rigid as contact
 from solver.io.xdmf import VertexFieldWriter
 from solver.mesh.gmsh_sources import RawMesh
+from solver.model import TermModel
 from solver.nonlinear import linesearch
 from solver.nonlinear.solve_result import CONVERGED_ROUNDOFF, SolveResult
 from solver.physics import motion
@@ -74,7 +75,7 @@ from solver.physics.spring_terms import (
     SpringSurface,
     SpringTerm,
 )
-from solver.physics.terms import Report, Step, Terms, free_first_guess, solve_lagged
+from solver.physics.terms import Step, Terms
 
 __all__ = ["MassSpringModel", "NetworkSetup", "fixed_dofs"]
 
@@ -131,11 +132,12 @@ def fixed_dofs(constraints: Sequence[Constraint], n: int) -> np.ndarray:
     return fixed
 
 
-class MassSpringModel:
+class MassSpringModel(TermModel[np.ndarray, SparseSum]):
     """The incremental potential ``g`` on a spring network (serial, NumPy).
 
     ``g(u) = w/2 sum_i m_i |u_i - y_i|^2 + sum_s E_s(X + u) (+ dashpots) - s f.u`` over the
-    free dofs; the time loop's :class:`solver.timeloop.Model`.
+    free dofs; the time loop's :class:`solver.timeloop.Model`, its terms on the arrays of the
+    time loop's vectors (:class:`solver.model.TermModel` does what only depends on them).
     """
 
     def __init__(self, points: np.ndarray, springs: Springs, mass: np.ndarray,
@@ -151,28 +153,29 @@ class MassSpringModel:
         self.fixed = fixed_dofs(self.constraints, n)
         self.free = np.flatnonzero(~self.fixed)
         self.constrained_dofs = np.flatnonzero(self.fixed).astype(np.int32)
-        self.reactions = Reactions(setup.reaction_groups,
-                                   lambda u: self.full_gradient(u).reshape(-1, 3), MPI.COMM_SELF)
         self.bodies: list[tuple[np.ndarray, Any]] = []  # [[body]]: the FEM's only
         self.h, self.t, self.rtol = 0.0, 0.0, 1e-9
-        self.lagging, self.contact = setup.lagging, setup.contact
+        self.contact = setup.contact
         self._v = np.zeros(3 * n)
         self.probes = list(setup.probes)
         self.cells, self.dofs, self.tets = len(setup.tets), 3 * n, setup.tets
-        self.comm = MPI.COMM_SELF
         self._m3 = _vec(self.m3)
         self.springs_term = SpringTerm(self.energy, points)
         self.load = NodalLoad(self.force)
         self.damping = SpringDamping(self.energy, setup.damping) if setup.damping > 0 else None
         dashpots = [] if self.damping is None else [DashpotTerm(self.damping, points)]
-        self.parts: Terms[np.ndarray, SparseSum] = Terms(
+        parts: Terms[np.ndarray, SparseSum] = Terms(
             [self.springs_term, self.load, NodalInertia(self.m3), *dashpots, *setup.terms])
         """The terms of ``g``: springs, loads, inertia, then dashpots and contact if any."""
-        self.diagnostics = Diagnostics(
-            self.comm, _vec(points.ravel().copy()), lambda x, y: y.pointwiseMult(self._m3, x),
+        diagnostics = Diagnostics(
+            MPI.COMM_SELF, _vec(points.ravel().copy()),
+            lambda x, y: y.pointwiseMult(self._m3, x),
             lambda u: self.energy.value(self.X + u.getArray(readonly=True).reshape(-1, 3)),
             lambda u: -self.load.factor * float(self.force.ravel() @ u.getArray(readonly=True)),
             float(np.abs(self.force).sum()))
+        reactions = Reactions(setup.reaction_groups,
+                              lambda u: self.full_gradient(u).reshape(-1, 3), MPI.COMM_SELF)
+        super().__init__(parts, _array, reactions, diagnostics, setup.lagging)
 
     @classmethod
     def from_scene(cls, scene: Any, raw: RawMesh) -> MassSpringModel:
@@ -258,38 +261,11 @@ class MassSpringModel:
         """Write the step's prescribed values into ``x``."""
         _prescribed(self, x.array, self.t, self.load.factor)
 
-    def finite_energy(self, x: PETSc.Vec) -> bool:
-        """Springs are defined everywhere; a term (contact) may not be."""
-        return not self.parts.can_be_infinite or bool(np.isfinite(self.objective(x.array)))
+    def guess_ops(self) -> _ArrayOps:
+        """The first guess's operations on the network's arrays."""
+        return _ArrayOps(self)
 
-    def safe_start(self, u: PETSc.Vec, x: PETSc.Vec) -> bool:
-        """``x`` on a free path from ``u``: :func:`solver.physics.terms.free_first_guess`."""
-        return not self.limits_steps or free_first_guess(self.parts, u.array, x.array,
-                                                         _ArrayOps(self))
-
-    def repair(self, x: PETSc.Vec) -> None:
-        """Move ``x`` to where every term is defined (contact points out of obstacles)."""
-        self.parts.repair(x.array)
-
-    def term_columns(self, u: PETSc.Vec) -> dict[str, float]:
-        """The terms' ``steps.csv`` columns of ``u``, then the reactions'."""
-        x = u.getArray(readonly=True)
-        return {**self.parts.columns(x), **self.reactions.columns(x, x.reshape(-1, 3))}
-
-    def column_names(self) -> list[str]:
-        """The terms' ``steps.csv`` column names, then the reactions'."""
-        return self.parts.column_names() + self.reactions.column_names()
-
-    def term_summary(self) -> Report:
-        """The terms' parts of ``summary.json``."""
-        return self.parts.summary()
-
-    def solve(self, x: PETSc.Vec) -> SolveResult:
-        """Minimise ``g`` from ``x`` (again after each lagging refresh)."""
-        return solve_lagged(lambda: self._newton(x), self.parts, x.array,
-                            *self.lagging)
-
-    def _newton(self, x: PETSc.Vec) -> SolveResult:
+    def solve_once(self, x: PETSc.Vec) -> SolveResult:
         """:func:`solver.nonlinear.linesearch.newton` from ``x``: one direct solve per iteration."""
         t0 = time.perf_counter()
         out = linesearch.newton(self, x.array, rtol=self.rtol)
@@ -305,18 +281,6 @@ class MassSpringModel:
         acc = f / self.m3
         acc[self.fixed] = 0.0
         a.setArray(acc)
-
-    def all_finite(self, vecs: list[PETSc.Vec]) -> bool:
-        """True if every entry is finite."""
-        return all(bool(np.isfinite(v.getArray(readonly=True)).all()) for v in vecs)
-
-    def energies(self, u: PETSc.Vec, v: PETSc.Vec) -> dict[str, float]:
-        """The energy, momentum and centre-of-mass columns of ``(u, v)``."""
-        return self.diagnostics.record(u, v)
-
-    def reference_energy(self, first: dict[str, float]) -> float:
-        """``E_ref = K_0 + |Psi_0| + ||f||_1 * diameter``."""
-        return self.diagnostics.reference_energy(first)
 
     def probe_values(self, u: PETSc.Vec) -> np.ndarray:
         """The displacement at the probes (barycentric interpolation)."""
@@ -462,6 +426,11 @@ def _surface_contact(scene: Any, raw: RawMesh, fixed: np.ndarray) -> list[NodalT
     if spec.self_friction > 0:
         return [term, SurfaceFriction(term, spec.self_friction, settings.friction_velocity)]
     return [term]
+
+
+def _array(x: PETSc.Vec) -> np.ndarray:
+    """The network's terms work on the local array of a time-loop vector (a view)."""
+    return np.asarray(x.array)
 
 
 class _ArrayOps:

@@ -154,6 +154,20 @@ def test_the_scene_loads_no_physics_and_the_mass_spring_model_no_dolfinx():
     assert not springs & {"dolfinx", "ufl", "basix", "ffcx"}, sorted(springs)
 
 
+def test_both_models_are_one_shell_over_their_terms_plus_their_discretisation():
+    """What depends only on the sum of terms is written once (solver.model.TermModel)."""
+    from solver.fem import FemModel
+    from solver.mass_spring import MassSpringModel
+    from solver.model import TermModel
+
+    shared = ["finite_energy", "safe_start", "repair", "solve", "all_finite", "term_columns",
+              "column_names", "term_summary", "energies", "reference_energy"]
+    assert all(callable(getattr(TermModel, name)) for name in shared)
+    for model in (FemModel, MassSpringModel):
+        assert issubclass(model, TermModel)
+        assert [name for name in shared if name in vars(model)] == [], model.__name__
+
+
 def test_every_public_module_declares_its_surface():
     missing = [p.name for p in package_files()
                if not p.name.startswith("_") and p.name != "__main__.py"

@@ -15,10 +15,11 @@ import pytest
 from conftest import make_problem, make_scene
 from test_problem import orders, random_vec, taylor_remainders
 
+from solver.physics.fem_terms import FemTerm
 from solver.physics.terms import EnergyTerm, Step, Terms
 
 
-class Tether(EnergyTerm):
+class Tether(FemTerm):
     """g_k = k/2 |x - a|^2 over the free dofs (the Dirichlet rows stay the problem's)."""
 
     def __init__(self, k, anchor, constrained):  # anchor: a Vec like x
