@@ -13,7 +13,7 @@ import pytest
 from conftest import make_scene
 
 from solver.io.fields import Probes
-from solver.io.output import STEP_COLUMNS, parse_steps
+from solver.io.output import STEP_COLUMNS, StepLog, parse_steps
 from solver.simulation import run
 
 CORNER = [1.0, 0.1, 0.1]
@@ -44,6 +44,24 @@ def test_steps_csv_has_the_contract_columns_and_one_row_per_step(result):
     assert [int(r["step"]) for r in rows] == list(range(6))
     assert float(rows[-1]["tip_uz"]) == pytest.approx(res.summary["probes"]["tip"][2], rel=1e-15)
     assert parse_steps(f"{out}/steps.csv")[-1]["t"] == pytest.approx(0.1)
+
+
+def test_the_fixed_columns_are_the_contracts_in_its_order():
+    """DESIGN.md's steps.csv: the step's columns, the energies, momentum, centre of mass."""
+    assert STEP_COLUMNS == (
+        "step", "t", "dt", "newton_its", "ksp_its", "kinetic", "elastic", "potential",
+        "total_energy", "momentum_x", "momentum_y", "momentum_z", "com_x", "com_y", "com_z",
+        "wall_s")
+
+
+def test_a_value_for_a_column_the_header_lacks_is_an_error_not_dropped(tmp_path):
+    log = StepLog(tmp_path / "steps.csv", MPI.COMM_SELF, ["tip_ux"])
+    row = dict.fromkeys([*STEP_COLUMNS, "tip_ux", "cutbacks"], 0.0)
+    log.append(row)
+    with pytest.raises(ValueError, match=r"not in its header: \['gap'\]"):
+        log.append({**row, "gap": 1.0})
+    log.close()
+    assert (tmp_path / "steps.csv").read_text().count("\n") == 2, "the header and one row"
 
 
 def test_summary_json_has_the_contract_keys(result):

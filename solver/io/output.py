@@ -28,19 +28,18 @@ from mpi4py import MPI
 import numpy as np
 
 from solver.parallel import on_rank0
+from solver.physics.diagnostics import ENERGY_COLUMNS
 
 __all__ = ["INTEGER_COLUMNS", "RUN_FILES", "STEP_COLUMNS", "DirectoryLock", "OutputError",
            "StepLog", "iteration_stats", "parse_steps", "prepare_directory", "probe_columns",
            "replace_file", "versions", "write_summary"]
 
 
-STEP_COLUMNS = (
-    "step", "t", "dt", "newton_its", "ksp_its", "kinetic", "elastic", "potential",
-    "total_energy", "momentum_x", "momentum_y", "momentum_z", "com_x", "com_y", "com_z",
-    "wall_s",
-)  # fmt: skip
-"""The fixed columns of ``steps.csv``; probe columns ``<probe>_ux, _uy, _uz`` follow, then
-``cutbacks`` (how many times the step was halved before it succeeded)."""
+STEP_COLUMNS = ("step", "t", "dt", "newton_its", "ksp_its", *ENERGY_COLUMNS, "wall_s")
+"""The fixed columns of ``steps.csv``: the step's, the model-wide ones
+(:data:`solver.physics.diagnostics.ENERGY_COLUMNS`), its wall time; the terms' columns and the
+probes' ``<probe>_ux, _uy, _uz`` follow, then ``cutbacks`` (how many times the step was halved
+before it succeeded)."""
 
 
 INTEGER_COLUMNS = ("step", "newton_its", "ksp_its", "cutbacks")
@@ -227,7 +226,15 @@ class StepLog:
         self.rows.extend(rows)
 
     def append(self, row: dict[str, float]) -> None:
-        """Record ``row`` (keys: the columns) and write it."""
+        """Record ``row`` (keys: the columns) and write it.
+
+        Raises:
+            ValueError: if ``row`` has a value for a column the header does not declare (a
+                column a term or the diagnostics report without declaring it).
+        """
+        undeclared = row.keys() - set(self.columns)
+        if undeclared:
+            raise ValueError(f"steps.csv: columns not in its header: {sorted(undeclared)}")
         self.rows.append(row)
         if self._file is not None:
             self._writer.writerow([_fmt(row[c]) for c in self.columns])

@@ -17,7 +17,13 @@ from petsc4py import PETSc
 
 import numpy as np
 
-__all__ = ["Diagnostics", "all_finite", "bounding_box"]
+__all__ = ["ENERGY_COLUMNS", "Diagnostics", "all_finite", "bounding_box"]
+
+
+ENERGY_COLUMNS = ("kinetic", "elastic", "potential", "total_energy", "momentum_x", "momentum_y",
+                  "momentum_z", "com_x", "com_y", "com_z")
+"""The model-wide ``steps.csv`` columns :meth:`Diagnostics.record` gives, in order (a column
+added here reaches the file: :data:`solver.io.output.STEP_COLUMNS` includes them)."""
 
 
 class Diagnostics:
@@ -56,12 +62,8 @@ class Diagnostics:
         self._work.waxpy(1.0, self.X, u)
         com = self._component_sums(self._work) / self.total_mass
         elastic, potential = self.elastic(u), self.potential(u)
-        return {
-            "kinetic": kinetic, "elastic": elastic, "potential": potential,
-            "total_energy": kinetic + elastic + potential,
-            "momentum_x": momentum[0], "momentum_y": momentum[1], "momentum_z": momentum[2],
-            "com_x": com[0], "com_y": com[1], "com_z": com[2],
-        }
+        values = (kinetic, elastic, potential, kinetic + elastic + potential, *momentum, *com)
+        return dict(zip(ENERGY_COLUMNS, map(float, values), strict=True))
 
     def diameter(self) -> float:
         """The diagonal of the bounding box of ``X``."""
