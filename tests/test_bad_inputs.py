@@ -255,7 +255,7 @@ SCENE_CASES = {
     "plane without normal": (changed(obstacle=[{"shape": "plane", "point": [0, 0, -1.0]}]),
                              "obstacle[0].normal is missing"),
     "plane with radius": (changed(obstacle=[{**PLANE, "radius": 1.0}]),
-                          'obstacle[0].radius is for shape = "sphere"'),
+                          'obstacle[0].radius does not apply to shape \'plane\' (it is for shape = "sphere"'),
     "obstacle not array": (changed(obstacle=PLANE), "[obstacle] must be an array of tables"),
     "distance zero": (changed(obstacle=[PLANE], contact={"distance": 0.0}),
                       "contact.distance must be > 0"),

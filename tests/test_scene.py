@@ -232,3 +232,40 @@ def test_the_typed_records_name_the_schema_s_keys():
         assert {f.name for f in dataclasses.fields(record)} == keys, section
     time_keys = {k.name for k in SECTIONS["time"].keys} - {"end"}  # end becomes steps
     assert {f.name for f in dataclasses.fields(scene_types.TimeSpec)} == time_keys
+
+
+def test_an_obstacle_is_a_union_by_its_shape_and_a_material_by_its_model():
+    """Each table takes its case's keys, one line per problem.
+
+    A key of another case names the case it is for; a missing one names its case's needs;
+    while the tag itself is wrong, its case's keys are not judged.
+    """
+    plane = {"shape": "plane", "point": [0.0, 0.0, -1.0], "normal": [0.0, 0.0, 1.0]}
+    data = beam_scene(obstacle=[
+        {"shape": "sphere", "center": [0.0, 0.0, -1.0]},
+        {**plane, "radius": 1.0, "file": "x.stl"},
+        {**plane, "shape": "torus"},
+        {"shape": "mesh", "file": "x.stl", "point": [0.0, 0.0, 0.0]},
+    ], contact={"distance": 1e-3})
+    data["material"] = {"model": "mooney-rivlin", "c10": 1e4, "c01": 1e3,
+                        "youngs_modulus": 1e5, "density": 1.0}
+    problems, _ = scene_problems(data, ROOT)
+    about = {where: [p for p in problems if p.startswith(where)]
+             for where in ("obstacle[0]", "obstacle[1]", "obstacle[2]", "obstacle[3]",
+                           "material")}
+    assert about["obstacle[0]"] == [
+        "obstacle[0].radius is missing (shape 'sphere' needs center, radius)"]
+    assert sorted(about["obstacle[1]"]) == [
+        "obstacle[1].file does not apply to shape 'plane' (it is for shape = \"mesh\"; its "
+        "keys: point, normal)",
+        "obstacle[1].radius does not apply to shape 'plane' (it is for shape = \"sphere\"; "
+        "its keys: point, normal)"]
+    assert len(about["obstacle[2]"]) == 1 and "'torus' is not known" in about["obstacle[2]"][0]
+    assert [p for p in about["obstacle[3]"] if "x.stl" not in p] == [
+        "obstacle[3].point does not apply to shape 'mesh' (it is for shape = \"plane\"; its "
+        "keys: file, rotation, translate, rotate, scale)"]
+    assert sorted(about["material"]) == [
+        "material.bulk_modulus is missing (model 'mooney-rivlin' needs c10, c01, bulk_modulus)",
+        "material.youngs_modulus does not apply to model 'mooney-rivlin' (it is for model = "
+        '"linear", "stvk", "neo-hookean", "stable-neo-hookean"; its keys: c10, c01, '
+        "bulk_modulus)"]

@@ -29,7 +29,13 @@ from solver.contact.obstacles import MAX_SURFACE_TRIANGLES, SHAPES, make_obstacl
 from solver.nonlinear.presets import PRESET_NAMES
 from solver.physics.integrators import EXPLICIT_INTEGRATORS, INTEGRATORS
 from solver.physics.materials import MATERIALS
-from solver.scene.parts import BODY, PLACEMENT, body_name, has_parts, material_keys
+from solver.scene.parts import (
+    BODY,
+    OBSTACLE_CASES,
+    body_name,
+    has_parts,
+    material_cases,
+)
 from solver.scene.records import (
     OUTPUT_FIELDS,
     MeshSpec,
@@ -48,12 +54,13 @@ from solver.scene.schema import (
     MAX_QUADRATURE_DEGREE,
     MAX_STEPS,
     NON_NEGATIVE,
-    NONZERO,
     POSITIVE,
     REQUIRED,
     Key,
     SceneError,
     Section,
+    Union,
+    convert_section,
     convert_table,
 )
 from solver.scene.schema import key_table as _key_table
@@ -88,10 +95,9 @@ SCHEMA: tuple[Section, ...] = (
         help="the mesh (absent where every `[[body]]` brings its own)"),
     Section("material", (
         Key("model", "choice", REQUIRED, choices=lambda: tuple(MATERIALS),
-            help="the strain-energy density (see the material table)"),
-        *material_keys(),
+            help="the strain-energy density (see the material table); its parameters follow"),
         Key("density", "number", REQUIRED, POSITIVE, units="kg/m^3", help="`rho`"),
-    ), required=True),
+    ), required=True, union=Union("model", material_cases)),
     BODY,
     Section("time", (
         Key("integrator", "choice", "implicit-euler", choices=lambda: tuple(INTEGRATORS),
@@ -178,28 +184,12 @@ SCHEMA: tuple[Section, ...] = (
     )),
     Section("obstacle", (
         Key("shape", "choice", REQUIRED, choices=lambda: SHAPES,
-            help='`"plane"` (`point`, `normal`), `"sphere"` (`center`, `radius`) or `"mesh"` '
-            "(`file`)"),
-        Key("file", "path", help="mesh: a `.stl`, `.obj` or `.msh` surface (its triangles, at "
-            f"most {MAX_SURFACE_TRIANGLES:,}), relative to the scene"),
-        Key("rotation", "table", keys=(
-            Key("axis", "vector", REQUIRED, NONZERO),
-            Key("center", "vector", REQUIRED, units="m"),
-            Key("rate", "number", REQUIRED, units="rad/s"),
-        ), help="mesh: `{ axis, center, rate }`: it turns by `rate t` about `axis` through "
-            "`center` (and translates by `velocity t`)"),
-        Key("point", "vector", units="m", help="plane: a point on it"),
-        Key("normal", "vector", check=NONZERO,
-            help="plane: towards the side the body stays on (normalised)"),
-        Key("center", "vector", units="m", help="sphere: its centre"),
-        Key("radius", "number", check=(lambda v: 0 < v <= 1e6, "must be > 0 and at most 1e6 "
-                                       "(a larger sphere is a plane to double precision)"),
-            units="m", help="sphere: bodies stay outside"),
+            help='`"plane"`, `"sphere"` or `"mesh"`; its keys follow'),
         Key("velocity", "vector", [0.0, 0.0, 0.0], units="m/s",
             help="rigid translation: position = start + velocity t"),
         Key("friction", "number", 0.0, NON_NEGATIVE, help="Coulomb coefficient `mu`"),
-        *PLACEMENT,
-    ), array=True, help="rigid obstacles (absent: no contact term)"),
+    ), array=True, help="rigid obstacles (absent: no contact term)",
+        union=Union("shape", lambda: OBSTACLE_CASES)),
     Section("contact", (
         Key("distance", "number", check=POSITIVE, units="m",
             help="`d_hat`: the barrier acts below this gap (default 1e-3 of the mesh's "
@@ -262,7 +252,7 @@ def _sections(data: Mapping[str, Any], problems: list[str]) -> dict[str, Any]:
         for i, table in enumerate(tables):
             where = f"{section.name}[{i}]" if section.array else section.name
             try:
-                converted.append(convert_table(section.keys, table, where, problems))
+                converted.append(convert_section(section, table, where, problems))
             except SceneError as err:
                 problems.append(str(err))
         values[section.name] = converted if section.array else converted[0]

@@ -1,5 +1,8 @@
 """Bodies placed from mesh files: the ``[[body]]`` keys, their rules and their typed parts.
 
+Also the keys of the cases of the unions ``[material]`` (:func:`material_cases`) and
+``[[obstacle]]`` (:data:`OBSTACLE_CASES`; a ``"mesh"`` obstacle is placed as a part is).
+
 A ``[[body]]`` is either a volume group of the ``[mesh]`` (``group``) or a part of its own:
 a mesh source (``file``: ``.msh``, ``.geo``, ``.stl``, ``.obj``; or ``generator``, ``size``,
 ``resolution``) placed by
@@ -19,14 +22,25 @@ from __future__ import annotations
 import re
 from typing import Any
 
+from solver.contact.obstacles import MAX_SURFACE_TRIANGLES
 from solver.physics.materials import MATERIALS
 from solver.scene.schema import NONZERO, POSITIVE, REQUIRED, Key, Section
 
-__all__ = ["BODY", "PLACEMENT", "body_name", "has_parts", "is_part", "material_keys",
-           "part_problems"]
+__all__ = ["BODY", "OBSTACLE_CASES", "PLACEMENT", "body_name", "has_parts", "is_part",
+           "material_cases", "material_keys", "part_problems"]
+
+def material_cases() -> dict[str, tuple[Key, ...]]:
+    """Each material's parameters as required keys, by its ``model`` (``[material]``'s union)."""
+    return {name: tuple(Key(p.name, "number", REQUIRED, p.check, units=p.units, help=p.help)
+                        for p in cls.PARAMETERS) for name, cls in MATERIALS.items()}
+
 
 def material_keys() -> tuple[Key, ...]:
-    """The keys of every material's parameters, once each (their models in the help)."""
+    """The keys of every material's parameters, once each and optional (a ``[[body]]``'s).
+
+    What a body does not give it takes from ``[material]``, so its case is known only after the
+    merge (:func:`solver.scene.records.body_material`).
+    """
     keys: dict[str, tuple[Any, list[str]]] = {}
     for name, cls in MATERIALS.items():
         for p in cls.PARAMETERS:
@@ -49,6 +63,34 @@ PLACEMENT = (
         help="part: scaled about its centre (the centre of its bounding box)"),
 )
 """The keys that place a part (``[[body]]`` with a mesh, ``[[obstacle]] shape = "mesh"``)."""
+
+OBSTACLE_CASES: dict[str, tuple[Key, ...]] = {
+    "plane": (
+        Key("point", "vector", REQUIRED, units="m", help="a point on it"),
+        Key("normal", "vector", REQUIRED, NONZERO,
+            help="towards the side the body stays on (normalised)"),
+    ),
+    "sphere": (
+        Key("center", "vector", REQUIRED, units="m", help="its centre"),
+        Key("radius", "number", REQUIRED, (lambda v: 0 < v <= 1e6, "must be > 0 and at most "
+                                           "1e6 (a larger sphere is a plane to double "
+                                           "precision)"),
+            units="m", help="bodies stay outside"),
+    ),
+    "mesh": (
+        Key("file", "path", REQUIRED, help="a `.stl`, `.obj` or `.msh` surface (its triangles, "
+            f"at most {MAX_SURFACE_TRIANGLES:,}), relative to the scene"),
+        Key("rotation", "table", keys=(
+            Key("axis", "vector", REQUIRED, NONZERO),
+            Key("center", "vector", REQUIRED, units="m"),
+            Key("rate", "number", REQUIRED, units="rad/s"),
+        ), help="`{ axis, center, rate }`: it turns by `rate t` about `axis` through "
+            "`center` (and translates by `velocity t`)"),
+        *PLACEMENT,
+    ),
+}
+"""``[[obstacle]]``'s keys by its ``shape`` (the section's union)."""
+
 
 BODY = Section("body", (
     Key("group", "text", help="a volume group of `[mesh]` (or give the body a mesh: `file` or "

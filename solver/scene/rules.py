@@ -9,9 +9,9 @@ from typing import Any
 
 from solver.physics.integrators import ERROR_ESTIMATES, EXPLICIT_INTEGRATORS
 from solver.physics.materials import MATERIALS, lame_parameters
-from solver.scene.parts import material_keys, part_problems
+from solver.scene.parts import material_cases, material_keys, part_problems
 from solver.scene.records import body_material
-from solver.scene.schema import COMPONENTS, MAX_STEPS, MIN_DT
+from solver.scene.schema import COMPONENTS, MAX_STEPS, MIN_DT, foreign_key, missing_note
 
 __all__ = ["RULES", "Rule"]
 
@@ -120,34 +120,34 @@ def _dirichlet_values(values: dict[str, Any]) -> list[str]:
 
 
 def _material_parameters(values: dict[str, Any]) -> list[str]:
-    """The parameters of the model, and only those; a body's as its merged table."""
-    problems = _parameters_of(values.get("material", {}), "material")
+    """A body's parameters, as its table merged with ``[material]``'s, and Mooney's sum.
+
+    ``[material]``'s own parameters are its union's (:data:`solver.scene.SCHEMA`); a body's
+    case is known only once merged.
+    """
     m = values.get("material", {})
-    if problems or m.get("model") not in MATERIALS:
-        return problems
+    if m.get("model") not in MATERIALS:
+        return []
+    problems = _positive_sum(m, "material")
+    cases = material_cases()
+    declared = {k.name for k in material_keys()}
     for i, body in enumerate(values.get("body", [])):
         merged = body_material(body, m)
-        problems += [p.replace("material.", f"body[{i}].", 1)
-                     for p in _parameters_of(merged, f"body[{i}]")]
-        own = {p.name for p in MATERIALS[merged["model"]].PARAMETERS}
-        problems += [f"body[{i}].{k} does not apply to model {merged['model']!r}"
-                     for k in body if k in {k.name for k in material_keys()} - own]
+        where, model = f"body[{i}]", merged["model"]
+        own = cases[model]
+        problems += [f"{where}.{k.name} is missing{missing_note('model', model, own)}"
+                     for k in own if k.name not in merged]
+        problems += [foreign_key(where, k, "model", model, cases) for k in body
+                     if k in declared - {k.name for k in own}]
+        problems += _positive_sum(merged, where)
     return problems
 
 
-def _parameters_of(m: dict[str, Any], where: str) -> list[str]:
-    cls = MATERIALS.get(str(m.get("model")))
-    if cls is None:
-        return []
-    own = [p.name for p in cls.PARAMETERS]
-    declared = {k.name for k in material_keys()}
-    problems = [f"{where}.{k} is missing (model {m['model']!r} needs {', '.join(own)})"
-                for k in own if k not in m]
-    problems += [f"{where}.{k} does not apply to model {m['model']!r} (its parameters: "
-                 f"{', '.join(own)})" for k in m if k in declared and k not in own]
-    if not problems and "c10" in own and m["c10"] + m["c01"] <= 0:
-        problems.append(f"{where}.c10 + {where}.c01 must be > 0, got {m['c10'] + m['c01']}")
-    return problems
+def _positive_sum(m: dict[str, Any], where: str) -> list[str]:
+    """Mooney-Rivlin's ``c10 + c01 > 0`` (its small-strain shear modulus is ``2 (c10 + c01)``)."""
+    if "c10" in m and "c01" in m and m["c10"] + m["c01"] <= 0:
+        return [f"{where}.c10 + {where}.c01 must be > 0, got {m['c10'] + m['c01']}"]
+    return []
 
 
 def _bodies(values: dict[str, Any]) -> list[str]:
@@ -176,26 +176,6 @@ def _small_dt(values: dict[str, Any]) -> list[str]:
     if dt is not None and dt < MIN_DT:
         return [f"time.dt must be >= {MIN_DT:g} s (1/dt^2 must stay a number), got {dt}"]
     return []
-
-
-_SHAPE_KEYS = {"plane": ("point", "normal"), "sphere": ("center", "radius"),
-               "mesh": ("file",)}
-_MESH_ONLY = ("rotation", "translate", "rotate", "scale")
-
-
-def _obstacle_keys(values: dict[str, Any]) -> list[str]:
-    problems = []
-    for i, ob in enumerate(values.get("obstacle", [])):
-        shape = ob.get("shape")
-        if shape not in _SHAPE_KEYS:
-            continue
-        for key in _SHAPE_KEYS[shape]:
-            if key not in ob:
-                problems.append(f'obstacle[{i}].{key} is missing (shape = "{shape}")')
-        for other, keys in (*_SHAPE_KEYS.items(), ("mesh", _MESH_ONLY)):
-            problems += [f'obstacle[{i}].{key} is for shape = "{other}", not "{shape}"'
-                         for key in keys if other != shape and key in ob]
-    return problems + _mesh_obstacles(values)
 
 
 def _mesh_obstacles(values: dict[str, Any]) -> list[str]:
@@ -254,7 +234,7 @@ RULES: tuple[Rule, ...] = (
     Rule("material: finite Lame parameters", _lame_finite),
     Rule("body: one spec per group, a centre with a spin", _bodies),
     Rule("body: groups of [mesh], or parts with their own meshes", part_problems),
-    Rule("obstacle: the keys of its shape", _obstacle_keys),
+    Rule("obstacle: a mesh obstacle is the FEM's", _mesh_obstacles),
     Rule("obstacle, contact, damping: where they apply", _contact_use),
 )
 """The checks across keys, in the order they are reported."""

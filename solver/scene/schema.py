@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import copy
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -18,7 +18,8 @@ from solver.trust.policy import scene_option_problem
 
 __all__ = ["AT_LEAST_ONE", "COMPONENTS", "MAX_QUADRATURE_DEGREE", "MAX_STEPS", "MIN_DT",
            "NONZERO", "NON_NEGATIVE", "POSITIVE", "REQUIRED", "Key", "SceneError", "Section",
-           "convert_table", "key_table"]
+           "Union", "convert_section", "convert_table", "foreign_key", "key_table",
+           "missing_note"]
 
 
 class SceneError(ValueError):
@@ -61,6 +62,23 @@ class Key:
 
 
 @dataclass(frozen=True)
+class Union:
+    """A discriminated union: the keys a table has beyond its section's own, by its tag.
+
+    ``[material]``'s ``model`` picks its parameters, ``[[obstacle]]``'s ``shape`` its
+    geometry. A key of another case is an error naming the case it is for; a required key of
+    the table's case that is missing names the case's keys.
+
+    Attributes:
+        tag: the key whose value picks the case (one of the section's keys, a ``choice``).
+        cases: the keys of each case, by the tag's value (a callable reads a registry).
+    """
+
+    tag: str
+    cases: Callable[[], Mapping[str, tuple[Key, ...]]]
+
+
+@dataclass(frozen=True)
 class Section:
     """A ``[section]`` (or an array of tables ``[[section]]``) and its keys."""
 
@@ -72,6 +90,8 @@ class Section:
     always: bool = False
     """Present with its defaults when the file has no such section."""
     help: str = ""
+    union: Union | None = None
+    """The keys that depend on a tag (``None``: every table has the same keys)."""
 
 
 
@@ -244,9 +264,49 @@ def _convert(key: Key, v: Any, where: str) -> Any:
     return out
 
 
+def missing_note(tag: str, value: str, keys: Sequence[Key]) -> str:
+    """What a missing key of the case ``tag = value`` adds to its message."""
+    return f" ({tag} {value!r} needs {', '.join(k.name for k in keys if k.default is REQUIRED)})"
+
+
+def foreign_key(where: str, key: str, tag: str, value: str,
+                cases: Mapping[str, tuple[Key, ...]]) -> str:
+    """The message of a key of another case than ``tag = value``."""
+    owners = ", ".join(f'"{c}"' for c, keys in cases.items() if key in {k.name for k in keys})
+    own = ", ".join(k.name for k in cases[value]) or "none"
+    return (f"{where}.{key} does not apply to {tag} {value!r} (it is for {tag} = {owners}; "
+            f"its keys: {own})")
+
+
+def convert_section(section: Section, table: Any, where: str,
+                    problems: list[str]) -> dict[str, Any]:
+    """Convert one table of ``section``: its keys, and its case's where it is a union."""
+    union = section.union
+    if union is None or not isinstance(table, dict):
+        return convert_table(section.keys, table, where, problems)
+    cases = union.cases()
+    every = {k.name for keys in cases.values() for k in keys}
+    value = table.get(union.tag)
+    if not isinstance(value, str) or value not in cases:  # its key says so; the case's wait
+        rest = {k: v for k, v in table.items() if k not in every}
+        return convert_table(section.keys, rest, where, problems)
+    own = cases[value]
+    names = {k.name for k in own}
+    foreign = [k for k in table if k in every and k not in names]
+    problems.extend(foreign_key(where, k, union.tag, value, cases) for k in foreign)
+    rest = {k: v for k, v in table.items() if k not in foreign}
+    note = missing_note(union.tag, value, own)
+    return convert_table((*section.keys, *own), rest, where, problems,
+                         dict.fromkeys(names, note))
+
+
 def convert_table(keys: Sequence[Key], table: Any, where: str,
-           problems: list[str] | None = None) -> dict[str, Any]:
-    """Convert a table by its keys (defaults filled); collect or raise the problems."""
+                  problems: list[str] | None = None,
+                  notes: Mapping[str, str] | None = None) -> dict[str, Any]:
+    """Convert a table by its keys (defaults filled); collect or raise the problems.
+
+    ``notes``: what the message of a missing key adds, by key (its case's needs).
+    """
     if not isinstance(table, dict):
         raise SceneError(f"{where} must be a table")
     known = {k.name for k in keys}
@@ -256,7 +316,7 @@ def convert_table(keys: Sequence[Key], table: Any, where: str,
     out: dict[str, Any] = {}
     for key in keys:
         try:
-            value = _value(key, table, out, where)
+            value = _value(key, table, out, where, (notes or {}).get(key.name, ""))
         except SceneError as err:
             errors.append(str(err))
             continue
@@ -269,12 +329,13 @@ def convert_table(keys: Sequence[Key], table: Any, where: str,
     return out
 
 
-def _value(key: Key, table: dict[str, Any], done: dict[str, Any], where: str) -> Any:
+def _value(key: Key, table: dict[str, Any], done: dict[str, Any], where: str,
+           note: str = "") -> Any:
     if key.name in table:
         return _convert(key, table[key.name], f"{where}.{key.name}")
     default = key.default(done) if callable(key.default) else key.default
     if default is REQUIRED:
-        raise SceneError(f"{where}.{key.name} is missing")
+        raise SceneError(f"{where}.{key.name} is missing{note}")
     return copy.deepcopy(default)
 
 
@@ -289,7 +350,20 @@ def key_table(schema: Sequence[Section]) -> str:
         for key in section.keys:
             rows.append(f"| `{head} {key.name}` | {_kind(key)} | {_default(key)} | "
                         f"{_units(key)} | {key.help} |")
+        rows += _case_rows(head, section.union)
     return "\n".join(rows) + "\n"
+
+
+def _case_rows(head: str, union: Union | None) -> list[str]:
+    """The rows of a union's keys: each key once, with the cases it belongs to."""
+    if union is None:
+        return []
+    first: dict[str, tuple[Key, list[str]]] = {}
+    for case, keys in union.cases().items():
+        for key in keys:
+            first.setdefault(key.name, (key, []))[1].append(f"`{case}`")
+    return [f"| `{head} {key.name}` | {_kind(key)} | {_default(key)} | {_units(key)} | "
+            f"{union.tag} {', '.join(cases)}: {key.help} |" for key, cases in first.values()]
 
 
 def _kind(key: Key) -> str:
