@@ -31,7 +31,7 @@ from solver.io.fields import FieldWriter, Probes
 from solver.mesh import distribute as meshes
 from solver.model import TermModel
 from solver.nonlinear.auto import StepSolver, make_solver
-from solver.nonlinear.solve_result import SolveResult
+from solver.nonlinear.solve_result import SolveResult, SolverStats
 from solver.physics.bodies import BodyColumns, BodySet
 from solver.physics.damping import RayleighDamping
 from solver.physics.diagnostics import Diagnostics, bounding_box
@@ -77,7 +77,6 @@ class FemModel(TermModel[PETSc.Vec, PETSc.Mat]):
         self.bodies: list[tuple[np.ndarray, Any]] = [] if bodies is None else list(
             zip(bodies.blocks, bodies.specs, strict=True))
         """The owned dof nodes of each ``[[body]]`` and its spec (its initial motion)."""
-        self.contact = contact
         self.constrained_dofs = problem.constrained_dofs
         self.u_vec = _compat.petsc_vec(problem.u)
         self.v = dolfinx.fem.Function(problem.V, name="velocity")
@@ -88,7 +87,7 @@ class FemModel(TermModel[PETSc.Vec, PETSc.Mat]):
             problem.comm, _compat.petsc_vec(X).copy(), problem.mass.mult, problem.elastic_energy,
             problem.potential_energy, 0.0 if load is None else load.norm(PETSc.NormType.NORM_1))
         super().__init__(problem.parts, _itself, reactions or Reactions.none(), diagnostics,
-                         lagging)
+                         lagging, contact)
         self.body_columns = None if bodies is None else BodyColumns(
             self.comm, bodies, self.diagnostics.X, problem.mass.mult)
         mesh = problem.V.mesh
@@ -136,6 +135,29 @@ class FemModel(TermModel[PETSc.Vec, PETSc.Mat]):
         """Minimise ``g`` from ``x`` with the step solver (SNES)."""
         assert self.solver is not None, "an implicit step needs a NonlinearSolver"
         return self.solver.solve(x)
+
+    def model_summary(self, preset: str, reasons: dict[str, int], failed_its: int) -> Report:
+        """The quadrature degree and the step solver's settings, reasons and counters."""
+        nls = self.solver
+        return {
+            "quadrature_degree": self.problem.quadrature_degree,
+            "solver": None if nls is None else {
+                "prefix": nls.prefix, "preset": preset, "merit": nls.merit,
+                **nls.summary(), "reasons": dict(reasons), "failed_attempt_its": failed_its,
+                "shortened_directions": nls.stats.shortened,
+                "reversed_directions": nls.stats.reversed,
+                "pattern_growths": dict(nls.stats.pattern_growths),
+                "evaluations": dict(nls.stats.evaluations)},
+        }
+
+    def solver_stats(self) -> SolverStats | None:
+        """The step solver's counters and times."""
+        return None if self.solver is None else self.solver.stats
+
+    def result_field(self, u: PETSc.Vec, v: PETSc.Vec) -> dolfinx.fem.Function:
+        """The displacement function holding ``u`` (and the velocity ``v``)."""
+        self.set_fields(u, v)
+        return self.problem.u
 
     def close(self) -> None:
         """Free the step solver (and the factorisation options it keeps in PETSc's database)."""

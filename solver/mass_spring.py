@@ -75,7 +75,7 @@ from solver.physics.spring_terms import (
     SpringSurface,
     SpringTerm,
 )
-from solver.physics.terms import Step, Terms
+from solver.physics.terms import Report, Step, Terms
 
 __all__ = ["MassSpringModel", "NetworkSetup", "fixed_dofs"]
 
@@ -155,7 +155,6 @@ class MassSpringModel(TermModel[np.ndarray, SparseSum]):
         self.constrained_dofs = np.flatnonzero(self.fixed).astype(np.int32)
         self.bodies: list[tuple[np.ndarray, Any]] = []  # [[body]]: the FEM's only
         self.h, self.t, self.rtol = 0.0, 0.0, 1e-9
-        self.contact = setup.contact
         self._v = np.zeros(3 * n)
         self.probes = list(setup.probes)
         self.cells, self.dofs, self.tets = len(setup.tets), 3 * n, setup.tets
@@ -175,7 +174,7 @@ class MassSpringModel(TermModel[np.ndarray, SparseSum]):
             float(np.abs(self.force).sum()))
         reactions = Reactions(setup.reaction_groups,
                               lambda u: self.full_gradient(u).reshape(-1, 3), MPI.COMM_SELF)
-        super().__init__(parts, _array, reactions, diagnostics, setup.lagging)
+        super().__init__(parts, _array, reactions, diagnostics, setup.lagging, setup.contact)
 
     @classmethod
     def from_scene(cls, scene: Any, raw: RawMesh) -> MassSpringModel:
@@ -260,6 +259,11 @@ class MassSpringModel(TermModel[np.ndarray, SparseSum]):
     def apply_dirichlet(self, x: PETSc.Vec) -> None:
         """Write the step's prescribed values into ``x``."""
         _prescribed(self, x.array, self.t, self.load.factor)
+
+    def model_summary(self, preset: str, reasons: dict[str, int], failed_its: int) -> Report:
+        """The method, where it is computed and its size; no PETSc solver."""
+        return {"method": "mass-spring", "computed_on": "rank 0",
+                "springs": len(self.springs.k), "solver": None}
 
     def guess_ops(self) -> _ArrayOps:
         """The first guess's operations on the network's arrays."""

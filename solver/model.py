@@ -16,7 +16,8 @@ spring network.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Generic, TypeVar
 
 from mpi4py import MPI
@@ -24,8 +25,11 @@ from petsc4py import PETSc
 
 import numpy as np
 
-from solver.nonlinear.solve_result import SolveResult
+from solver.contact.rigid import ContactPoints
+from solver.io.recorder import FieldWriter
+from solver.nonlinear.solve_result import SolveResult, SolverStats
 from solver.physics.diagnostics import Diagnostics, all_finite
+from solver.physics.integrators import Step
 from solver.physics.reactions import Reactions
 from solver.physics.terms import GuessOps, Report, Terms, free_first_guess, solve_lagged
 
@@ -45,15 +49,51 @@ class TermModel(Generic[X, H]):
         diagnostics: the energy, momentum and centre-of-mass columns.
         lagging: refreshes of lagged terms per step and their tolerance
             (:func:`solver.physics.terms.solve_lagged`).
+        contact: the obstacles' contact points (their time, for the summary), if any.
     """
 
     def __init__(self, parts: Terms[X, H], view: Callable[[PETSc.Vec], X], reactions: Reactions,
-                 diagnostics: Diagnostics, lagging: tuple[int, float]):
+                 diagnostics: Diagnostics, lagging: tuple[int, float],
+                 contact: ContactPoints | None = None):
         self.parts, self.view, self.reactions = parts, view, reactions
-        self.diagnostics, self.lagging = diagnostics, lagging
+        self.diagnostics, self.lagging, self.contact = diagnostics, lagging, contact
         self.comm: MPI.Comm = diagnostics.comm
 
+    dofs: int
+    """The number of unknowns (global)."""
+    cells: int
+    """The number of cells of the mesh (global)."""
+    constrained_dofs: np.ndarray
+    """Local indices of the dofs with prescribed values."""
+    bodies: list[tuple[np.ndarray, object]]
+    """The owned dof nodes of each ``[[body]]`` and its spec (its initial motion)."""
+
     # -- what a discretisation adds -------------------------------------------------------------
+
+    def new_vector(self) -> PETSc.Vec:
+        """A zero vector of the unknowns."""
+        raise NotImplementedError
+
+    def begin_step(self, step: Step[PETSc.Vec]) -> None:
+        """Set up ``g`` (its terms' hooks) for the step that ends at ``step.t``."""
+        raise NotImplementedError
+
+    def apply_dirichlet(self, x: PETSc.Vec) -> None:
+        """Overwrite the constrained entries of ``x`` with the step's prescribed values."""
+        raise NotImplementedError
+
+    def acceleration(self, u: PETSc.Vec, a: PETSc.Vec) -> None:
+        """``a = M^{-1} (s f - dPsi(u))`` (the explicit schemes)."""
+        raise NotImplementedError
+
+    def probe_values(self, u: PETSc.Vec) -> np.ndarray:
+        """The displacement at the probes, ``(n, 3)``."""
+        raise NotImplementedError
+
+    def field_writer(self, path: Path, degree: int, enabled: bool, append: bool,
+                     fields: Sequence[str] = ("displacement", "velocity")) -> FieldWriter:
+        """The writer of the field file (XDMF) of ``fields``."""
+        raise NotImplementedError
 
     def solve_once(self, x: PETSc.Vec) -> SolveResult:
         """Minimise ``g`` from ``x`` (overwritten), the lagged quantities fixed."""
@@ -74,6 +114,22 @@ class TermModel(Generic[X, H]):
     def more_summary(self) -> Report:
         """``summary.json`` parts beyond the terms' (the ``[[body]]`` list)."""
         return {}
+
+    def model_summary(self, preset: str, reasons: dict[str, int],
+                      failed_its: int) -> Report:
+        """The ``summary.json`` keys of this kind of model (its solver's, its size's)."""
+        return {}
+
+    def solver_stats(self) -> SolverStats | None:
+        """The step solver's counters and times (``None``: no PETSc solver)."""
+        return None
+
+    def result_field(self, u: PETSc.Vec, v: PETSc.Vec) -> object | None:
+        """The final displacement as the model's own field, for ``RunResult`` (``None``)."""
+        return None
+
+    def close(self) -> None:
+        """Free what the model holds beyond Python's reach (nothing)."""
 
     # -- the time loop's Model ----------------------------------------------------------------
 

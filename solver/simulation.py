@@ -45,6 +45,7 @@ from solver.io.recorder import Recorder
 from solver.io.xdmf import write_obstacles
 from solver.mass_spring import MassSpringModel
 from solver.mesh import distribute as meshes
+from solver.model import TermModel
 from solver.parallel import free_dropped, on_rank0
 from solver.physics.diagnostics import bounding_box
 from solver.physics.integrators import ImplicitScheme, State, make_integrator
@@ -201,22 +202,22 @@ def _smallest_step(rows: list[dict[str, float]]) -> float | None:
     return min((float(r["dt"]) for r in rows if r["step"] > 0), default=None)
 
 
-def _contact_summary(info: dict[str, Any] | None, model: Any,
+def _contact_summary(info: dict[str, Any] | None, model: TermModel[Any, Any],
                     rows: Sequence[dict[str, Any]]) -> dict[str, Any] | None:
     """The contact settings used and the smallest gap of the run (``None``: no obstacles)."""
     if info is None:
         return None
     gaps = [row["min_distance"] for row in rows if "min_distance" in row]
-    nls = getattr(model, "solver", None)
-    term = getattr(model, "contact", None)
+    stats = model.solver_stats()
+    points = model.contact
     return {**info, "min_distance": min(gaps, default=None),
-            "filtered_directions": None if nls is None else nls.stats.filtered,
-            "wall_s": {"assembly": getattr(term, "seconds", None),
-                       "filter": None if nls is None else nls.stats.filter_s}}
+            "filtered_directions": None if stats is None else stats.filtered,
+            "wall_s": {"assembly": None if points is None else points.seconds,
+                       "filter": None if stats is None else stats.filter_s}}
 
 
 def _build_model(scene: Scene, comm: MPI.Comm, implicit: bool, opts: RunOptions,
-                 timers: Timers) -> Any:
+                 timers: Timers) -> TermModel[Any, Any]:
     """The scene's model: the FEM on ``comm``, or the mass-spring network (serial)."""
     if scene.discretization.method == "mass-spring":
         with timers.phase("mesh"):
@@ -386,12 +387,8 @@ class _Run:
             self.files = _files(self.scene, recorder.writer)
             summary = self.summary(self.status)
             write_summary(self.out / "summary.json", summary, self.comm)
-            if isinstance(self.model, fem.FemModel):
-                self.model.close()
-        displacement = None
-        if isinstance(self.model, fem.FemModel):
-            self.model.set_fields(stepper.state.u, stepper.state.v)
-            displacement = self.model.problem.u
+            self.model.close()
+        displacement = self.model.result_field(stepper.state.u, stepper.state.v)
         return RunResult(self.status, summary, recorder.steps.rows, displacement)
 
     def summary(self, status: str) -> dict[str, Any]:
@@ -412,7 +409,7 @@ class _Run:
             "degree": scene.discretization.degree, "mass": scene.discretization.mass,
             "cutbacks": stats.cutbacks, "rejected_steps": stats.rejected,
             "smallest_dt": _smallest_step(self.rows()),
-            **_model_summary(model, scene, stats),
+            **model.model_summary(scene.solver.preset, stats.reasons, stats.failed_its),
             "wall_s": self._wall(),
             "newton_its": iteration_stats(stats.newton),
             "ksp_its": iteration_stats(stats.krylov),
@@ -426,8 +423,9 @@ class _Run:
     def _term_summary(self) -> dict[str, Any]:
         """Every term's part of ``summary.json`` under its own key; ``contact`` with the run's."""
         parts = self.model.term_summary()
-        return {**parts, "contact": _contact_summary(parts.get("contact"), self.model,
-                                                    self.rows())}
+        info = parts.get("contact")
+        return {**parts, "contact": _contact_summary(info if isinstance(info, dict) else None,
+                                                    self.model, self.rows())}
 
     def _write_obstacles(self) -> None:
         """The obstacles at the XDMF output times, for ParaView (``obstacles.pvd``)."""
@@ -455,30 +453,11 @@ class _Run:
         wall["assemble"] = sum(wall[k] for k in ASSEMBLY_PHASES)
         # solve: the step solves outside assembly (linear solves, vector work, Python)
         wall["solve"] = max(0.0, wall["solve"] - wall["assemble"])
-        nls = getattr(self.model, "solver", None)
-        wall["linear_solve"] = 0.0 if nls is None else nls.stats.linear_solve_s
-        wall["pc_setup"] = 0.0 if nls is None else nls.stats.pc_setup_s
+        nls = self.model.solver_stats()
+        wall["linear_solve"] = 0.0 if nls is None else nls.linear_solve_s
+        wall["pc_setup"] = 0.0 if nls is None else nls.pc_setup_s
         wall["total"] = time.perf_counter() - self.t_start
         return wall
-
-
-def _model_summary(model: Any, scene: Scene, stats: RunStats) -> dict[str, Any]:
-    """The summary keys that belong to one kind of model."""
-    if isinstance(model, MassSpringModel):
-        return {"method": "mass-spring", "computed_on": "rank 0",
-                "springs": len(model.springs.k), "solver": None}
-    nls = model.solver
-    return {
-        "quadrature_degree": model.problem.quadrature_degree,
-        "solver": None if nls is None else {
-            "prefix": nls.prefix, "preset": scene.solver.preset, "merit": nls.merit,
-            **nls.summary(), "reasons": dict(stats.reasons),
-            "failed_attempt_its": stats.failed_its,
-            "shortened_directions": nls.stats.shortened,
-            "reversed_directions": nls.stats.reversed,
-            "pattern_growths": dict(nls.stats.pattern_growths),
-            "evaluations": dict(nls.stats.evaluations)},
-    }
 
 
 def _files(scene: Scene, writer: Any) -> dict[str, Any]:
