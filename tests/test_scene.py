@@ -269,3 +269,25 @@ def test_an_obstacle_is_a_union_by_its_shape_and_a_material_by_its_model():
         "material.youngs_modulus does not apply to model 'mooney-rivlin' (it is for model = "
         '"linear", "stvk", "neo-hookean", "stable-neo-hookean"; its keys: c10, c01, '
         "bulk_modulus)"]
+
+
+def test_where_a_section_applies_is_declared_on_it_and_checked_once():
+    """FEM-only and implicit-only are the sections' own declarations, shown in the key table."""
+    from solver.scene import SCHEMA, key_table
+    from solver.scene.rules import scope_problems
+    from solver.scene.schema import Section
+
+    assert {s.name for s in SCHEMA if s.fem_only} == {"body", "solver", "damping"}
+    assert {s.name for s in SCHEMA if s.implicit_only} == {"obstacle", "damping"}
+    table = key_table()
+    assert "(FEM only; implicit integrators only) |" in table.split("`[damping]` |")[1]
+    toy = (Section("probe", (), fem_only="why not"), Section("wall", (), array=True,
+                                                             implicit_only="it is minimised"))
+    values = {"probe": {}, "wall": [], "discretization": {"method": "mass-spring"},
+              "time": {"integrator": "symplectic-euler"}}
+    assert scope_problems(toy, values) == [
+        '[probe] does not apply to discretization.method = "mass-spring": it is for the FEM '
+        "(why not)",
+        '[[wall]] needs an implicit integrator (it is minimised), got time.integrator = '
+        '"symplectic-euler"']
+    assert scope_problems(toy, {"probe": {}, "discretization": {"method": "fem"}}) == []

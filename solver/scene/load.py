@@ -22,6 +22,7 @@ import math
 import re
 import tomllib
 from collections.abc import Mapping
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -47,7 +48,7 @@ from solver.scene.records import (
     scene_mesh_spec,
     traction_spec,
 )
-from solver.scene.rules import RULES
+from solver.scene.rules import RULES, Rule, scope_problems
 from solver.scene.schema import (
     AT_LEAST_ONE,
     COMPONENTS,
@@ -181,7 +182,8 @@ SCHEMA: tuple[Section, ...] = (
         Key("preset", "choice", "auto", choices=lambda: PRESET_NAMES,
             help="a named PETSc option set"),
         Key("options", "options", {}, help="PETSc options without prefix, over the preset"),
-    )),
+    ), help='the step solver (absent: `preset = "auto"`)',
+        fem_only="the mass-spring model has its own Newton solver: remove the section"),
     Section("obstacle", (
         Key("shape", "choice", REQUIRED, choices=lambda: SHAPES,
             help='`"plane"`, `"sphere"` or `"mesh"`; its keys follow'),
@@ -189,7 +191,7 @@ SCHEMA: tuple[Section, ...] = (
             help="rigid translation: position = start + velocity t"),
         Key("friction", "number", 0.0, NON_NEGATIVE, help="Coulomb coefficient `mu`"),
     ), array=True, help="rigid obstacles (absent: no contact term)",
-        union=Union("shape", lambda: OBSTACLE_CASES)),
+        union=Union("shape", lambda: OBSTACLE_CASES), implicit_only="its terms are minimised"),
     Section("contact", (
         Key("distance", "number", check=POSITIVE, units="m",
             help="`d_hat`: the barrier acts below this gap (default 1e-3 of the mesh's "
@@ -216,7 +218,9 @@ SCHEMA: tuple[Section, ...] = (
         Key("mass", "number", 0.0, NON_NEGATIVE, units="1/s", help="Rayleigh `alpha`"),
         Key("stiffness", "number", 0.0, NON_NEGATIVE, units="s",
             help="Rayleigh `beta` (times the small-strain stiffness `K_0`)"),
-    ), help="Rayleigh damping, a dissipation potential of the step (absent: none)"),
+    ), help="Rayleigh damping, a dissipation potential of the step (absent: none)",
+        fem_only="the mass-spring model has discretization.spring_damping",
+        implicit_only="its terms are minimised"),
 )
 """Every section and key of a scene file (the one declaration)."""
 
@@ -293,7 +297,7 @@ def _validated(data: Mapping[str, Any], base: Path) -> tuple[list[str], dict[str
     problems: list[str] = []
     values = _sections(data, problems)
     resolve_paths(values, base, problems)
-    for rule in RULES:
+    for rule in (*RULES, Rule("sections: where they apply", partial(scope_problems, SCHEMA))):
         problems += [p for p in rule.check(values)
                      if p not in problems and not _named_already(p, problems)]
     return problems, _canonical(values)

@@ -116,7 +116,8 @@ BODY = Section("body", (
     Key("center", "vector", units="m", help="of its spin (default `[initial] center`)"),
 ), array=True, help="bodies of several materials and initial motions: volume groups of "
     "`[mesh]` (`group`), or parts placed from their own mesh files (`file` or `generator`); "
-    "each takes the keys it does not set from `[material]` and `[initial]` (FEM only)")
+    "each takes the keys it does not set from `[material]` and `[initial]`",
+    fem_only="the network has one material: remove it or use method = \"fem\"")
 """``[[body]]``: a volume group of ``[mesh]``, or a part placed from its own mesh."""
 
 _SOURCE = ("file", "generator")

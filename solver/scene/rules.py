@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -11,9 +11,16 @@ from solver.physics.integrators import ERROR_ESTIMATES, EXPLICIT_INTEGRATORS
 from solver.physics.materials import MATERIALS, lame_parameters
 from solver.scene.parts import material_cases, material_keys, part_problems
 from solver.scene.records import body_material
-from solver.scene.schema import COMPONENTS, MAX_STEPS, MIN_DT, foreign_key, missing_note
+from solver.scene.schema import (
+    COMPONENTS,
+    MAX_STEPS,
+    MIN_DT,
+    Section,
+    foreign_key,
+    missing_note,
+)
 
-__all__ = ["RULES", "Rule"]
+__all__ = ["RULES", "Rule", "scope_problems"]
 
 
 @dataclass(frozen=True)
@@ -72,15 +79,9 @@ def _mass_spring(values: dict[str, Any]) -> list[str]:
     disc = values.get("discretization", {})
     problems = []
     if disc.get("method") == "mass-spring":
-        if "body" in values:
-            problems.append('[[body]] is for the FEM; the "mass-spring" model has one '
-                            "material: remove it or use method = \"fem\"")
         if disc.get("degree", 1) != 1:
             problems.append("discretization.degree must be 1 for the mass-spring model (its "
                             f"nodes are the mesh vertices), got {disc['degree']}")
-        if "solver" in values:
-            problems.append('[solver] does not apply to discretization.method = "mass-spring" '
-                            "(it has its own Newton solver): remove the section")
         cell = [f for f in values.get("output", {}).get("fields", ())
                 if f not in ("displacement", "velocity")]
         if cell:
@@ -192,17 +193,9 @@ def _mesh_obstacles(values: dict[str, Any]) -> list[str]:
 def _contact_use(values: dict[str, Any]) -> list[str]:
     integrator = values.get("time", {}).get("integrator")
     problems = []
-    for section in ("obstacle", "damping"):
-        if section in values and integrator in EXPLICIT_INTEGRATORS:
-            problems.append(f'[{"[obstacle]" if section == "obstacle" else section}] needs an '
-                            f'implicit integrator (its terms are minimised), got time.integrator '
-                            f'= "{integrator}"')
     if "contact" in values and not values.get("obstacle") and not values["contact"].get("self"):
         problems.append("[contact] has no effect without an [[obstacle]] or self = true: add "
                         "one or remove it")
-    if "damping" in values and values.get("discretization", {}).get("method") == "mass-spring":
-        problems.append('[damping] is for the FEM; the "mass-spring" model has '
-                        "discretization.spring_damping")
     return problems + _self_contact(values, integrator)
 
 
@@ -216,6 +209,26 @@ def _self_contact(values: dict[str, Any], integrator: Any) -> list[str]:
         return [f"contact.self needs an implicit integrator (its barrier is minimised), "
                 f'got time.integrator = "{integrator}"']
     return []
+
+
+def scope_problems(schema: Sequence[Section], values: dict[str, Any]) -> list[str]:
+    """The sections a scene has where its model or integrator cannot take them.
+
+    Each section declares it (:attr:`solver.scene.schema.Section.fem_only`, ``implicit_only``).
+    """
+    method = values.get("discretization", {}).get("method")
+    integrator = values.get("time", {}).get("integrator")
+    problems = []
+    for section in schema:
+        if section.name not in values:
+            continue
+        if section.fem_only is not None and method == "mass-spring":
+            problems.append(f'{section.head} does not apply to discretization.method = '
+                            f'"mass-spring": it is for the FEM ({section.fem_only})')
+        if section.implicit_only is not None and integrator in EXPLICIT_INTEGRATORS:
+            problems.append(f"{section.head} needs an implicit integrator "
+                            f'({section.implicit_only}), got time.integrator = "{integrator}"')
+    return problems
 
 
 RULES: tuple[Rule, ...] = (

@@ -92,6 +92,15 @@ class Section:
     help: str = ""
     union: Union | None = None
     """The keys that depend on a tag (``None``: every table has the same keys)."""
+    fem_only: str | None = None
+    """Why only the FEM takes the section (``None``: the mass-spring model too)."""
+    implicit_only: str | None = None
+    """Why only an implicit integrator takes it (``None``: the explicit ones too)."""
+
+    @property
+    def head(self) -> str:
+        """``[name]``, or ``[[name]]`` for an array of tables."""
+        return f"[[{self.name}]]" if self.array else f"[{self.name}]"
 
 
 
@@ -344,9 +353,13 @@ def key_table(schema: Sequence[Section]) -> str:
     """The Markdown table of every key (docs/scenes.md)."""
     rows = ["| key | kind | default | units | meaning |", "|---|---|---|---|---|"]
     for section in schema:
-        head = f"[[{section.name}]]" if section.array else f"[{section.name}]"
+        head = section.head
+        scope = [note for note, why in (("FEM only", section.fem_only),
+                                        ("implicit integrators only", section.implicit_only))
+                 if why is not None]
         if section.help:
-            rows.append(f"| `{head}` | section | | | {section.help} |")
+            more = f" ({'; '.join(scope)})" if scope else ""
+            rows.append(f"| `{head}` | section | | | {section.help}{more} |")
         for key in section.keys:
             rows.append(f"| `{head} {key.name}` | {_kind(key)} | {_default(key)} | "
                         f"{_units(key)} | {key.help} |")
