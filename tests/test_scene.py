@@ -217,21 +217,27 @@ def test_a_bad_parameter_is_not_also_reported_missing():
         "material.poisson_ratio must be in (-1, 0.5), got 0.7"]
 
 
-def test_the_typed_records_name_the_schema_s_keys():
-    """A record's fields are its section's keys: a key renamed in one place fails here."""
+def test_the_flat_sections_are_their_section_classes():
+    """A flat section's keys are its typed record's fields: declared once, with their meaning."""
     import dataclasses
 
     from solver.scene import SECTIONS
-    from solver.scene import records as scene_types
+    from solver.scene import sections as scene_types
+    from solver.scene.schema import keys_of
 
     records = {"discretization": scene_types.Discretization, "solver": scene_types.SolverSpec,
                "contact": scene_types.ContactSpec, "damping": scene_types.DampingSpec,
                "output": scene_types.OutputSpec, "traction": scene_types.Traction}
     for section, record in records.items():
-        keys = {k.name for k in SECTIONS[section].keys}
-        assert {f.name for f in dataclasses.fields(record)} == keys, section
-    time_keys = {k.name for k in SECTIONS["time"].keys} - {"end"}  # end becomes steps
-    assert {f.name for f in dataclasses.fields(scene_types.TimeSpec)} == time_keys
+        assert SECTIONS[section].keys == keys_of(record), section
+        assert [k.name for k in keys_of(record)] == [f.name for f in dataclasses.fields(record)]
+        assert all(k.help for k in keys_of(record)), f"{section}: every key says what it is"
+    time_keys = [k.name for k in SECTIONS["time"].keys if k.name != "end"]  # end becomes steps
+    assert time_keys == [f.name for f in dataclasses.fields(scene_types.TimeSpec)]
+    contact = make_scene().contact
+    assert contact.friction_iterations == next(
+        f.metadata["scene_key"].default for f in dataclasses.fields(scene_types.ContactSpec)
+        if f.name == "friction_iterations"), "a default comes from the field's key"
 
 
 def test_an_obstacle_is_a_union_by_its_shape_and_a_material_by_its_model():

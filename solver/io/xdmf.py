@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from solver.io.output import replace_file
-from solver.scene.records import OUTPUT_FIELDS
+from solver.scene.sections import OUTPUT_FIELDS
 
 __all__ = ["XDMF_NOTE", "VertexFieldWriter", "stored_cell_order", "stored_order", "trim_xdmf",
            "write_obstacles"]

@@ -28,7 +28,7 @@ from typing import Any
 
 from solver.contact.obstacles import MAX_SURFACE_TRIANGLES, SHAPES, make_obstacle
 from solver.nonlinear.presets import PRESET_NAMES
-from solver.physics.integrators import EXPLICIT_INTEGRATORS, INTEGRATORS
+from solver.physics.integrators import EXPLICIT_INTEGRATORS
 from solver.physics.materials import MATERIALS
 from solver.scene.parts import (
     BODY,
@@ -38,7 +38,6 @@ from solver.scene.parts import (
     material_cases,
 )
 from solver.scene.records import (
-    OUTPUT_FIELDS,
     MeshSpec,
     Scene,
     body_spec,
@@ -50,9 +49,7 @@ from solver.scene.records import (
 )
 from solver.scene.rules import RULES, Rule, scope_problems
 from solver.scene.schema import (
-    AT_LEAST_ONE,
     COMPONENTS,
-    MAX_QUADRATURE_DEGREE,
     MAX_STEPS,
     NON_NEGATIVE,
     POSITIVE,
@@ -63,20 +60,30 @@ from solver.scene.schema import (
     Union,
     convert_section,
     convert_table,
+    keys_of,
 )
 from solver.scene.schema import key_table as _key_table
+from solver.scene.sections import (
+    ContactSpec,
+    DampingSpec,
+    Discretization,
+    OutputSpec,
+    SolverSpec,
+    TimeSpec,
+    Traction,
+)
 from solver.trust.policy import resolve_paths
 
 __all__ = ["SCHEMA", "MeshSpec", "Scene", "SceneError", "apply_changes", "key_table", "load_scene",
            "parse_scene", "read_toml", "scene_problems", "with_changes", "with_overrides"]
 
 
-FRICTION_ITERATIONS = 1
-"""Refreshes of the lagged friction per step (measured: see the docs' Contact page)."""
 
-FRICTION_TOLERANCE = 1e-2
-"""Relative change of the normal forces under which no further refresh is made."""
 
+_TIME = keys_of(TimeSpec)
+END = Key("end", "number", check=POSITIVE, units="s",
+          help="the final time, a whole number of steps (or give `steps`)")
+"""``[time] end``: it becomes ``steps`` (``TimeSpec`` has ``end`` as a property)."""
 
 SCHEMA: tuple[Section, ...] = (
     Section("mesh", (
@@ -100,38 +107,8 @@ SCHEMA: tuple[Section, ...] = (
         Key("density", "number", REQUIRED, POSITIVE, units="kg/m^3", help="`rho`"),
     ), required=True, union=Union("model", material_cases)),
     BODY,
-    Section("time", (
-        Key("integrator", "choice", "implicit-euler", choices=lambda: tuple(INTEGRATORS),
-            help='`"implicit-euler"`, `"bdf2"` (second order), `"quasi-static"` (no inertia, '
-            'loads ramped by `t/end`), `"explicit-euler"`, `"symplectic-euler"` (lumped mass, '
-            "no solve)"),
-        Key("dt", "number", REQUIRED, POSITIVE, units="s", help="the (largest) step"),
-        Key("end", "number", check=POSITIVE, units="s",
-            help="the final time, a whole number of steps (or give `steps`)"),
-        Key("steps", "integer", check=(lambda v: 1 <= v <= MAX_STEPS,
-                                       f"must be in [1, {MAX_STEPS}]"),
-            help="the number of steps (or give `end`)"),
-        Key("max_cutbacks", "integer", 8, (lambda v: 0 <= v <= 40, "must be in [0, 40]"),
-            help="halvings of a failed step before the run stops"),
-        Key("tolerance", "number", check=(lambda v: 0 < v < 1, "must be in (0, 1)"),
-            help="steps chosen by a local error estimate relative to the displacement, at "
-            "most `dt` (`implicit-euler`, `bdf2`; off by default)"),
-    ), required=True),
-    Section("discretization", (
-        Key("method", "choice", "fem", choices=lambda: ("fem", "mass-spring"),
-            help='`"fem"` or `"mass-spring"` (the reference model: degree 1, lumped mass)'),
-        Key("degree", "integer", 1, (lambda v: v in (1, 2), "must be 1 or 2"),
-            help="Lagrange degree"),
-        Key("mass", "choice", lambda s: None, choices=lambda: ("consistent", "lumped"),
-            help='`"consistent"` or `"lumped"` (HRZ diagonal); default `"lumped"` for explicit '
-            'integrators and the mass-spring model, else `"consistent"`'),
-        Key("quadrature_degree", "integer",
-            check=(lambda v: 0 <= v <= MAX_QUADRATURE_DEGREE,
-                   f"must be in [0, {MAX_QUADRATURE_DEGREE}]"),
-            help="of the elastic forms (default P1: 1; P2: `linear` 2, others 4)"),
-        Key("spring_damping", "number", 0.0, NON_NEGATIVE, units="N s/m",
-            help="dashpots along the springs (mass-spring only)"),
-    ), always=True),
+    Section("time", (*_TIME[:2], END, *_TIME[2:]), required=True),
+    Section("discretization", keys_of(Discretization), always=True),
     Section("gravity", (
         Key("acceleration", "vector", REQUIRED, units="m/s^2", help="body force `rho g`"),
     ), help="absent: no gravity"),
@@ -151,10 +128,7 @@ SCHEMA: tuple[Section, ...] = (
             "about `axis` through `center` (instead of `displacement`); never ramped, in "
             "quasi-static runs too"),
     ), array=True, help="absent: no prescribed displacement"),
-    Section("traction", (
-        Key("group", "text", REQUIRED, help="a facet group"),
-        Key("value", "vector", REQUIRED, units="Pa", help="force per reference area"),
-    ), array=True, help="absent: no traction"),
+    Section("traction", keys_of(Traction), array=True, help="absent: no traction"),
     Section("initial", (
         Key("velocity", "vector", units="m/s", help="`v_0` (constrained dofs start at rest)"),
         Key("angular_velocity", "vector", units="rad/s",
@@ -166,24 +140,10 @@ SCHEMA: tuple[Section, ...] = (
             Key("normal", "vector", REQUIRED, (lambda v: math.hypot(*v) > 0, "must not be zero")),
         ), help="`{ point, normal }`: start mirrored through a plane (every element inverted)"),
     ), help="absent: at rest"),
-    Section("output", (
-        Key("every", "integer", 1, AT_LEAST_ONE, help="XDMF every N steps (and the last)"),
-        Key("xdmf", "bool", True, help="write `displacement.xdmf`"),
-        Key("fields", "subset", ["displacement", "velocity"], choices=lambda: tuple(OUTPUT_FIELDS),
-            units="m, m/s, Pa, Pa, 1",
-            help="the XDMF fields: P1 vertex values of `displacement`, `velocity`; cell "
-            "averages of the Cauchy stress `cauchy_stress` (3x3), `von_mises`, `J = det F` "
-            "(FEM only)"),
-        Key("probes", "points", {}, units="m", help="`{ name = [x, y, z] }`: columns of "
-            "`steps.csv`; a point outside the mesh by at most 1% of its bounding-box diagonal "
-            "moves onto it, with a warning"),
-    ), always=True),
-    Section("solver", (
-        Key("preset", "choice", "auto", choices=lambda: PRESET_NAMES,
-            help="a named PETSc option set"),
-        Key("options", "options", {}, help="PETSc options without prefix, over the preset"),
-    ), help='the step solver (absent: `preset = "auto"`)',
-        fem_only="the mass-spring model has its own Newton solver: remove the section"),
+    Section("output", keys_of(OutputSpec), always=True),
+    Section("solver", keys_of(SolverSpec),
+            help='the step solver (absent: `preset = "auto"`)',
+            fem_only="the mass-spring model has its own Newton solver: remove the section"),
     Section("obstacle", (
         Key("shape", "choice", REQUIRED, choices=lambda: SHAPES,
             help='`"plane"`, `"sphere"` or `"mesh"`; its keys follow'),
@@ -192,35 +152,12 @@ SCHEMA: tuple[Section, ...] = (
         Key("friction", "number", 0.0, NON_NEGATIVE, help="Coulomb coefficient `mu`"),
     ), array=True, help="rigid obstacles (absent: no contact term)",
         union=Union("shape", lambda: OBSTACLE_CASES), implicit_only="its terms are minimised"),
-    Section("contact", (
-        Key("distance", "number", check=POSITIVE, units="m",
-            help="`d_hat`: the barrier acts below this gap (default 1e-3 of the mesh's "
-            "bounding-box diagonal; at most 0.1 of it)"),
-        Key("stiffness", "number", 0.0, NON_NEGATIVE, units="Pa/m",
-            help="barrier stiffness `kappa` (0: `E / d_hat`)"),
-        Key("friction_velocity", "number", 1e-3,
-            (lambda v: 1e-12 <= v <= 1e6, "must be in [1e-12, 1e6]"), units="m/s",
-            help="`eps_v`: slip speed below which friction is smoothed"),
-        Key("groups", "names", help="facet groups that may touch (default the whole boundary)"),
-        Key("friction_iterations", "integer", FRICTION_ITERATIONS,
-            (lambda v: 0 <= v <= 20, "must be in [0, 20]"),
-            help="times per step the friction's normal forces and tangents are refreshed at "
-            "the solution and the step solved again (0: lagged at the step's start only)"),
-        Key("friction_tolerance", "number", FRICTION_TOLERANCE, NON_NEGATIVE,
-            help="no refresh once the normal forces change by less than this (relative)"),
-        Key("self", "bool", False,
-            help="the mesh's boundary touches itself: its bodies each other and themselves "
-            "(IPC Toolkit; on P2 its linear proxy; the mass-spring network's boundary too)"),
-        Key("self_friction", "number", 0.0, NON_NEGATIVE,
-            help="Coulomb coefficient between the mesh's own surfaces (with `self`)"),
-    ), help="the contact with `[[obstacle]]` and, with `self`, of the mesh with itself"),
-    Section("damping", (
-        Key("mass", "number", 0.0, NON_NEGATIVE, units="1/s", help="Rayleigh `alpha`"),
-        Key("stiffness", "number", 0.0, NON_NEGATIVE, units="s",
-            help="Rayleigh `beta` (times the small-strain stiffness `K_0`)"),
-    ), help="Rayleigh damping, a dissipation potential of the step (absent: none)",
-        fem_only="the mass-spring model has discretization.spring_damping",
-        implicit_only="its terms are minimised"),
+    Section("contact", keys_of(ContactSpec),
+            help="the contact with `[[obstacle]]` and, with `self`, of the mesh with itself"),
+    Section("damping", keys_of(DampingSpec),
+            help="Rayleigh damping, a dissipation potential of the step (absent: none)",
+            fem_only="the mass-spring model has discretization.spring_damping",
+            implicit_only="its terms are minimised"),
 )
 """Every section and key of a scene file (the one declaration)."""
 

@@ -1,5 +1,7 @@
 """The typed, validated scene: frozen records the builders read (made by :mod:`solver.scene`).
 
+The flat sections' records are their section classes (:mod:`solver.scene.sections`).
+
 A :class:`Scene` is its canonical values (the TOML-like dict ``summary.json`` echoes) and the
 typed parts computed from them, once, when it is made: the parts cannot be replaced on their
 own (``dataclasses.replace(scene, time=...)`` is refused), so the echo is never stale. Every
@@ -19,24 +21,25 @@ from solver.contact.obstacles import Obstacle, make_obstacle
 from solver.physics.materials import make_material, small_strain_moduli
 from solver.physics.motion import Placement, placement_of
 from solver.scene.parts import body_name, is_part
+from solver.scene.sections import (
+    ContactSpec,
+    DampingSpec,
+    Discretization,
+    OutputSpec,
+    SolverSpec,
+    TimeSpec,
+    Traction,
+)
 
 __all__ = [
-    "OUTPUT_FIELDS",
     "BodySpec",
-    "ContactSpec",
-    "DampingSpec",
     "Dirichlet",
-    "Discretization",
     "MaterialSpec",
     "MeshSpec",
-    "OutputSpec",
     "PartSpec",
     "Reflection",
     "Rotation",
     "Scene",
-    "SolverSpec",
-    "TimeSpec",
-    "Traction",
     "body_material",
     "body_spec",
     "contact_spec",
@@ -47,7 +50,6 @@ __all__ = [
     "traction_spec",
     "typed_parts",
 ]
-
 
 
 @dataclass(frozen=True)
@@ -145,35 +147,6 @@ def body_spec(body: dict[str, Any], material: dict[str, Any], group: str) -> Bod
 
 
 @dataclass(frozen=True)
-class Discretization:
-    """FEM space and mass matrix choices."""
-
-    method: str
-    degree: int
-    mass: str
-    quadrature_degree: int | None
-    spring_damping: float
-    """Dashpot coefficient along the springs of the mass-spring model (N s/m)."""
-
-
-@dataclass(frozen=True)
-class TimeSpec:
-    """The integrator, its step ``dt``, the number of steps and the step-size control."""
-
-    integrator: str
-    dt: float
-    steps: int
-    max_cutbacks: int
-    tolerance: float | None = None
-    """The relative local error per step that chooses the steps (``None``: ``dt`` throughout)."""
-
-    @property
-    def end(self) -> float:
-        """The final time ``steps * dt``."""
-        return self.steps * self.dt
-
-
-@dataclass(frozen=True)
 class Rotation:
     """A rigid rotation of a group about ``axis`` through ``center`` at ``rate`` rad/s."""
 
@@ -203,69 +176,6 @@ class Reflection:
 
     point: tuple[float, float, float]
     normal: tuple[float, float, float]
-
-
-@dataclass(frozen=True)
-class Traction:
-    """A constant surface traction (force per reference area) on a named facet group."""
-
-    group: str
-    value: tuple[float, float, float]
-
-
-OUTPUT_FIELDS: dict[str, tuple[str, str, int]] = {
-    "displacement": ("Vector", "Node", 3),
-    "velocity": ("Vector", "Node", 3),
-    "cauchy_stress": ("Tensor", "Cell", 9),
-    "von_mises": ("Scalar", "Cell", 1),
-    "J": ("Scalar", "Cell", 1),
-}
-"""The fields ``[output] fields`` chooses from: XDMF ``(AttributeType, Center, components)``.
-Nodal fields are P1 vertex values, cell fields the averages over each cell."""
-
-
-@dataclass(frozen=True)
-class OutputSpec:
-    """What to write: the XDMF ``fields`` every ``every`` steps and the probe points."""
-
-    every: int
-    xdmf: bool
-    probes: dict[str, tuple[float, float, float]]
-    fields: tuple[str, ...] = ("displacement", "velocity")
-
-
-@dataclass(frozen=True)
-class SolverSpec:
-    """A named PETSc option set plus raw options (raw options win)."""
-
-    preset: str
-    options: dict[str, str]
-
-
-@dataclass(frozen=True)
-class ContactSpec:
-    """``[contact]``: ``d_hat``, the barrier stiffness, ``eps_v``, the facet groups, self-contact.
-
-    ``distance = None``: the default fraction of the bounding box; ``stiffness = 0``: the
-    automatic rule; ``groups = ()``: the whole boundary.
-    """
-
-    distance: float | None
-    stiffness: float
-    friction_velocity: float
-    groups: tuple[str, ...]
-    friction_iterations: int
-    friction_tolerance: float
-    self: bool = False
-    self_friction: float = 0.0
-
-
-@dataclass(frozen=True)
-class DampingSpec:
-    """``[damping]``: Rayleigh ``alpha`` (1/s, mass) and ``beta`` (s, stiffness)."""
-
-    mass: float
-    stiffness: float
 
 
 Defaults = Callable[[str], dict[str, Any]]
@@ -364,8 +274,8 @@ def contact_spec(c: dict[str, Any]) -> ContactSpec:
 
 def output_spec(o: dict[str, Any]) -> OutputSpec:
     """The ``[output]`` spec of its full table."""
-    return OutputSpec(o["every"], o["xdmf"], {k: _vec(v) for k, v in o["probes"].items()},
-                      tuple(o["fields"]))
+    return OutputSpec(every=o["every"], xdmf=o["xdmf"], fields=tuple(o["fields"]),
+                      probes={k: _vec(v) for k, v in o["probes"].items()})
 
 
 def _initial(i: dict[str, Any]) -> dict[str, Any]:

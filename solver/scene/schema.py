@@ -11,15 +11,15 @@ from __future__ import annotations
 import copy
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 from typing import Any
 
 from solver.trust.policy import scene_option_problem
 
 __all__ = ["AT_LEAST_ONE", "COMPONENTS", "MAX_QUADRATURE_DEGREE", "MAX_STEPS", "MIN_DT",
            "NONZERO", "NON_NEGATIVE", "POSITIVE", "REQUIRED", "Key", "SceneError", "Section",
-           "Union", "convert_section", "convert_table", "foreign_key", "key_table",
-           "missing_note"]
+           "Union", "convert_section", "convert_table", "foreign_key", "key", "key_table",
+           "keys_of", "missing_note"]
 
 
 class SceneError(ValueError):
@@ -59,6 +59,27 @@ class Key:
     units: str = ""
     help: str = ""
     keys: tuple[Key, ...] = ()
+
+
+KEY = "scene_key"
+"""The metadata entry of a section class's field that holds its :class:`Key`."""
+
+
+def key(kind: str, default: Any = None, check: tuple[Callable[[Any], bool], str] | None = None,
+        *, choices: Callable[[], Sequence[str]] | None = None, units: str = "", help: str = "",
+        keys: tuple[Key, ...] = ()) -> dict[str, Key]:
+    """A section class's field as a scene key: ``field(metadata=key("number", 0.0, ...))``.
+
+    The key is named after the field (:func:`keys_of`), so a section's keys and its typed
+    record are one declaration.
+    """
+    return {KEY: Key("", kind, default, check, choices, units, help, keys)}
+
+
+def keys_of(record: type) -> tuple[Key, ...]:
+    """The keys a section class declares: each field's, named after it, in order."""
+    return tuple(replace(f.metadata[KEY], name=f.name) for f in fields(record)
+                 if KEY in f.metadata)
 
 
 @dataclass(frozen=True)
