@@ -163,16 +163,16 @@ def set_initial_state(scene: Scene, X: np.ndarray, constrained: np.ndarray,
     at its nodes.
     """
     X = X.reshape(-1, 3)
-    if scene.initial_reflection is not None:
-        ref = scene.initial_reflection
+    if scene.initial.reflection is not None:
+        ref = scene.initial.reflection
         n = np.asarray(ref.normal) / np.linalg.norm(ref.normal)
         dist = (X - np.asarray(ref.point)) @ n
         state.u.setArray((-2.0 * dist[:, None] * n[None, :]).ravel())
-    v = _motion(X, scene.initial_velocity, scene.initial_spin)
+    v = _motion(X, scene.initial.velocity, scene.initial.spin)
     for nodes, body in bodies:
         if body.velocity is not None or body.spin is not None:
-            v[nodes] = _motion(X[nodes], body.velocity or scene.initial_velocity,
-                               body.spin or scene.initial_spin)
+            v[nodes] = _motion(X[nodes], body.velocity or scene.initial.velocity,
+                               body.spin or scene.initial.spin)
     arr = v.ravel()
     arr[constrained] = 0.0
     state.v.setArray(arr)

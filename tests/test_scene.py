@@ -13,6 +13,7 @@ from solver.scene import (
     with_changes,
     with_overrides,
 )
+from solver.scene.records import InitialSpec
 
 
 def parse(data):
@@ -24,7 +25,7 @@ def test_defaults_and_types():
     assert s.time.steps == 5 and s.time.end == pytest.approx(5 / 60)
     assert s.discretization.quadrature_degree is None
     assert s.dirichlet[0].components == (0, 1, 2) and s.dirichlet[0].displacement == (0, 0, 0)
-    assert s.traction == () and s.initial_velocity is None
+    assert s.traction == () and s.initial == InitialSpec()
 
 
 def test_end_gives_the_number_of_steps_and_must_be_a_multiple_of_dt():

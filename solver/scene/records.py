@@ -34,6 +34,7 @@ from solver.scene.sections import (
 __all__ = [
     "BodySpec",
     "Dirichlet",
+    "InitialSpec",
     "MaterialSpec",
     "MeshSpec",
     "PartSpec",
@@ -178,6 +179,18 @@ class Reflection:
     normal: tuple[float, float, float]
 
 
+@dataclass(frozen=True)
+class InitialSpec:
+    """``[initial]``: the initial velocity, spin and reflection (``None``: none).
+
+    The spin ``(omega, center)`` adds ``omega x (X - center)`` to the velocity.
+    """
+
+    velocity: tuple[float, float, float] | None = None
+    spin: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
+    reflection: Reflection | None = None
+
+
 Defaults = Callable[[str], dict[str, Any]]
 """The default table of a section the file does not have (from the schema)."""
 
@@ -191,7 +204,6 @@ class Scene:
         values: the canonical TOML-like form, defaults filled in (read it through
             :meth:`to_dict`).
         defaults: the schema's default table of a section (for absent sections).
-        initial_spin: ``(omega, center)``: an initial rigid rotation ``v += omega x (X - c)``.
 
     The other attributes are the typed parts, computed from ``values``.
     """
@@ -207,10 +219,7 @@ class Scene:
     dirichlet: tuple[Dirichlet, ...] = field(init=False, compare=False)
     bodies: tuple[BodySpec, ...] = field(init=False, compare=False)
     traction: tuple[Traction, ...] = field(init=False, compare=False)
-    initial_velocity: tuple[float, float, float] | None = field(init=False, compare=False)
-    initial_spin: tuple[tuple[float, float, float], tuple[float, float, float]] | None = \
-        field(init=False, compare=False)
-    initial_reflection: Reflection | None = field(init=False, compare=False)
+    initial: InitialSpec = field(init=False, compare=False)
     output: OutputSpec = field(init=False, compare=False)
     solver: SolverSpec = field(init=False, compare=False)
     obstacles: tuple[Obstacle, ...] = field(init=False, compare=False)
@@ -278,15 +287,12 @@ def output_spec(o: dict[str, Any]) -> OutputSpec:
                       probes={k: _vec(v) for k, v in o["probes"].items()})
 
 
-def _initial(i: dict[str, Any]) -> dict[str, Any]:
+def _initial(i: dict[str, Any]) -> InitialSpec:
     reflect = i.get("reflect")
-    return {
-        "initial_velocity": _vec(i["velocity"]) if "velocity" in i else None,
-        "initial_spin": (_vec(i["angular_velocity"]), _vec(i["center"]))
-        if "angular_velocity" in i else None,
-        "initial_reflection": Reflection(_vec(reflect["point"]), _vec(reflect["normal"]))
-        if reflect else None,
-    }
+    return InitialSpec(
+        _vec(i["velocity"]) if "velocity" in i else None,
+        (_vec(i["angular_velocity"]), _vec(i["center"])) if "angular_velocity" in i else None,
+        Reflection(_vec(reflect["point"]), _vec(reflect["normal"])) if reflect else None)
 
 
 def _material_spec(m: dict[str, Any]) -> MaterialSpec:
@@ -316,7 +322,7 @@ def typed_parts(values: dict[str, Any], defaults: Defaults) -> dict[str, Any]:
         "bodies": tuple(body_spec(b, values["material"], body_name(b, i))
                         for i, b in enumerate(values.get("body", []))),
         "traction": tuple(traction_spec(t) for t in values.get("traction", [])),
-        **_initial(values.get("initial", {})),
+        "initial": _initial(values.get("initial", {})),
         "output": output_spec(values["output"]),
         "solver": _spec(SolverSpec, table("solver")),
         "obstacles": tuple(make_obstacle(ob) for ob in values.get("obstacle", [])),
