@@ -52,13 +52,6 @@ class TermModel(Generic[X, H]):
         contact: the obstacles' contact points (their time, for the summary), if any.
     """
 
-    def __init__(self, parts: Terms[X, H], view: Callable[[PETSc.Vec], X], reactions: Reactions,
-                 diagnostics: Diagnostics, lagging: tuple[int, float],
-                 contact: ContactPoints | None = None):
-        self.parts, self.view, self.reactions = parts, view, reactions
-        self.diagnostics, self.lagging, self.contact = diagnostics, lagging, contact
-        self.comm: MPI.Comm = diagnostics.comm
-
     dofs: int
     """The number of unknowns (global)."""
     cells: int
@@ -66,7 +59,15 @@ class TermModel(Generic[X, H]):
     constrained_dofs: np.ndarray
     """Local indices of the dofs with prescribed values."""
     bodies: list[tuple[np.ndarray, object]]
-    """The owned dof nodes of each ``[[body]]`` and its spec (its initial motion)."""
+    """The owned dof nodes of each ``[[body]]`` and its spec (its initial motion); each
+    discretisation sets these four in its constructor."""
+
+    def __init__(self, parts: Terms[X, H], view: Callable[[PETSc.Vec], X], reactions: Reactions,
+                 diagnostics: Diagnostics, lagging: tuple[int, float],
+                 contact: ContactPoints | None = None):
+        self.parts, self.view, self.reactions = parts, view, reactions
+        self.diagnostics, self.lagging, self.contact = diagnostics, lagging, contact
+        self.comm: MPI.Comm = diagnostics.comm
 
     # -- what a discretisation adds -------------------------------------------------------------
 

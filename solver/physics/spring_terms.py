@@ -24,7 +24,6 @@ from types import ModuleType
 from typing import TYPE_CHECKING, Any
 
 from mpi4py import MPI
-from petsc4py import PETSc
 
 import numpy as np
 import scipy.sparse
@@ -332,10 +331,9 @@ class SpringSurface:
         """No volume groups (the network has no cell tags)."""
         self._dofs = (3 * self.vertices[:, None] + np.arange(3)).ravel()
 
-    def displacement(self, x: Any) -> np.ndarray:
-        """The surface nodes' displacements ``(n_s, 3)`` in ``x`` (flat array or Vec)."""
-        flat = x.getArray(readonly=True) if isinstance(x, PETSc.Vec) else x
-        return np.asarray(flat).reshape(-1, 3)[self.vertices]
+    def displacement(self, x: np.ndarray) -> np.ndarray:
+        """The surface nodes' displacements ``(n_s, 3)`` in the flat array ``x``."""
+        return x.reshape(-1, 3)[self.vertices]
 
     def add_rows(self, values: np.ndarray, g: np.ndarray) -> None:
         """Add the surface rows ``values`` (free components) to the flat gradient ``g``."""
