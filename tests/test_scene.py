@@ -224,7 +224,7 @@ def test_the_flat_sections_are_their_section_classes():
 
     from solver.scene import SECTIONS
     from solver.scene import sections as scene_types
-    from solver.scene.schema import keys_of
+    from solver.scene.schema import KEY, keys_of
 
     records = {"discretization": scene_types.Discretization, "solver": scene_types.SolverSpec,
                "contact": scene_types.ContactSpec, "damping": scene_types.DampingSpec,
@@ -237,7 +237,7 @@ def test_the_flat_sections_are_their_section_classes():
     assert time_keys == [f.name for f in dataclasses.fields(scene_types.TimeSpec)]
     contact = make_scene().contact
     assert contact.friction_iterations == next(
-        f.metadata["scene_key"].default for f in dataclasses.fields(scene_types.ContactSpec)
+        f.metadata[KEY].default for f in dataclasses.fields(scene_types.ContactSpec)
         if f.name == "friction_iterations"), "a default comes from the field's key"
 
 

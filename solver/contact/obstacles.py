@@ -18,7 +18,6 @@ from solver.physics.motion import placement_of
 __all__ = [
     "MAX_SURFACE_BYTES",
     "MAX_SURFACE_TRIANGLES",
-    "SHAPES",
     "AnyObstacle",
     "MeshObstacle",
     "Obstacle",
@@ -193,10 +192,6 @@ Obstacle = Plane | Sphere
 
 AnyObstacle = Plane | Sphere | MeshObstacle
 """What ``[[obstacle]]`` declares."""
-
-SHAPES = ("plane", "sphere", "mesh")
-"""The obstacle shapes of ``[[obstacle]] shape`` (the one list)."""
-
 
 def make_obstacle(spec: dict[str, Any]) -> AnyObstacle:
     """The obstacle of a validated ``[[obstacle]]`` table (normal already unit)."""

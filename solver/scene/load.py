@@ -26,7 +26,7 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
-from solver.contact.obstacles import MAX_SURFACE_TRIANGLES, SHAPES, make_obstacle
+from solver.contact.obstacles import MAX_SURFACE_TRIANGLES, make_obstacle
 from solver.nonlinear.presets import PRESET_NAMES
 from solver.physics.integrators import EXPLICIT_INTEGRATORS
 from solver.physics.materials import MATERIALS
@@ -145,7 +145,7 @@ SCHEMA: tuple[Section, ...] = (
             help='the step solver (absent: `preset = "auto"`)',
             fem_only="the mass-spring model has its own Newton solver: remove the section"),
     Section("obstacle", (
-        Key("shape", "choice", REQUIRED, choices=lambda: SHAPES,
+        Key("shape", "choice", REQUIRED, choices=lambda: tuple(OBSTACLE_CASES),
             help='`"plane"`, `"sphere"` or `"mesh"`; its keys follow'),
         Key("velocity", "vector", [0.0, 0.0, 0.0], units="m/s",
             help="rigid translation: position = start + velocity t"),

@@ -89,7 +89,7 @@ OBSTACLE_CASES: dict[str, tuple[Key, ...]] = {
         *PLACEMENT,
     ),
 }
-"""``[[obstacle]]``'s keys by its ``shape`` (the section's union)."""
+"""``[[obstacle]]``'s keys by its ``shape`` (the section's union; the one list of shapes)."""
 
 
 BODY = Section("body", (

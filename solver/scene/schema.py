@@ -16,7 +16,7 @@ from typing import Any
 
 from solver.trust.policy import scene_option_problem
 
-__all__ = ["AT_LEAST_ONE", "COMPONENTS", "MAX_QUADRATURE_DEGREE", "MAX_STEPS", "MIN_DT",
+__all__ = ["AT_LEAST_ONE", "COMPONENTS", "KEY", "MAX_QUADRATURE_DEGREE", "MAX_STEPS", "MIN_DT",
            "NONZERO", "NON_NEGATIVE", "POSITIVE", "REQUIRED", "Key", "SceneError", "Section",
            "Union", "convert_section", "convert_table", "foreign_key", "key", "key_table",
            "keys_of", "missing_note"]
