@@ -429,8 +429,9 @@ def surface_terms(spec: Any, youngs_modulus: float, problem: Problem,
         SurfaceIntersects: if a surface intersects or touches another at the start.
     """
     from solver.contact.boundary import Surface
-    from solver.contact.surface import SurfaceContact, SurfaceFriction
+    from solver.contact.surface import SurfaceContact
     from solver.contact.surface_checks import check_start, volume_names
+    from solver.contact.surface_friction import SurfaceFriction
 
     mesh = problem.V.mesh
     settings, info = contact.settings_for(spec, youngs_modulus, (),

@@ -416,8 +416,9 @@ def _surface_contact(scene: Any, raw: RawMesh, fixed: np.ndarray) -> list[NodalT
     Raises:
         SurfaceIntersects: if the surface intersects or touches itself at the start.
     """
-    from solver.contact.surface import SurfaceContact, SurfaceFriction
+    from solver.contact.surface import SurfaceContact
     from solver.contact.surface_checks import check_start
+    from solver.contact.surface_friction import SurfaceFriction
 
     spec = scene.contact
     settings, info = contact.settings_for(spec, scene.material.youngs_modulus, (),
