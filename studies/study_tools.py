@@ -138,6 +138,10 @@ def peak_memory_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+ASSEMBLY_AND_SOLVE = ("objective", "residual", "jacobian", "linear_solve")
+"""The phases within a step that a benchmark times apart (the rest is ``other``)."""
+
+
 def benchmark_record(summary: dict[str, Any], rows: Sequence[dict[str, Any]],
                      comm: Any) -> dict[str, Any]:
     """Return the benchmark record of one run (collective: every rank calls it).
@@ -147,7 +151,10 @@ def benchmark_record(summary: dict[str, Any], rows: Sequence[dict[str, Any]],
     line-search pre-check included), ``residual`` and ``jacobian`` (assembly), ``linear_solve``
     (PETSc's ``KSPSolve`` event, preconditioner set-up and factorisation included), ``output``
     (energies, probes, files). ``other`` is the rest of the step time: vector work and Python
-    in and around the SNES. ``outside_petsc`` is ``other / step time``.
+    in and around the SNES (the largest over the ranks of each rank's rest).
+    ``outside_petsc`` is ``other / step time``; ``phases_share`` the largest over the ranks of
+    a rank's objective, assembly and linear solve over its own step time (at most 1: they
+    are parts of the step).
     """
     from mpi4py import MPI
 
@@ -157,8 +164,11 @@ def benchmark_record(summary: dict[str, Any], rows: Sequence[dict[str, Any]],
     times = {k: float(comm.allreduce(float(wall.get(k, 0.0)), op=MPI.MAX)) for k in phases}
     step_times = np.array([r["wall_s"] for r in rows if r["step"] > 0])
     steps_total = float(comm.allreduce(float(step_times.sum()), op=MPI.MAX))
-    inside = times["objective"] + times["residual"] + times["jacobian"] + times["linear_solve"]
-    other = max(0.0, steps_total - inside)
+    # each rank's phases against its own step time (the slowest in one phase need not be the
+    # slowest in another, so the largest phases need not add up within the largest steps)
+    mine = sum(float(wall.get(k, 0.0)) for k in ASSEMBLY_AND_SOLVE)
+    share = float(comm.allreduce(mine / max(float(step_times.sum()), 1e-300), op=MPI.MAX))
+    other = float(comm.allreduce(max(0.0, float(step_times.sum()) - mine), op=MPI.MAX))
     newton = summary["newton_its"]
     ksp_total = summary["ksp_its"]["total"]
     memory = comm.allgather(peak_memory_mb())
@@ -176,6 +186,7 @@ def benchmark_record(summary: dict[str, Any], rows: Sequence[dict[str, Any]],
         "ksp_per_newton": ksp_total / max(newton["total"], 1),
         "ksp_per_step": summary["ksp_its"]["per_step"],
         "outside_petsc": other / steps_total if steps_total else 0.0,
+        "phases_share": share,
         "peak_memory_mb": memory,
         "hessians": ((summary.get("solver") or {}).get("evaluations") or {}).get("hessian"),
         "reuse": (summary.get("solver") or {}).get("reuse"),

@@ -179,8 +179,8 @@ def test_benchmark_accounts_for_the_step_time(tmp_path, np_):
     assert record["preset"] == "auto" and record["resolved_preset"] == "newton-lu"
     assert len(record["newton_per_step"]) == 3 == len(record["ksp_per_step"])
     w = record["wall_s"]
-    inside = w["objective"] + w["residual"] + w["jacobian"] + w["linear_solve"]
-    assert 0 < inside <= 1.02 * w["steps"], f"phases {inside} exceed the step time {w['steps']}"
+    assert min(w["objective"], w["residual"], w["jacobian"], w["linear_solve"]) > 0
+    assert 0 < record["phases_share"] <= 1.02, "a rank's phases exceed its step time"
     assert record["petsc_event_counts"]["MatLUFactorNum"] >= sum(record["newton_per_step"]), \
         "newton-lu factorises once per Newton iteration"
     assert len(record["peak_memory_mb"]) == np_ and min(record["peak_memory_mb"]) > 10
