@@ -6,8 +6,9 @@ it by gravity; a few implicit-Euler steps at mesh sizes that give about 1e3, 1e4
 surface vertices, on 1 and 2 ranks. Per run: surface vertices, dofs, Newton iterations per
 step, wall time per step (the run without meshing and compiling), the share of it spent in
 the contact term, and that share by part (:class:`solver.contact.surface.Clock`: the gathering
-of the surface positions, the pairs, the barrier and its derivatives, their assembly, each
-step's reserved pattern, the continuous collision detection).
+of the surface positions, the rank's band and its pairs, the barrier and its derivatives, the
+ranks' shares summed and sent to the rows' owners, their assembly, each step's reserved
+pattern, the continuous collision detection).
 
 Usage: ``python studies/surface_contact.py --out out/surface`` (``make surface``); prints the
 table, writes it as CSV and replaces the block ``surface`` of ``docs/contact.md``.
@@ -72,7 +73,7 @@ def one(h: float, ranks: int) -> dict:
             "contact_share": s["self_contact"]["wall_s"] / stepping, **parts}
 
 
-PARTS = ("gather", "pairs", "barrier", "assembly", "reserve", "ccd")
+PARTS = ("gather", "pairs", "barrier", "communication", "assembly", "reserve", "ccd")
 """The contact's parts (``summary.json`` ``self_contact.wall_s_parts``), as in the table."""
 
 

@@ -7,9 +7,12 @@ no pair reaches.
 
 from __future__ import annotations
 
+from mpi4py import MPI
+
 import ipctk
 import numpy as np
 
+from solver.contact.band import Bands
 from solver.contact.pattern import step_couplings
 
 TRIANGLE = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
@@ -26,7 +29,7 @@ def _mesh_and_states(heights):
         V = rest.copy()
         V[3, 2] = h
         states.append(np.asfortranarray(V))
-    return mesh, states
+    return Bands(ipctk, mesh, MPI.COMM_SELF), states
 
 
 def test_a_point_near_a_triangle_reserves_the_whole_blocks_of_its_four_vertices():

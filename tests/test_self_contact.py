@@ -270,18 +270,34 @@ def test_every_preset_solves_the_balls_once_their_contact_begins(shared_tmp, pre
 
 
 @pytest.mark.serial
-def test_one_and_two_ranks_give_the_same_stack(tmp_path):
-    path = write_scene(tmp_path / "stack.toml", {**stacked(12), "mesh": {
-        "file": str(ROOT / "meshes" / "two_blocks.geo"), "resolution": 0.05}})
-    for np_ in (1, 2):
-        proc = run_cli("run", str(path), "--out", str(tmp_path / f"n{np_}"), np=np_)
+def test_one_to_four_ranks_share_the_pairs_and_give_the_same_stack(tmp_path):
+    """Each rank computes its share of the pairs; the ranks' sums are the serial run's.
+
+    Up to the order of the additions: the states agree to 1e-12 (m, N; measured 4e-14).
+    """
+    path = write_scene(tmp_path / "stack.toml", {**stacked(10), "mesh": {
+        "file": str(ROOT / "meshes" / "two_blocks.geo"), "resolution": 0.02}})
+    runs = {}
+    for np_ in (1, 2, 3, 4):  # (3 and 4 oversubscribed on two cores)
+        proc = run_cli("run", str(path), "--out", str(tmp_path / f"n{np_}"), np=np_,
+                       timeout=300)
         assert proc.returncode == 0, proc.stderr
-    one, two = (parse_steps(tmp_path / f"n{k}" / "steps.csv") for k in (1, 2))
-    for a, b in zip(one, two, strict=True):
-        for key in ("com_z", "contact_force_z", "min_distance", "self_contacts"):
-            assert a[key] == pytest.approx(b[key], rel=1e-6, abs=1e-12), (a["step"], key)
-    summary = json.loads((tmp_path / "n2" / "summary.json").read_text())
-    assert summary["versions"]["mpi_ranks"] == 2
+        summary = json.loads((tmp_path / f"n{np_}" / "summary.json").read_text())
+        runs[np_] = parse_steps(tmp_path / f"n{np_}" / "steps.csv"), summary["self_contact"]
+    one, whole = runs[1]
+    assert len(whole["pairs_per_rank"]) == 1 and max(r["self_contacts"] for r in one) > 100
+    assert whole["surface_vertices_per_rank"] == [whole["surface_vertices"]]
+    for np_, (rows, share) in runs.items():
+        for a, b in zip(one, rows, strict=True):
+            for key in ("com_z", "momentum_z", "contact_force_z", "min_distance"):
+                assert a[key] == pytest.approx(b[key], rel=1e-12, abs=1e-12), (np_, a["step"])
+            assert a["self_contacts"] == b["self_contacts"], "each pair counted once"
+        pairs, vertices = share["pairs_per_rank"], share["surface_vertices_per_rank"]
+        assert len(pairs) == np_ == len(vertices)
+        if np_ > 1:  # a share each, not the whole
+            assert max(pairs) < 0.75 * whole["pairs_per_rank"][0], (np_, pairs)
+            assert min(vertices) < whole["surface_vertices"], (np_, vertices)  # (wide bands
+            # on this coarse mesh: d + 4 L is about half the blocks' width)
 
 
 @pytest.mark.serial

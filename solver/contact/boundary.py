@@ -20,10 +20,10 @@ import numpy as np
 import scipy.sparse
 
 from solver import _compat
-from solver.contact.pattern import StepPattern, add_owned
+from solver.contact.pattern import StepPattern, add_rows
 
 if TYPE_CHECKING:
-    import ipctk
+    from solver.contact.band import Bands
 
 __all__ = ["Surface"]
 
@@ -95,17 +95,17 @@ class Surface:
         self.scatter_add(values, g.getArray())
 
     def add_matrix(self, hess: scipy.sparse.csr_matrix, free: np.ndarray, H: PETSc.Mat) -> None:
-        """Add a collision-mesh matrix's owned, free rows and free columns to ``H``."""
-        add_owned(self, free, hess, H)
+        """Add a collision-mesh matrix's free rows and columns to ``H`` (rows sent to owners)."""
+        add_rows(self, free, hess, H)
 
     def finish(self, H: PETSc.Mat) -> None:
         """``H`` assembled after the additions."""
         H.assemble()
 
-    def step_pattern(self, ipc: ModuleType, mesh: ipctk.CollisionMesh, free: np.ndarray,
+    def step_pattern(self, ipc: ModuleType, bands: Bands, free: np.ndarray,
                      distance: float) -> StepPattern:
         """The reservation of each step's pairs in ``H`` (:class:`.pattern.StepPattern`)."""
-        return StepPattern(ipc, mesh, self, free, distance)
+        return StepPattern(ipc, bands, self, free, distance)
 
 
 _SPLIT = np.array([[0, 3, 5], [3, 1, 4], [5, 4, 2], [3, 4, 5]])

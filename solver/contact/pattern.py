@@ -19,25 +19,28 @@ from collections.abc import Sequence
 from types import ModuleType
 from typing import TYPE_CHECKING, Any
 
+from mpi4py import MPI
 from petsc4py import PETSc
 
 import numpy as np
+import scipy.sparse
+
+from solver.contact.band import to_owners
 
 if TYPE_CHECKING:
-    import ipctk
-    import scipy.sparse
+    from solver.contact.band import Bands
 
 
-__all__ = ["StepPattern", "add_owned", "step_couplings"]
+__all__ = ["StepPattern", "add_rows", "step_couplings"]
 
 
-def step_couplings(ipc: ModuleType, mesh: ipctk.CollisionMesh, states: Sequence[np.ndarray],
+def step_couplings(ipc: ModuleType, bands: Bands, states: Sequence[np.ndarray],
                    distance: float) -> scipy.sparse.csr_matrix:
     """The couplings of every pair closer than ``distance`` in one of ``states``, as ones.
 
     Args:
         ipc: the ``ipctk`` module.
-        mesh: the ``ipctk.CollisionMesh`` of the states.
+        bands: this rank's bands of the states' collision mesh (its pairs: the rank's).
         states: collision-mesh positions (Fortran order): the step's start, halfway to its
             predictor, the predictor.
         distance: how near a pair must be to be reserved.
@@ -49,18 +52,19 @@ def step_couplings(ipc: ModuleType, mesh: ipctk.CollisionMesh, states: Sequence[
         (computed in the Toolkit, not pair by pair here); a zero entry of it (a flat
         configuration's) still gets its block.
     """
-    import scipy.sparse
-
     barrier = ipc.BarrierPotential(distance, 1.0, True)
     n = len(states[0])
     vertices = None  # vertex-by-vertex: nonzero where two vertices share a pair
     for V in states:
+        band = bands.band(V, distance, kind="reserve")
         pairs = ipc.NormalCollisions()
-        pairs.build(mesh, V, distance)
+        pairs.build(band.mesh, band.at(V), distance)
         if len(pairs):
-            hess = barrier.hessian(pairs, mesh, V, ipc.PSDProjectionMethod.NONE).tocoo()
+            hess = barrier.hessian(pairs, band.mesh, band.at(V),
+                                   ipc.PSDProjectionMethod.NONE).tocoo()
             ones = np.ones(len(hess.row))
-            here = scipy.sparse.csr_matrix((ones, (hess.row // 3, hess.col // 3)), shape=(n, n))
+            rows, cols = band.ids[hess.row // 3], band.ids[hess.col // 3]
+            here = scipy.sparse.csr_matrix((ones, (rows, cols)), shape=(n, n))
             vertices = here if vertices is None else vertices + here
     if vertices is None:
         return None
@@ -68,27 +72,32 @@ def step_couplings(ipc: ModuleType, mesh: ipctk.CollisionMesh, states: Sequence[
     return scipy.sparse.kron(vertices, np.ones((3, 3)), format="csr")
 
 
-def add_owned(surface: Any, free: np.ndarray, hess: Any, H: PETSc.Mat, zeros: bool = False
-              ) -> None:
-    """Add the owned, free rows and free columns of ``hess`` to ``H``.
+def add_rows(surface: Any, free: np.ndarray, hess: Any, H: PETSc.Mat, zeros: bool = False
+             ) -> None:
+    """Add the free rows and free columns of ``hess`` to ``H``, each row at its owner.
 
     ``hess`` is over the collision mesh's dofs (the surface's first, then an obstacle's, whose
-    ``free`` is 0). The entries go into a matrix of their own (one CSR build) that is added to
-    ``H``: inserting them into ``H`` one by one, where they are new nonzeros, makes PETSc
-    reallocate ``H`` for each (seconds at 1e4 surface vertices); the addition merges the two
-    patterns once. ``zeros``: every entry of ``hess``'s pattern, as a zero (a reservation).
+    ``free`` is 0), with this rank's share of any rows: the rows of other ranks' dofs are sent
+    to them (one ``Alltoallv``). The entries go into a matrix of their own (one CSR build)
+    that is added to ``H``: inserting them into ``H`` one by one, where they are new
+    nonzeros, makes PETSc reallocate ``H`` for each (seconds at 1e4 surface vertices); the
+    addition merges the two patterns once. ``zeros``: every entry of ``hess``'s pattern, as
+    a zero (a reservation).
     """
-    import scipy.sparse
-
-    rows = (3 * surface.owned[0][:, None] + np.arange(3)).ravel()
-    rows = rows[free[rows] > 0]
-    sub = hess[rows].tocoo()
-    keep = (free[sub.col] > 0) & ((sub.data != 0.0) | zeros)
+    sub = scipy.sparse.coo_matrix(hess)
+    keep = (free[sub.row] > 0) & (free[sub.col] > 0) & ((sub.data != 0.0) | zeros)
+    rows = surface.global_dofs[sub.row[keep]].astype(np.int64)
+    cols = surface.global_dofs[sub.col[keep]].astype(np.int64)
+    values = 0.0 * sub.data[keep] if zeros else sub.data[keep]
+    comm = H.getComm().tompi4py()
+    if comm.size > 1:
+        ranges = np.asarray(H.getOwnershipRanges())
+        owner = np.searchsorted(ranges, rows, side="right") - 1
+        rows, cols, values = to_owners(comm, owner, rows, cols, values)
     start, end = H.getOwnershipRange()
-    local = scipy.sparse.csr_matrix(
-        (0.0 * sub.data[keep] if zeros else sub.data[keep],
-         (surface.global_dofs[rows[sub.row[keep]]] - start, surface.global_dofs[sub.col[keep]])),
-        shape=(end - start, H.getSize()[1]))
+    local = scipy.sparse.csr_matrix((values, (rows - start, cols)),
+                                    shape=(end - start, H.getSize()[1]))
+    local.sum_duplicates()
     local.sort_indices()
     C = PETSc.Mat().createAIJ(size=H.getSizes(), comm=H.getComm(), csr=(
         local.indptr.astype(PETSc.IntType), local.indices.astype(PETSc.IntType), local.data))
@@ -108,9 +117,9 @@ class StepPattern:
         distance: the pairs reserved are those closer than this in one of the states.
     """
 
-    def __init__(self, ipc: ModuleType, mesh: ipctk.CollisionMesh, surface: Any,
-                 free: np.ndarray, distance: float):
-        self.ipc, self.mesh, self.surface, self.free = ipc, mesh, surface, free
+    def __init__(self, ipc: ModuleType, bands: Bands, surface: Any, free: np.ndarray,
+                 distance: float):
+        self.ipc, self.bands, self.surface, self.free = ipc, bands, surface, free
         self.distance = distance
         self.states: list[np.ndarray] | None = None
 
@@ -125,7 +134,13 @@ class StepPattern:
         """
         if self.states is None or not H.assembled:
             return
-        couplings = step_couplings(self.ipc, self.mesh, self.states, self.distance)
+        couplings = step_couplings(self.ipc, self.bands, self.states, self.distance)
         self.states = None
-        if couplings is not None:
-            add_owned(self.surface, self.free, couplings, H, zeros=True)
+        comm = H.getComm().tompi4py()
+        found = couplings is not None
+        if comm.size > 1:  # (the addition is collective)
+            found = comm.allreduce(found, op=MPI.LOR)
+        if found:
+            n = 3 * self.bands.n
+            add_rows(self.surface, self.free, couplings if couplings is not None else
+                     scipy.sparse.csr_matrix((n, n)), H, zeros=True)

@@ -15,12 +15,14 @@ so that ``kappa_s`` is a pressure); ``kappa_s = kappa d_hat`` with the obstacles
 filter is the Toolkit's continuous collision detection over the whole step (``AdditiveCCD``,
 which keeps a fraction of every gap): no trial state of the line search ever intersects.
 
-In parallel the surface is gathered on every rank once (its triangles in the global numbering
-of the vertex dofs); each evaluation gathers the surface positions (one ``Allreduce`` of
-``3 n_s`` numbers), every rank computes the same pairs, and each adds the rows of the
-vertices it owns. The entries of the pairs that may come within ``d_hat`` during a step are
-added to the matrix before its solve (:mod:`solver.contact.pattern`), so its pattern stays
-fixed while the solver works.
+In parallel the surface's triangles are gathered on every rank once (in the global numbering
+of the vertex dofs), and each evaluation gathers the surface positions (one ``Allreduce`` of
+``3 n_s`` numbers). Each rank then computes only the pairs of the vertices and edges it owns,
+on the triangles within their reach (:mod:`solver.contact.band`): the ranks' barriers add up
+to the serial one; their gradients are summed (one ``Allreduce``), and their Hessians' rows
+are sent to the rows' owners. The entries of the pairs that may come within ``d_hat`` during
+a step are added to the matrix before its solve (:mod:`solver.contact.pattern`), so its
+pattern stays fixed while the solver works.
 """
 
 from __future__ import annotations
@@ -29,20 +31,18 @@ import contextlib
 import math
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from types import ModuleType
-from typing import TYPE_CHECKING, Any, Protocol, TypeVar
+from typing import Any, Protocol, TypeVar
 
 from mpi4py import MPI
 
 import numpy as np
 import scipy.sparse
 
+from solver.contact.band import Band, Bands, Shares, every_pair
 from solver.contact.obstacles import MeshObstacle
 from solver.physics.terms import EnergyTerm, Report, Step
-
-if TYPE_CHECKING:
-    import ipctk
 
 __all__ = ["DISTANCE_RANGE", "EXACT_NEAR", "FORCE_COLUMNS", "MAX_PIECES", "MAX_TURN",
            "Pattern", "SurfaceContact", "SurfaceDofs", "SurfaceIntersects", "one_thread"]
@@ -105,12 +105,14 @@ class Clock:
     """Seconds of the contact's work by part, summed over a run (``summary.json`` ``wall_s_parts``).
 
     ``gather``: the surface positions from the dofs (an ``Allreduce`` under ``mpirun``);
-    ``pairs``: the Toolkit's pairs within ``d_hat``; ``barrier``: the barrier, its gradient and
-    Hessian; ``assembly``: their rows added to the vector and the matrix; ``reserve``: each
-    step's pattern (:mod:`.pattern`); ``ccd``: the collision-free step fractions.
+    ``pairs``: the rank's band and the Toolkit's pairs on it within ``d_hat``; ``barrier``: the
+    barrier, its gradient and Hessian; ``communication``: the ranks' gradients summed and their
+    Hessians' rows sent to the rows' owners; ``assembly``: the rows added to the vector and the
+    matrix; ``reserve``: each step's pattern (:mod:`.pattern`); ``ccd``: the collision-free
+    step fractions.
     """
 
-    PARTS = ("gather", "pairs", "barrier", "assembly", "reserve", "ccd")
+    PARTS = ("gather", "pairs", "barrier", "communication", "assembly", "reserve", "ccd")
 
     def __init__(self) -> None:
         self.seconds = dict.fromkeys(self.PARTS, 0.0)
@@ -172,14 +174,14 @@ class SurfaceDofs(Protocol[X_in, H_in]):
         ...
 
     def add_matrix(self, hess: scipy.sparse.csr_matrix, free: np.ndarray, H: H_in) -> None:
-        """Add a collision-mesh matrix's free rows and columns to ``H``."""
+        """Add a collision-mesh matrix's free rows and columns to ``H`` (any rank's rows)."""
         ...
 
     def finish(self, H: H_in) -> None:
         """``H`` after the additions (assembled)."""
         ...
 
-    def step_pattern(self, ipc: ModuleType, mesh: ipctk.CollisionMesh, free: np.ndarray,
+    def step_pattern(self, ipc: ModuleType, bands: Bands, free: np.ndarray,
                      distance: float) -> Pattern[H_in]:
         """The reservation of each step's pairs within ``distance`` in the model's matrix."""
         ...
@@ -222,17 +224,22 @@ class SurfaceContact(EnergyTerm[X, H]):
             faces = np.vstack([faces, tris + len(surface.X)])
         faces = np.asfortranarray(faces.astype(np.int32))
         self.mesh = ipctk.CollisionMesh(np.asfortranarray(X), ipctk.edges(faces), faces)
+        patches = None
         if obstacle is not None:
             patches = np.r_[np.zeros(len(surface.X)), np.ones(n_o)].astype(np.int32)
             self.mesh.can_collide = ipctk.make_vertex_patches_filter(patches)
+        self.bands = Bands(ipctk, self.mesh, surface.comm, patches)
+        self.clock = Clock()
+        self.shares = Shares(surface.comm, 3 * len(X), self.clock)
         self.name = "self_contact" if obstacle is None else f"obstacle_{obstacle[0]}_contact"
         self.barrier = ipctk.BarrierPotential(d_hat, kappa, True)
         self.ccd = ipctk.AdditiveCCD()
-        self.clock = Clock()
-        self._cache: tuple[bytes, Any] | None = None
+        self._cache: tuple[bytes, tuple[Band, Any]] | None = None
+        self._most_pairs = 0
+        self._per_rank: list[tuple[int, int]] = []
         self._free = np.r_[surface.free.ravel(), np.zeros(3 * n_o)]
         self._n = 3 * len(surface.X)
-        self.pattern = surface.step_pattern(ipctk, self.mesh, self._free, DISTANCE_RANGE * d_hat)
+        self.pattern = surface.step_pattern(ipctk, self.bands, self._free, DISTANCE_RANGE * d_hat)
         self._last_hessian: np.ndarray | None = None
         self.info: Report = dict(info or {})
         """The settings as ``summary.json`` reports them."""
@@ -258,39 +265,38 @@ class SurfaceContact(EnergyTerm[X, H]):
             V = np.vstack([V, self.obstacle[1].positions(self._P, self.t if t is None else t)])
         return np.asfortranarray(V)
 
-    def _moved(self, V: np.ndarray, dx: X) -> np.ndarray:
-        """``V`` with the body's vertices moved by ``dx``."""
-        W = V.copy()
-        with self.clock("gather"):
-            W[: len(self.s.X)] += self.s.displacement(dx)
-        return np.asfortranarray(W)
-
-    def collisions(self, V: np.ndarray, d_hat: float | None = None) -> Any:
-        """The pairs closer than ``d_hat`` at the positions ``V`` (the last set kept)."""
+    def collisions(self, V: np.ndarray, d_hat: float | None = None) -> tuple[Band, Any]:
+        """This rank's band and its pairs closer than ``d_hat`` at ``V`` (the last set kept)."""
         d = self.d_hat if d_hat is None else d_hat
         key = V.tobytes() + np.float64(d).tobytes()
         if self._cache is None or self._cache[0] != key:
             c = self.ipc.NormalCollisions()
             c.use_area_weighting = True
             with self.clock("pairs"):
-                c.build(self.mesh, V, d)
-            self._cache = (key, c)
+                band = self.bands.band(V, d)
+                c.build(band.mesh, band.at(V), d)
+            self._cache = (key, (band, c))
         return self._cache[1]
 
     def terms(self, x: X) -> dict[str, float]:
         """``{name: B_s(x)}``."""
         V = self.positions(x)
-        c = self.collisions(V)
+        band, c = self.collisions(V)
         with self.clock("barrier"):
-            value = float(self.barrier(c, self.mesh, V))
-        return {self.name: self.s.comm.bcast(value, root=0)}  # every rank decides alike
+            value = float(self.barrier(c, band.mesh, band.at(V)))
+        return {self.name: self.shares.total(value)}
+
+    def gradient(self, V: np.ndarray) -> np.ndarray:
+        """``dB_s/dV`` over the whole collision mesh (``3 n``), the ranks' shares summed."""
+        band, c = self.collisions(V)
+        with self.clock("barrier"):
+            grad = np.asarray(self.barrier.gradient(c, band.mesh, band.at(V)))
+        return self.shares.rows(band, grad)
 
     def add_gradient(self, x: X, g: X) -> None:
         """``g += dB_s/dx`` at the owned surface vertices (free components)."""
-        V = self.positions(x)
-        c = self.collisions(V)
-        with self.clock("barrier"):
-            grad = np.asarray(self.barrier.gradient(c, self.mesh, V))
+        grad = self.gradient(self.positions(x))
+        self.bands.observe(grad)
         self.add_rows(grad, g)
 
     def add_rows(self, grad: np.ndarray, g: X) -> None:
@@ -301,20 +307,21 @@ class SurfaceContact(EnergyTerm[X, H]):
     def add_hessian(self, x: X, H: H) -> None:
         """``H += d2B_s/dx2`` (each pair's projected, or exact: :func:`_near`), owned rows."""
         V = self.positions(x)
-        c = self.collisions(V)
+        band, c = self.collisions(V)
         self.reserve(H)  # (before the run's first Jacobian it could not)
-        if len(c):
+        if self.shares.anywhere(len(c) > 0):
             near = _near(self._last_hessian, V, self.d_hat, self.s.comm)
             self._last_hessian = V
+            method = self.ipc.PSDProjectionMethod
             with self.clock("barrier"):
-                hess = self.barrier.hessian(c, self.mesh, V, self.ipc.PSDProjectionMethod.NONE
-                                            if near else self.ipc.PSDProjectionMethod.CLAMP)
-            self.insert(hess.tocsr(), H)
+                hess = self.barrier.hessian(c, band.mesh, band.at(V),
+                                            method.NONE if near else method.CLAMP)
+            self.insert(band.matrix(hess), H)
         with self.clock("assembly"):
             self.s.finish(H)
 
     def insert(self, hess: scipy.sparse.csr_matrix, H: H) -> None:
-        """Add the owned, free rows and free columns of ``hess`` to ``H`` (:func:`add_owned`)."""
+        """Add the free rows and free columns of ``hess`` (any rank's rows) to ``H``."""
         with self.clock("assembly"):
             self.s.add_matrix(hess, self._free, H)
 
@@ -325,52 +332,46 @@ class SurfaceContact(EnergyTerm[X, H]):
 
     def _step(self, V0: np.ndarray, V1: np.ndarray) -> float:
         with self.clock("ccd"):
-            alpha = float(self.ipc.compute_collision_free_stepsize(self.mesh, V0, V1, 0.0,
-                                                                   None, self.ccd))
+            band = self.bands.band(V0, 0.0, V1, kind="path")
+            alpha = float(self.ipc.compute_collision_free_stepsize(
+                band.mesh, band.at(V0), band.at(V1), 0.0, None, self.ccd))
             return min(1.0, float(self.s.comm.allreduce(alpha, op=MPI.MIN)))
 
     def max_step(self, x: X, dx: X) -> float:
         """The largest fraction of ``dx`` whose whole path is intersection-free (CCD)."""
         V0 = self.positions(x)
-        return self._step(V0, self._moved(V0, dx))
+        V1 = V0.copy()
+        V1[: len(self.s.X)] += self.s.displacement(dx)
+        return self._step(V0, np.asfortranarray(V1))
 
     def start_fraction(self, u: X, dx: X) -> float:
-        """:meth:`max_step` from the step's start ``u`` to its first guess ``u + dx``.
-
-        The predictor may carry a surface through another one within one step; a moving
-        obstacle goes from its place at the step's start to its place at the end. A turning
-        obstacle's path is no straight line: it is cut into pieces of at most
-        :data:`MAX_TURN` each (a full turn per step would otherwise look like no motion),
-        each piece checked in turn.
-        """
-        body0 = self.s.X + self.s.displacement(u)
-        move = self.s.displacement(dx)
+        """:meth:`max_step` from the start ``u`` to the first guess ``u + dx`` (:class:`_Path`)."""
         ob = None if self.obstacle is None else self.obstacle[1]
         path = _Path(ob, self._P if ob is not None else None, self.t0, self.t)
-        for a, b in path.pieces():
-            alpha = self._step(path.at(body0 + a * move, a), path.at(body0 + b * move, b))
-            if alpha < 1.0:
-                return a + alpha * (b - a)
-        return 1.0
+        return path.free_fraction(self._step, self.s.X + self.s.displacement(u),
+                                  self.s.displacement(dx))
 
     def force(self, x: X, grad: np.ndarray | None = None) -> np.ndarray:
         """The force of the obstacle on the body: ``sum`` of ``dB/dx`` over its vertices."""
         if grad is None:
-            V = self.positions(x)
-            grad = np.asarray(self.barrier.gradient(self.collisions(V), self.mesh, V))
+            grad = self.gradient(self.positions(x))
         return grad[self._n:].reshape(-1, 3).sum(axis=0)
 
     def columns(self, x: X) -> dict[str, float]:
         """The smallest gap, the barrier energy; active pairs, or the obstacle's force."""
-        V = self.positions(x)
-        near = self.collisions(V, DISTANCE_RANGE * self.d_hat)
-        gap = math.sqrt(near.compute_minimum_distance(self.mesh, V)) if len(near) else math.inf
+        V, comm = self.positions(x), self.s.comm
+        band, near = self.collisions(V, DISTANCE_RANGE * self.d_hat)
+        gap = near.compute_minimum_distance(band.mesh, band.at(V)) if len(near) else math.inf
+        gap = math.sqrt(comm.allreduce(gap, op=MPI.MIN))
         out = {"min_distance": gap, "contact_energy": self.terms(x)[self.name]}
         if self.obstacle is None:
-            out["self_contacts"] = float(len(self.collisions(V)))
+            band, c = self.collisions(V)
+            out["self_contacts"] = float(self.bands.count(band, every_pair(c)))
+            self._most_pairs = max(self._most_pairs, len(c))  # the step's, at its end
         else:
             out.update(zip(FORCE_COLUMNS, map(float, self.force(x)), strict=True))
-        return self.s.comm.bcast(out, root=0)
+        self._per_rank = comm.allgather((self._most_pairs, self.bands.largest))
+        return comm.bcast(out, root=0)
 
     def column_names(self) -> list[str]:
         """``min_distance``, ``contact_energy`` and ``self_contacts`` or the force."""
@@ -384,6 +385,8 @@ class SurfaceContact(EnergyTerm[X, H]):
         return {"self_contact": {**self.info, "distance": self.d_hat, "stiffness": self.kappa,
                                  "surface_vertices": len(self.s.vertices),
                                  "surface_triangles": len(self.s.faces),
+                                 "pairs_per_rank": [p for p, _ in self._per_rank],
+                                 "surface_vertices_per_rank": [v for _, v in self._per_rank],
                                  "wall_s": self.clock.total,
                                  "wall_s_parts": dict(self.clock.seconds)}}
 
@@ -394,6 +397,22 @@ class _Path:
     def __init__(self, obstacle: MeshObstacle | None, points: np.ndarray | None, t0: float,
                  t: float):
         self.obstacle, self.points, self.t0, self.t = obstacle, points, t0, t
+
+    def free_fraction(self, step: Callable[[np.ndarray, np.ndarray], float], body0: np.ndarray,
+                      move: np.ndarray) -> float:
+        """The fraction of the step free along the path (``step``: one straight piece's).
+
+        The predictor may carry a surface through another one within one step; a moving
+        obstacle goes from its place at the step's start to its place at the end. A turning
+        obstacle's path is no straight line: it is cut into pieces of at most
+        :data:`MAX_TURN` each (a full turn per step would otherwise look like no motion),
+        each piece checked in turn.
+        """
+        for a, b in self.pieces():
+            alpha = step(self.at(body0 + a * move, a), self.at(body0 + b * move, b))
+            if alpha < 1.0:
+                return a + alpha * (b - a)
+        return 1.0
 
     def pieces(self) -> list[tuple[float, float]]:
         """``(a, b)`` fractions of the step, each turning the obstacle by at most MAX_TURN."""

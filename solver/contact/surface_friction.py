@@ -4,8 +4,12 @@ from __future__ import annotations
 
 from typing import Any, TypeVar
 
-import numpy as np
+from mpi4py import MPI
 
+import numpy as np
+import scipy.sparse
+
+from solver.contact.band import Band, every_pair
 from solver.contact.surface import FORCE_COLUMNS, SurfaceContact
 from solver.physics.terms import EnergyTerm, Step
 
@@ -28,6 +32,8 @@ class SurfaceFriction(EnergyTerm[X, H]):
         self.c, self.mu, self.eps_v = contact, mu, friction_velocity
         self._start = np.asfortranarray(contact.mesh.rest_positions)
         self._pairs: Any = None
+        self._band: Band | None = None
+        """The band the lagged pairs were found on (their indices are its own)."""
         self._forces = np.zeros(0)
         self._potential: Any = None
 
@@ -39,45 +45,76 @@ class SurfaceFriction(EnergyTerm[X, H]):
             self._lag(self._start)
 
     def _lag(self, V: np.ndarray) -> None:
-        ipc, c = self.c.ipc, self.c
-        pairs = ipc.TangentialCollisions()
-        pairs.build(c.mesh, V, c.collisions(V), c.barrier, self.mu)
-        self._pairs = pairs
-        self._forces = np.array([p.normal_force_magnitude for p in _every(pairs)])
+        band, collisions = self.c.collisions(V)
+        pairs = self.c.ipc.TangentialCollisions()
+        pairs.build(band.mesh, band.at(V), collisions, self.c.barrier, self.mu)
+        self._pairs, self._band = pairs, band
+        self._forces = np.array([p.normal_force_magnitude for p in every_pair(pairs)])
 
     def update_lagging(self, x: X) -> float:
-        """Normal forces and tangents at ``x``; the largest change relative to the largest."""
+        """Normal forces and tangents at ``x``; the largest change relative to the largest.
+
+        (On every rank its own pairs; the largest change and force over the ranks.)
+        """
         before = self._forces
         self._lag(self.c.positions(x))
-        change = 1.0
-        if len(before) == len(self._forces):
-            scale = float(np.abs(self._forces).max(initial=0.0))
-            change = float(np.abs(self._forces - before).max(initial=0.0)) / scale if scale else 0.0
-        return float(self.c.s.comm.bcast(change, root=0))
+        comm = self.c.s.comm
+        if not comm.allreduce(len(before) == len(self._forces), op=MPI.LAND):
+            return 1.0
+        change = float(np.abs(self._forces - before).max(initial=0.0))
+        scale = float(np.abs(self._forces).max(initial=0.0))
+        change, scale = comm.allreduce(change, op=MPI.MAX), comm.allreduce(scale, op=MPI.MAX)
+        return float(comm.bcast(change / scale if scale else 0.0, root=0))
 
-    def _slip(self, x: X) -> np.ndarray:
-        return np.asfortranarray(self.c.positions(x) - self._start)
+    def _here(self) -> bool:
+        """Whether this rank holds lagged pairs."""
+        return self._lagged() is not None
+
+    def _lagged(self) -> tuple[Any, Band] | None:
+        """This rank's lagged pairs and their band, if it holds any."""
+        if self._pairs is None or self._pairs.empty() or self._band is None:
+            return None
+        return self._pairs, self._band
+
+    def _on_band(self, x: X, what: str) -> Any:
+        """The potential's ``what`` (``__call__``, ``gradient``, ``hessian``) on this rank's pairs.
+
+        ``None`` where it has none.
+        """
+        lagged = self._lagged()
+        if lagged is None:
+            return None
+        pairs, band = lagged
+        slip = band.at(self.c.positions(x) - self._start)
+        if what == "hessian":
+            return band.matrix(self._potential.hessian(pairs, band.mesh, slip,
+                                                       self.c.ipc.PSDProjectionMethod.CLAMP))
+        return getattr(self._potential, what)(pairs, band.mesh, slip)
 
     def terms(self, x: X) -> dict[str, float]:
         """``{"self_friction": D(x)}`` (``obstacle_<k>_friction`` for an obstacle)."""
         name = self.c.name.replace("contact", "friction")
-        if self._pairs is None or self._pairs.empty():
+        if not self.c.shares.anywhere(self._here()):
             return {name: 0.0}
-        value = float(self._potential(self._pairs, self.c.mesh, self._slip(x)))
-        return {name: self.c.s.comm.bcast(value, root=0)}
+        value = self._on_band(x, "__call__")
+        return {name: self.c.shares.total(0.0 if value is None else float(value))}
+
+    def gradient(self, x: X) -> np.ndarray:
+        """``dD/dV`` over the whole collision mesh, the ranks' shares summed."""
+        grad = self._on_band(x, "gradient")
+        return self.c.shares.rows(self._band, None if grad is None else np.asarray(grad))
 
     def add_gradient(self, x: X, g: X) -> None:
         """``g += dD/dx`` at the owned surface vertices."""
-        if self._pairs is not None and not self._pairs.empty():
-            grad = self._potential.gradient(self._pairs, self.c.mesh, self._slip(x))
-            self.c.add_rows(np.asarray(grad), g)
+        if self.c.shares.anywhere(self._here()):
+            self.c.add_rows(self.gradient(x), g)
 
     def columns(self, x: X) -> dict[str, float]:
         """An obstacle's friction force on the body (added to its normal force)."""
-        if self.c.obstacle is None or self._pairs is None or self._pairs.empty():
+        if self.c.obstacle is None or not self.c.shares.anywhere(self._here()):
             return dict.fromkeys(self.column_names(), 0.0)
-        grad = np.asarray(self._potential.gradient(self._pairs, self.c.mesh, self._slip(x)))
-        return dict(zip(FORCE_COLUMNS, map(float, self.c.force(x, grad)), strict=True))
+        return dict(zip(FORCE_COLUMNS, map(float, self.c.force(x, self.gradient(x))),
+                        strict=True))
 
     def column_names(self) -> list[str]:
         """The force columns, for an obstacle's friction."""
@@ -85,14 +122,8 @@ class SurfaceFriction(EnergyTerm[X, H]):
 
     def add_hessian(self, x: X, H: H) -> None:
         """``H += d2D/dx2`` (projected to be positive semi-definite), assembled."""
-        if self._pairs is not None and not self._pairs.empty():
-            hess = self._potential.hessian(self._pairs, self.c.mesh, self._slip(x),
-                                           self.c.ipc.PSDProjectionMethod.CLAMP)
-            self.c.insert(hess.tocsr(), H)
+        if self.c.shares.anywhere(self._here()):
+            hess = self._on_band(x, "hessian")
+            n = 3 * self.c.bands.n
+            self.c.insert(scipy.sparse.csr_matrix((n, n)) if hess is None else hess, H)
         self.c.s.finish(H)
-
-
-def _every(pairs: Any) -> list[Any]:
-    """The pairs of a collision set, of every kind."""
-    return [*pairs.vv_collisions, *pairs.ev_collisions, *pairs.ee_collisions,
-            *pairs.fv_collisions]

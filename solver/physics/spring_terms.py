@@ -33,7 +33,7 @@ from solver.contact.rigid import ContactPoints, PointTerm
 from solver.physics.terms import EnergyTerm, Report, Step, Term
 
 if TYPE_CHECKING:
-    import ipctk
+    from solver.contact.band import Bands
 
 __all__ = ["DashpotTerm", "NetworkTerm", "NodalInertia", "NodalLoad", "NodalPoints", "NodalTerm",
            "SparseSum", "SpringDamping", "SpringEnergy", "SpringSurface", "SpringTerm", "Springs"]
@@ -349,7 +349,7 @@ class SpringSurface:
     def finish(self, H: SparseSum) -> None:
         """Nothing: the model assembles the sum."""
 
-    def step_pattern(self, ipc: ModuleType, mesh: ipctk.CollisionMesh, free: np.ndarray,
+    def step_pattern(self, ipc: ModuleType, bands: Bands, free: np.ndarray,
                      distance: float) -> _NoPattern:
         """No reservation: each Hessian is a new SciPy matrix."""
         return _NoPattern()
