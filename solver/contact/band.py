@@ -17,8 +17,9 @@ every rank whose share of it is not zero and counted once (:meth:`Bands.count`);
 collision-free step is the minimum over the ranks. One rank, or the spring network: the band
 is the whole mesh.
 
-A band is kept while the mesh moves less than ``L`` from where it was found (its radius holds
-``2 L`` to spare), so a Newton iteration rarely builds one.
+A band is kept within a step while the mesh moves less than ``L`` from where it was found (its
+radius holds ``2 L`` to spare) and its reach is not far wider than the query's (one found for
+a wild trial state), so a Newton iteration rarely builds one.
 """
 
 from __future__ import annotations
@@ -93,8 +94,6 @@ class Bands:
         self._kept: dict[str, tuple[np.ndarray, float, Band, int]] = {}
         self._focus: np.ndarray | None = None
         self._epoch = 0
-        self.largest = 0
-        """The most vertices a band of this rank held (owned and ghost)."""
 
     def band(self, V: np.ndarray, distance: float, V1: np.ndarray | None = None,
              kind: str = "pairs") -> Band:
@@ -107,14 +106,13 @@ class Bands:
         motion = 0.0 if V1 is None else _largest(V1 - V)
         need = distance + 2.0 * motion
         kept = self._kept.get(kind)
-        if kept is not None and kept[3] == self._epoch and \
-                need + 2.0 * _largest(V - kept[0]) <= kept[1]:
-            return kept[2]
         length = self._longest(V)
+        if kept is not None and kept[3] == self._epoch and \
+                need + 2.0 * _largest(V - kept[0]) <= kept[1] <= need + 4.0 * length:
+            return kept[2]  # (not one found for a far wider reach: a wild trial state's)
         reach = need + 2.0 * length
         band = self._build(V, reach + 2.0 * length)
         self._kept[kind] = (V.copy(), reach, band, self._epoch)
-        self.largest = max(self.largest, len(band.ids))
         return band
 
     def _every(self) -> Band:
@@ -123,7 +121,6 @@ class Bands:
             kept = (np.zeros(0), np.inf, Band(self.whole, np.arange(self.n), self.n,
                                               np.zeros(self.n, dtype=int)), 0)
             self._kept["every"] = kept
-            self.largest = self.n
         return kept[2]
 
     def _longest(self, V: np.ndarray) -> float:
@@ -155,6 +152,10 @@ class Bands:
         if self.patches is not None:
             mesh.can_collide = self.ipc.make_vertex_patches_filter(self.patches[ids])
         return Band(mesh, ids, self.n, owner)
+
+    def renew(self) -> None:
+        """Find every band anew at its next use (a new step: the slabs follow the contact)."""
+        self._epoch += 1
 
     def observe(self, gradient: np.ndarray) -> None:
         """The vertices in pairs, from the ranks' summed gradient (alike on every rank).

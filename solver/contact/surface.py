@@ -235,7 +235,7 @@ class SurfaceContact(EnergyTerm[X, H]):
         self.barrier = ipctk.BarrierPotential(d_hat, kappa, True)
         self.ccd = ipctk.AdditiveCCD()
         self._cache: tuple[bytes, tuple[Band, Any]] | None = None
-        self._most_pairs = 0
+        self._most = (0, 0)  # pairs and band vertices of this rank at a step's end
         self._per_rank: list[tuple[int, int]] = []
         self._free = np.r_[surface.free.ravel(), np.zeros(3 * n_o)]
         self._n = 3 * len(surface.X)
@@ -245,12 +245,10 @@ class SurfaceContact(EnergyTerm[X, H]):
         """The settings as ``summary.json`` reports them."""
 
     def begin_step(self, step: Step[X]) -> None:
-        """The obstacle stands at the step's end ``t`` (and at ``t - h`` at its start).
-
-        The step's start, predictor and the midpoint between are kept for :meth:`reserve`.
-        """
+        """The obstacle at ``t`` (``t - h`` at the start); start, predictor, midpoint kept."""
         self.t, self.t0 = step.t, step.t - step.h
         self._last_hessian = None
+        self.bands.renew()
         if step.u_start is None or step.predictor is None:
             self.pattern.begin(None)
             return
@@ -305,7 +303,7 @@ class SurfaceContact(EnergyTerm[X, H]):
             self.s.add_rows(grad[: self._n], g)
 
     def add_hessian(self, x: X, H: H) -> None:
-        """``H += d2B_s/dx2`` (each pair's projected, or exact: :func:`_near`), owned rows."""
+        """``H += d2B_s/dx2`` (each pair's projected, or exact: :func:`_near`), rows to owners."""
         V = self.positions(x)
         band, c = self.collisions(V)
         self.reserve(H)  # (before the run's first Jacobian it could not)
@@ -341,7 +339,8 @@ class SurfaceContact(EnergyTerm[X, H]):
         """The largest fraction of ``dx`` whose whole path is intersection-free (CCD)."""
         V0 = self.positions(x)
         V1 = V0.copy()
-        V1[: len(self.s.X)] += self.s.displacement(dx)
+        with self.clock("gather"):
+            V1[: len(self.s.X)] += self.s.displacement(dx)
         return self._step(V0, np.asfortranarray(V1))
 
     def start_fraction(self, u: X, dx: X) -> float:
@@ -367,10 +366,11 @@ class SurfaceContact(EnergyTerm[X, H]):
         if self.obstacle is None:
             band, c = self.collisions(V)
             out["self_contacts"] = float(self.bands.count(band, every_pair(c)))
-            self._most_pairs = max(self._most_pairs, len(c))  # the step's, at its end
+            if len(c):  # (a band before any pair may be wide: nothing to share yet)
+                self._most = (max(self._most[0], len(c)), max(self._most[1], len(band.ids)))
         else:
             out.update(zip(FORCE_COLUMNS, map(float, self.force(x)), strict=True))
-        self._per_rank = comm.allgather((self._most_pairs, self.bands.largest))
+        self._per_rank = comm.allgather(self._most)
         return comm.bcast(out, root=0)
 
     def column_names(self) -> list[str]:
