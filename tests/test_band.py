@@ -109,3 +109,23 @@ def test_a_band_is_kept_while_the_mesh_moves_less_than_its_margin_and_found_anew
     assert bands.band(np.asfortranarray(W), D_HAT) is first, "kept for a small motion"
     W[:, 0] += 0.03  # further than the longest edge: the band is found anew
     assert bands.band(np.asfortranarray(W), D_HAT) is not first
+
+
+def test_a_new_step_finds_its_band_anew_and_a_narrow_query_drops_a_wide_band():
+    """A band is the step's: :meth:`Bands.renew` drops it, and so does a far narrower query.
+
+    A trial state that moves the upper plate by 20 mm has a band of every triangle; kept for
+    the next Newton iterate's plain query (``d_hat``), every pair of the whole plates would be
+    looked for on each rank again.
+    """
+    mesh, V = _plates()
+    bands = Bands(ipctk, mesh, Rank(0, 2))
+    first = bands.band(V, D_HAT)
+    bands.renew()
+    assert bands.band(V, D_HAT) is not first, "a new step: found anew"
+    V1 = V.copy()
+    V1[len(V1) // 2:, 0] += 0.02  # a wild trial move of the upper plate
+    wide = bands.band(V, D_HAT, np.asfortranarray(V1))
+    assert len(wide.ids) > len(first.ids)
+    narrow = bands.band(V, D_HAT)
+    assert narrow is not wide and len(narrow.ids) == len(first.ids)

@@ -270,15 +270,20 @@ def test_every_preset_solves_the_balls_once_their_contact_begins(shared_tmp, pre
 
 
 @pytest.mark.serial
-def test_one_to_four_ranks_share_the_pairs_and_give_the_same_stack(tmp_path):
+@pytest.mark.parametrize("degree, resolution, ranks", [(1, 0.02, (1, 2, 3, 4)),
+                                                       (2, 0.03, (1, 3))])
+def test_one_to_four_ranks_share_the_pairs_and_give_the_same_stack(tmp_path, degree,
+                                                                   resolution, ranks):
     """Each rank computes its share of the pairs; the ranks' sums are the serial run's.
 
-    Up to the order of the additions: the states agree to 1e-12 (m, N; measured 4e-14).
+    Up to the order of the additions: the states agree to 1e-12 (m, N; measured 4e-14 for P1
+    on 1-4 ranks, 7e-14 for P2's proxy on 3).
     """
     path = write_scene(tmp_path / "stack.toml", {**stacked(10), "mesh": {
-        "file": str(ROOT / "meshes" / "two_blocks.geo"), "resolution": 0.02}})
+        "file": str(ROOT / "meshes" / "two_blocks.geo"), "resolution": resolution},
+        "discretization": {"degree": degree}})
     runs = {}
-    for np_ in (1, 2, 3, 4):  # (3 and 4 oversubscribed on two cores)
+    for np_ in ranks:  # (3 and 4 oversubscribed on two cores)
         proc = run_cli("run", str(path), "--out", str(tmp_path / f"n{np_}"), np=np_,
                        timeout=300)
         assert proc.returncode == 0, proc.stderr
