@@ -7,10 +7,8 @@ picks the concrete solver preset (``auto`` by the number of dofs).
 
 from __future__ import annotations
 
-import contextlib
-import logging
 import re
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +33,7 @@ from solver.nonlinear.solve_result import SolveResult, SolverStats
 from solver.physics.bodies import BodyColumns, BodySet
 from solver.physics.damping import RayleighDamping
 from solver.physics.diagnostics import Diagnostics, bounding_box
-from solver.physics.fem_terms import DofTerm, assemble_scalar
+from solver.physics.fem_terms import DofTerm, assemble_scalar, quiet_form_builds
 from solver.physics.reactions import (
     ReactionGroup,
     Reactions,
@@ -47,8 +45,7 @@ from solver.physics.reactions import (
 from solver.physics.terms import Report, Step, Terms
 from solver.problem import Body, Loads, Problem
 
-__all__ = ["FemModel", "build", "compiled", "quiet_form_builds", "reaction_forces",
-           "surface_terms"]
+__all__ = ["FemModel", "build", "compiled", "reaction_forces", "surface_terms"]
 
 
 class FemModel(TermModel[PETSc.Vec, PETSc.Mat]):
@@ -213,31 +210,6 @@ class _Fields:
 
 
 _STALE_BUILD = re.compile(r"remove (\S+\.c)\b")
-
-
-def _not_a_form_build(record: logging.LogRecord) -> bool:
-    """False for the INFO lines of FFCx's form builds (setuptools on the root logger)."""
-    if record.levelno > logging.INFO:
-        return True
-    message = record.getMessage()
-    return not (message == "running build_ext" or "libffcx_" in message)
-
-
-@contextlib.contextmanager
-def quiet_form_builds() -> Iterator[None]:
-    """Drop the build lines of FFCx's form compilation within the block.
-
-    setuptools logs each build step on the root logger, whose level the build sets to INFO: a
-    first run would print a dozen compiler lines. The filter is the block's, removed after it.
-    """
-    root = logging.getLogger()
-    outer = _not_a_form_build not in root.filters  # a nested block leaves it to the outer one
-    root.addFilter(_not_a_form_build)
-    try:
-        yield
-    finally:
-        if outer:
-            root.removeFilter(_not_a_form_build)
 
 
 def compiled(make: Callable[[], Any]) -> Any:

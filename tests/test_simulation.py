@@ -110,7 +110,7 @@ def test_the_form_build_filter_is_scoped_and_survives_nesting():
     """No process-wide log filter outside form compilation; a nested block keeps the outer's."""
     import logging
 
-    from solver.fem import _not_a_form_build, quiet_form_builds
+    from solver.physics.fem_terms import _not_a_form_build, quiet_form_builds
 
     root = logging.getLogger()
     assert _not_a_form_build not in root.filters

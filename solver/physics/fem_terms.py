@@ -16,7 +16,9 @@ them with the terms a scene declares (contact, damping).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import contextlib
+import logging
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -35,7 +37,7 @@ from solver.physics.terms import EnergyTerm, Step, Term
 
 __all__ = ["ConsistentMass", "DofTerm", "ElasticTerm", "FemTerm", "Forms", "InertiaTerm",
            "LoadTerm", "LumpedMass", "add_matrix", "assemble_scalar", "copy_into",
-           "elastic_forms"]
+           "elastic_forms", "quiet_form_builds"]
 
 DofTerm = Term[PETSc.Vec, PETSc.Mat]
 """A term of the FEM: on the problem's PETSc vector, its Hessian added to the PETSc matrix."""
@@ -254,3 +256,28 @@ class LoadTerm(FemTerm):
         """``b -= s f``."""
         if self.f is not None:
             b.axpy(-self.factor, self.f)
+
+
+def _not_a_form_build(record: logging.LogRecord) -> bool:
+    """False for the INFO lines of FFCx's form builds (setuptools on the root logger)."""
+    if record.levelno > logging.INFO:
+        return True
+    message = record.getMessage()
+    return not (message == "running build_ext" or "libffcx_" in message)
+
+
+@contextlib.contextmanager
+def quiet_form_builds() -> Iterator[None]:
+    """Drop the build lines of FFCx's form compilation within the block.
+
+    setuptools logs each build step on the root logger, whose level the build sets to INFO: a
+    first run would print a dozen compiler lines. The filter is the block's, removed after it.
+    """
+    root = logging.getLogger()
+    outer = _not_a_form_build not in root.filters  # a nested block leaves it to the outer one
+    root.addFilter(_not_a_form_build)
+    try:
+        yield
+    finally:
+        if outer:
+            root.removeFilter(_not_a_form_build)
