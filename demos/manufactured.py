@@ -108,7 +108,9 @@ def solve(degree):
     model.set_fields(stepper.state.u, stepper.state.v)
     t.value = T
     dxe = ufl.Measure("dx", mesh, metadata={"quadrature_degree": 2 * degree + 6})
-    err = dolfinx.fem.form(ufl.inner(problem.u - u_exact, problem.u - u_exact) * dxe)
+    # (`fem.compiled` builds the form without FFCx's compiler log)
+    err = fem.compiled(lambda: dolfinx.fem.form(
+        ufl.inner(problem.u - u_exact, problem.u - u_exact) * dxe))
     return model.dofs, np.sqrt(comm.allreduce(dolfinx.fem.assemble_scalar(err), op=MPI.SUM))
 # -
 

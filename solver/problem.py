@@ -44,6 +44,7 @@ from solver.physics.fem_terms import (
     assembled_vector,
     copy_into,
     elastic_forms,
+    quiet_form_builds,
 )
 from solver.physics.materials import (
     Material,
@@ -192,7 +193,8 @@ class Problem:
         linear in ``ufl.TestFunction(problem.V)``; when it depends on ``dolfinx.fem.Constant``
         values (time), change them and call :meth:`update_loads` before each step.
         """
-        self._extra_loads.append(dolfinx.fem.form(form))
+        with quiet_form_builds():  # (compiled after build(): its log would show)
+            self._extra_loads.append(dolfinx.fem.form(form))
         if self._extra_vector is None:
             self._extra_vector = self.new_vector()
         self.update_loads()

@@ -115,16 +115,17 @@ def make_problem(scene: Scene) -> Any:
     return fem.build(scene, MPI.COMM_WORLD, implicit=False, petsc_options={}).problem
 
 
-def run_script(script: str, out: Path, np: int = 1, *args: str,
-               timeout: float = 600) -> subprocess.CompletedProcess[str]:
+def run_script(script: str, out: Path, np: int = 1, *args: str, timeout: float = 600,
+               extra_env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
     """Run ``python SCRIPT --out OUT ARGS`` as a user does (``mpirun -n np`` if np > 1).
 
-    ``script`` is a path relative to the repository, e.g. ``demos/cantilever.py``.
+    ``script`` is a path relative to the repository, e.g. ``demos/cantilever.py``;
+    ``extra_env`` is added to the environment.
     """
     cmd = [sys.executable, str(ROOT / script), "--out", str(out), *args]
     if np > 1:
         cmd = ["mpirun", "-n", str(np), *cmd]
-    env = {**os.environ, **mpi_env(), "PYTHONPATH": str(ROOT)}
+    env = {**os.environ, **mpi_env(), "PYTHONPATH": str(ROOT), **(extra_env or {})}
     return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env,
                           cwd=ROOT, check=False)
 

@@ -96,7 +96,10 @@ GOLDEN = {"cantilever.py": cantilever, "mass_spring.py": mass_spring,
 @pytest.mark.parametrize("np_", [1, 2])
 @pytest.mark.parametrize("demo", DEMOS)
 def test_demo(demo, np_, tmp_path):
-    proc = run_script(f"demos/{demo}", tmp_path, np_)
+    # serially with an empty form cache (XDG_CACHE_HOME, as dolfinx reads it): every form is
+    # compiled, as on a newcomer's first run, so a compiler log the demo lets through shows
+    cold = {"XDG_CACHE_HOME": str(tmp_path / "cache")} if np_ == 1 else None
+    proc = run_script(f"demos/{demo}", tmp_path, np_, extra_env=cold)
     assert proc.returncode == 0, proc.stderr[-3000:]
     output = proc.stdout + proc.stderr
     assert "Traceback" not in output
