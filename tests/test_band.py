@@ -16,9 +16,14 @@ import ipctk
 import numpy as np
 import pytest
 
-from solver.contact.band import Bands, every_pair
+from solver.contact.band import Bands, can_weigh, every_pair
 
 D_HAT = 1e-3
+
+pytestmark = pytest.mark.skipif(
+    not can_weigh(ipctk),
+    reason="this ipctk (1.6.0, Debian 13's Python) cannot set a band's areas: rank 0 "
+           "computes every pair there")
 
 
 @dataclass

@@ -11,15 +11,20 @@ import json
 
 from petsc4py import PETSc
 
+import ipctk
 import numpy as np
 import pytest
 from conftest import ROOT, run_cli, write_scene
 
+from solver.contact.band import can_weigh
 from solver.io.output import parse_steps
 from solver.scene import parse_scene
 from solver.simulation import run
 
 RHO, G = 1000.0, 9.81
+SHARED = can_weigh(ipctk)
+"""Whether the ranks share the pairs out (ipctk 1.6.1; 1.6.0 cannot set a band's areas)."""
+
 MATERIAL = {"model": "neo-hookean", "youngs_modulus": 1e5, "poisson_ratio": 0.3,
             "density": RHO}
 SPRINGS = {"method": "mass-spring", "mass": "lumped"}
@@ -299,7 +304,7 @@ def test_one_to_four_ranks_share_the_pairs_and_give_the_same_stack(tmp_path, deg
             assert a["self_contacts"] == b["self_contacts"], "each pair counted once"
         pairs, vertices = share["pairs_per_rank"], share["surface_vertices_per_rank"]
         assert len(pairs) == np_ == len(vertices)
-        if np_ > 1:  # a share each, not the whole
+        if np_ > 1 and SHARED:  # a share each, not the whole
             assert max(pairs) < 0.75 * whole["pairs_per_rank"][0], (np_, pairs)
             assert min(vertices) < whole["surface_vertices"], (np_, vertices)  # (wide bands
             # on this coarse mesh: d + 4 L is about half the blocks' width)

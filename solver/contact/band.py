@@ -35,7 +35,7 @@ import scipy.sparse
 if TYPE_CHECKING:
     import ipctk
 
-__all__ = ["Band", "Bands", "Shares", "every_pair", "slabs", "to_owners"]
+__all__ = ["Band", "Bands", "Shares", "can_weigh", "every_pair", "slabs", "to_owners"]
 
 
 class Band:
@@ -94,6 +94,8 @@ class Bands:
         self._kept: dict[str, tuple[np.ndarray, float, Band, int]] = {}
         self._focus: np.ndarray | None = None
         self._epoch = 0
+        self.shared = comm.size > 1 and can_weigh(ipc)
+        """Whether the ranks share the pairs out; else rank 0 computes them all (below)."""
 
     def band(self, V: np.ndarray, distance: float, V1: np.ndarray | None = None,
              kind: str = "pairs") -> Band:
@@ -101,8 +103,8 @@ class Bands:
 
         One kept per ``kind`` (the barrier's pairs, the swept paths, the reservation).
         """
-        if self.comm.size == 1:
-            return self._every()
+        if not self.shared:  # (one rank, or a Toolkit whose areas cannot be set)
+            return self._every() if self.comm.rank == 0 else self._none()
         motion = 0.0 if V1 is None else _largest(V1 - V)
         need = distance + 2.0 * motion
         kept = self._kept.get(kind)
@@ -121,6 +123,19 @@ class Bands:
             kept = (np.zeros(0), np.inf, Band(self.whole, np.arange(self.n), self.n,
                                               np.zeros(self.n, dtype=int)), 0)
             self._kept["every"] = kept
+        return kept[2]
+
+    def _none(self) -> Band:
+        """No triangles: a rank's band while rank 0 holds the whole mesh."""
+        kept = self._kept.get("none")
+        if kept is None:
+            empty = np.zeros((0, 3))
+            mesh = self.ipc.CollisionMesh(np.asfortranarray(empty),
+                                          np.zeros((0, 2), dtype=np.int32, order="F"),
+                                          np.zeros((0, 3), dtype=np.int32, order="F"))
+            kept = (empty, np.inf, Band(mesh, np.zeros(0, dtype=int), self.n,
+                                        np.zeros(self.n, dtype=int)), 0)
+            self._kept["none"] = kept
         return kept[2]
 
     def _longest(self, V: np.ndarray) -> float:
@@ -162,7 +177,7 @@ class Bands:
 
         The first pairs found make every band anew, its slabs cut through them.
         """
-        if self.comm.size == 1:
+        if not self.shared:
             return
         focus = np.flatnonzero(np.abs(gradient.reshape(-1, 3)).sum(axis=1))
         if len(focus) >= self.comm.size and (self._focus is None or not len(self._focus)):
@@ -188,8 +203,8 @@ class Bands:
         A pair the ranks share is counted once, by its smallest vertex's owner, who is sent
         every rank's keys of it (:meth:`pair_keys`).
         """
-        if self.comm.size == 1:
-            return len(pairs)
+        if not self.shared:  # (only rank 0 holds pairs)
+            return int(self.comm.allreduce(len(pairs)))
         keys = self.pair_keys(band, pairs)
         (got,) = to_owners(self.comm, band.owner[keys[:, 1]], keys)
         return int(self.comm.allreduce(len(np.unique(got.reshape(-1, 5), axis=0))))
@@ -248,6 +263,22 @@ class Shares:
     def anywhere(self, here: bool) -> bool:
         """Whether ``here`` holds on any rank."""
         return bool(self.comm.allreduce(here, op=MPI.LOR)) if self.comm.size > 1 else here
+
+
+def can_weigh(ipc: ModuleType) -> bool:
+    """Whether the Toolkit lets a band's vertex and edge areas be set (ipctk 1.6.1, not 1.6.0).
+
+    Debian 13's Python takes ipctk 1.6.0 (``scripts/python-packages-py313.txt``), whose
+    areas are read-only: there rank 0 computes every pair and the other ranks none.
+    """
+    face = np.asfortranarray(np.array([[0, 1, 2]], dtype=np.int32))
+    mesh = ipc.CollisionMesh(np.asfortranarray(np.eye(3)), ipc.edges(face), face)
+    try:
+        mesh.vertex_areas = np.asarray(mesh.vertex_areas)
+        mesh.edge_areas = np.asarray(mesh.edge_areas)
+    except AttributeError:
+        return False
+    return True
 
 
 def slabs(V: np.ndarray, size: int, focus: np.ndarray | None = None) -> np.ndarray:
