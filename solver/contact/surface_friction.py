@@ -79,13 +79,14 @@ class SurfaceFriction(EnergyTerm[X, H]):
     def _on_band(self, x: X, what: str) -> Any:
         """The potential's ``what`` (``__call__``, ``gradient``, ``hessian``) on this rank's pairs.
 
-        ``None`` where it has none.
+        ``None`` where it has none. Collective: every rank calls it where any holds pairs.
         """
+        V = self.c.positions(x)  # (collective: on every rank, pairs here or not)
         lagged = self._lagged()
         if lagged is None:
             return None
         pairs, band = lagged
-        slip = band.at(self.c.positions(x) - self._start)
+        slip = band.at(V - self._start)
         if what == "hessian":
             return band.matrix(self._potential.hessian(pairs, band.mesh, slip,
                                                        self.c.ipc.PSDProjectionMethod.CLAMP))
