@@ -15,7 +15,8 @@ merge), so each rank's barrier is its primitives' share and the ranks' sums are 
 barrier, its gradient and its Hessian up to the order of the additions. A pair is computed by
 every rank whose share of it is not zero and counted once (:meth:`Bands.count`); the largest
 collision-free step is the minimum over the ranks. One rank, or the spring network: the band
-is the whole mesh.
+is the whole mesh; where the Toolkit's areas cannot be set (ipctk 1.6.0, :func:`can_weigh`),
+rank 0's band is the whole mesh and the others' are empty.
 
 A band is kept within a step while the mesh moves less than ``L`` from where it was found (its
 radius holds ``2 L`` to spare) and its reach is not far wider than the query's (one found for
